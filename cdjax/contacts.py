@@ -1,0 +1,168 @@
+"""Contact detection and the contact frame.
+
+Candidates are sphere pairs from the jax-md neighbour list plus every sphere against
+the floor and the piston.  Those with a surface gap below ``model.margin`` become
+contacts, stored in a fixed-capacity array sorted by ``key = i·(N+2) + j`` (so a
+sphere's contacts are contiguous, and warm starting is a sorted search).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jax_md import partition
+
+from cdjax._pytree import pytree_dataclass
+from cdjax.model import EMPTY_KEY, Model
+from cdjax.space import periodic_xy_displacement
+
+Array = jnp.ndarray
+
+
+@pytree_dataclass
+class ContactFrame:
+    """Geometry of each contact slot at the start of a step.
+
+    Attributes:
+      key: (C,) sorted contact keys; :data:`cdjax.model.EMPTY_KEY` marks empty slots.
+      valid: (C,) whether the slot holds a contact.
+      i, j: (C,) body indices, i < j (j = N floor, j = N + 1 piston).  Empty slots: 0, 0.
+      normal: (C, 3) unit normal n from i towards j.
+      tangent1, tangent2: (C, 3) orthonormal tangent directions, (n, t1, t2) right-handed.
+      gap: (C,) surface gap g (negative for overlap), in R.
+      lever_i, lever_j: (C,) distance from each centre to the contact point, which is
+        the midpoint of the gap (r_i = lever_i·n, r_j = −lever_j·n), in R.  Using the
+        common point makes the contact conserve angular momentum exactly.
+      r_eff: (C,) effective radius (1/R_i + 1/R_j)⁻¹, R_i for a wall, in R.
+    """
+
+    key: Array
+    valid: Array
+    i: Array
+    j: Array
+    normal: Array
+    tangent1: Array
+    tangent2: Array
+    gap: Array
+    lever_i: Array
+    lever_j: Array
+    r_eff: Array
+
+
+def safe_unit(v: Array, fallback: Array) -> Array:
+    """``v / |v|`` along the last axis; ``fallback`` where |v| is (near) zero.
+
+    Gradient-safe (no NaN at v = 0).
+    """
+    norm2 = jnp.sum(v * v, axis=-1, keepdims=True)
+    ok = norm2 > jnp.finfo(v.dtype).eps ** 2
+    norm = jnp.sqrt(jnp.where(ok, norm2, 1.0))
+    return jnp.where(ok, v / norm, fallback)
+
+
+def tangent_basis(normal: Array) -> tuple[Array, Array]:
+    """Two unit tangents t1, t2 with (n, t1, t2) right-handed orthonormal."""
+    e_z = jnp.array([0.0, 0.0, 1.0], normal.dtype)
+    e_x = jnp.array([1.0, 0.0, 0.0], normal.dtype)
+    helper = jnp.where(jnp.abs(normal[..., 2:3]) < 0.9, e_z, e_x)
+    t1 = safe_unit(jnp.cross(helper, normal), e_x)
+    t2 = jnp.cross(normal, t1)
+    return t1, t2
+
+
+def candidate_keys(
+    model: Model, position: Array, piston_height: Array, neighbors: partition.NeighborList
+) -> Array:
+    """Keys of all candidates with gap < margin (others hold ``EMPTY_KEY``), unsorted."""
+    n = model.n_spheres
+    radius = model.radius
+    stride = n + 2
+    displacement = periodic_xy_displacement(model.box)
+
+    pi, pj = neighbors.idx[0], neighbors.idx[1]
+    listed = pj < n
+    ci, cj = jnp.minimum(pi, n - 1), jnp.minimum(pj, n - 1)
+    d = displacement(position[cj], position[ci])
+    gap = jnp.sqrt(jnp.sum(d * d, axis=-1)) - radius[ci] - radius[cj]
+    keys = [jnp.where(listed & (gap < model.margin), ci * stride + cj, EMPTY_KEY)]
+
+    sphere = jnp.arange(n, dtype=jnp.int32)
+    if model.floor:
+        gap_floor = position[:, 2] - radius
+        keys.append(jnp.where(gap_floor < model.margin, sphere * stride + n, EMPTY_KEY))
+    if model.piston:
+        gap_piston = piston_height - position[:, 2] - radius
+        keys.append(jnp.where(gap_piston < model.margin, sphere * stride + n + 1, EMPTY_KEY))
+    return jnp.concatenate(keys).astype(jnp.int32)
+
+
+def detect(
+    model: Model,
+    position: Array,
+    piston_height: Array,
+    neighbors: partition.NeighborList,
+    capacity: int,
+) -> tuple[ContactFrame, Array]:
+    """Find the contacts of a configuration and build their frames.
+
+    Returns the frame (``capacity`` slots, sorted by key) and the number of contacts
+    found.  If that number exceeds ``capacity`` the excess contacts are missing from
+    the frame: the caller must treat the step as overflowed and redo it with a larger
+    capacity.
+    """
+    keys = candidate_keys(model, position, piston_height, neighbors)
+    n_found = jnp.sum(keys != EMPTY_KEY)
+    if keys.shape[0] < capacity:
+        keys = jnp.concatenate([keys, jnp.full((capacity - keys.shape[0],), EMPTY_KEY, jnp.int32)])
+    keys = jnp.sort(keys)[:capacity]
+    return frame_from_keys(model, position, piston_height, keys), n_found
+
+
+def frame_from_keys(model: Model, position: Array, piston_height: Array, keys: Array) -> ContactFrame:
+    """Contact geometry (normal, tangents, gap, levers, r_eff) for sorted ``keys``."""
+    n = model.n_spheres
+    dtype = position.dtype
+    radius = model.radius
+    valid = keys != EMPTY_KEY
+    i = jnp.where(valid, keys // (n + 2), 0).astype(jnp.int32)
+    j = jnp.where(valid, keys % (n + 2), 0).astype(jnp.int32)
+    is_floor = j == n
+    is_piston = j == n + 1
+    is_pair = j < n
+    jj = jnp.minimum(j, n - 1)
+
+    r_i = radius[i]
+    r_j = jnp.where(is_pair, radius[jj], 0.0)
+    e_z = jnp.array([0.0, 0.0, 1.0], dtype)
+    d = periodic_xy_displacement(model.box)(position[jj], position[i])
+    dist = jnp.sqrt(jnp.sum(d * d, axis=-1))
+    normal_pair = safe_unit(d, e_z)
+    z = position[i, 2]
+    gap = jnp.where(is_floor, z - r_i, jnp.where(is_piston, piston_height - z - r_i, dist - r_i - r_j))
+    normal = jnp.where(is_floor[:, None], -e_z, jnp.where(is_piston[:, None], e_z, normal_pair))
+    t1, t2 = tangent_basis(normal)
+    lever_i = jnp.maximum(r_i + 0.5 * gap, 0.0)
+    lever_j = jnp.where(is_pair, jnp.maximum(r_j + 0.5 * gap, 0.0), 0.0)
+    r_eff = jnp.where(is_pair, r_i * r_j / jnp.where(is_pair, r_i + r_j, 1.0), r_i)
+    return ContactFrame(
+        key=keys,
+        valid=valid,
+        i=i,
+        j=j,
+        normal=normal,
+        tangent1=t1,
+        tangent2=t2,
+        gap=jnp.where(valid, gap, 0.0),
+        lever_i=lever_i,
+        lever_j=lever_j,
+        r_eff=r_eff,
+    )
+
+
+def local_to_world(frame: ContactFrame, local: Array) -> Array:
+    """(C, 2) tangential components → (C, 3) world vectors."""
+    return local[:, 0:1] * frame.tangent1 + local[:, 1:2] * frame.tangent2
+
+
+def world_to_local(frame: ContactFrame, world: Array) -> Array:
+    """(C, 3) world vectors → (C, 2) components along (t1, t2)."""
+    return jnp.stack([jnp.sum(world * frame.tangent1, -1), jnp.sum(world * frame.tangent2, -1)], axis=-1)

@@ -1,0 +1,162 @@
+"""The model (parameters, fixed during a run) and the state (what a time step changes).
+
+Both are pytrees.  Array leaves can be batched with ``vmap`` and differentiated; the
+static fields (box, which walls exist, which constraint rows exist, iteration count,
+contact margin) are part of the tree structure and trigger recompilation when changed.
+
+Body indexing used throughout: spheres are bodies ``0 .. N-1``; body ``N`` is the floor
+(plane z = 0, fixed) and body ``N + 1`` is the piston (a horizontal plane with one
+degree of freedom, its height).  A contact joins bodies ``i < j``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax.numpy as jnp
+from jax_md import partition
+
+from cdjax._pytree import pytree_dataclass, static_field
+from cdjax.params import ContactLaw, Rows
+
+Array = jnp.ndarray
+
+#: Key of an empty slot in a :class:`ContactSet` (sorts after every real contact).
+EMPTY_KEY = jnp.iinfo(jnp.int32).max
+
+
+@pytree_dataclass
+class Model:
+    """Everything that defines a scene and does not change during a run.
+
+    Attributes:
+      radius: (N,) sphere radii, in R.
+      inv_mass: (N,) inverse sphere masses, in 1/(ρR³).
+      inv_inertia: (N,) inverse moments of inertia, in 1/(ρR⁵).
+      external_force: (N, 3) constant force on each sphere, in F_coh.
+      external_torque: (N, 3) constant torque on each sphere, in F_coh·R.
+      law: contact-law parameters (Eqs. 1–4).
+      piston_inv_mass: inverse piston mass, 1/(ρR³) (paper: mass 1000 ρR³).
+      piston_load: downward force F on the piston, in F_coh (paper: p·Lx·Ly with
+        p = F_coh/(400 R²)).
+      dt: time step, in τ.
+      relaxation: Jacobi relaxation factor ω_r in (0, 2) (1 = none).
+      overlap_correction: fraction β in [0, 1] of an existing overlap removed per step
+        (the normal law targets an end-of-step gap g + dt·u_n ≥ (1 − β)·min(g, 0)).
+      box: (Lx, Ly), periodic lengths in R (static).
+      floor: whether the floor z = 0 exists (static).
+      piston: whether the piston exists (static).
+      rows: which optional constraint rows exist (static).
+      iterations: number K of projected Jacobi iterations per step (static).
+      margin: contact detection distance: pairs with gap < margin enter the solver, in R
+        (static; must exceed d_coh and the largest relative motion per step).
+      skin: neighbour-list skin, in R (static).
+    """
+
+    radius: Array
+    inv_mass: Array
+    inv_inertia: Array
+    external_force: Array
+    external_torque: Array
+    law: ContactLaw
+    piston_inv_mass: Array
+    piston_load: Array
+    dt: Array
+    relaxation: Array
+    overlap_correction: Array
+    box: tuple[float, float] = static_field()
+    floor: bool = static_field()
+    piston: bool = static_field()
+    rows: Rows = static_field()
+    iterations: int = static_field()
+    margin: float = static_field()
+    skin: float = static_field()
+
+    @property
+    def n_spheres(self) -> int:
+        return self.radius.shape[-1]
+
+    @property
+    def n_bodies(self) -> int:
+        """Spheres plus the two wall slots (floor, piston), present or not."""
+        return self.n_spheres + 2
+
+
+@pytree_dataclass
+class ContactSet:
+    """The contacts of the last step and their impulses, in the world frame.
+
+    Serves as the warm start of the next step (matched by ``key``) and as the record of
+    contact forces.  Slots are sorted by ``key = i·(N+2) + j``; empty slots hold
+    :data:`EMPTY_KEY` and zero impulses.  Rows the model does not build are ``None``.
+
+    Attributes:
+      key: (C,) int32 contact keys.
+      normal: (C, 3) unit normal from body i towards body j.
+      gap: (C,) surface gap at the start of the step, in R (negative: overlap).
+      excluded: (C,) excluded-volume normal impulse Λ = λ·dt ≥ 0, in F_coh·τ.
+      cohesion: (C,) cohesion impulse F_coh·dt applied at this contact (or ``None``).
+      sliding: (C, 3) tangential impulse on j, world frame (or ``None``).
+      torsion: (C,) torsion couple impulse on j about the normal (or ``None``).
+      rolling: (C, 3) rolling couple impulse on j, world frame (or ``None``).
+    """
+
+    key: Array
+    normal: Array
+    gap: Array
+    excluded: Array
+    cohesion: Array | None
+    sliding: Array | None
+    torsion: Array | None
+    rolling: Array | None
+
+    @property
+    def capacity(self) -> int:
+        return self.key.shape[-1]
+
+    @property
+    def valid(self) -> Array:
+        return self.key != EMPTY_KEY
+
+
+def empty_contact_set(capacity: int, rows: Rows, dtype: Any) -> ContactSet:
+    """A :class:`ContactSet` of ``capacity`` empty slots."""
+    zeros = jnp.zeros((capacity,), dtype)
+    vec = jnp.zeros((capacity, 3), dtype)
+    return ContactSet(
+        key=jnp.full((capacity,), EMPTY_KEY, jnp.int32),
+        normal=vec,
+        gap=zeros,
+        excluded=zeros,
+        cohesion=zeros if rows.cohesion else None,
+        sliding=vec if rows.sliding else None,
+        torsion=zeros if rows.torsion else None,
+        rolling=vec if rows.rolling else None,
+    )
+
+
+@pytree_dataclass
+class State:
+    """Dynamic state of a scene.
+
+    Attributes:
+      position: (N, 3) sphere centres, in R (x, y wrapped into the box).
+      velocity: (N, 3) in R/τ.
+      angular_velocity: (N, 3) in 1/τ.  Spheres carry no orientation.
+      piston_height: height of the piston plane, in R.
+      piston_velocity: its velocity (positive up), in R/τ.
+      time: simulated time, in τ.
+      step: number of steps taken.
+      contacts: contacts and impulses of the last step (warm start, force record).
+      neighbors: jax-md neighbour list of sphere pairs.
+    """
+
+    position: Array
+    velocity: Array
+    angular_velocity: Array
+    piston_height: Array
+    piston_velocity: Array
+    time: Array
+    step: Array
+    contacts: ContactSet
+    neighbors: partition.NeighborList

@@ -1,0 +1,236 @@
+"""Projected Jacobi solver for the contact impulses of one Moreau–Jean step.
+
+The unknowns per contact are, in the local frame (n, t1, t2):
+
+* ``normal``: the excluded-volume impulse Λ = λ·dt ≥ 0 (Eq. 1); the total normal
+  impulse on body j is (Λ − P_coh)·n with the cohesion impulse P_coh = F_coh·dt;
+* ``sliding``: (P_t1, P_t2), the tangential impulse (Eq. 2);
+* ``torsion``: M_n, couple about n (Eq. 3);
+* ``rolling``: (M_t1, M_t2), couple in the tangent plane (Eq. 4).
+
+Rows the model does not build (:class:`cdjax.params.Rows`) are ``None``.
+
+Scheme (all contacts at once, K fixed iterations, warm started):
+
+1. scatter the impulses to the bodies (``segment_sum``) and form the body velocities
+   v = v_free + M⁻¹ Hᵀ p;
+2. gather the relative velocities of every contact in its local frame;
+3. update every contact with its own local block and project onto the laws:
+   p ← proj_law(p − ω_r D⁻¹ (H v − target)).
+
+Stabilisation — *mass splitting*: the local block D of a contact is the diagonal of
+H_c M̃⁻¹ H_cᵀ in which every body's inverse mass and inertia are multiplied by its number
+of contacts s_b (the body is split into s_b sub-bodies, one per contact).  By
+Cauchy–Schwarz, D ≥ W (the Delassus matrix) for each body's contribution, so the linear
+Jacobi map is a contraction for any relaxation ω_r in (0, 2), however many contacts a
+body has and however different the masses (the piston is ~240 sphere masses, and tests
+use 10⁵).  Plain Jacobi (s_b = 1) diverges on dense packings.  The off-diagonal
+sliding–rolling coupling of a wall contact (and of unequal spheres) is left to the
+iteration; the fixed point is unchanged since D only scales the step.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from cdjax import laws
+from cdjax._pytree import pytree_dataclass
+from cdjax.contacts import ContactFrame
+from cdjax.model import Model
+
+Array = jnp.ndarray
+
+
+@pytree_dataclass
+class Impulses:
+    """Contact impulses in the local frames (see module docstring); units F_coh·τ."""
+
+    normal: Array
+    sliding: Array | None
+    torsion: Array | None
+    rolling: Array | None
+
+
+@pytree_dataclass
+class LocalBlocks:
+    """Diagonal local blocks (split inverse masses), one scalar per mode and contact.
+
+    ``rotation`` serves torsion and rolling (both are s_i/I_i + s_j/I_j).
+    """
+
+    normal: Array
+    sliding: Array
+    rotation: Array
+
+
+@pytree_dataclass
+class Problem:
+    """Everything the iteration needs that is fixed during one step.
+
+    Attributes:
+      frame: contact geometry.
+      inv_mass6: (B, 6) per body inverse mass (3, linear) and inverse inertia (3).
+      velocity6: (B, 6) free body velocities (linear, angular) before contact impulses.
+      target: (C,) smallest admissible end-of-step normal velocity u_n, in R/τ.
+      cohesion: (C,) fixed cohesion impulse F_coh·dt per contact (or ``None``).
+      blocks: local blocks.
+      valid: (C,) 1.0 for contact slots in use, 0.0 for empty ones.
+    """
+
+    frame: ContactFrame
+    inv_mass6: Array
+    velocity6: Array
+    target: Array
+    cohesion: Array | None
+    blocks: LocalBlocks
+    valid: Array
+
+
+@pytree_dataclass
+class Residual:
+    """How far the end-of-step velocities are from admissible, in R/τ.
+
+    Per contact, the fixed-point residual D·(p − proj(p − D⁻¹(Hv − target))) of each
+    mode: for a sticking mode this is its slip velocity, for a closed contact its normal
+    velocity error; rotational modes are multiplied by r_eff (velocity at the edge of
+    the contact).  ``max`` is the largest per-contact norm, ``rms`` the root mean square
+    over contacts in use.
+    """
+
+    max: Array
+    rms: Array
+
+
+def split_counts(frame: ContactFrame, n_bodies: int) -> Array:
+    """Number of contacts of each body (at least 1): the mass-splitting factor."""
+    w = frame.valid.astype(jnp.int32)
+    counts = jax.ops.segment_sum(w, frame.i, n_bodies) + jax.ops.segment_sum(w, frame.j, n_bodies)
+    return jnp.maximum(counts, 1)
+
+
+def local_blocks(frame: ContactFrame, inv_mass6: Array, split: Array) -> LocalBlocks:
+    """Diagonal local blocks with mass splitting (see module docstring)."""
+    f = frame
+    inv_i = inv_mass6[f.i] * split[f.i, None].astype(inv_mass6.dtype)
+    inv_j = inv_mass6[f.j] * split[f.j, None].astype(inv_mass6.dtype)
+    n, t1, t2 = f.normal, f.tangent1, f.tangent2
+
+    def lin(inv: Array, e: Array) -> Array:
+        return jnp.sum(e * e * inv[:, :3], axis=-1)
+
+    normal = lin(inv_i, n) + lin(inv_j, n)
+    tangential = 0.5 * (lin(inv_i, t1) + lin(inv_i, t2) + lin(inv_j, t1) + lin(inv_j, t2))
+    sliding = tangential + f.lever_i**2 * inv_i[:, 3] + f.lever_j**2 * inv_j[:, 3]
+    rotation = inv_i[:, 3] + inv_j[:, 3]
+    one = jnp.ones_like(normal)
+    keep = f.valid
+    return LocalBlocks(
+        normal=jnp.where(keep & (normal > 0), normal, one),
+        sliding=jnp.where(keep & (sliding > 0), sliding, one),
+        rotation=jnp.where(keep & (rotation > 0), rotation, one),
+    )
+
+
+def world_impulses(problem: Problem, p: Impulses) -> tuple[Array, Array]:
+    """Linear impulse P and couple M on body j of every contact, world frame (C, 3)."""
+    f = problem.frame
+    normal = p.normal if problem.cohesion is None else p.normal - problem.cohesion
+    linear = normal[:, None] * f.normal
+    couple = jnp.zeros_like(linear)
+    if p.sliding is not None:
+        linear = linear + p.sliding[:, 0:1] * f.tangent1 + p.sliding[:, 1:2] * f.tangent2
+    if p.torsion is not None:
+        couple = couple + p.torsion[:, None] * f.normal
+    if p.rolling is not None:
+        couple = couple + p.rolling[:, 0:1] * f.tangent1 + p.rolling[:, 1:2] * f.tangent2
+    return linear, couple
+
+
+def body_velocities(problem: Problem, p: Impulses) -> Array:
+    """(B, 6) end-of-step body velocities for impulses ``p``: v_free + M⁻¹ Hᵀ p."""
+    f = problem.frame
+    linear, couple = world_impulses(problem, p)
+    moment = jnp.cross(f.normal, linear)
+    on_i = jnp.concatenate([-linear, -f.lever_i[:, None] * moment - couple], axis=1)
+    on_j = jnp.concatenate([linear, -f.lever_j[:, None] * moment + couple], axis=1)
+    total = jax.ops.segment_sum(
+        jnp.concatenate([on_i, on_j]),
+        jnp.concatenate([f.i, f.j]),
+        problem.velocity6.shape[0],
+    )
+    return problem.velocity6 + problem.inv_mass6 * total
+
+
+def relative_velocities(problem: Problem, v6: Array) -> tuple[Array, Array, Array, Array]:
+    """Relative velocity of j w.r.t. i per contact, local frame.
+
+    Returns (u_n, u_t (C,2), ω_n, ω_t (C,2)): normal and tangential velocity of the
+    contact points, and normal and tangential relative angular velocity.
+    """
+    f = problem.frame
+    vi, vj = v6[f.i], v6[f.j]
+    spin = f.lever_j[:, None] * vj[:, 3:] + f.lever_i[:, None] * vi[:, 3:]
+    u = vj[:, :3] - vi[:, :3] - jnp.cross(spin, f.normal)
+    omega = vj[:, 3:] - vi[:, 3:]
+
+    def local(x: Array) -> tuple[Array, Array]:
+        return jnp.sum(x * f.normal, -1), jnp.stack(
+            [jnp.sum(x * f.tangent1, -1), jnp.sum(x * f.tangent2, -1)], axis=-1
+        )
+
+    u_n, u_t = local(u)
+    w_n, w_t = local(omega)
+    return u_n, u_t, w_n, w_t
+
+
+def project(model: Model, problem: Problem, p: Impulses, v6: Array, relax: Array) -> Impulses:
+    """One local update of every contact: p ← proj_law(p − ω_r D⁻¹ (H v − target))."""
+    law = model.law
+    b = problem.blocks
+    keep = problem.valid
+    r_eff = problem.frame.r_eff
+    u_n, u_t, w_n, w_t = relative_velocities(problem, v6)
+    lam = keep * laws.normal_law(p.normal - relax * (u_n - problem.target) / b.normal)
+    sliding = torsion = rolling = None
+    if p.sliding is not None:
+        trial = p.sliding - relax * u_t / b.sliding[:, None]
+        sliding = keep[:, None] * laws.sliding_law(trial, lam, law.mu)
+    if p.torsion is not None:
+        trial = p.torsion - relax * w_n / b.rotation
+        torsion = keep * laws.torsion_law(trial, lam, law.mu_n, r_eff)
+    if p.rolling is not None:
+        trial = p.rolling - relax * w_t / b.rotation[:, None]
+        rolling = keep[:, None] * laws.rolling_law(trial, lam, law.mu_t, r_eff)
+    return Impulses(normal=lam, sliding=sliding, torsion=torsion, rolling=rolling)
+
+
+def residual(model: Model, problem: Problem, p: Impulses, v6: Array) -> Residual:
+    """Fixed-point residual of ``p`` with end-of-step velocities ``v6`` (see Residual)."""
+    nxt = project(model, problem, p, v6, jnp.asarray(1.0, v6.dtype))
+    b = problem.blocks
+    r_eff = problem.frame.r_eff
+    sq = (b.normal * (p.normal - nxt.normal)) ** 2
+    if p.sliding is not None:
+        sq = sq + jnp.sum((b.sliding[:, None] * (p.sliding - nxt.sliding)) ** 2, -1)
+    if p.torsion is not None:
+        sq = sq + (r_eff * b.rotation * (p.torsion - nxt.torsion)) ** 2
+    if p.rolling is not None:
+        sq = sq + jnp.sum(((r_eff * b.rotation)[:, None] * (p.rolling - nxt.rolling)) ** 2, -1)
+    sq = sq * problem.valid
+    count = jnp.maximum(jnp.sum(problem.valid), 1.0)
+    return Residual(max=jnp.sqrt(jnp.max(sq)), rms=jnp.sqrt(jnp.sum(sq) / count))
+
+
+def solve(model: Model, problem: Problem, warm: Impulses) -> tuple[Impulses, Array, Residual]:
+    """K = ``model.iterations`` projected Jacobi iterations from the warm start.
+
+    Returns the impulses, the end-of-step body velocities (B, 6) and the residual.
+    """
+
+    def iteration(_: int, p: Impulses) -> Impulses:
+        return project(model, problem, p, body_velocities(problem, p), model.relaxation)
+
+    p = jax.lax.fori_loop(0, model.iterations, iteration, warm)
+    v6 = body_velocities(problem, p)
+    return p, v6, residual(model, problem, p, v6)

@@ -1,0 +1,171 @@
+"""The Moreau–Jean time step: free motion, contact impulses, velocity and position update.
+
+One step of length dt (Unger & Kertész's contact dynamics, implicit in the velocities):
+
+1. free velocities from the external forces: v_free = v + dt·F_ext/m (spheres), the
+   piston's from its load, ω_free = ω + dt·T_ext/I;
+2. contact impulses from :func:`cdjax.solver.solve` such that the end-of-step velocities
+   satisfy the contact laws, the normal one on the predicted gap g + dt·u_n ≥ 0;
+3. positions x ← x + dt·v_end (spheres carry no orientation), piston h ← h + dt·v_p.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from cdjax._pytree import pytree_dataclass, replace
+from cdjax.contacts import ContactFrame, detect, local_to_world, world_to_local
+from cdjax.model import EMPTY_KEY, ContactSet, Model, State
+from cdjax.solver import Impulses, Problem, Residual, local_blocks, solve, split_counts
+from cdjax.space import wrap_xy
+
+Array = jnp.ndarray
+
+
+@pytree_dataclass
+class StepInfo:
+    """Diagnostics of one step.
+
+    Attributes:
+      overflow: a neighbour-list or contact buffer was too small; the step's result is
+        invalid and must be redone with larger buffers (:func:`cdjax.simulate.advance`
+        does this).
+      n_contacts: number of contacts found (may exceed the contact capacity).
+      residual: solver residual of the end-of-step velocities (R/τ).
+      max_overlap: largest overlap −g at the start of the step, in R (0 if none).
+      max_displacement: largest distance a sphere moved in the step, in R.  Must stay
+        below ``model.margin`` or approaching pairs may be missed (tunnelling).
+    """
+
+    overflow: Array
+    n_contacts: Array
+    residual: Residual
+    max_overlap: Array
+    max_displacement: Array
+
+
+def body_arrays(model: Model, state: State) -> tuple[Array, Array]:
+    """(B, 6) inverse masses and free velocities of all bodies (spheres, floor, piston).
+
+    The floor has no degrees of freedom (zero inverse mass); the piston moves only in z.
+    """
+    dtype = state.position.dtype
+    n = model.n_spheres
+    inv_m = jnp.broadcast_to(model.inv_mass[:, None], (n, 3))
+    inv_i = jnp.broadcast_to(model.inv_inertia[:, None], (n, 3))
+    zero3 = jnp.zeros((1, 3), dtype)
+    piston_inv = jnp.where(model.piston, model.piston_inv_mass, 0.0).astype(dtype)
+    piston_row = jnp.concatenate([jnp.zeros((2,), dtype), piston_inv[None], jnp.zeros((3,), dtype)])
+    inv_mass6 = jnp.concatenate(
+        [
+            jnp.concatenate([inv_m, inv_i], axis=1),
+            jnp.zeros((1, 6), dtype),
+            piston_row[None],
+        ]
+    )
+    dt = model.dt
+    v = state.velocity + dt * model.external_force * model.inv_mass[:, None]
+    w = state.angular_velocity + dt * model.external_torque * model.inv_inertia[:, None]
+    vp = state.piston_velocity - dt * model.piston_load * piston_inv
+    piston_v = jnp.concatenate([jnp.zeros((2,), dtype), vp[None], jnp.zeros((3,), dtype)])
+    velocity6 = jnp.concatenate(
+        [jnp.concatenate([v, w], axis=1), jnp.concatenate([zero3, zero3], 1), piston_v[None]]
+    )
+    return inv_mass6, velocity6
+
+
+def warm_start(previous: ContactSet, frame: ContactFrame) -> Impulses:
+    """Impulses of the previous step for contacts that persist, in the new local frames."""
+    pos = jnp.clip(jnp.searchsorted(previous.key, frame.key), 0, previous.capacity - 1)
+    found = frame.valid & (previous.key[pos] == frame.key)
+    keep = found.astype(frame.gap.dtype)
+
+    def vector(world: Array | None) -> Array | None:
+        return None if world is None else keep[:, None] * world_to_local(frame, world[pos])
+
+    def scalar(x: Array | None) -> Array | None:
+        return None if x is None else keep * x[pos]
+
+    return Impulses(
+        normal=scalar(previous.excluded),
+        sliding=vector(previous.sliding),
+        torsion=scalar(previous.torsion),
+        rolling=vector(previous.rolling),
+    )
+
+
+def record(frame: ContactFrame, p: Impulses, cohesion: Array | None) -> ContactSet:
+    """Store a step's contacts and impulses in the world frame."""
+
+    def vector(local: Array | None) -> Array | None:
+        return None if local is None else local_to_world(frame, local)
+
+    return ContactSet(
+        key=frame.key,
+        normal=frame.normal,
+        gap=frame.gap,
+        excluded=p.normal,
+        cohesion=cohesion,
+        sliding=vector(p.sliding),
+        torsion=p.torsion,
+        rolling=vector(p.rolling),
+    )
+
+
+def step(model: Model, state: State) -> tuple[State, StepInfo]:
+    """Advance ``state`` by one time step dt.  Pure, jit- and vmap-compatible.
+
+    Check ``info.overflow``: when set, the returned state must be discarded and the step
+    redone with larger buffers (see :func:`cdjax.simulate.advance`).
+    """
+    dt = model.dt
+    n = model.n_spheres
+    neighbors = state.neighbors.update(state.position)
+    frame, n_found = detect(model, state.position, state.piston_height, neighbors, state.contacts.capacity)
+    overflow = (neighbors.did_buffer_overflow != 0) | (n_found > state.contacts.capacity)
+    valid = frame.valid.astype(state.position.dtype)
+
+    inv_mass6, velocity6 = body_arrays(model, state)
+    gap = frame.gap
+    beta = model.overlap_correction
+    target = -(jnp.maximum(gap, 0.0) + beta * jnp.minimum(gap, 0.0)) / dt
+    cohesion = None
+    if model.rows.cohesion:
+        cohesion = valid * jnp.where(gap < model.law.d_coh, model.law.f_coh * dt, 0.0)
+    problem = Problem(
+        frame=frame,
+        inv_mass6=inv_mass6,
+        velocity6=velocity6,
+        target=target,
+        cohesion=cohesion,
+        blocks=local_blocks(frame, inv_mass6, split_counts(frame, model.n_bodies)),
+        valid=valid,
+    )
+    impulses, v6, res = solve(model, problem, warm_start(state.contacts, frame))
+
+    velocity = v6[:n, :3]
+    position = wrap_xy(state.position + dt * velocity, model.box)
+    piston_velocity = v6[n + 1, 2] if model.piston else state.piston_velocity
+    new_state = replace(
+        state,
+        position=position,
+        velocity=velocity,
+        angular_velocity=v6[:n, 3:],
+        piston_height=state.piston_height + dt * piston_velocity,
+        piston_velocity=piston_velocity,
+        time=state.time + dt,
+        step=state.step + 1,
+        contacts=record(frame, impulses, cohesion),
+        neighbors=neighbors,
+    )
+    info = StepInfo(
+        overflow=overflow,
+        n_contacts=n_found.astype(jnp.int32),
+        residual=res,
+        max_overlap=jnp.max(jnp.where(frame.valid, -gap, 0.0), initial=0.0),
+        max_displacement=dt * jnp.sqrt(jnp.max(jnp.sum(velocity**2, -1))),
+    )
+    return new_state, info
+
+
+__all__ = ["EMPTY_KEY", "StepInfo", "body_arrays", "record", "step", "warm_start"]
