@@ -9,10 +9,10 @@ sphere's contacts are contiguous, and warm starting is a sorted search).
 from __future__ import annotations
 
 import jax.numpy as jnp
-from jax_md import partition
 
 from cdjax._pytree import pytree_dataclass
 from cdjax.model import EMPTY_KEY, Model
+from cdjax.neighbors import Neighbors
 from cdjax.space import periodic_xy_displacement
 
 Array = jnp.ndarray
@@ -69,9 +69,7 @@ def tangent_basis(normal: Array) -> tuple[Array, Array]:
     return t1, t2
 
 
-def candidate_keys(
-    model: Model, position: Array, piston_height: Array, neighbors: partition.NeighborList
-) -> Array:
+def candidate_keys(model: Model, position: Array, piston_height: Array, neighbors: Neighbors) -> Array:
     """Keys of all candidates with gap < margin (others hold ``EMPTY_KEY``), unsorted."""
     n = model.n_spheres
     radius = model.radius
@@ -99,7 +97,7 @@ def detect(
     model: Model,
     position: Array,
     piston_height: Array,
-    neighbors: partition.NeighborList,
+    neighbors: Neighbors,
     capacity: int,
 ) -> tuple[ContactFrame, Array]:
     """Find the contacts of a configuration and build their frames.

@@ -7,8 +7,9 @@ impulses (force × dt); thresholds scale with the excluded-volume impulse
 
 The laws are *non-associated*: sliding, rolling and twisting never push a contact open
 (the threshold depends on Λ but the projection does not change Λ).  The projections
-have finite derivatives everywhere, kinks included (one-sided values are taken at the
-kink; no NaN at zero trial or zero threshold).
+have finite derivatives everywhere, kinks included: exactly at a kink the derivative is
+the one-sided value of the sticking (inside) branch for the friction laws and of the
+open branch (zero) for the normal law; no NaN at zero trial or zero threshold.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ def normal_law(trial: Array) -> Array:
     means the contact separates (Λ = 0; with cohesion the total normal force is then
     −F_coh while the gap is below d_coh).
     """
-    return jnp.maximum(trial, 0.0)
+    return jnp.where(trial > 0.0, trial, 0.0)
 
 
 def sliding_law(trial: Array, excluded: Array, mu: Array) -> Array:
@@ -54,7 +55,7 @@ def sliding_law(trial: Array, excluded: Array, mu: Array) -> Array:
 def torsion_law(trial: Array, excluded: Array, mu_n: Array, r_eff: Array) -> Array:
     """Eq. (3), torsion friction: |M_n| ≤ μ_n Λ r_eff (couple about the normal)."""
     limit = mu_n * excluded * r_eff
-    return jnp.clip(trial, -limit, limit)
+    return jnp.where(trial > limit, limit, jnp.where(trial < -limit, -limit, trial))
 
 
 def rolling_law(trial: Array, excluded: Array, mu_t: Array, r_eff: Array) -> Array:

@@ -14,9 +14,9 @@ from __future__ import annotations
 from typing import Any
 
 import jax.numpy as jnp
-from jax_md import partition
 
 from cdjax._pytree import pytree_dataclass, static_field
+from cdjax.neighbors import Neighbors
 from cdjax.params import ContactLaw, Rows
 
 Array = jnp.ndarray
@@ -48,6 +48,9 @@ class Model:
       piston: whether the piston exists (static).
       rows: which optional constraint rows exist (static).
       iterations: number K of projected Jacobi iterations per step (static).
+      mass_splitting: divide each body's mass among its contacts in the local blocks
+        (static; the default stabilisation, see :mod:`cdjax.solver`).  ``False`` gives
+        plain Jacobi, which diverges on dense packings — kept for comparison.
       margin: contact detection distance: pairs with gap < margin enter the solver, in R
         (static; must exceed d_coh and the largest relative motion per step).
       skin: neighbour-list skin, in R (static).
@@ -69,6 +72,7 @@ class Model:
     piston: bool = static_field()
     rows: Rows = static_field()
     iterations: int = static_field()
+    mass_splitting: bool = static_field()
     margin: float = static_field()
     skin: float = static_field()
 
@@ -148,7 +152,7 @@ class State:
       time: simulated time, in τ.
       step: number of steps taken.
       contacts: contacts and impulses of the last step (warm start, force record).
-      neighbors: jax-md neighbour list of sphere pairs.
+      neighbors: neighbour list of sphere pairs (jax-md).
     """
 
     position: Array
@@ -159,4 +163,4 @@ class State:
     time: Array
     step: Array
     contacts: ContactSet
-    neighbors: partition.NeighborList
+    neighbors: Neighbors

@@ -92,7 +92,8 @@ def make_scene(
     dt: float = 0.1,
     iterations: int = 50,
     relaxation: float = 1.0,
-    overlap_correction: float = 1.0,
+    mass_splitting: bool = True,
+    overlap_correction: float = 0.0,
     margin: float = 0.1,
     skin: float = 0.5,
     overlap_tolerance: float = 1e-3,
@@ -103,7 +104,8 @@ def make_scene(
     Args:
       positions: (N, 3) sphere centres, in R.  x, y are wrapped into the box.
       radius: scalar or (N,) radii, in R (> 0).
-      box: (Lx, Ly) periodic box lengths, in R (each at least two sphere diameters).
+      box: (Lx, Ly) periodic box lengths, in R (each at least 2·(2 R_max + margin),
+        about two sphere diameters).
       velocities, angular_velocities: (N, 3) or broadcastable, in R/τ and 1/τ.
       mass: (N,) sphere masses in ρR³; default density·(4π/3)R³.
       density: in ρ, used when ``mass`` is not given.
@@ -118,7 +120,12 @@ def make_scene(
       dt: time step, in τ (> 0).
       iterations: Jacobi iterations per step K (>= 1).
       relaxation: Jacobi relaxation ω_r in (0, 2).
-      overlap_correction: β in [0, 1], fraction of an overlap removed per step.
+      mass_splitting: the solver's stabilisation (see :mod:`cdjax.solver`); ``False``
+        gives plain Jacobi, for comparison only.
+      overlap_correction: β in [0, 1], fraction of an existing overlap removed per step
+        through the velocity.  Default 0: with a finite K, any β > 0 pumps energy into
+        a column under the heavy piston (measured: the piston is launched, see the
+        README), while β = 0 comes to rest with overlaps bounded by the solver error.
       margin: contact detection distance, in R; must exceed d_coh.
       skin: neighbour-list skin, in R.
       overlap_tolerance: largest initial overlap accepted, in R.
@@ -152,10 +159,14 @@ def make_scene(
     if np.any(r <= 0):
         raise InputError(f"radius must be > 0, got min {r.min()}.")
     box = (float(box[0]), float(box[1]))
-    if min(box) < 4.0 * r.max():
+    if not margin > 0:
+        raise InputError(f"margin must be > 0, got {margin}.")
+    contact_range = 2.0 * r.max() + margin
+    if min(box) < 2.0 * contact_range:
         raise InputError(
-            f"box {box} is smaller than two sphere diameters ({4 * r.max()}) in x or y: "
-            "the minimum-image convention would miss contacts. Use a larger box."
+            f"box {box} is smaller than twice the contact range 2·(2 R_max + margin) = "
+            f"{2 * contact_range:g} in x or y (about two sphere diameters): the minimum-image "
+            "convention would miss contacts with a second image. Use a larger box."
         )
     m = density * 4.0 / 3.0 * np.pi * r**3 if mass is None else _array("mass", mass, (n,), np.float64)
     if np.any(m <= 0):
@@ -216,6 +227,7 @@ def make_scene(
         piston=piston is not None,
         rows=Rows.needed_by(law) if rows is None else rows,
         iterations=int(iterations),
+        mass_splitting=bool(mass_splitting),
         margin=float(margin),
         skin=float(skin),
     )

@@ -16,55 +16,34 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax_md import dataclasses as jmd_dataclasses
-from jax_md import partition
 
+from cdjax import neighbors
 from cdjax._pytree import replace
 from cdjax.contacts import candidate_keys
 from cdjax.model import EMPTY_KEY, ContactSet, Model, State, empty_contact_set
-from cdjax.space import neighbor_list_fn
+from cdjax.neighbors import Neighbors, z_extent_of
 from cdjax.step import StepInfo, step
 
 #: Growth factor of a buffer that overflowed.
 GROWTH = 1.5
-
-
-@functools.lru_cache(maxsize=64)
-def _neighbor_fn(
-    box: tuple[float, float], z_extent: float, cutoff: float, skin: float, multiplier: float
-) -> partition.NeighborListFns:
-    # Cached so that scenes with the same box and cutoffs share the same (static)
-    # update function, and hence the same compiled step.
-    return neighbor_list_fn(box, z_extent, cutoff, skin, multiplier)
-
-
-def _z_extent(model: Model, position: np.ndarray, piston_height: float) -> float:
-    top = float(np.max(position[:, 2])) + float(np.max(np.asarray(model.radius)))
-    if model.piston:
-        top = max(top, float(piston_height))
-    return 8.0 * math.ceil(max(top, 1.0) / 8.0)
+#: Contact slots per sphere given to a fresh contact buffer (a dense packing of spheres
+#: has ~3 contacts per sphere, walls included), so that a compaction from a loose
+#: deposit rarely re-allocates (each re-allocation costs a recompile).
+CONTACTS_PER_SPHERE = 3
 
 
 def allocate_neighbors(
-    model: Model, position: jax.Array, piston_height: jax.Array, min_capacity: int = 0
-) -> partition.NeighborList:
-    """A fresh neighbour list for ``position`` with at least ``min_capacity`` pair slots."""
-    cutoff = 2.0 * float(np.max(np.asarray(model.radius))) + model.margin
-    fn = _neighbor_fn(
-        model.box,
-        _z_extent(model, np.asarray(position), float(piston_height)),
-        cutoff,
-        model.skin,
-        GROWTH,
-    )
-    nbrs = fn.allocate(position)
-    capacity = nbrs.idx.shape[1]
-    if capacity < min_capacity:
-        pad = jnp.full((2, min_capacity - capacity), model.n_spheres, nbrs.idx.dtype)
-        nbrs = jmd_dataclasses.replace(
-            nbrs, idx=jnp.concatenate([nbrs.idx, pad], axis=1), max_occupancy=min_capacity
-        )
-    return nbrs
+    model: Model,
+    position: jax.Array,
+    piston_height: jax.Array,
+    min_capacity: int = 0,
+    capacity: int | None = None,
+) -> Neighbors:
+    """A fresh neighbour list for ``position`` (see :func:`cdjax.neighbors.allocate`)."""
+    r_max = float(np.max(np.asarray(model.radius)))
+    extent = z_extent_of(np.asarray(position), r_max, float(piston_height) if model.piston else None)
+    cutoff = 2.0 * r_max + model.margin
+    return neighbors.allocate(position, model.box, extent, cutoff, model.skin, min_capacity, capacity)
 
 
 def count_contacts(model: Model, state: State) -> int:
@@ -97,18 +76,29 @@ def resize_contacts(contacts: ContactSet, capacity: int) -> ContactSet:
     )
 
 
-def reallocate(model: Model, state: State, needed_contacts: int = 0) -> State:
-    """Grow the neighbour list and contact buffer of ``state`` (host side, not jittable)."""
-    nbrs = allocate_neighbors(
-        model,
-        state.position,
-        state.piston_height,
-        min_capacity=math.ceil(GROWTH * state.neighbors.idx.shape[1]),
-    )
-    state = replace(state, neighbors=nbrs)
-    needed = max(needed_contacts, count_contacts(model, state))
-    capacity = max(math.ceil(GROWTH * needed) + 8, state.contacts.capacity)
-    if needed > state.contacts.capacity or capacity > state.contacts.capacity:
+def reallocate(model: Model, state: State, info: StepInfo | None = None) -> State:
+    """Grow the buffers of ``state`` that are too small (host side, not jittable).
+
+    ``info`` is the step info of the overflowing step (if known): the neighbour list is
+    rebuilt at ``state``'s positions with more head room when it overflowed, and the
+    contact buffer grows to hold ``info.n_contacts`` with head room.
+    """
+    nbr_overflow = info is None or bool(state.neighbors.update(state.position).did_buffer_overflow)
+    if info is not None:
+        nbr_overflow = nbr_overflow or int(info.n_contacts) <= state.contacts.capacity
+    if nbr_overflow:
+        nbrs = allocate_neighbors(
+            model,
+            state.position,
+            state.piston_height,
+            min_capacity=math.ceil(GROWTH * state.neighbors.idx.shape[1]),
+        )
+        state = replace(state, neighbors=nbrs)
+    needed = count_contacts(model, state)
+    if info is not None:
+        needed = max(needed, int(info.n_contacts))
+    if needed > state.contacts.capacity:
+        capacity = max(math.ceil(GROWTH * needed) + 8, math.ceil(GROWTH * state.contacts.capacity))
         state = replace(state, contacts=resize_contacts(state.contacts, capacity))
     return state
 
@@ -118,7 +108,7 @@ def initial_buffers(model: Model, state: State) -> State:
     nbrs = allocate_neighbors(model, state.position, state.piston_height)
     state = replace(state, neighbors=nbrs)
     needed = count_contacts(model, state)
-    capacity = math.ceil(GROWTH * needed) + 8
+    capacity = max(math.ceil(GROWTH * needed) + 8, CONTACTS_PER_SPHERE * model.n_spheres)
     return replace(state, contacts=empty_contact_set(capacity, model.rows, state.position.dtype))
 
 
@@ -126,25 +116,29 @@ def _head(a: jax.Array, n: int) -> jax.Array:
     return a[:n]
 
 
-@functools.partial(jax.jit, static_argnames="n_steps")
-def run_steps(model: Model, state: State, n_steps: int) -> tuple[State, StepInfo, jax.Array]:
-    """``n_steps`` steps in one compiled ``lax.scan``.
+@functools.partial(jax.jit, static_argnames="length")
+def run_steps(
+    model: Model, state: State, length: int, n_steps: jax.Array | int | None = None
+) -> tuple[State, StepInfo, jax.Array]:
+    """Up to ``n_steps`` (default ``length``) steps in one compiled ``lax.scan`` of
+    ``length`` iterations.
 
-    Stops applying steps at the first overflow (the state stays at the last good
-    step).  Returns the state, the per-step info (n_steps long) and a per-step boolean
-    ``applied``.
+    Steps after the first overflow, and after ``n_steps``, are not applied (the state
+    stays at the last good step).  Returns the state, the per-step info (``length``
+    long) and a per-step boolean ``applied``.  ``n_steps`` is dynamic, so a shorter
+    run reuses the compiled chunk.
     """
-
+    todo = length if n_steps is None else n_steps
     Carry = tuple[State, jax.Array]
 
-    def body(carry: Carry, _: None) -> tuple[Carry, tuple[StepInfo, jax.Array]]:
+    def body(carry: Carry, k: jax.Array) -> tuple[Carry, tuple[StepInfo, jax.Array]]:
         current, ok = carry
         new, info = step(model, current)
-        good = ok & ~info.overflow
-        current = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), new, current)
-        return (current, good), (info, good)
+        ok = ok & ~info.overflow & (k < todo)
+        current = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new, current)
+        return (current, ok), (info, ok)
 
-    (state, _), (info, applied) = jax.lax.scan(body, (state, jnp.asarray(True)), None, length=n_steps)
+    (state, _), (info, applied) = jax.lax.scan(body, (state, jnp.asarray(True)), jnp.arange(length))
     return state, info, applied
 
 
@@ -159,9 +153,10 @@ def advance(
     """Advance ``state`` by exactly ``n_steps`` valid steps, re-allocating on overflow.
 
     Args:
-      model, state: the scene (see :func:`cdjax.scene.make_scene`).
+      model, state: the scene (see :func:`cdjax.make_scene`).
       n_steps: number of time steps dt.
-      chunk: steps per compiled chunk; the host looks in between (progress, overflow).
+      chunk: steps per compiled chunk (the host looks in between: progress, overflow).
+        Runs shorter than ``chunk`` compile a chunk of their own length.
       callback: called after every chunk with the state and that chunk's step infos.
 
     Returns:
@@ -169,18 +164,19 @@ def advance(
     """
     if n_steps < 0:
         raise ValueError(f"n_steps must be >= 0, got {n_steps}")
+    length = min(chunk, n_steps)
     infos: list[StepInfo] = []
     done = 0
     while done < n_steps:
-        length = min(chunk, n_steps - done)
-        new_state, info, applied = run_steps(model, state, length)
+        todo = min(length, n_steps - done)
+        new_state, info, applied = run_steps(model, state, length, todo)
         n_ok = int(np.sum(np.asarray(applied)))
         infos.append(jax.tree_util.tree_map(functools.partial(_head, n=n_ok), info))
         done += n_ok
         state = new_state
-        if n_ok < length:
-            needed = int(np.asarray(info.n_contacts)[n_ok])
-            state = reallocate(model, state, needed_contacts=needed)
+        if n_ok < todo:
+            failed = jax.tree_util.tree_map(lambda a: a[n_ok], info)  # noqa: B023
+            state = reallocate(model, state, failed)
         if callback is not None:
             callback(state, infos[-1])
     if not infos:

@@ -102,8 +102,13 @@ class Residual:
     rms: Array
 
 
-def split_counts(frame: ContactFrame, n_bodies: int) -> Array:
-    """Number of contacts of each body (at least 1): the mass-splitting factor."""
+def split_counts(frame: ContactFrame, n_bodies: int, enabled: bool = True) -> Array:
+    """Number of contacts of each body (at least 1): the mass-splitting factor.
+
+    With ``enabled=False`` every factor is 1 (plain Jacobi).
+    """
+    if not enabled:
+        return jnp.ones((n_bodies,), jnp.int32)
     w = frame.valid.astype(jnp.int32)
     counts = jax.ops.segment_sum(w, frame.i, n_bodies) + jax.ops.segment_sum(w, frame.j, n_bodies)
     return jnp.maximum(counts, 1)

@@ -122,7 +122,7 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
     n = model.n_spheres
     neighbors = state.neighbors.update(state.position)
     frame, n_found = detect(model, state.position, state.piston_height, neighbors, state.contacts.capacity)
-    overflow = (neighbors.did_buffer_overflow != 0) | (n_found > state.contacts.capacity)
+    overflow = neighbors.did_buffer_overflow | (n_found > state.contacts.capacity)
     valid = frame.valid.astype(state.position.dtype)
 
     inv_mass6, velocity6 = body_arrays(model, state)
@@ -138,7 +138,7 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
         velocity6=velocity6,
         target=target,
         cohesion=cohesion,
-        blocks=local_blocks(frame, inv_mass6, split_counts(frame, model.n_bodies)),
+        blocks=local_blocks(frame, inv_mass6, split_counts(frame, model.n_bodies, model.mass_splitting)),
         valid=valid,
     )
     impulses, v6, res = solve(model, problem, warm_start(state.contacts, frame))

@@ -1,0 +1,164 @@
+"""Strict TOML configuration: nested dataclasses, unknown keys and bad values rejected.
+
+A config class is a (frozen) dataclass whose fields are scalars, tuples of scalars or
+nested config dataclasses.  :func:`from_dict` checks every key and type and names the
+offending key (``section.key``) in its error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from pathlib import Path
+from typing import Any, TypeVar
+
+from cdjax.params import InputError
+
+C = TypeVar("C")
+
+
+def _check_value(where: str, tp: Any, value: Any) -> Any:
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise InputError(f"{where} must be a table [{where}], got {value!r}.")
+        return from_dict(tp, value, prefix=where)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _check_value(where, arg, value)
+            except InputError:
+                continue
+        raise InputError(f"{where}: {value!r} is not a valid {tp}.")
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, list | tuple):
+            raise InputError(f"{where} must be a list, got {value!r}.")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_check_value(f"{where}[{k}]", args[0], v) for k, v in enumerate(value))
+        if len(value) != len(args):
+            raise InputError(f"{where} must have {len(args)} entries, got {len(value)}.")
+        return tuple(
+            _check_value(f"{where}[{k}]", a, v) for k, (a, v) in enumerate(zip(args, value, strict=True))
+        )
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise InputError(f"{where} must be a number, got {value!r}.")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise InputError(f"{where} must be an integer, got {value!r}.")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise InputError(f"{where} must be true or false, got {value!r}.")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise InputError(f"{where} must be a string, got {value!r}.")
+        return value
+    raise TypeError(f"unsupported config field type {tp} at {where}")
+
+
+def from_dict(cls: type[C], data: dict[str, Any], prefix: str = "") -> C:
+    """Build config dataclass ``cls`` from ``data``, rejecting unknown keys."""
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    for key in data:
+        if key not in fields:
+            where = f"{prefix}.{key}" if prefix else key
+            known = ", ".join(sorted(fields))
+            raise InputError(f"unknown config key '{where}' (known keys here: {known}).")
+    values = {}
+    for name in fields:
+        where = f"{prefix}.{name}" if prefix else name
+        if name in data:
+            values[name] = _check_value(where, hints[name], data[name])
+    instance = cls(**values)
+    check = getattr(instance, "validate", None)
+    if check is not None:
+        check(prefix)
+    return instance
+
+
+def to_dict(config: Any) -> dict[str, Any]:
+    """Config dataclass → plain dict (tuples as lists), for TOML/HDF5 round trips."""
+
+    def conv(v: Any) -> Any:
+        if dataclasses.is_dataclass(v):
+            return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, tuple):
+            return [conv(x) for x in v]
+        return v
+
+    return conv(config)
+
+
+def set_key(data: dict[str, Any], assignment: str) -> None:
+    """Apply a ``section.key=value`` override (value parsed as TOML) to ``data``."""
+    if "=" not in assignment:
+        raise InputError(f"--set expects key=value, got {assignment!r}.")
+    path, raw = assignment.split("=", 1)
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw  # a bare string
+    keys = path.strip().split(".")
+    node = data
+    for k in keys[:-1]:
+        node = node.setdefault(k, {})
+        if not isinstance(node, dict):
+            raise InputError(f"--set {path}: '{k}' is not a table.")
+    node[keys[-1]] = value
+
+
+def load(cls: type[C], path: str | Path, overrides: typing.Sequence[str] = ()) -> tuple[C, str]:
+    """Read TOML ``path`` into ``cls`` with ``--set`` style overrides.
+
+    Returns the config and the TOML text it came from (with overrides as comments).
+    """
+    text = Path(path).read_text()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise InputError(f"{path}: invalid TOML: {err}") from err
+    for assignment in overrides:
+        set_key(data, assignment)
+    if overrides:
+        text += "\n# overrides: " + " ".join(overrides) + "\n"
+    return from_dict(cls, data), text
+
+
+def dumps(config: Any) -> str:
+    """A TOML rendering of a config dataclass (flat tables; enough for our schemas)."""
+    lines: list[str] = []
+
+    def fmt(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, list):
+            return "[" + ", ".join(fmt(x) for x in v) + "]"
+        return repr(v)
+
+    def emit(d: dict[str, Any], prefix: str) -> None:
+        scalars = {k: v for k, v in d.items() if not isinstance(v, dict) and v is not None}
+        tables = {k: v for k, v in d.items() if isinstance(v, dict)}
+        if scalars:
+            if prefix:
+                lines.append(f"[{prefix}]")
+            lines.extend(f"{k} = {fmt(v)}" for k, v in scalars.items())
+            lines.append("")
+        for k, v in tables.items():
+            emit(v, f"{prefix}.{k}" if prefix else k)
+
+    emit(to_dict(config), "")
+    return "\n".join(lines)

@@ -1,0 +1,30 @@
+"""Small scenes shared by the tests (plain NumPy builders, no cdjax internals)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+MASS = 4.0 * np.pi / 3.0  # sphere of R = 1, ρ = 1
+INERTIA = 0.4 * MASS
+
+
+def random_tree(n: int, seed: int, centre: tuple[float, float, float], spread: float = 0.0) -> np.ndarray:
+    """Centres of ``n`` unit spheres forming a random tree: each new sphere touches one
+    earlier sphere (gap ``spread``·U(0,1)) and overlaps none.  Like a ballistic
+    aggregate: n − 1 contacts, so the contact impulses of a step are unique."""
+    rng = np.random.default_rng(seed)
+    x = [np.asarray(centre, float)]
+    while len(x) < n:
+        parent = x[rng.integers(len(x))]
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        cand = parent + (2.0 + spread * rng.uniform()) * d
+        if all(np.linalg.norm(cand - y) > 2.0 + 1e-9 for y in x if y is not parent):
+            if all(np.linalg.norm(cand - y) > 2.3 for y in x if y is not parent):
+                x.append(cand)
+    return np.array(x)
+
+
+def column(n: int, x: float = 5.0, y: float = 5.0) -> np.ndarray:
+    """``n`` unit spheres stacked on the floor, touching: z = 1, 3, 5, …"""
+    return np.array([[x, y, 1.0 + 2.0 * k] for k in range(n)])
