@@ -6,6 +6,7 @@ import jax.numpy as jnp
 
 from cdjax._pytree import pytree_dataclass
 from cdjax.model import EMPTY_KEY, Model, State
+from cdjax.space import periodic_xy_displacement
 
 Array = jnp.ndarray
 
@@ -83,3 +84,117 @@ def angular_momentum(model: Model, state: State) -> Array:
     orbital = jnp.cross(state.position, state.velocity / model.inv_mass[:, None])
     spin = state.angular_velocity / model.inv_inertia[:, None]
     return jnp.sum(orbital + spin, axis=0)
+
+
+def porosity(model: Model, state: State) -> Array:
+    """Eq. (5): E = (V − V_grains)/V with V = Lx·Ly·(piston height)."""
+    volume = model.box[0] * model.box[1] * state.piston_height
+    grains = jnp.sum(4.0 / 3.0 * jnp.pi * model.radius**3)
+    return 1.0 - grains / volume
+
+
+@pytree_dataclass
+class Stress:
+    """Eq. (8): σ = σ⁺ + σ⁻, each (3, 3), in F_coh/R² (compression positive).
+
+    σ_ab = −(1/V) Σ_c F_a l_b with F the force on body i from body j and l the branch
+    vector from i: the minimum-image centre-to-centre vector for sphere pairs, and the
+    vector from the sphere's centre to its contact point on the wall plane for floor and
+    piston contacts (without the wall contacts a column of k spheres would lose σ_zz/k;
+    with the wall point the branch vectors of a column add up to the piston height
+    exactly, so σ_zz = p holds to round-off at equilibrium, overlaps included).  σ⁺ sums the
+    compressive contacts (F_n > 0), σ⁻ the tensile ones (F_n < 0).
+    """
+
+    total: Array
+    plus: Array
+    minus: Array
+
+
+def branch_vectors(model: Model, state: State, forces: ContactForces) -> Array:
+    """(C, 3) branch vectors l of every contact slot (zero for empty slots)."""
+    n = model.n_spheres
+    i = jnp.clip(forces.i, 0, n - 1)
+    j = jnp.clip(forces.j, 0, n - 1)
+    pair = forces.j < n
+    d = periodic_xy_displacement(model.box)(state.position[j], state.position[i])
+    to_wall = (model.radius[i] + forces.gap)[:, None] * forces.normal
+    return jnp.where(forces.valid[:, None], jnp.where(pair[:, None], d, to_wall), 0.0)
+
+
+def stress(model: Model, state: State, volume: Array | float | None = None) -> Stress:
+    """The stress tensor of Eq. (8) and its compressive/tensile parts.
+
+    ``volume`` defaults to V = Lx·Ly·(piston height); scenes without a piston must give it.
+    """
+    if volume is None:
+        if not model.piston:
+            raise ValueError("stress: this scene has no piston; pass the volume V explicitly.")
+        volume = model.box[0] * model.box[1] * state.piston_height
+    forces = contact_forces(model, state)
+    branch = branch_vectors(model, state, forces)
+    on_i = -forces.force
+    dyad = -on_i[:, :, None] * branch[:, None, :] / volume
+    plus = jnp.sum(jnp.where((forces.normal_force > 0)[:, None, None], dyad, 0.0), axis=0)
+    minus = jnp.sum(jnp.where((forces.normal_force < 0)[:, None, None], dyad, 0.0), axis=0)
+    return Stress(total=plus + minus, plus=plus, minus=minus)
+
+
+@pytree_dataclass
+class ContactStatistics:
+    """Counts and fractions over the force-carrying contacts of the last step.
+
+    Attributes:
+      coordination: mean number of force-carrying sphere–sphere contacts per sphere.
+      n_pairs, n_floor, n_piston: force-carrying contacts of each kind.
+      n_closed: contacts with λ > 0 (excluded-volume force), the ones with thresholds.
+      sliding: fraction of closed contacts whose |F_t| is at μλ (within ``rel_tol``).
+      rolling: fraction of closed contacts whose |T_t| is at μ_t λ r_eff.
+      twisting: fraction of closed contacts whose |T_n| is at μ_n λ r_eff.
+    """
+
+    coordination: Array
+    n_pairs: Array
+    n_floor: Array
+    n_piston: Array
+    n_closed: Array
+    sliding: Array
+    rolling: Array
+    twisting: Array
+
+
+def contact_statistics(model: Model, state: State, rel_tol: float = 1e-3) -> ContactStatistics:
+    """Coordination number and the fractions of contacts at a friction threshold."""
+    forces = contact_forces(model, state)
+    c = state.contacts
+    n = model.n_spheres
+    dt = model.dt
+    law = model.law
+    i = jnp.clip(forces.i, 0, n - 1)
+    j = jnp.clip(forces.j, 0, n - 1)
+    pair = forces.valid & (forces.j < n)
+    r_eff = jnp.where(
+        pair, model.radius[i] * model.radius[j] / (model.radius[i] + model.radius[j]), model.radius[i]
+    )
+    tangential = forces.force - forces.normal_force[:, None] * forces.normal
+    carrying = forces.valid & ((jnp.abs(forces.normal_force) > 0) | (jnp.sum(tangential**2, -1) > 0))
+    lam = c.excluded / dt
+    closed = forces.valid & (lam > 0)
+    n_closed = jnp.sum(closed)
+
+    def at_threshold(value: Array, limit: Array) -> Array:
+        hit = closed & (limit > 0) & (value >= (1.0 - rel_tol) * limit)
+        return jnp.sum(hit) / jnp.maximum(n_closed, 1)
+
+    t_norm = jnp.sqrt(jnp.sum(tangential**2, -1))
+    roll = jnp.sqrt(jnp.sum(forces.rolling**2, -1))
+    return ContactStatistics(
+        coordination=2.0 * jnp.sum(carrying & pair) / n,
+        n_pairs=jnp.sum(carrying & pair),
+        n_floor=jnp.sum(carrying & (forces.j == n)),
+        n_piston=jnp.sum(carrying & (forces.j == n + 1)),
+        n_closed=n_closed,
+        sliding=at_threshold(t_norm, law.mu * lam),
+        rolling=at_threshold(roll, law.mu_t * lam * r_eff),
+        twisting=at_threshold(jnp.abs(forces.torsion), law.mu_n * lam * r_eff),
+    )

@@ -147,7 +147,7 @@ def make_scene(
             "dtype float64 needs 64-bit JAX: call jax.config.update('jax_enable_x64', True) "
             "before building the scene, or pass dtype=jnp.float32."
         )
-    x = np.asarray(positions, dtype=np.float64)
+    x = np.array(positions, dtype=np.float64)  # a copy: x, y are wrapped below
     if x.ndim != 2 or x.shape[1] != 3 or x.shape[0] < 1:
         raise InputError(f"positions must have shape (N, 3) with N >= 1, got {x.shape}.")
     if not np.all(np.isfinite(x)):

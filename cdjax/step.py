@@ -15,6 +15,7 @@ import jax.numpy as jnp
 
 from cdjax._pytree import pytree_dataclass, replace
 from cdjax.contacts import ContactFrame, detect, local_to_world, world_to_local
+from cdjax.measure import kinetic_energy
 from cdjax.model import EMPTY_KEY, ContactSet, Model, State
 from cdjax.solver import Impulses, Problem, Residual, local_blocks, solve, split_counts
 from cdjax.space import wrap_xy
@@ -35,6 +36,10 @@ class StepInfo:
       max_overlap: largest overlap −g at the start of the step, in R (0 if none).
       max_displacement: largest distance a sphere moved in the step, in R.  Must stay
         below ``model.margin`` or approaching pairs may be missed (tunnelling).
+      kinetic_energy: of spheres and piston at the end of the step, in F_coh·R.
+      piston_height, piston_velocity: at the end of the step, in R and R/τ.
+      piston_support: total upward contact force on the piston during the step, in F_coh
+        (equals the load when the piston is in force balance).
     """
 
     overflow: Array
@@ -42,6 +47,10 @@ class StepInfo:
     residual: Residual
     max_overlap: Array
     max_displacement: Array
+    kinetic_energy: Array
+    piston_height: Array
+    piston_velocity: Array
+    piston_support: Array
 
 
 def body_arrays(model: Model, state: State) -> tuple[Array, Array]:
@@ -153,7 +162,7 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
         angular_velocity=v6[:n, 3:],
         piston_height=state.piston_height + dt * piston_velocity,
         piston_velocity=piston_velocity,
-        time=state.time + dt,
+        time=(state.step + 1).astype(dt.dtype) * dt,  # not accumulated: exact in float32
         step=state.step + 1,
         contacts=record(frame, impulses, cohesion),
         neighbors=neighbors,
@@ -164,6 +173,11 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
         residual=res,
         max_overlap=jnp.max(jnp.where(frame.valid, -gap, 0.0), initial=0.0),
         max_displacement=dt * jnp.sqrt(jnp.max(jnp.sum(velocity**2, -1))),
+        kinetic_energy=kinetic_energy(model, new_state),
+        piston_height=new_state.piston_height,
+        piston_velocity=new_state.piston_velocity,
+        piston_support=(v6[n + 1, 2] - velocity6[n + 1, 2])
+        / (dt * jnp.where(model.piston_inv_mass > 0, model.piston_inv_mass, 1.0)),
     )
     return new_state, info
 

@@ -161,9 +161,7 @@ def gauss_seidel_step(
     piston_dof = 6 * n_spheres
     if piston is not None:
         minv[piston_dof] = 1.0 / float(piston["mass"])
-        q_free[piston_dof] = float(piston["velocity"]) - dt * float(piston["load"]) / float(
-            piston["mass"]
-        )
+        q_free[piston_dof] = float(piston["velocity"]) - dt * float(piston["load"]) / float(piston["mass"])
 
     contacts = detect_contacts(
         x,
@@ -247,9 +245,7 @@ def gauss_seidel_step(
             p[k + 3] = min(bound, max(-bound, p[k + 3] - om_n * inv_tor[c]))
             # rolling: disk of radius mu_t * Lambda * r_eff
             om_t = b[k + 4 : k + 6] + wc[4:6] @ p
-            p[k + 4 : k + 6] = _project_disk(
-                p[k + 4 : k + 6] - om_t * inv_r[c], mu_t * lam * r_eff[c]
-            )
+            p[k + 4 : k + 6] = _project_disk(p[k + 4 : k + 6] - om_t * inv_r[c], mu_t * lam * r_eff[c])
         sweeps += 1
         change = float(np.max(np.abs(p - p_old)))
         converged = change < tol * (1.0 + float(np.max(np.abs(p))))

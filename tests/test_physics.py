@@ -13,13 +13,29 @@ MU = 0.3
 F_COH = 1.0
 
 
-def on_floor(load: float, *, force=(0.0, 0.0), torque=(0.0, 0.0, 0.0), law, spin=0.0, dtype=jnp.float64,
-             dt=0.05, iterations=50):
+def on_floor(
+    load: float,
+    *,
+    force=(0.0, 0.0),
+    torque=(0.0, 0.0, 0.0),
+    law,
+    spin=0.0,
+    dtype=jnp.float64,
+    dt=0.05,
+    iterations=50,
+):
     """One unit sphere resting on the floor, pressed down by ``load``."""
     f = np.array([[force[0], force[1], -load]])
     return cdjax.make_scene(
-        [[5.0, 5.0, 1.0]], box=(10.0, 10.0), external_force=f, external_torque=[torque],
-        angular_velocities=[[0.0, 0.0, spin]], law=law, dt=dt, iterations=iterations, dtype=dtype,
+        [[5.0, 5.0, 1.0]],
+        box=(10.0, 10.0),
+        external_force=f,
+        external_torque=[torque],
+        angular_velocities=[[0.0, 0.0, spin]],
+        law=law,
+        dt=dt,
+        iterations=iterations,
+        dtype=dtype,
     )
 
 
@@ -45,8 +61,7 @@ def separating_pair(pull: float, *, d_coh: float, dt: float):
     x = np.array([[10.0, 10.0, 10.0], [12.0, 10.0, 10.0]])
     f = np.array([[-pull, 0.0, 0.0], [pull, 0.0, 0.0]])
     law = cdjax.ContactLaw(mu=MU, f_coh=F_COH, d_coh=d_coh)
-    return cdjax.make_scene(x, box=(20.0, 20.0), floor=False, external_force=f, law=law, dt=dt,
-                            iterations=20)
+    return cdjax.make_scene(x, box=(20.0, 20.0), floor=False, external_force=f, law=law, dt=dt, iterations=20)
 
 
 def pair_gap(state) -> float:

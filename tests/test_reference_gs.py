@@ -17,13 +17,29 @@ DT = 1e-3
 
 def _single_on_floor(f_ext: list[float], **kw: Any) -> dict[str, Any]:
     params: dict[str, Any] = {
-        "floor": True, "piston": None, "mu": 0.3, "mu_t": 10.0, "mu_n": 10.0,
-        "f_coh": 0.0, "d_coh": 0.0, "dt": DT, "beta": 0.2, "margin": 0.1,
+        "floor": True,
+        "piston": None,
+        "mu": 0.3,
+        "mu_t": 10.0,
+        "mu_n": 10.0,
+        "f_coh": 0.0,
+        "d_coh": 0.0,
+        "dt": DT,
+        "beta": 0.2,
+        "margin": 0.1,
     }
     params.update(kw)
     return gauss_seidel_step(
-        [[0.0, 0.0, 1.0]], np.zeros((1, 3)), np.zeros((1, 3)),
-        [R], [M], [INERTIA], [f_ext], np.zeros((1, 3)), BIG_BOX, **params,
+        [[0.0, 0.0, 1.0]],
+        np.zeros((1, 3)),
+        np.zeros((1, 3)),
+        [R],
+        [M],
+        [INERTIA],
+        [f_ext],
+        np.zeros((1, 3)),
+        BIG_BOX,
+        **params,
     )
 
 
@@ -97,10 +113,26 @@ def test_column_between_floor_and_piston() -> None:
     x = np.array([[2.0, 3.0, 1.0], [2.0, 3.0, 3.0], [2.0, 3.0, 5.0]])
     piston = {"height": 6.0, "velocity": 0.0, "mass": 1000.0, "load": load}
     out = gauss_seidel_step(
-        x, np.zeros((3, 3)), np.zeros((3, 3)), np.full(3, R), np.full(3, M),
-        np.full(3, INERTIA), np.zeros((3, 3)), np.zeros((3, 3)), (10.0, 10.0),
-        floor=True, piston=piston, mu=0.5, mu_t=0.1, mu_n=0.1, f_coh=0.0,
-        d_coh=0.0, dt=DT, beta=0.2, margin=0.1, tol=1e-16,
+        x,
+        np.zeros((3, 3)),
+        np.zeros((3, 3)),
+        np.full(3, R),
+        np.full(3, M),
+        np.full(3, INERTIA),
+        np.zeros((3, 3)),
+        np.zeros((3, 3)),
+        (10.0, 10.0),
+        floor=True,
+        piston=piston,
+        mu=0.5,
+        mu_t=0.1,
+        mu_n=0.1,
+        f_coh=0.0,
+        d_coh=0.0,
+        dt=DT,
+        beta=0.2,
+        margin=0.1,
+        tol=1e-16,
     )
     # The heavy piston makes GS slow (rate ~ 1 - 1.4e-3): with the default
     # tol the forces are only right to ~1e-8 relative, hence tol=1e-16 here.
@@ -123,9 +155,25 @@ def test_momentum_conservation_free_cluster() -> None:
     v = rng.standard_normal((4, 3))
     w = rng.standard_normal((4, 3))
     out = gauss_seidel_step(
-        x, v, w, radius, mass, inertia, np.zeros((4, 3)), np.zeros((4, 3)),
-        (100.0, 100.0), floor=False, piston=None, mu=0.4, mu_t=0.2, mu_n=0.1,
-        f_coh=3.0, d_coh=0.02, dt=DT, beta=0.2, margin=0.05,
+        x,
+        v,
+        w,
+        radius,
+        mass,
+        inertia,
+        np.zeros((4, 3)),
+        np.zeros((4, 3)),
+        (100.0, 100.0),
+        floor=False,
+        piston=None,
+        mu=0.4,
+        mu_t=0.2,
+        mu_n=0.1,
+        f_coh=3.0,
+        d_coh=0.02,
+        dt=DT,
+        beta=0.2,
+        margin=0.05,
     )
     assert out["converged"]
     assert len(out["i"]) == 6 and np.any(out["gap"] < 0)
@@ -146,10 +194,15 @@ def test_laws_hold_on_random_pile() -> None:
     """Check every contact law in the world frame on a periodic pile with walls."""
     rng = np.random.default_rng(7)
     box = (4.0, 4.0)
-    x = np.array([
-        [0.0, 0.0, 0.5], [1.0, 0.1, 0.49], [3.07, 0.02, 0.44],  # 2 <-> 0 across x boundary
-        [0.5, 0.0, 1.35], [0.3, 0.9, 0.5],
-    ])
+    x = np.array(
+        [
+            [0.0, 0.0, 0.5],
+            [1.0, 0.1, 0.49],
+            [3.07, 0.02, 0.44],  # 2 <-> 0 across x boundary
+            [0.5, 0.0, 1.35],
+            [0.3, 0.9, 0.5],
+        ]
+    )
     radius = np.array([0.5, 0.5, 0.45, 0.5, 0.5])
     n_sph = len(x)
     mass = rng.uniform(0.5, 2.0, n_sph)
@@ -161,8 +214,24 @@ def test_laws_hold_on_random_pile() -> None:
     piston = {"height": 1.84, "velocity": -0.1, "mass": 3.0, "load": 5.0}
     mu, mu_t, mu_n, f_coh, dt, beta = 0.5, 0.05, 0.08, 0.7, 0.01, 0.2
     out = gauss_seidel_step(
-        x, v, w, radius, mass, inertia, f_ext, t_ext, box, floor=True, piston=piston,
-        mu=mu, mu_t=mu_t, mu_n=mu_n, f_coh=f_coh, d_coh=0.03, dt=dt, beta=beta,
+        x,
+        v,
+        w,
+        radius,
+        mass,
+        inertia,
+        f_ext,
+        t_ext,
+        box,
+        floor=True,
+        piston=piston,
+        mu=mu,
+        mu_t=mu_t,
+        mu_n=mu_n,
+        f_coh=f_coh,
+        d_coh=0.03,
+        dt=dt,
+        beta=beta,
         margin=0.1,
     )
     assert out["converged"]
@@ -191,10 +260,12 @@ def test_laws_hold_on_random_pile() -> None:
     m_t = cpl - m_n[:, None] * n
     om_n = np.einsum("cd,cd->c", om, n)
     om_t = om - om_n[:, None] * n
-    r_eff = np.array([
-        radius[i] * radius[j] / (radius[i] + radius[j]) if j < n_sph else radius[i]
-        for i, j in zip(out["i"], out["j"], strict=True)
-    ])
+    r_eff = np.array(
+        [
+            radius[i] * radius[j] / (radius[i] + radius[j]) if j < n_sph else radius[i]
+            for i, j in zip(out["i"], out["j"], strict=True)
+        ]
+    )
     # normal component of the linear impulse is exactly Lambda - P_coh
     np.testing.assert_allclose(np.einsum("cd,cd->c", imp, n), lam - p_coh, atol=1e-14)
 
@@ -221,9 +292,25 @@ def test_laws_hold_on_random_pile() -> None:
 
 def test_no_contacts_gives_free_velocities() -> None:
     out = gauss_seidel_step(
-        [[0.0, 0.0, 5.0]], [[1.0, 2.0, 3.0]], [[0.1, 0.2, 0.3]], [R], [M], [INERTIA],
-        [[0.0, 0.0, -M]], [[0.0, 0.0, INERTIA]], BIG_BOX, floor=True, piston=None,
-        mu=0.3, mu_t=0.1, mu_n=0.1, f_coh=0.0, d_coh=0.0, dt=DT, beta=0.2, margin=0.1,
+        [[0.0, 0.0, 5.0]],
+        [[1.0, 2.0, 3.0]],
+        [[0.1, 0.2, 0.3]],
+        [R],
+        [M],
+        [INERTIA],
+        [[0.0, 0.0, -M]],
+        [[0.0, 0.0, INERTIA]],
+        BIG_BOX,
+        floor=True,
+        piston=None,
+        mu=0.3,
+        mu_t=0.1,
+        mu_n=0.1,
+        f_coh=0.0,
+        d_coh=0.0,
+        dt=DT,
+        beta=0.2,
+        margin=0.1,
     )
     assert out["converged"] and out["sweeps"] == 0 and len(out["i"]) == 0
     np.testing.assert_allclose(out["v"], [[1.0, 2.0, 3.0 - DT]], atol=1e-15)

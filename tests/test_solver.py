@@ -17,14 +17,28 @@ LAW = cdjax.ContactLaw(mu=0.3, mu_t=0.2, mu_n=0.1, f_coh=1.0, d_coh=0.05)
 def reference_of(model: cdjax.Model, state: cdjax.State, law: cdjax.ContactLaw, piston):
     """Run the NumPy reference on the same scene (one step, from rest of impulses)."""
     return gauss_seidel_step(
-        np.asarray(state.position), np.asarray(state.velocity), np.asarray(state.angular_velocity),
-        np.asarray(model.radius), 1.0 / np.asarray(model.inv_mass), 1.0 / np.asarray(model.inv_inertia),
-        np.asarray(model.external_force), np.asarray(model.external_torque), model.box,
+        np.asarray(state.position),
+        np.asarray(state.velocity),
+        np.asarray(state.angular_velocity),
+        np.asarray(model.radius),
+        1.0 / np.asarray(model.inv_mass),
+        1.0 / np.asarray(model.inv_inertia),
+        np.asarray(model.external_force),
+        np.asarray(model.external_torque),
+        model.box,
         floor=model.floor,
-        piston=None if piston is None else dict(height=piston.height, velocity=piston.velocity,
-                                                 mass=piston.mass, load=piston.load),
-        mu=law.mu, mu_t=law.mu_t, mu_n=law.mu_n, f_coh=law.f_coh, d_coh=law.d_coh,
-        dt=float(model.dt), beta=float(model.overlap_correction), margin=model.margin, tol=1e-15,
+        piston=None
+        if piston is None
+        else dict(height=piston.height, velocity=piston.velocity, mass=piston.mass, load=piston.load),
+        mu=law.mu,
+        mu_t=law.mu_t,
+        mu_n=law.mu_n,
+        f_coh=law.f_coh,
+        d_coh=law.d_coh,
+        dt=float(model.dt),
+        beta=float(model.overlap_correction),
+        margin=model.margin,
+        tol=1e-15,
     )
 
 
@@ -52,9 +66,15 @@ def column_scene():
     x = column(5)
     piston = cdjax.Piston(height=10.0, mass=1000.0, load=2.0)
     model, state = cdjax.make_scene(
-        x, box=(10.0, 10.0), piston=piston, law=LAW, dt=0.1,
-        velocities=0.05 * rng.normal(size=(5, 3)), angular_velocities=0.05 * rng.normal(size=(5, 3)),
-        external_force=0.3 * rng.normal(size=(5, 3)), external_torque=0.1 * rng.normal(size=(5, 3)),
+        x,
+        box=(10.0, 10.0),
+        piston=piston,
+        law=LAW,
+        dt=0.1,
+        velocities=0.05 * rng.normal(size=(5, 3)),
+        angular_velocities=0.05 * rng.normal(size=(5, 3)),
+        external_force=0.3 * rng.normal(size=(5, 3)),
+        external_torque=0.1 * rng.normal(size=(5, 3)),
     )
     return model, state, piston
 
@@ -65,8 +85,15 @@ def heavy_chain_scene():
     mass = np.array([MASS, 1000.0 * MASS, MASS])
     f = 0.2 * rng.normal(size=(3, 3)) + np.array([[1.0, 0, 0], [0, 0, 0], [-1.0, 0, 0]])
     model, state = cdjax.make_scene(
-        x, box=(20.0, 20.0), floor=False, mass=mass, law=LAW, dt=0.1, external_force=f,
-        velocities=0.05 * rng.normal(size=(3, 3)), angular_velocities=0.05 * rng.normal(size=(3, 3)),
+        x,
+        box=(20.0, 20.0),
+        floor=False,
+        mass=mass,
+        law=LAW,
+        dt=0.1,
+        external_force=f,
+        velocities=0.05 * rng.normal(size=(3, 3)),
+        angular_velocities=0.05 * rng.normal(size=(3, 3)),
     )
     return model, state, None
 
@@ -75,9 +102,15 @@ def tree_scene():
     rng = np.random.default_rng(3)
     x = random_tree(20, seed=3, centre=(15.0, 15.0, 15.0))
     model, state = cdjax.make_scene(
-        x, box=(30.0, 30.0), floor=False, law=LAW, dt=0.1,
-        velocities=0.05 * rng.normal(size=(20, 3)), angular_velocities=0.05 * rng.normal(size=(20, 3)),
-        external_force=0.3 * rng.normal(size=(20, 3)), external_torque=0.1 * rng.normal(size=(20, 3)),
+        x,
+        box=(30.0, 30.0),
+        floor=False,
+        law=LAW,
+        dt=0.1,
+        velocities=0.05 * rng.normal(size=(20, 3)),
+        angular_velocities=0.05 * rng.normal(size=(20, 3)),
+        external_force=0.3 * rng.normal(size=(20, 3)),
+        external_torque=0.1 * rng.normal(size=(20, 3)),
     )
     return model, state, None
 
@@ -113,8 +146,16 @@ def free_cluster(n: int, seed: int, law: cdjax.ContactLaw, **kw):
     x = random_tree(n, seed=seed, centre=(20.0, 20.0, 20.0))
     # spheres move towards the cluster centre: collisions, sliding, rolling, twisting
     v = 0.1 * (x.mean(0) - x) / 4.0 + 0.05 * rng.normal(size=x.shape)
-    return cdjax.make_scene(x, box=(40.0, 40.0), floor=False, law=law, dt=0.05, velocities=v,
-                            angular_velocities=0.2 * rng.normal(size=x.shape), **kw)
+    return cdjax.make_scene(
+        x,
+        box=(40.0, 40.0),
+        floor=False,
+        law=law,
+        dt=0.05,
+        velocities=v,
+        angular_velocities=0.2 * rng.normal(size=x.shape),
+        **kw,
+    )
 
 
 def test_momentum_and_angular_momentum_conserved():
@@ -125,8 +166,7 @@ def test_momentum_and_angular_momentum_conserved():
     state, info = cdjax.advance(model, state, 100)
     assert int(np.max(info.n_contacts)) >= 11
     np.testing.assert_allclose(np.asarray(cdjax.momentum(model, state)), np.asarray(p0), atol=1e-12)
-    np.testing.assert_allclose(np.asarray(cdjax.angular_momentum(model, state)), np.asarray(l0),
-                               atol=1e-10)
+    np.testing.assert_allclose(np.asarray(cdjax.angular_momentum(model, state)), np.asarray(l0), atol=1e-10)
 
 
 def test_contacts_never_create_energy():
@@ -166,8 +206,9 @@ def test_reduced_model_equals_full_model_with_zero_coefficients():
     state_r, _ = cdjax.advance(reduced, state_r, 60)
     state_f, _ = cdjax.advance(full, state_f, 60)
     for name in ("position", "velocity", "angular_velocity"):
-        np.testing.assert_allclose(np.asarray(getattr(state_r, name)), np.asarray(getattr(state_f, name)),
-                                   atol=1e-13, rtol=0)
+        np.testing.assert_allclose(
+            np.asarray(getattr(state_r, name)), np.asarray(getattr(state_f, name)), atol=1e-13, rtol=0
+        )
     fr, ff = cdjax.contact_forces(reduced, state_r), cdjax.contact_forces(full, state_f)
     np.testing.assert_allclose(np.asarray(fr.force), np.asarray(ff.force), atol=1e-13)
     assert np.all(np.asarray(ff.rolling) == 0) and np.all(np.asarray(ff.torsion) == 0)
@@ -191,8 +232,9 @@ def fcc_cluster(**kw):
     shell = np.array(shell)
     x = np.vstack([[0.0, 0.0, 0.0], shell]) + 10.0
     f = np.vstack([[0.0, 0.0, 0.0], -0.25 * shell])
-    return cdjax.make_scene(x, box=(20.0, 20.0), floor=False, law=LAW, external_force=f, dt=0.1,
-                            iterations=50, **kw)
+    return cdjax.make_scene(
+        x, box=(20.0, 20.0), floor=False, law=LAW, external_force=f, dt=0.1, iterations=50, **kw
+    )
 
 
 def test_mass_splitting_stabilises_a_body_with_many_contacts():

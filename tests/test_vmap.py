@@ -15,8 +15,9 @@ def scene(mu_t: float, mu_n: float):
     x[:, 2] -= x[:, 2].min() - 1.0  # lowest sphere on the floor
     law = cdjax.ContactLaw(mu=0.3, mu_t=mu_t, mu_n=mu_n, f_coh=1.0, d_coh=0.05)
     piston = cdjax.Piston(height=float(x[:, 2].max()) + 1.05, mass=1000.0, load=2.0)
-    return cdjax.make_scene(x, box=(20.0, 20.0), piston=piston, law=law, dt=0.1, iterations=30,
-                            rows=cdjax.Rows())
+    return cdjax.make_scene(
+        x, box=(20.0, 20.0), piston=piston, law=law, dt=0.1, iterations=30, rows=cdjax.Rows()
+    )
 
 
 def test_vmap_over_contact_parameters_equals_separate_runs():
@@ -40,7 +41,8 @@ def test_vmap_over_contact_parameters_equals_separate_runs():
     for k, (m, s) in enumerate(scenes):
         single, _ = cdjax.advance(m, s, 40)
         np.testing.assert_allclose(np.asarray(batched.position[k]), np.asarray(single.position), atol=1e-12)
-        np.testing.assert_allclose(np.asarray(batched.piston_height[k]), float(single.piston_height),
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            np.asarray(batched.piston_height[k]), float(single.piston_height), atol=1e-12
+        )
     # and the parameters matter: the batch members differ
     assert float(jnp.max(jnp.abs(batched.angular_velocity[0] - batched.angular_velocity[2]))) > 1e-6

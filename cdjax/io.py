@@ -1,0 +1,237 @@
+"""HDF5 files of compaction runs: results, time series, checkpoints (atomic writes).
+
+Layout of a compaction file (the names are part of the public interface; see README):
+
+* file attributes: ``format`` ("cdjax.compaction"), ``cdjax_version``, ``jax_version``,
+  ``config`` (the effective config as TOML text), ``config_source`` (the file given, with
+  ``--set`` overrides noted), ``status`` ("running", "interrupted", "blocked",
+  "not blocked"), ``blocked`` (bool), ``device``, ``dtype``;
+* ``config/``: attributes ``section.key`` → value;
+* ``initial/positions`` (N, 3);
+* ``final/positions``, ``final/velocities``, ``final/angular_velocities`` (N, 3), with
+  attributes ``piston_height``, ``piston_velocity``, ``time``, ``step``;
+* ``final/contacts/``: ``i``, ``j`` (C,) bodies (j = N floor, N + 1 piston), ``normal``
+  (C, 3), ``gap``, ``normal_force`` (C,), ``force`` (C, 3, on body j), ``torsion`` (C,),
+  ``rolling`` (C, 3), ``branch`` (C, 3);
+* ``series/``: ``time``, ``piston_height``, ``piston_velocity``, ``porosity``, ``kinetic_energy``,
+  ``n_contacts``, ``residual_max``, ``max_overlap``;
+* ``results/``: attributes ``porosity``, ``sigma_zz``, ``sigma_zz_plus``,
+  ``sigma_zz_minus`` (units of p), ``coordination``, contact counts and threshold
+  fractions, ``blocked``, ``sim_time``, ``steps``, ``wall_time_s``; datasets ``sigma``,
+  ``sigma_plus``, ``sigma_minus`` (3, 3), in units of p;
+* ``checkpoint/``: what :func:`load_checkpoint` needs to resume.
+
+Every write goes to ``FILE.tmp`` first and is then renamed over ``FILE``: a crash or a
+Ctrl-C never leaves a half-written file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+import tomllib
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import h5py
+import jax
+import numpy as np
+
+from cdjax import __version__
+from cdjax import config as cfgmod
+from cdjax._pytree import replace
+from cdjax.compaction import CompactionConfig, Progress, RestMonitor, Series, build, measurements
+from cdjax.measure import branch_vectors, contact_forces, stress
+from cdjax.model import ContactSet, Model, State
+from cdjax.simulate import allocate_neighbors
+
+FORMAT = "cdjax.compaction"
+
+
+@contextlib.contextmanager
+def atomic_h5(path: str | Path) -> Iterator[h5py.File]:
+    """Open ``path.tmp`` for writing; on success rename it over ``path``."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with h5py.File(tmp, "w") as f:
+            yield f
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _flat_config(config: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+
+    def walk(d: dict[str, Any], prefix: str) -> None:
+        for k, v in d.items():
+            key = f"{prefix}.{k}" if prefix else k
+            if isinstance(v, dict):
+                walk(v, key)
+            else:
+                out[key] = v if isinstance(v, str) else np.asarray(v)
+
+    walk(cfgmod.to_dict(config), "")
+    return out
+
+
+def _write_header(f: h5py.File, config: CompactionConfig, text: str, status: str) -> None:
+    f.attrs["format"] = FORMAT
+    f.attrs["cdjax_version"] = __version__
+    f.attrs["jax_version"] = jax.__version__
+    f.attrs["config"] = cfgmod.dumps(config)  # the effective config, overrides applied
+    f.attrs["config_source"] = text  # the file as given, with the overrides noted
+    f.attrs["status"] = status
+    f.attrs["blocked"] = status == "blocked"
+    f.attrs["device"] = str(jax.devices()[0].device_kind)
+    f.attrs["dtype"] = config.solver.dtype
+    g = f.create_group("config")
+    for k, v in _flat_config(config).items():
+        g.attrs[k] = v
+
+
+def _write_series(g: h5py.Group, series: Series) -> None:
+    for k, v in series.arrays().items():
+        g.create_dataset(k, data=v)
+
+
+def _write_checkpoint(f: h5py.File, state: State, progress: Progress) -> None:
+    g = f.create_group("checkpoint")
+    for name in (
+        "position",
+        "velocity",
+        "angular_velocity",
+        "piston_height",
+        "piston_velocity",
+        "time",
+        "step",
+    ):
+        g.create_dataset(name, data=np.asarray(getattr(state, name)))
+    c = g.create_group("contacts")
+    for field in dataclasses.fields(ContactSet):
+        value = getattr(state.contacts, field.name)
+        if value is not None:
+            c.create_dataset(field.name, data=np.asarray(value))
+    g.attrs["neighbor_capacity"] = state.neighbors.idx.shape[1]
+    g.attrs["steps"] = progress.steps
+    g.attrs["wall_time"] = progress.wall_time
+    m = progress.monitor
+    g.attrs["quiet_since"] = np.nan if m is None or m.quiet_since is None else m.quiet_since
+    g.attrs["height_at_quiet"] = np.nan if m is None or m.height_at_quiet is None else m.height_at_quiet
+    _write_series(g.create_group("series"), progress.series)
+
+
+def write_run(
+    path: str | Path,
+    config: CompactionConfig,
+    config_text: str,
+    model: Model,
+    initial: np.ndarray,
+    state: State,
+    progress: Progress,
+) -> dict[str, float]:
+    """Write a run file (final results if finished, else a checkpoint); atomic."""
+    if progress.finished:
+        status = "blocked" if progress.blocked else "not blocked"
+    else:
+        status = "interrupted" if progress.steps else "running"
+    p = config.piston.pressure
+    results = measurements(model, state, p)
+    with atomic_h5(path) as f:
+        _write_header(f, config, config_text, status)
+        f.create_dataset("initial/positions", data=initial)
+        fin = f.create_group("final")
+        fin.create_dataset("positions", data=np.asarray(state.position))
+        fin.create_dataset("velocities", data=np.asarray(state.velocity))
+        fin.create_dataset("angular_velocities", data=np.asarray(state.angular_velocity))
+        for name in ("piston_height", "piston_velocity", "time", "step"):
+            fin.attrs[name] = np.asarray(getattr(state, name))
+        forces = contact_forces(model, state)
+        valid = np.asarray(forces.valid)
+        cg = fin.create_group("contacts")
+        for name in ("i", "j", "normal", "gap", "normal_force", "force", "torsion", "rolling"):
+            cg.create_dataset(name, data=np.asarray(getattr(forces, name))[valid])
+        cg.create_dataset("branch", data=np.asarray(branch_vectors(model, state, forces))[valid])
+        _write_series(f.create_group("series"), progress.series)
+        r = f.create_group("results")
+        s = stress(model, state)
+        for name, tensor in (("sigma", s.total), ("sigma_plus", s.plus), ("sigma_minus", s.minus)):
+            r.create_dataset(name, data=np.asarray(tensor) / p)
+        for k, v in results.items():
+            r.attrs[k] = v
+        r.attrs["blocked"] = progress.blocked
+        r.attrs["finished"] = progress.finished
+        r.attrs["steps"] = progress.steps
+        r.attrs["wall_time_s"] = progress.wall_time
+        _write_checkpoint(f, state, progress)
+    return results
+
+
+def read_config(path: str | Path) -> tuple[CompactionConfig, str]:
+    """The config stored in a run file."""
+    with h5py.File(path, "r") as f:
+        if f.attrs.get("format") != FORMAT:
+            raise ValueError(f"{path} is not a cdjax compaction file (format {f.attrs.get('format')!r}).")
+        text = str(f.attrs["config"])
+    return _config_from_text(text), text
+
+
+def load_checkpoint(path: str | Path) -> tuple[CompactionConfig, str, Model, np.ndarray, State, Progress]:
+    """Everything needed to continue the run stored in ``path``.
+
+    The model is rebuilt from the stored config (the deposit is deterministic in the
+    seed); the state, buffers and the rest monitor are restored exactly.
+    """
+    with h5py.File(path, "r") as f:
+        if f.attrs.get("format") != FORMAT:
+            raise ValueError(f"{path} is not a cdjax compaction file.")
+        text = str(f.attrs["config"])
+        g = f["checkpoint"]
+        arrays = {k: np.asarray(g[k]) for k in g if isinstance(g[k], h5py.Dataset)}
+        contacts = {k: np.asarray(v) for k, v in g["contacts"].items()}
+        series = Series(**{k: np.asarray(v).tolist() for k, v in g["series"].items()})
+        attrs = dict(g.attrs)
+        initial = np.asarray(f["initial/positions"])
+    config = _config_from_text(text)
+    model, fresh = build(config, initial)
+    dtype = fresh.position.dtype
+    state = replace(
+        fresh,
+        position=jax.numpy.asarray(arrays["position"], dtype),
+        velocity=jax.numpy.asarray(arrays["velocity"], dtype),
+        angular_velocity=jax.numpy.asarray(arrays["angular_velocity"], dtype),
+        piston_height=jax.numpy.asarray(arrays["piston_height"], dtype),
+        piston_velocity=jax.numpy.asarray(arrays["piston_velocity"], dtype),
+        time=jax.numpy.asarray(arrays["time"], dtype),
+        step=jax.numpy.asarray(arrays["step"], np.int32),
+        contacts=ContactSet(
+            **{fld.name: _maybe(contacts, fld.name) for fld in dataclasses.fields(ContactSet)}
+        ),
+    )
+    state = replace(
+        state,
+        neighbors=allocate_neighbors(
+            model, state.position, state.piston_height, capacity=int(attrs["neighbor_capacity"])
+        ),
+    )
+    monitor = RestMonitor(config.rest, model.n_spheres, float(model.dt), config.load)
+    if np.isfinite(attrs["quiet_since"]):
+        monitor.quiet_since = float(attrs["quiet_since"])
+        monitor.height_at_quiet = float(attrs["height_at_quiet"])
+    progress = Progress(
+        steps=int(attrs["steps"]), wall_time=float(attrs["wall_time"]), series=series, monitor=monitor
+    )
+    return config, text, model, initial, state, progress
+
+
+def _maybe(arrays: dict[str, np.ndarray], name: str) -> Any:
+    return jax.numpy.asarray(arrays[name]) if name in arrays else None
+
+
+def _config_from_text(text: str) -> CompactionConfig:
+    data = tomllib.loads(text)
+    return cfgmod.from_dict(CompactionConfig, data)
