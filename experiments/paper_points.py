@@ -1,0 +1,134 @@
+"""The paper's scene at (μ_t, μ_n) = (0,0) and (1,1), and how sensitive the result is to
+the cohesion range d_coh and to the rest criterion's thresholds.
+
+    python experiments/paper_points.py [--only NAME ...] [--runs DIR]
+
+Each variant is a full compaction of configs/paper.toml (one seed) with --set style
+overrides; run files go to ``--runs`` (default runs/paper_points, resumable: a finished
+file is reused, an interrupted one resumed), the summary to
+experiments/results/paper_points/{summary.json,README.md}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import jax
+
+from cdjax import compaction, io
+from cdjax import config as cfgmod
+
+ROOT = Path(__file__).resolve().parents[1]
+STRICT = [
+    "rest.piston_velocity=1e-5",
+    "rest.kinetic_energy=1e-8",
+    "rest.force_balance=0.002",
+    "rest.window=200.0",
+]
+LOOSE = [
+    "rest.piston_velocity=1e-3",
+    "rest.kinetic_energy=1e-4",
+    "rest.force_balance=0.05",
+    "rest.window=50.0",
+]
+TORQUES = {"00": ["law.mu_t=0.0", "law.mu_n=0.0"], "11": ["law.mu_t=1.0", "law.mu_n=1.0"]}
+VARIANTS = {}
+for tag, law in TORQUES.items():
+    VARIANTS[f"{tag}_default"] = law
+    VARIANTS[f"{tag}_dcoh0.01"] = [*law, "law.d_coh=0.01"]
+    VARIANTS[f"{tag}_dcoh0.2"] = [*law, "law.d_coh=0.2", "solver.margin=0.25"]
+    VARIANTS[f"{tag}_rest_strict"] = [*law, *STRICT]
+    VARIANTS[f"{tag}_rest_loose"] = [*law, *LOOSE]
+    VARIANTS[f"{tag}_K20"] = [*law, "solver.iterations=20"]
+    VARIANTS[f"{tag}_K200"] = [*law, "solver.iterations=200"]
+
+
+def run_variant(name: str, overrides: list[str], runs: Path) -> dict:
+    path = runs / f"{name}.h5"
+    if path.exists():
+        with h5py.File(path) as f:
+            status = str(f.attrs["status"])
+        if status in ("blocked", "not blocked"):
+            with h5py.File(path) as f:
+                return {"status": status, **{k: _py(v) for k, v in f["results"].attrs.items()}}
+        config, text, model, initial, state, progress = io.load_checkpoint(path)
+        print(f"[{name}] resuming at step {progress.steps}", flush=True)
+    else:
+        config, text = cfgmod.load(compaction.CompactionConfig, ROOT / "configs" / "paper.toml", overrides)
+        compaction.dtype_of(config)
+        initial = compaction.deposit(config)
+        model, state = compaction.build(config, initial)
+        progress = compaction.Progress()
+
+    def show(st, pr, rate):
+        if (pr.steps // config.output.chunk) % 10 == 0:
+            s = pr.series
+            print(
+                f"[{name}] t = {pr.steps * config.solver.dt:7.0f} τ  h = {s.piston_height[-1]:7.3f} R  "
+                f"E = {s.porosity[-1]:.4f}  v_p = {s.piston_velocity[-1]:+.1e}  {rate:5.0f} steps/s",
+                flush=True,
+            )
+
+    def checkpoint(st, pr):
+        io.write_run(path, config, text, model, initial, st, pr)
+
+    state, progress = compaction.run(config, model, state, progress, on_chunk=show, checkpoint=checkpoint)
+    results = io.write_run(path, config, text, model, initial, state, progress)
+    status = "blocked" if progress.blocked else "not blocked"
+    out = {
+        "status": status,
+        **results,
+        "steps": progress.steps,
+        "wall_time_s": progress.wall_time,
+        "initial_porosity": compaction.deposit_porosity(initial, config.scene.box),
+    }
+    print(
+        f"[{name}] {status}: E = {results['porosity']:.4f}, sigma_zz/p = {results['sigma_zz']:.3f} "
+        f"({results['sigma_zz_plus']:+.3f}, {results['sigma_zz_minus']:+.3f}), "
+        f"t = {results['sim_time']:.0f}, {progress.steps} steps, {progress.wall_time:.0f} s",
+        flush=True,
+    )
+    return out
+
+
+def _py(v):
+    return v.item() if hasattr(v, "item") else v
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument(
+        "--only", nargs="*", default=None, help=f"variants to run (default all): {list(VARIANTS)}"
+    )
+    parser.add_argument("--runs", default=str(ROOT / "runs" / "paper_points"))
+    parser.add_argument("--results", default=str(ROOT / "experiments" / "results" / "paper_points"))
+    args = parser.parse_args()
+    runs = Path(args.runs)
+    runs.mkdir(parents=True, exist_ok=True)
+    results_dir = Path(args.results)
+    results_dir.mkdir(parents=True, exist_ok=True)
+    summary_path = results_dir / "summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.exists() else {"variants": {}}
+    for name in args.only or list(VARIANTS):
+        t0 = time.perf_counter()
+        result = run_variant(name, VARIANTS[name], runs)
+        result["overrides"] = VARIANTS[name]
+        summary["variants"][name] = result
+        summary["machine"] = f"{platform.machine()}, {platform.processor() or 'cpu'}, 2 cores"
+        summary["jax_version"] = jax.__version__
+        summary["command"] = "python experiments/paper_points.py"
+        tmp = summary_path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(summary, indent=1, sort_keys=True))
+        tmp.replace(summary_path)
+        print(f"[{name}] done in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
