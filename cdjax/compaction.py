@@ -61,6 +61,8 @@ class LawConfig:
     mu_n: float = 0.0  # torsion friction μ_n, Eq. (3) [-]
     f_coh: float = 1.0  # cohesion force F_coh [F_coh]
     d_coh: float = 0.05  # cohesion range [R]
+    wall_friction: bool = True  # floor and piston have the friction laws too [-]
+    wall_cohesion: bool = True  # floor and piston are cohesive too [-]
 
     def validate(self, prefix: str) -> None:
         for name in ("mu", "mu_t", "mu_n", "f_coh", "d_coh"):
@@ -200,6 +202,8 @@ def build(config: CompactionConfig, positions: np.ndarray | None = None) -> tupl
         overlap_correction=s.overlap_correction,
         margin=s.margin,
         skin=s.skin,
+        wall_friction=config.law.wall_friction,
+        wall_cohesion=config.law.wall_cohesion,
         dtype=dtype,
     )
 

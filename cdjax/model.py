@@ -54,6 +54,9 @@ class Model:
       margin: contact detection distance: pairs with gap < margin enter the solver, in R
         (static; must exceed d_coh and the largest relative motion per step).
       skin: neighbour-list skin, in R (static).
+      wall_friction: whether the floor and piston contacts have sliding, rolling and
+        torsion friction (the paper is silent; default yes, same laws as sphere pairs).
+      wall_cohesion: whether the floor and piston are cohesive (default yes).
     """
 
     radius: Array
@@ -75,6 +78,8 @@ class Model:
     mass_splitting: bool = static_field()
     margin: float = static_field()
     skin: float = static_field()
+    wall_friction: bool = static_field(default=True)
+    wall_cohesion: bool = static_field(default=True)
 
     @property
     def n_spheres(self) -> int:

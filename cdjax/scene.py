@@ -96,6 +96,8 @@ def make_scene(
     overlap_correction: float = 0.0,
     margin: float = 0.1,
     skin: float = 0.5,
+    wall_friction: bool = True,
+    wall_cohesion: bool = True,
     overlap_tolerance: float = 1e-3,
     dtype: Any = jnp.float64,
 ) -> tuple[Model, State]:
@@ -128,6 +130,8 @@ def make_scene(
         README), while β = 0 comes to rest with overlaps bounded by the solver error.
       margin: contact detection distance, in R; must exceed d_coh.
       skin: neighbour-list skin, in R.
+      wall_friction: friction laws (sliding, rolling, torsion) at the floor and piston.
+      wall_cohesion: cohesion at the floor and piston.
       overlap_tolerance: largest initial overlap accepted, in R.
       dtype: ``jnp.float32`` or ``jnp.float64`` (the latter needs
         ``jax.config.update("jax_enable_x64", True)``).
@@ -230,6 +234,8 @@ def make_scene(
         mass_splitting=bool(mass_splitting),
         margin=float(margin),
         skin=float(skin),
+        wall_friction=bool(wall_friction),
+        wall_cohesion=bool(wall_cohesion),
     )
     pos = jnp.asarray(x, dtype)
     height = jnp.asarray(0.0 if piston is None else piston.height, dtype)

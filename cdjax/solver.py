@@ -76,6 +76,8 @@ class Problem:
       cohesion: (C,) fixed cohesion impulse F_coh·dt per contact (or ``None``).
       blocks: local blocks.
       valid: (C,) 1.0 for contact slots in use, 0.0 for empty ones.
+      friction: (C,) 1.0 where the friction laws act, 0.0 at frictionless walls (or
+        ``None``: everywhere).
     """
 
     frame: ContactFrame
@@ -85,6 +87,7 @@ class Problem:
     cohesion: Array | None
     blocks: LocalBlocks
     valid: Array
+    friction: Array | None = None
 
 
 @pytree_dataclass
@@ -197,16 +200,17 @@ def project(model: Model, problem: Problem, p: Impulses, v6: Array, relax: Array
     r_eff = problem.frame.r_eff
     u_n, u_t, w_n, w_t = relative_velocities(problem, v6)
     lam = keep * laws.normal_law(p.normal - relax * (u_n - problem.target) / b.normal)
+    lam_f = lam if problem.friction is None else lam * problem.friction  # friction thresholds
     sliding = torsion = rolling = None
     if p.sliding is not None:
         trial = p.sliding - relax * u_t / b.sliding[:, None]
-        sliding = keep[:, None] * laws.sliding_law(trial, lam, law.mu)
+        sliding = keep[:, None] * laws.sliding_law(trial, lam_f, law.mu)
     if p.torsion is not None:
         trial = p.torsion - relax * w_n / b.rotation
-        torsion = keep * laws.torsion_law(trial, lam, law.mu_n, r_eff)
+        torsion = keep * laws.torsion_law(trial, lam_f, law.mu_n, r_eff)
     if p.rolling is not None:
         trial = p.rolling - relax * w_t / b.rotation[:, None]
-        rolling = keep[:, None] * laws.rolling_law(trial, lam, law.mu_t, r_eff)
+        rolling = keep[:, None] * laws.rolling_law(trial, lam_f, law.mu_t, r_eff)
     return Impulses(normal=lam, sliding=sliding, torsion=torsion, rolling=rolling)
 
 

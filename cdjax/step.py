@@ -138,9 +138,13 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
     gap = frame.gap
     beta = model.overlap_correction
     target = -(jnp.maximum(gap, 0.0) + beta * jnp.minimum(gap, 0.0)) / dt
+    wall = frame.j >= n
     cohesion = None
     if model.rows.cohesion:
-        cohesion = valid * jnp.where(gap < model.law.d_coh, model.law.f_coh * dt, 0.0)
+        cohesive = gap < model.law.d_coh
+        if not model.wall_cohesion:
+            cohesive = cohesive & ~wall
+        cohesion = valid * jnp.where(cohesive, model.law.f_coh * dt, 0.0)
     problem = Problem(
         frame=frame,
         inv_mass6=inv_mass6,
@@ -149,6 +153,7 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
         cohesion=cohesion,
         blocks=local_blocks(frame, inv_mass6, split_counts(frame, model.n_bodies, model.mass_splitting)),
         valid=valid,
+        friction=None if model.wall_friction else jnp.where(wall, 0.0, 1.0).astype(valid.dtype),
     )
     impulses, v6, res = solve(model, problem, warm_start(state.contacts, frame))
 

@@ -47,6 +47,7 @@ for tag, law in TORQUES.items():
     VARIANTS[f"{tag}_rest_loose"] = [*law, *LOOSE]
     VARIANTS[f"{tag}_K20"] = [*law, "solver.iterations=20"]
     VARIANTS[f"{tag}_K200"] = [*law, "solver.iterations=200"]
+    VARIANTS[f"{tag}_plain_walls"] = [*law, "law.wall_friction=false", "law.wall_cohesion=false"]
 
 
 def run_variant(name: str, overrides: list[str], runs: Path) -> dict:
@@ -101,6 +102,60 @@ def _py(v):
     return v.item() if hasattr(v, "item") else v
 
 
+PAPER = {"00": (0.54, 1.0, 2.2, -1.2), "11": (0.82, 1.0, 1.1, -0.1)}
+
+
+def report(runs: Path, results_dir: Path) -> None:
+    """Summary (JSON + Markdown table) of every finished run file in ``runs``."""
+    rows = {}
+    for name in VARIANTS:
+        path = runs / f"{name}.h5"
+        if not path.exists():
+            continue
+        with h5py.File(path) as f:
+            status = str(f.attrs["status"])
+            if status not in ("blocked", "not blocked"):
+                continue
+            r = {k: _py(v) for k, v in f["results"].attrs.items()}
+            initial = f["initial/positions"][:]
+            box = tuple(f["config"].attrs["scene.box"])
+            device = str(f.attrs["device"])
+            dtype = str(f.attrs["dtype"])
+        r.update(
+            status=status,
+            overrides=VARIANTS[name],
+            device=device,
+            dtype=dtype,
+            initial_porosity=compaction.deposit_porosity(initial, box),
+        )
+        rows[name] = r
+    summary = {
+        "command": "python experiments/paper_points.py; python experiments/paper_points.py --report",
+        "machine": f"{platform.machine()} {platform.processor() or ''}, 2 cores (runs two at a time)".strip(),
+        "jax_version": jax.__version__,
+        "paper": {"E_00": 0.54, "E_11": 0.82, "table1_00": [1.0, 2.2, -1.2], "table1_11": [1.0, 1.1, -0.1]},
+        "variants": rows,
+    }
+    results_dir.mkdir(parents=True, exist_ok=True)
+    (results_dir / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=True))
+    lines = [
+        "| variant | overrides | status | E | σ_zz/p | σ⁺_zz/p | σ⁻_zz/p | coordination "
+        "| t_block [τ] | steps | wall [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, r in rows.items():
+        over = ", ".join(o for o in r["overrides"] if not o.startswith(("law.mu_t", "law.mu_n"))) or "—"
+        lines.append(
+            f"| {name} | {over} | {r['status']} | {r['porosity']:.4f} | {r['sigma_zz']:.3f} | "
+            f"{r['sigma_zz_plus']:.3f} | {r['sigma_zz_minus']:.3f} | {r['coordination']:.2f} | "
+            f"{r['sim_time']:.0f} | {r['steps']} | {r['wall_time_s']:.0f} |"
+        )
+    for tag, (e, s, sp, sm) in PAPER.items():
+        lines.append(f"| paper ({tag[0]},{tag[1]}) | | | {e:.2f} | {s} | {sp} | {sm} | | | | |")
+    (results_dir / "table.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument(
@@ -108,8 +163,12 @@ def main() -> int:
     )
     parser.add_argument("--runs", default=str(ROOT / "runs" / "paper_points"))
     parser.add_argument("--results", default=str(ROOT / "experiments" / "results" / "paper_points"))
+    parser.add_argument("--report", action="store_true", help="only summarise the finished run files")
     args = parser.parse_args()
     runs = Path(args.runs)
+    if args.report:
+        report(runs, Path(args.results))
+        return 0
     runs.mkdir(parents=True, exist_ok=True)
     results_dir = Path(args.results)
     results_dir.mkdir(parents=True, exist_ok=True)
