@@ -47,6 +47,7 @@ for tag, law in TORQUES.items():
     VARIANTS[f"{tag}_rest_loose"] = [*law, *LOOSE]
     VARIANTS[f"{tag}_K20"] = [*law, "solver.iterations=20"]
     VARIANTS[f"{tag}_K200"] = [*law, "solver.iterations=200"]
+    VARIANTS[f"{tag}_dt0.05"] = [*law, "solver.dt=0.05", "rest.max_time=20000.0"]
     VARIANTS[f"{tag}_plain_walls"] = [*law, "law.wall_friction=false", "law.wall_cohesion=false"]
 
 
