@@ -31,11 +31,11 @@ def write_xyz(
 
 
 def draw(ax: object, positions: np.ndarray, box: tuple[float, float], height: float, title: str) -> None:
-    """A 3D scatter of the spheres, coloured by height, with the box edges."""
+    """A 3D scatter of the spheres, coloured by height, with the box edges up to ``height``."""
     import matplotlib.pyplot as plt
 
     lx, ly = box
-    size = (72.0 * 2.0 * 4.0 / max(lx, ly, height)) ** 2  # roughly sphere-sized markers
+    size = (0.6 * 72.0 * 2.0 * 4.0 / max(lx, ly, height)) ** 2  # ~0.6 of a sphere, to see through
     ax.scatter(
         positions[:, 0],
         positions[:, 1],
@@ -96,7 +96,8 @@ def render(path: str | Path, out_dir: str | Path) -> list[Path]:
         )
     ):
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
-        draw(ax, x, box, top if k == 0 else h, name)
+        draw(ax, x, box, top, name)  # same scale: the compaction is visible
+        ax.plot([0, box[0], box[0], 0, 0], [0, 0, box[1], box[1], 0], [h] * 5, color="tab:red", lw=1.0)
     fig.suptitle(f"{len(final)} spheres, μ_t = {mu_t}, μ_n = {mu_n}")
     fig.tight_layout()
     written.append(out / "configurations.png")
