@@ -61,58 +61,37 @@ def jacobi_errors(model, state, ref, ks):
     return np.array(out)
 
 
-def column_scene():
-    rng = np.random.default_rng(1)
-    x = column(5)
-    piston = cdjax.Piston(height=10.0, mass=1000.0, load=2.0)
-    model, state = cdjax.make_scene(
+def perturbed_scene(x: np.ndarray, seed: int, force_bias: np.ndarray | float = 0.0, **kw):
+    """A scene at ``x`` with small random velocities, spins, forces and torques."""
+    rng = np.random.default_rng(seed)
+    n = len(x)
+    return cdjax.make_scene(
         x,
-        box=(10.0, 10.0),
-        piston=piston,
         law=LAW,
         dt=0.1,
-        velocities=0.05 * rng.normal(size=(5, 3)),
-        angular_velocities=0.05 * rng.normal(size=(5, 3)),
-        external_force=0.3 * rng.normal(size=(5, 3)),
-        external_torque=0.1 * rng.normal(size=(5, 3)),
+        velocities=0.05 * rng.normal(size=(n, 3)),
+        angular_velocities=0.05 * rng.normal(size=(n, 3)),
+        external_force=0.3 * rng.normal(size=(n, 3)) + force_bias,
+        external_torque=0.1 * rng.normal(size=(n, 3)),
+        **kw,
     )
-    return model, state, piston
+
+
+def column_scene():
+    piston = cdjax.Piston(height=10.0, mass=1000.0, load=2.0)
+    return (*perturbed_scene(column(5), 1, box=(10.0, 10.0), piston=piston), piston)
 
 
 def heavy_chain_scene():
-    rng = np.random.default_rng(2)
     x = np.array([[8.0, 10.0, 10.0], [10.0, 10.0, 10.0], [12.0, 10.0, 10.0]])
     mass = np.array([MASS, 1000.0 * MASS, MASS])
-    f = 0.2 * rng.normal(size=(3, 3)) + np.array([[1.0, 0, 0], [0, 0, 0], [-1.0, 0, 0]])
-    model, state = cdjax.make_scene(
-        x,
-        box=(20.0, 20.0),
-        floor=False,
-        mass=mass,
-        law=LAW,
-        dt=0.1,
-        external_force=f,
-        velocities=0.05 * rng.normal(size=(3, 3)),
-        angular_velocities=0.05 * rng.normal(size=(3, 3)),
-    )
-    return model, state, None
+    squeeze = np.array([[1.0, 0, 0], [0, 0, 0], [-1.0, 0, 0]])
+    return (*perturbed_scene(x, 2, squeeze, box=(20.0, 20.0), floor=False, mass=mass), None)
 
 
 def tree_scene():
-    rng = np.random.default_rng(3)
     x = random_tree(20, seed=3, centre=(15.0, 15.0, 15.0))
-    model, state = cdjax.make_scene(
-        x,
-        box=(30.0, 30.0),
-        floor=False,
-        law=LAW,
-        dt=0.1,
-        velocities=0.05 * rng.normal(size=(20, 3)),
-        angular_velocities=0.05 * rng.normal(size=(20, 3)),
-        external_force=0.3 * rng.normal(size=(20, 3)),
-        external_torque=0.1 * rng.normal(size=(20, 3)),
-    )
-    return model, state, None
+    return (*perturbed_scene(x, 3, box=(30.0, 30.0), floor=False), None)
 
 
 # Tolerance reached at the largest K, relative to the largest contact force.  The
