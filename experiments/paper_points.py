@@ -48,6 +48,8 @@ for tag, law in TORQUES.items():
     VARIANTS[f"{tag}_K20"] = [*law, "solver.iterations=20"]
     VARIANTS[f"{tag}_K200"] = [*law, "solver.iterations=200"]
     VARIANTS[f"{tag}_dt0.05"] = [*law, "solver.dt=0.05", "rest.max_time=20000.0"]
+    VARIANTS[f"{tag}_seed1"] = [*law, "scene.seed=1"]
+    VARIANTS[f"{tag}_seed2"] = [*law, "scene.seed=2"]
     VARIANTS[f"{tag}_plain_walls"] = [*law, "law.wall_friction=false", "law.wall_cohesion=false"]
 
 
@@ -115,9 +117,9 @@ def report(runs: Path, results_dir: Path) -> None:
             continue
         with h5py.File(path) as f:
             status = str(f.attrs["status"])
-            if status not in ("blocked", "not blocked"):
-                continue
             r = {k: _py(v) for k, v in f["results"].attrs.items()}
+            if status not in ("blocked", "not blocked"):
+                status = f"cut at {r['sim_time']:.0f} τ, not blocked"
             initial = f["initial/positions"][:]
             box = tuple(f["config"].attrs["scene.box"])
             device = str(f.attrs["device"])

@@ -180,12 +180,24 @@ def test_wall_options_switch_off_cohesion_and_friction_at_walls_only():
     law = cdjax.ContactLaw(mu=1.0, mu_t=1.0, mu_n=1.0, f_coh=F_COH, d_coh=0.05)
     n, dt = 20, 0.05
     for wall_cohesion, expected_vz in ((True, 0.0), (False, 0.5 / MASS * n * dt)):
-        model, state = cdjax.make_scene([[5.0, 5.0, 1.0]], box=(10.0, 10.0), external_force=[[0, 0, 0.5]],
-                                        law=law, dt=dt, wall_cohesion=wall_cohesion)
+        model, state = cdjax.make_scene(
+            [[5.0, 5.0, 1.0]],
+            box=(10.0, 10.0),
+            external_force=[[0, 0, 0.5]],
+            law=law,
+            dt=dt,
+            wall_cohesion=wall_cohesion,
+        )
         state, _ = cdjax.advance(model, state, n)
         np.testing.assert_allclose(float(state.velocity[0, 2]), expected_vz, atol=1e-10)
     for wall_friction, expected_vx in ((True, 0.0), (False, 0.2 / MASS * n * dt)):
-        model, state = cdjax.make_scene([[5.0, 5.0, 1.0]], box=(10.0, 10.0), external_force=[[0.2, 0, -1.0]],
-                                        law=law, dt=dt, wall_friction=wall_friction)
+        model, state = cdjax.make_scene(
+            [[5.0, 5.0, 1.0]],
+            box=(10.0, 10.0),
+            external_force=[[0.2, 0, -1.0]],
+            law=law,
+            dt=dt,
+            wall_friction=wall_friction,
+        )
         state, _ = cdjax.advance(model, state, n)
         np.testing.assert_allclose(float(state.velocity[0, 0]), expected_vx, atol=1e-10)
