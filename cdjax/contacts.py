@@ -48,6 +48,11 @@ class ContactFrame:
     r_eff: Array
 
 
+def effective_radius(r_i: Array, r_j: Array, is_pair: Array) -> Array:
+    """r_eff = (1/R_i + 1/R_j)⁻¹ for sphere pairs, R_i for a sphere on a wall, in R."""
+    return jnp.where(is_pair, r_i * r_j / jnp.where(is_pair, r_i + r_j, 1.0), r_i)
+
+
 def safe_unit(v: Array, fallback: Array) -> Array:
     """``v / |v|`` along the last axis; ``fallback`` where |v| is (near) zero.
 
@@ -140,7 +145,7 @@ def frame_from_keys(model: Model, position: Array, piston_height: Array, keys: A
     t1, t2 = tangent_basis(normal)
     lever_i = jnp.maximum(r_i + 0.5 * gap, 0.0)
     lever_j = jnp.where(is_pair, jnp.maximum(r_j + 0.5 * gap, 0.0), 0.0)
-    r_eff = jnp.where(is_pair, r_i * r_j / jnp.where(is_pair, r_i + r_j, 1.0), r_i)
+    r_eff = effective_radius(r_i, r_j, is_pair)
     return ContactFrame(
         key=keys,
         valid=valid,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from cdjax._pytree import pytree_dataclass
+from cdjax.contacts import effective_radius
 from cdjax.model import EMPTY_KEY, Model, State
 from cdjax.space import periodic_xy_displacement
 
@@ -173,9 +174,7 @@ def contact_statistics(model: Model, state: State, rel_tol: float = 1e-3) -> Con
     i = jnp.clip(forces.i, 0, n - 1)
     j = jnp.clip(forces.j, 0, n - 1)
     pair = forces.valid & (forces.j < n)
-    r_eff = jnp.where(
-        pair, model.radius[i] * model.radius[j] / (model.radius[i] + model.radius[j]), model.radius[i]
-    )
+    r_eff = effective_radius(model.radius[i], model.radius[j], pair)
     tangential = forces.force - forces.normal_force[:, None] * forces.normal
     carrying = forces.valid & ((jnp.abs(forces.normal_force) > 0) | (jnp.sum(tangential**2, -1) > 0))
     lam = c.excluded / dt
