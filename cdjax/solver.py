@@ -56,12 +56,17 @@ class Impulses:
 class LocalBlocks:
     """Diagonal local blocks (split inverse masses), one scalar per mode and contact.
 
-    ``rotation`` serves torsion and rolling (both are s_i/I_i + s_j/I_j).
+    ``rotation`` serves torsion and rolling (both are s_i/I_i + s_j/I_j).  The ``inv_*``
+    fields hold the reciprocals, computed once per step so that the Jacobi loop multiplies
+    instead of dividing.
     """
 
     normal: Array
     sliding: Array
     rotation: Array
+    inv_normal: Array
+    inv_sliding: Array
+    inv_rotation: Array
 
 
 @pytree_dataclass
@@ -133,10 +138,16 @@ def local_blocks(frame: ContactFrame, inv_mass6: Array, split: Array) -> LocalBl
     rotation = inv_i[:, 3] + inv_j[:, 3]
     one = jnp.ones_like(normal)
     keep = f.valid
+    normal = jnp.where(keep & (normal > 0), normal, one)
+    sliding = jnp.where(keep & (sliding > 0), sliding, one)
+    rotation = jnp.where(keep & (rotation > 0), rotation, one)
     return LocalBlocks(
-        normal=jnp.where(keep & (normal > 0), normal, one),
-        sliding=jnp.where(keep & (sliding > 0), sliding, one),
-        rotation=jnp.where(keep & (rotation > 0), rotation, one),
+        normal=normal,
+        sliding=sliding,
+        rotation=rotation,
+        inv_normal=1.0 / normal,
+        inv_sliding=1.0 / sliding,
+        inv_rotation=1.0 / rotation,
     )
 
 
@@ -199,17 +210,17 @@ def project(model: Model, problem: Problem, p: Impulses, v6: Array, relax: Array
     keep = problem.valid
     r_eff = problem.frame.r_eff
     u_n, u_t, w_n, w_t = relative_velocities(problem, v6)
-    lam = keep * laws.normal_law(p.normal - relax * (u_n - problem.target) / b.normal)
+    lam = keep * laws.normal_law(p.normal - relax * (u_n - problem.target) * b.inv_normal)
     lam_f = lam if problem.friction is None else lam * problem.friction  # friction thresholds
     sliding = torsion = rolling = None
     if p.sliding is not None:
-        trial = p.sliding - relax * u_t / b.sliding[:, None]
+        trial = p.sliding - relax * u_t * b.inv_sliding[:, None]
         sliding = keep[:, None] * laws.sliding_law(trial, lam_f, law.mu)
     if p.torsion is not None:
-        trial = p.torsion - relax * w_n / b.rotation
+        trial = p.torsion - relax * w_n * b.inv_rotation
         torsion = keep * laws.torsion_law(trial, lam_f, law.mu_n, r_eff)
     if p.rolling is not None:
-        trial = p.rolling - relax * w_t / b.rotation[:, None]
+        trial = p.rolling - relax * w_t * b.inv_rotation[:, None]
         rolling = keep[:, None] * laws.rolling_law(trial, lam_f, law.mu_t, r_eff)
     return Impulses(normal=lam, sliding=sliding, torsion=torsion, rolling=rolling)
 
