@@ -2,21 +2,45 @@
 
 * ``cdjax compact CONFIG [--set key=value ...] --out FILE.h5`` — one compaction run;
   ``cdjax compact --resume FILE.h5`` continues an interrupted one.
+* ``cdjax sweep CONFIG [--set key=value ...] --out FILE.h5`` — the batched (μ_t, μ_n)
+  sweep; ``cdjax sweep --resume FILE.h5`` continues one.
+* ``cdjax report FILE.h5 --out DIR`` — Fig. 5, Table 1, additivity and summary of a sweep.
 * ``cdjax render FILE.h5 --out DIR`` — pictures and extended-XYZ files of a run.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
 
 from cdjax.params import InputError
 
 
-def _compact(args: argparse.Namespace) -> int:
-    import signal
+@contextlib.contextmanager
+def _interruptible() -> Iterator[Callable[[], bool]]:
+    """While inside, the first Ctrl-C only sets a flag (the run checkpoints and stops at
+    the end of its chunk); a second one aborts.  Yields the flag's reader."""
+    flag = {"set": False}
 
+    def on_sigint(signum: int, frame: object) -> None:
+        if flag["set"]:
+            raise KeyboardInterrupt
+        flag["set"] = True
+        print("\ninterrupt: finishing the current chunk and writing a checkpoint (Ctrl-C again to abort)")
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield lambda: flag["set"]
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _compact(args: argparse.Namespace) -> int:
     import jax
 
     from cdjax import compaction, io
@@ -48,13 +72,6 @@ def _compact(args: argparse.Namespace) -> int:
         f"device {jax.devices()[0].device_kind}",
         flush=True,
     )
-    interrupted = {"flag": False}
-
-    def on_sigint(signum: int, frame: object) -> None:
-        if interrupted["flag"]:
-            raise KeyboardInterrupt
-        interrupted["flag"] = True
-        print("\ninterrupt: finishing the current chunk and writing a checkpoint (Ctrl-C again to abort)")
 
     def checkpoint(st: object, pr: compaction.Progress) -> None:
         io.write_run(out, config, text, model, initial, st, pr)
@@ -68,20 +85,11 @@ def _compact(args: argparse.Namespace) -> int:
             flush=True,
         )
 
-    previous = signal.signal(signal.SIGINT, on_sigint)
-    try:
+    with _interruptible() as interrupted:
         checkpoint(state, progress)
         state, progress = compaction.run(
-            config,
-            model,
-            state,
-            progress,
-            on_chunk=show,
-            checkpoint=checkpoint,
-            stop=lambda: interrupted["flag"],
+            config, model, state, progress, on_chunk=show, checkpoint=checkpoint, stop=interrupted
         )
-    finally:
-        signal.signal(signal.SIGINT, previous)
     results = io.write_run(out, config, text, model, initial, state, progress)
     if not progress.finished:
         t_now = progress.steps * c.solver.dt
@@ -95,6 +103,135 @@ def _compact(args: argparse.Namespace) -> int:
         f"wall {progress.wall_time:.1f} s -> {out}"
     )
     return 0 if progress.blocked else 3
+
+
+DEVICE_FLAG = "--xla_force_host_platform_device_count"
+
+
+def _use_cpu_devices(n_devices: int) -> None:
+    """One XLA CPU device per core (``XLA_FLAGS``), unless the user set the flag.
+
+    Must run before JAX starts its backend (importing jax-md does; ``import cdjax`` does
+    not, its names load lazily).
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    if DEVICE_FLAG not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {DEVICE_FLAG}={n_devices}".strip()
+
+
+def _part_path(path: str, process: int, n_processes: int) -> str:
+    """The file process ``process`` writes: ``path`` itself, or ``STEM.partPofN.h5``."""
+    if n_processes == 1:
+        return path
+    p = Path(path)
+    return str(p.with_name(f"{p.stem}.part{process}of{n_processes}{p.suffix}"))
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    import jax
+    import numpy as np
+
+    n_proc, proc = args.num_processes, args.process_id
+    if n_proc > 1:  # before anything starts JAX's backend (importing jax-md does)
+        if not args.coordinator:
+            raise InputError("--num-processes > 1 needs --coordinator HOST:PORT (process 0's address).")
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+        jax.distributed.initialize(args.coordinator, num_processes=n_proc, process_id=proc)
+
+    from cdjax import batch, io, sweep
+    from cdjax import config as cfgmod
+
+    combined = args.out or args.resume
+    if not combined:
+        raise InputError("give a CONFIG and --out FILE.h5 (or --resume FILE.h5).")
+    out = _part_path(combined, proc, n_proc)
+    if args.resume:
+        if args.config or args.set:
+            raise InputError("--resume continues a sweep with its stored config: give no CONFIG or --set.")
+        config, text, models, states, progress, initial = io.load_sweep(out)
+        print(f"resuming {out}: {progress.n_finished}/{len(progress.scenes)} scenes finished")
+    else:
+        if not args.config:
+            raise InputError("give a CONFIG and --out FILE.h5 (or --resume FILE.h5).")
+        config, text = cfgmod.load(sweep.SweepConfig, args.config, args.set)
+        scenes = sweep.owned(config, proc, n_proc)
+        models, states, initial = sweep.build_sweep(config, scenes=scenes)
+        progress = sweep.new_progress(config, scenes)
+    c, g = config, config.sweep
+    mesh = batch.scene_mesh(jax.local_devices())
+    if n_proc > 1:
+        print(f"process {proc} of {n_proc}: {len(progress.scenes)} scenes -> {out}")
+    print(
+        f"cdjax sweep: {c.n_scenes} scenes = {len(g.mu_t)} mu_t x {len(g.mu_n)} mu_n x {g.seeds} seeds, "
+        f"N = {c.scene.n_particles}, box {c.scene.box[0]}x{c.scene.box[1]} R, dt = {c.solver.dt} τ, "
+        f"K = {c.solver.iterations}, {c.solver.dtype}, {mesh.devices.size} device(s) "
+        f"{jax.devices()[0].device_kind}, contact slots {states.contacts.capacity}",
+        flush=True,
+    )
+    labels = sweep.points(config)
+
+    def checkpoint(st: object, pr: sweep.SweepProgress) -> None:
+        io.write_sweep(out, config, text, models, st, pr, initial)
+
+    def show(st: object, pr: sweep.SweepProgress, rate: float) -> None:
+        running = [b for b, p in enumerate(pr.scenes) if not p.finished]
+        line = (
+            f"  wall {pr.wall_time:7.0f} s  blocked {pr.n_blocked:3d}/{len(pr.scenes)}  "
+            f"cut {pr.n_finished - pr.n_blocked}  {rate:6.0f} scene-steps/s"
+        )
+        if running:
+            heights = np.array([pr.scenes[b].series.piston_height[-1] for b in running])
+            slow = running[int(np.argmax(heights))]
+            p = pr.scenes[slow]
+            mu_t, mu_n, seed = labels[pr.indices[slow]]
+            line += (
+                f"  slowest (mu_t {mu_t}, mu_n {mu_n}, seed {seed}): t = {p.steps * c.solver.dt:7.1f} τ "
+                f"h = {p.series.piston_height[-1]:7.3f} R E = {p.series.porosity[-1]:.4f} "
+                f"v_p = {p.series.piston_velocity[-1]:+.1e}"
+            )
+        print(line, flush=True)
+
+    with _interruptible() as interrupted:
+        checkpoint(states, progress)
+        states, progress = sweep.run(
+            config,
+            models,
+            states,
+            progress,
+            mesh=mesh,
+            on_chunk=show,
+            checkpoint=checkpoint,
+            stop=interrupted,
+        )
+    res = io.write_sweep(out, config, text, models, states, progress, initial)
+    if n_proc > 1:
+        from jax.experimental import multihost_utils
+
+        gathered = {k: np.asarray(multihost_utils.process_allgather(v)) for k, v in res.items()}
+        res = sweep.merge([{k: v[p] for k, v in gathered.items()} for p in range(n_proc)], n_proc)
+        res = {k: v.astype(bool) if k in ("blocked", "finished") else v for k, v in res.items()}
+        wall = float(np.max(multihost_utils.process_allgather(np.asarray(progress.wall_time))))
+        if proc == 0:
+            parts = [Path(_part_path(combined, p, n_proc)).name for p in range(n_proc)]
+            io.write_merged_sweep(combined, config, text, res, wall, parts)
+        multihost_utils.sync_global_devices("cdjax sweep written")
+    if not progress.finished:
+        print(f"interrupted; resume with: cdjax sweep --resume {combined}")
+        return 130
+    blocked = int(np.sum(res["blocked"]))
+    print(
+        f"finished: {blocked}/{c.n_scenes} blocked, E(0,0) = {res['porosity'][0, 0].mean():.4f}, "
+        f"wall {progress.wall_time:.0f} s -> {combined}"
+    )
+    return 0 if blocked == c.n_scenes else 3
+
+
+def _report(args: argparse.Namespace) -> int:
+    from cdjax.report import report
+
+    for path in report(args.file, args.out):
+        print(path)
+    return 0
 
 
 def _render(args: argparse.Namespace) -> int:
@@ -120,11 +257,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     compact.add_argument("--out", help="result file (HDF5)")
     compact.add_argument("--resume", metavar="FILE", help="continue the run stored in FILE")
     compact.set_defaults(func=_compact)
+    sw = sub.add_parser("sweep", help="the (mu_t, mu_n) porosity sweep (Fig. 5) as one batched program")
+    sw.add_argument("config", nargs="?", help="TOML config, e.g. configs/fig5.toml")
+    sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
+    sw.add_argument("--out", help="result file (HDF5)")
+    sw.add_argument("--resume", metavar="FILE", help="continue the sweep stored in FILE")
+    sw.add_argument(
+        "--cpu-devices",
+        type=int,
+        default=0,
+        help=f"CPU devices for the batch (default: one per core; ignored if XLA_FLAGS has {DEVICE_FLAG})",
+    )
+    sw.add_argument("--coordinator", metavar="HOST:PORT", help="jax.distributed coordinator (process 0)")
+    sw.add_argument("--num-processes", type=int, default=1, help="processes sharing the sweep")
+    sw.add_argument("--process-id", type=int, default=0, help="this process's number, 0 … num-processes − 1")
+    sw.set_defaults(func=_sweep)
+    rep_ = sub.add_parser("report", help="Fig. 5, Table 1, additivity and summary.json of a sweep file")
+    rep_.add_argument("file", help="sweep result file (HDF5)")
+    rep_.add_argument("--out", required=True, help="output folder")
+    rep_.set_defaults(func=_report)
     rend = sub.add_parser("render", help="draw the initial and final configurations of a run")
     rend.add_argument("file", help="compaction result file (HDF5)")
     rend.add_argument("--out", required=True, help="output folder")
     rend.set_defaults(func=_render)
     args = parser.parse_args(argv)
+    if args.command == "sweep":
+        _use_cpu_devices(args.cpu_devices or os.cpu_count() or 1)
     try:
         return args.func(args)
     except InputError as err:

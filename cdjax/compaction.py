@@ -21,10 +21,10 @@ import numpy as np
 from cdjax.deposit import ballistic_deposit
 from cdjax.measure import contact_statistics, porosity, stress
 from cdjax.model import Model, State
-from cdjax.params import ContactLaw, InputError
+from cdjax.params import ContactLaw, InputError, Rows
 from cdjax.scene import Piston, make_scene
 from cdjax.simulate import advance
-from cdjax.step import StepInfo
+from cdjax.timestep import StepInfo
 
 
 def _positive(prefix: str, **values: float) -> None:
@@ -181,8 +181,14 @@ def deposit_porosity(positions: np.ndarray, box: tuple[float, float], radius: fl
     return 1.0 - len(positions) * 4.0 / 3.0 * np.pi * radius**3 / (box[0] * box[1] * height)
 
 
-def build(config: CompactionConfig, positions: np.ndarray | None = None) -> tuple[Model, State]:
-    """Model and initial state: the deposit, with the piston ``start_gap`` above its top."""
+def build(
+    config: CompactionConfig, positions: np.ndarray | None = None, rows: Rows | None = None
+) -> tuple[Model, State]:
+    """Model and initial state: the deposit, with the piston ``start_gap`` above its top.
+
+    ``rows``: the constraint rows to build (default: those the law needs; a batch gives
+    the rows its whole grid needs).
+    """
     dtype = dtype_of(config)
     x = deposit(config) if positions is None else positions
     s = config.solver
@@ -196,6 +202,7 @@ def build(config: CompactionConfig, positions: np.ndarray | None = None) -> tupl
         box=config.scene.box,
         piston=piston,
         law=config.law.law(),
+        rows=rows,
         dt=s.dt,
         iterations=s.iterations,
         relaxation=s.relaxation,

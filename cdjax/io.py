@@ -42,10 +42,13 @@ import numpy as np
 from cdjax import __version__
 from cdjax import config as cfgmod
 from cdjax._pytree import replace
+from cdjax.batch import share_buffers, stack, unstack
 from cdjax.compaction import CompactionConfig, Progress, RestMonitor, Series, build, measurements
 from cdjax.measure import branch_vectors, contact_forces, stress
 from cdjax.model import ContactSet, Model, State
 from cdjax.simulate import allocate_neighbors
+from cdjax.sweep import SweepConfig, SweepProgress, build_sweep, new_progress, points
+from cdjax.sweep import results as sweep_results
 
 FORMAT = "cdjax.compaction"
 
@@ -79,15 +82,17 @@ def _flat_config(config: Any) -> dict[str, Any]:
     return out
 
 
-def _write_header(f: h5py.File, config: CompactionConfig, text: str, status: str) -> None:
-    f.attrs["format"] = FORMAT
+def _write_header(f: h5py.File, config: CompactionConfig, text: str, status: str, fmt: str = FORMAT) -> None:
+    f.attrs["format"] = fmt
     f.attrs["cdjax_version"] = __version__
     f.attrs["jax_version"] = jax.__version__
     f.attrs["config"] = cfgmod.dumps(config)  # the effective config, overrides applied
     f.attrs["config_source"] = text  # the file as given, with the overrides noted
     f.attrs["status"] = status
     f.attrs["blocked"] = status == "blocked"
-    f.attrs["device"] = str(jax.devices()[0].device_kind)
+    devices = jax.devices()
+    kind = str(devices[0].device_kind)
+    f.attrs["device"] = kind if len(devices) == 1 else f"{len(devices)} x {kind}"
     f.attrs["dtype"] = config.solver.dtype
     g = f.create_group("config")
     for k, v in _flat_config(config).items():
@@ -99,24 +104,51 @@ def _write_series(g: h5py.Group, series: Series) -> None:
         g.create_dataset(k, data=v)
 
 
-def _write_checkpoint(f: h5py.File, state: State, progress: Progress) -> None:
-    g = f.create_group("checkpoint")
-    for name in (
-        "position",
-        "velocity",
-        "angular_velocity",
-        "piston_height",
-        "piston_velocity",
-        "time",
-        "step",
-    ):
+_STATE_ARRAYS = (
+    "position",
+    "velocity",
+    "angular_velocity",
+    "piston_height",
+    "piston_velocity",
+    "time",
+    "step",
+)
+
+
+def _write_state(g: h5py.Group, state: State) -> None:
+    """The arrays of a state (one scene, or a stacked batch with a leading axis)."""
+    for name in _STATE_ARRAYS:
         g.create_dataset(name, data=np.asarray(getattr(state, name)))
     c = g.create_group("contacts")
     for field in dataclasses.fields(ContactSet):
         value = getattr(state.contacts, field.name)
         if value is not None:
             c.create_dataset(field.name, data=np.asarray(value))
-    g.attrs["neighbor_capacity"] = state.neighbors.idx.shape[1]
+    g.attrs["neighbor_capacity"] = state.neighbors.spec.capacity
+
+
+def _restore_state(g: h5py.Group, fresh: State) -> State:
+    """``fresh`` (same model, any buffers) with the arrays stored by :func:`_write_state`.
+
+    The neighbour list is left as in ``fresh``: the caller re-allocates it with at least
+    ``g.attrs["neighbor_capacity"]`` pairs.
+    """
+    dtype = fresh.position.dtype
+    arrays = {k: np.asarray(g[k]) for k in _STATE_ARRAYS}
+    contacts = {k: np.asarray(v) for k, v in g["contacts"].items()}
+    cast = {k: jax.numpy.asarray(v, np.int32 if k == "step" else dtype) for k, v in arrays.items()}
+    return replace(
+        fresh,
+        **cast,
+        contacts=ContactSet(
+            **{fld.name: _maybe(contacts, fld.name) for fld in dataclasses.fields(ContactSet)}
+        ),
+    )
+
+
+def _write_checkpoint(f: h5py.File, state: State, progress: Progress) -> None:
+    g = f.create_group("checkpoint")
+    _write_state(g, state)
     g.attrs["steps"] = progress.steps
     g.attrs["wall_time"] = progress.wall_time
     m = progress.monitor
@@ -191,27 +223,12 @@ def load_checkpoint(path: str | Path) -> tuple[CompactionConfig, str, Model, np.
             raise ValueError(f"{path} is not a cdjax compaction file.")
         text = str(f.attrs["config"])
         g = f["checkpoint"]
-        arrays = {k: np.asarray(g[k]) for k in g if isinstance(g[k], h5py.Dataset)}
-        contacts = {k: np.asarray(v) for k, v in g["contacts"].items()}
         series = Series(**{k: np.asarray(v).tolist() for k, v in g["series"].items()})
         attrs = dict(g.attrs)
         initial = np.asarray(f["initial/positions"])
-    config = _config_from_text(text)
-    model, fresh = build(config, initial)
-    dtype = fresh.position.dtype
-    state = replace(
-        fresh,
-        position=jax.numpy.asarray(arrays["position"], dtype),
-        velocity=jax.numpy.asarray(arrays["velocity"], dtype),
-        angular_velocity=jax.numpy.asarray(arrays["angular_velocity"], dtype),
-        piston_height=jax.numpy.asarray(arrays["piston_height"], dtype),
-        piston_velocity=jax.numpy.asarray(arrays["piston_velocity"], dtype),
-        time=jax.numpy.asarray(arrays["time"], dtype),
-        step=jax.numpy.asarray(arrays["step"], np.int32),
-        contacts=ContactSet(
-            **{fld.name: _maybe(contacts, fld.name) for fld in dataclasses.fields(ContactSet)}
-        ),
-    )
+        config = _config_from_text(text)
+        model, fresh = build(config, initial)
+        state = _restore_state(g, fresh)
     state = replace(
         state,
         neighbors=allocate_neighbors(
@@ -235,3 +252,127 @@ def _maybe(arrays: dict[str, np.ndarray], name: str) -> Any:
 def _config_from_text(text: str) -> CompactionConfig:
     data = tomllib.loads(text)
     return cfgmod.from_dict(CompactionConfig, data)
+
+
+SWEEP_FORMAT = "cdjax.sweep"
+
+
+def write_sweep(
+    path: str | Path,
+    config: SweepConfig,
+    config_text: str,
+    models: Model,
+    states: State,
+    progress: SweepProgress,
+    initial: list[np.ndarray],
+) -> dict[str, np.ndarray]:
+    """Write a sweep file (results so far, series, checkpoint); atomic.
+
+    Layout (public; see README): attributes as a compaction file (``format``
+    "cdjax.sweep") plus ``wall_time_s`` and ``n_scenes``; datasets ``mu_t`` (n_t),
+    ``mu_n`` (n_n), ``seeds`` (n_seeds) and, of shape (n_t, n_n, n_seeds),
+    ``porosity``, ``sigma_zz``, ``sigma_zz_plus``, ``sigma_zz_minus`` (units of p),
+    ``blocked``, ``finished``, ``steps``, ``sim_time`` (τ), ``initial_porosity``,
+    ``coordination``, ``piston_height`` (R); ``series/scene_BBB/`` per scene (attributes
+    ``mu_t``, ``mu_n``, ``seed``); ``initial/positions`` (B, N, 3); ``checkpoint/``.
+    Values of unfinished scenes are those of their current state.
+    """
+    if progress.finished:
+        status = "finished"
+    else:
+        status = "interrupted" if any(p.steps for p in progress.scenes) else "running"
+    res = sweep_results(config, models, states, progress, initial)
+    with atomic_h5(path) as f:
+        _write_sweep_results(f, config, config_text, status, res, progress.wall_time)
+        f.attrs["scenes_held"] = len(progress.indices)
+        f.create_dataset("initial/positions", data=np.stack(initial))
+        series = f.create_group("series")
+        labels = points(config)
+        for b, p in zip(progress.indices, progress.scenes, strict=True):
+            mu_t, mu_n, seed = labels[b]
+            g = series.create_group(f"scene_{b:03d}")
+            g.attrs.update({"mu_t": mu_t, "mu_n": mu_n, "seed": seed})
+            _write_series(g, p.series)
+        g = f.create_group("checkpoint")
+        _write_state(g, states)
+        g.attrs["wall_time"] = progress.wall_time
+        g.create_dataset("indices", data=np.asarray(progress.indices, np.int64))
+        monitors = [p.monitor for p in progress.scenes]
+        for name in ("steps", "blocked", "finished"):
+            g.create_dataset(name, data=np.array([getattr(p, name) for p in progress.scenes]))
+        for name in ("quiet_since", "height_at_quiet"):
+            values = [np.nan if m is None or getattr(m, name) is None else getattr(m, name) for m in monitors]
+            g.create_dataset(name, data=np.asarray(values, float))
+    return res
+
+
+def _write_sweep_results(
+    f: h5py.File,
+    config: SweepConfig,
+    config_text: str,
+    status: str,
+    res: dict[str, np.ndarray],
+    wall_time: float,
+) -> None:
+    _write_header(f, config, config_text, status, SWEEP_FORMAT)
+    f.attrs["wall_time_s"] = wall_time
+    f.attrs["n_scenes"] = config.n_scenes
+    f.attrs["all_blocked"] = bool(np.all(res["blocked"]))
+    f.create_dataset("mu_t", data=np.asarray(config.sweep.mu_t))
+    f.create_dataset("mu_n", data=np.asarray(config.sweep.mu_n))
+    f.create_dataset("seeds", data=config.scene.seed + np.arange(config.sweep.seeds))
+    for k, v in res.items():
+        f.create_dataset(k, data=v)
+
+
+def write_merged_sweep(
+    path: str | Path,
+    config: SweepConfig,
+    config_text: str,
+    res: dict[str, np.ndarray],
+    wall_time: float,
+    parts: list[str],
+) -> None:
+    """The combined result file of a sweep split over processes (results only; the
+    series and checkpoints stay in the part files named in attribute ``parts``)."""
+    status = "finished" if bool(np.all(res["finished"])) else "interrupted"
+    with atomic_h5(path) as f:
+        _write_sweep_results(f, config, config_text, status, res, wall_time)
+        f.attrs["parts"] = parts
+
+
+def read_sweep_config(path: str | Path) -> tuple[SweepConfig, str]:
+    """The config stored in a sweep file."""
+    with h5py.File(path, "r") as f:
+        if f.attrs.get("format") != SWEEP_FORMAT:
+            raise ValueError(f"{path} is not a cdjax sweep file (format {f.attrs.get('format')!r}).")
+        text = str(f.attrs["config"])
+    return cfgmod.from_dict(SweepConfig, tomllib.loads(text)), text
+
+
+def load_sweep(path: str | Path) -> tuple[SweepConfig, str, Model, State, SweepProgress, list[np.ndarray]]:
+    """Everything needed to continue the sweep stored in ``path`` (bitwise resume)."""
+    config, text = read_sweep_config(path)
+    with h5py.File(path, "r") as f:
+        initial = list(np.asarray(f["initial/positions"]))
+        g = f["checkpoint"]
+        indices = [int(b) for b in g["indices"]]
+        labels = points(config)
+        deposits = {labels[b][2]: x for b, x in zip(indices, initial, strict=True)}
+        models, fresh, _ = build_sweep(config, deposits, indices)
+        states = _restore_state(g, fresh)
+        capacity = int(g.attrs["neighbor_capacity"])
+        progress = new_progress(config, indices)
+        progress.wall_time = float(g.attrs["wall_time"])
+        for b, p in enumerate(progress.scenes):
+            p.steps = int(g["steps"][b])
+            p.blocked = bool(g["blocked"][b])
+            p.finished = bool(g["finished"][b])
+            assert p.monitor is not None
+            if np.isfinite(g["quiet_since"][b]):
+                p.monitor.quiet_since = float(g["quiet_since"][b])
+                p.monitor.height_at_quiet = float(g["height_at_quiet"][b])
+            s = f[f"series/scene_{b:03d}"]
+            p.series = Series(**{k: np.asarray(v).tolist() for k, v in s.items()})
+    shared = share_buffers(unstack(models), unstack(states), min_neighbor_capacity=capacity)
+    return config, text, models, stack(shared), progress, initial

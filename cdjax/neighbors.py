@@ -105,6 +105,7 @@ def allocate(
     skin: float,
     min_capacity: int = 0,
     capacity: int | None = None,
+    cell_capacity: int | None = None,
 ) -> Neighbors:
     """Build a neighbour list for ``position`` (host side, not jit-able).
 
@@ -112,7 +113,8 @@ def allocate(
     exactly ``capacity`` if given (e.g. a capacity shared by a batch; a list too small
     for the pairs present is flagged as overflowed on its next rebuild).  The z extent of
     the cell grid is rounded up to a multiple of 8 R so that scenes of similar height
-    share compiled code.
+    share compiled code.  ``cell_capacity`` raises the slots per cell of the cell list
+    to at least that value (a batch shares one, see :mod:`cdjax.batch`).
     """
     z_extent = 8.0 * math.ceil(max(z_extent, 1.0) / 8.0)
     fn = _neighbor_fn(box, z_extent, cutoff, skin)
@@ -128,6 +130,8 @@ def allocate(
         nl = jmd_dataclasses.replace(
             nl, idx=jnp.concatenate([idx, pad], axis=1), max_occupancy=capacity, error=error
         )
+    if cell_capacity is not None and nl.cell_list_capacity is not None:
+        nl = jmd_dataclasses.replace(nl, cell_list_capacity=max(cell_capacity, nl.cell_list_capacity))
     spec = NeighborSpec(box, z_extent, cutoff, skin, capacity, nl.cell_list_capacity)
     _TEMPLATES.setdefault(spec, nl)
     return Neighbors(nl.idx, nl.reference_position, nl.error.code, spec)

@@ -1,6 +1,6 @@
 """Host-side driver: buffer allocation, chunked time stepping, overflow recovery.
 
-The physics is in :func:`cdjax.step.step` (pure).  This module runs it in jit-compiled
+The physics is in :func:`cdjax.timestep.step` (pure).  This module runs it in jit-compiled
 ``lax.scan`` chunks.  Buffers have static sizes (jax-md neighbour list, contact
 capacity); a step that overflows one of them is *not applied*: the chunk freezes at the
 last good state, the host re-allocates larger buffers and the step is redone.  No
@@ -22,7 +22,7 @@ from cdjax._pytree import replace
 from cdjax.contacts import candidate_keys
 from cdjax.model import EMPTY_KEY, ContactSet, Model, State, empty_contact_set
 from cdjax.neighbors import Neighbors, z_extent_of
-from cdjax.step import StepInfo, step
+from cdjax.timestep import StepInfo, step
 
 #: Growth factor of a buffer that overflowed.
 GROWTH = 1.5
@@ -38,12 +38,22 @@ def allocate_neighbors(
     piston_height: jax.Array,
     min_capacity: int = 0,
     capacity: int | None = None,
+    *,
+    z_extent: float | None = None,
+    cell_capacity: int | None = None,
 ) -> Neighbors:
-    """A fresh neighbour list for ``position`` (see :func:`cdjax.neighbors.allocate`)."""
+    """A fresh neighbour list for ``position`` (see :func:`cdjax.neighbors.allocate`).
+
+    The cell grid covers the spheres and the piston, or at least ``z_extent`` (R).
+    """
     r_max = float(np.max(np.asarray(model.radius)))
     extent = z_extent_of(np.asarray(position), r_max, float(piston_height) if model.piston else None)
+    if z_extent is not None:
+        extent = max(extent, z_extent)
     cutoff = 2.0 * r_max + model.margin
-    return neighbors.allocate(position, model.box, extent, cutoff, model.skin, min_capacity, capacity)
+    return neighbors.allocate(
+        position, model.box, extent, cutoff, model.skin, min_capacity, capacity, cell_capacity
+    )
 
 
 def count_contacts(model: Model, state: State) -> int:
@@ -116,6 +126,39 @@ def _head(a: jax.Array, n: int) -> jax.Array:
     return a[:n]
 
 
+def steps_chunk(
+    model: Model, state: State, length: int, n_steps: jax.Array | int
+) -> tuple[State, StepInfo, jax.Array]:
+    """The body of :func:`run_steps` (not jitted; :mod:`cdjax.batch` maps it over scenes).
+
+    Steps are taken under ``lax.cond``: once a step overflows or ``n_steps`` are done,
+    the remaining iterations of the scan cost nothing (outside ``vmap``, which turns the
+    condition into a select).  Skipped steps report an all-zero info.
+    """
+    _, info_shape = jax.eval_shape(step, model, state)
+    skipped = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), info_shape)
+    Carry = tuple[State, jax.Array]
+
+    def take(current: State) -> tuple[State, StepInfo, jax.Array]:
+        new, info = step(model, current)
+        good = ~info.overflow
+        kept = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), new, current)
+        return kept, info, good
+
+    def hold(current: State) -> tuple[State, StepInfo, jax.Array]:
+        return current, skipped, jnp.asarray(False)
+
+    def body(carry: Carry, k: jax.Array) -> tuple[Carry, tuple[StepInfo, jax.Array]]:
+        current, ok = carry
+        go = ok & (k < n_steps)
+        current, info, good = jax.lax.cond(go, take, hold, current)
+        applied = go & good
+        return (current, ok & (applied | ~go)), (info, applied)
+
+    (state, _), (info, applied) = jax.lax.scan(body, (state, jnp.asarray(True)), jnp.arange(length))
+    return state, info, applied
+
+
 @functools.partial(jax.jit, static_argnames="length")
 def run_steps(
     model: Model, state: State, length: int, n_steps: jax.Array | int | None = None
@@ -128,18 +171,13 @@ def run_steps(
     long) and a per-step boolean ``applied``.  ``n_steps`` is dynamic, so a shorter
     run reuses the compiled chunk.
     """
-    todo = length if n_steps is None else n_steps
-    Carry = tuple[State, jax.Array]
+    return steps_chunk(model, state, length, length if n_steps is None else n_steps)
 
-    def body(carry: Carry, k: jax.Array) -> tuple[Carry, tuple[StepInfo, jax.Array]]:
-        current, ok = carry
-        new, info = step(model, current)
-        ok = ok & ~info.overflow & (k < todo)
-        current = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new, current)
-        return (current, ok), (info, ok)
 
-    (state, _), (info, applied) = jax.lax.scan(body, (state, jnp.asarray(True)), jnp.arange(length))
-    return state, info, applied
+def empty_info(model: Model, state: State) -> StepInfo:
+    """Step infos of zero steps (arrays of length 0), e.g. of a run that did not move."""
+    _, info = jax.eval_shape(step, model, state)
+    return jax.tree_util.tree_map(lambda s: np.zeros((0, *s.shape), s.dtype), info)
 
 
 def advance(
@@ -180,7 +218,5 @@ def advance(
         if callback is not None:
             callback(state, infos[-1])
     if not infos:
-        _, info, _ = jax.eval_shape(lambda: run_steps(model, state, 1))
-        empty = jax.tree_util.tree_map(lambda s: jnp.zeros((0, *s.shape[1:]), s.dtype), info)
-        return state, empty
+        return state, empty_info(model, state)
     return state, jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *infos)

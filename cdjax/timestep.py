@@ -17,6 +17,7 @@ from cdjax._pytree import pytree_dataclass, replace
 from cdjax.contacts import ContactFrame, detect, local_to_world, world_to_local
 from cdjax.measure import kinetic_energy
 from cdjax.model import EMPTY_KEY, ContactSet, Model, State
+from cdjax.neighbors import Neighbors
 from cdjax.solver import Impulses, Problem, Residual, local_blocks, solve, split_counts
 from cdjax.space import wrap_xy
 
@@ -121,12 +122,27 @@ def record(frame: ContactFrame, p: Impulses, cohesion: Array | None) -> ContactS
     )
 
 
-def step(model: Model, state: State) -> tuple[State, StepInfo]:
-    """Advance ``state`` by one time step dt.  Pure, jit- and vmap-compatible.
+@pytree_dataclass
+class Prepared:
+    """What a step knows before its solve: the contact problem and its warm start.
 
-    Check ``info.overflow``: when set, the returned state must be discarded and the step
-    redone with larger buffers (see :func:`cdjax.simulate.advance`).
+    Attributes:
+      problem: the solver's problem (:class:`cdjax.solver.Problem`).
+      warm: impulses of the previous step for persisting contacts.
+      neighbors: the neighbour list updated to the step's start positions.
+      n_found: number of contacts found (may exceed the buffer).
+      overflow: a buffer was too small (see :class:`StepInfo`).
     """
+
+    problem: Problem
+    warm: Impulses
+    neighbors: Neighbors
+    n_found: Array
+    overflow: Array
+
+
+def prepare(model: Model, state: State) -> Prepared:
+    """Neighbour list, contact detection and frames, targets, local blocks (pure)."""
     dt = model.dt
     n = model.n_spheres
     neighbors = state.neighbors.update(state.position)
@@ -155,7 +171,21 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
         valid=valid,
         friction=None if model.wall_friction else jnp.where(wall, 0.0, 1.0).astype(valid.dtype),
     )
-    impulses, v6, res = solve(model, problem, warm_start(state.contacts, frame))
+    return Prepared(problem, warm_start(state.contacts, frame), neighbors, n_found, overflow)
+
+
+def step(model: Model, state: State) -> tuple[State, StepInfo]:
+    """Advance ``state`` by one time step dt.  Pure, jit- and vmap-compatible.
+
+    Check ``info.overflow``: when set, the returned state must be discarded and the step
+    redone with larger buffers (see :func:`cdjax.simulate.advance`).
+    """
+    dt = model.dt
+    n = model.n_spheres
+    prep = prepare(model, state)
+    problem, frame = prep.problem, prep.problem.frame
+    impulses, v6, res = solve(model, problem, prep.warm)
+    velocity6, gap, cohesion = problem.velocity6, frame.gap, problem.cohesion
 
     velocity = v6[:n, :3]
     position = wrap_xy(state.position + dt * velocity, model.box)
@@ -170,11 +200,11 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
         time=(state.step + 1).astype(dt.dtype) * dt,  # not accumulated: exact in float32
         step=state.step + 1,
         contacts=record(frame, impulses, cohesion),
-        neighbors=neighbors,
+        neighbors=prep.neighbors,
     )
     info = StepInfo(
-        overflow=overflow,
-        n_contacts=n_found.astype(jnp.int32),
+        overflow=prep.overflow,
+        n_contacts=prep.n_found.astype(jnp.int32),
         residual=res,
         max_overlap=jnp.max(jnp.where(frame.valid, -gap, 0.0), initial=0.0),
         max_displacement=dt * jnp.sqrt(jnp.max(jnp.sum(velocity**2, -1))),
@@ -187,4 +217,4 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
     return new_state, info
 
 
-__all__ = ["EMPTY_KEY", "StepInfo", "body_arrays", "record", "step", "warm_start"]
+__all__ = ["EMPTY_KEY", "Prepared", "StepInfo", "body_arrays", "prepare", "record", "step", "warm_start"]

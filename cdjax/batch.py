@@ -1,0 +1,284 @@
+"""Batches of scenes advanced by one compiled program, sharded over the devices.
+
+A batch is B scenes whose models and states are stacked along a new leading axis (every
+array leaf gets axis 0; static fields must agree, see :func:`stack`).  The scenes may
+differ in their contact-law parameters, deposits, piston loads — anything that is an
+array — but share one structure: the same constraint rows (pick the union of what the
+scenes need: :meth:`cdjax.params.Rows.needed_by` of a law holding the whole grid's
+values), the same neighbour-list and contact
+buffer sizes (:func:`share_buffers`).
+
+Layout of the compiled chunk (:func:`run_chunk`):
+
+* ``shard_map`` splits the batch axis over the devices of a 1-D mesh (:func:`scene_mesh`;
+  on a CPU host, ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` makes one device
+  per core, and XLA runs each device's work on its own core);
+* inside each shard ``lax.map`` runs the single-scene chunk
+  (:func:`cdjax.simulate.steps_chunk`) scene after scene: one scene's K Jacobi
+  iterations run back to back on data that stays in cache, which measured faster on CPU
+  than ``vmap`` (every op touching all scenes);
+* every step runs under ``lax.cond``, so a scene that is frozen (blocked, or with its
+  step budget spent) costs nothing while the others go on.
+
+:func:`advance` is the host-side driver: per-scene step budgets, round-robin balancing
+of the active scenes over the shards, and overflow handling as in
+:func:`cdjax.simulate.advance` (a step that overflows a buffer is not applied; the
+shared buffers grow and that scene redoes it; no contact is dropped).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable, Sequence
+from typing import TypeVar
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec
+
+from cdjax._pytree import replace
+from cdjax.model import Model, State
+from cdjax.simulate import (
+    CONTACTS_PER_SPHERE,
+    GROWTH,
+    allocate_neighbors,
+    count_contacts,
+    empty_info,
+    resize_contacts,
+    steps_chunk,
+)
+from cdjax.timestep import StepInfo
+
+T = TypeVar("T")
+
+#: Name of the batch axis of the device mesh.
+AXIS = "scene"
+
+
+def stack(trees: Sequence[T]) -> T:
+    """Stack pytrees of equal structure along a new leading axis (host side).
+
+    Raises ``ValueError`` naming the first difference if the structures differ (e.g.
+    different constraint rows or buffer sizes: build the scenes with common ``rows``
+    and call :func:`share_buffers` first).
+    """
+    if not trees:
+        raise ValueError("cannot stack an empty batch")
+    first = jax.tree_util.tree_structure(trees[0])
+    for k, t in enumerate(trees[1:], 1):
+        other = jax.tree_util.tree_structure(t)
+        if other != first:
+            raise ValueError(
+                f"scene {k} differs in structure from scene 0 (static fields, rows or buffer "
+                f"sizes); build all scenes with the same rows and call share_buffers first.\n"
+                f"scene 0: {first}\nscene {k}: {other}"
+            )
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def take(tree: T, k: int) -> T:
+    """Scene ``k`` of a stacked batch."""
+    return jax.tree_util.tree_map(lambda a: a[k], tree)
+
+
+def unstack(tree: T) -> list[T]:
+    """The scenes of a stacked batch, as a list."""
+    size = batch_size(tree)
+    return [take(tree, k) for k in range(size)]
+
+
+def batch_size(tree: object) -> int:
+    """Length of the leading axis of a stacked batch."""
+    return int(jax.tree_util.tree_leaves(tree)[0].shape[0])
+
+
+def _permute(tree: T, order: np.ndarray) -> T:
+    index = jnp.asarray(order)
+    return jax.tree_util.tree_map(lambda a: a[index], tree)
+
+
+def share_buffers(
+    models: Sequence[Model],
+    states: Sequence[State],
+    *,
+    min_neighbor_capacity: int = 0,
+    min_contact_capacity: int = 0,
+) -> list[State]:
+    """Give every scene the same neighbour-list spec and contact capacity (host side).
+
+    Each scene's list is allocated at its own positions; the batch takes the largest
+    pair capacity, cell capacity and grid height, and every scene is re-allocated with
+    those.  The contact buffer holds the most contacts any scene has, with head room,
+    and at least ``CONTACTS_PER_SPHERE`` slots per sphere (as for a single run).  The
+    contact set is kept (sorted by key), so warm starts survive.
+    """
+    fresh = [allocate_neighbors(m, s.position, s.piston_height) for m, s in zip(models, states, strict=True)]
+    capacity = max(min_neighbor_capacity, *(nb.spec.capacity for nb in fresh))
+    cells = [nb.spec.cell_capacity for nb in fresh if nb.spec.cell_capacity is not None]
+    cell_capacity = max(cells) if cells else None
+    z_extent = max(nb.spec.z_extent for nb in fresh)
+    shared = [
+        replace(
+            s,
+            neighbors=allocate_neighbors(
+                m,
+                s.position,
+                s.piston_height,
+                capacity=capacity,
+                z_extent=z_extent,
+                cell_capacity=cell_capacity,
+            ),
+        )
+        for m, s in zip(models, states, strict=True)
+    ]
+    needed = max(count_contacts(m, s) for m, s in zip(models, states, strict=True))
+    slots = max(
+        min_contact_capacity,
+        math.ceil(GROWTH * needed) + 8,
+        CONTACTS_PER_SPHERE * models[0].n_spheres,
+        *(s.contacts.capacity for s in states),
+    )
+    return [replace(s, contacts=resize_contacts(s.contacts, slots)) for s in shared]
+
+
+def scene_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
+    """A 1-D mesh over ``devices`` (default: all of them) for the batch axis."""
+    devs = np.asarray(jax.devices() if devices is None else list(devices))
+    return Mesh(devs, (AXIS,))
+
+
+@functools.partial(jax.jit, static_argnames=("length", "mesh"))
+def run_chunk(
+    model: Model, state: State, n_steps: jax.Array, length: int, mesh: Mesh
+) -> tuple[State, StepInfo, jax.Array]:
+    """Up to ``n_steps[b]`` steps of every scene b, in one compiled program.
+
+    ``model`` and ``state`` are stacked batches whose size is a multiple of the mesh
+    size.  Returns the stacked states, infos (B, length) and ``applied`` (B, length),
+    with the semantics of :func:`cdjax.simulate.run_steps` per scene.
+    """
+
+    def shard(m: Model, s: State, n: jax.Array) -> tuple[State, StepInfo, jax.Array]:
+        return jax.lax.map(lambda a: steps_chunk(a[0], a[1], length, a[2]), (m, s, n))
+
+    spec = PartitionSpec(AXIS)
+    # check_vma=False: the skipped-step branch builds constants that are not marked as
+    # varying over the scene axis; every value here is per scene anyway.
+    mapped = jax.shard_map(shard, mesh=mesh, in_specs=(spec, spec, spec), out_specs=spec, check_vma=False)
+    return mapped(model, state, n_steps)
+
+
+def balance(active: np.ndarray, n_shards: int) -> np.ndarray:
+    """A permutation of the (padded) batch dealing the active scenes round-robin to the
+    shards, so that every device gets an equal share of the work.
+
+    ``active`` has length B, a multiple of ``n_shards``; shard d holds slots
+    [d·B/D, (d+1)·B/D) of the permuted batch.
+    """
+    size = len(active)
+    per = size // n_shards
+    dealt = np.concatenate([np.flatnonzero(active), np.flatnonzero(~active)])
+    order = np.empty(size, np.int64)
+    for slot, scene in enumerate(dealt):
+        order[(slot % n_shards) * per + slot // n_shards] = scene
+    return order
+
+
+def _pad(tree: T, size: int) -> T:
+    """Pad a stacked batch to ``size`` scenes with copies of its last scene."""
+    extra = size - batch_size(tree)
+    if extra == 0:
+        return tree
+    return jax.tree_util.tree_map(
+        lambda a: jnp.concatenate([a, jnp.broadcast_to(a[-1:], (extra, *a.shape[1:]))]), tree
+    )
+
+
+def _grow(models: Model, states: State, infos: list[StepInfo]) -> State:
+    """Shared buffers large enough for the failed steps ``infos`` (host side)."""
+    scenes, ms = unstack(states), unstack(models)
+    neighbor_capacity = scenes[0].neighbors.spec.capacity
+    contact_capacity = scenes[0].contacts.capacity
+    grow_neighbors = any(bool(s.neighbors.update(s.position).did_buffer_overflow) for s in scenes) or any(
+        int(i.n_contacts) <= contact_capacity for i in infos
+    )
+    needed = max(int(i.n_contacts) for i in infos)
+    shared = share_buffers(
+        ms,
+        scenes,
+        min_neighbor_capacity=math.ceil(GROWTH * neighbor_capacity) if grow_neighbors else 0,
+        min_contact_capacity=math.ceil(GROWTH * needed) + 8 if needed > contact_capacity else 0,
+    )
+    return stack(shared)
+
+
+def advance(
+    models: Model,
+    states: State,
+    n_steps: Sequence[int] | np.ndarray,
+    *,
+    chunk: int = 500,
+    mesh: Mesh | None = None,
+    callback: Callable[[State, list[StepInfo]], None] | None = None,
+) -> tuple[State, list[StepInfo]]:
+    """Advance scene b of a stacked batch by exactly ``n_steps[b]`` valid steps.
+
+    Args:
+      models, states: stacked batch (:func:`stack`, after :func:`share_buffers`).
+      n_steps: (B,) step budgets; 0 freezes a scene.
+      chunk: steps per compiled chunk.
+      mesh: device mesh of the batch axis (default :func:`scene_mesh`).  The batch is
+        padded to a multiple of its size with frozen copies.
+      callback: called after every chunk with the states and, per scene, that chunk's
+        infos of applied steps.
+
+    Returns:
+      The states and, per scene, the infos of its applied steps (stacked along axis 0).
+    """
+    budget = np.asarray(n_steps, np.int64)
+    size = batch_size(states)
+    if budget.shape != (size,) or np.any(budget < 0):
+        raise ValueError(f"n_steps must be {size} non-negative step counts, got {budget!r}")
+    mesh = scene_mesh() if mesh is None else mesh
+    n_dev = mesh.devices.size
+    padded = n_dev * math.ceil(size / n_dev)
+    models_p = _pad(models, padded)
+    length = int(max(1, min(chunk, int(budget.max(initial=0)))))
+    done = np.zeros(size, np.int64)
+    empty = empty_info(take(models, 0), take(states, 0))
+    pieces: list[list[StepInfo]] = [[empty] for _ in range(size)]
+    while np.any(done < budget):
+        todo = np.zeros(padded, np.int64)
+        todo[:size] = np.minimum(length, budget - done)
+        order = balance(todo > 0, n_dev)
+        inverse = np.argsort(order)
+        new, info, applied = run_chunk(
+            _permute(models_p, order),
+            _permute(_pad(states, padded), order),
+            jnp.asarray(todo[order], jnp.int32),
+            length,
+            mesh,
+        )
+        new, info, applied = (_permute(x, inverse[:size]) for x in (new, info, applied))
+        host_info = jax.tree_util.tree_map(np.asarray, info)
+        n_ok = np.asarray(applied).sum(axis=1)
+        failed = []
+        chunk_infos = []
+        for b in range(size):
+            chunk_infos.append(jax.tree_util.tree_map(lambda a: a[b, : n_ok[b]], host_info))  # noqa: B023
+            pieces[b].append(chunk_infos[-1])
+            if n_ok[b] < todo[b]:
+                failed.append(jax.tree_util.tree_map(lambda a: a[b, n_ok[b]], host_info))  # noqa: B023
+        done += n_ok
+        states = new
+        if failed:
+            states = _grow(models, states, failed)
+        if callback is not None:
+            callback(states, chunk_infos)
+    return states, [_concat(p) for p in pieces]
+
+
+def _concat(pieces: list[StepInfo]) -> StepInfo:
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *pieces)

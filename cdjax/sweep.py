@@ -1,0 +1,304 @@
+"""The (μ_t, μ_n) porosity sweep of the paper's Fig. 5 as one batched program.
+
+Every grid point × deposit seed is a scene of the paper's compaction
+(:mod:`cdjax.compaction`); all of them advance together in one compiled, sharded chunk
+(:mod:`cdjax.batch`).  Each scene has its own rest monitor; a scene that is blocked (or
+reached ``rest.max_time``) is frozen while the others go on.  The batch ends when every
+scene is finished.
+
+Scenes are ordered (μ_t, μ_n, seed) in C order: scene b = (i·n_n + j)·n_seeds + s holds
+μ_t = ``grid.mu_t[i]``, μ_n = ``grid.mu_n[j]`` and the deposit of seed
+``scene.seed + s``.  Any scene can be re-run alone with ``cdjax compact`` on
+:func:`scene_config` (same deposit, same law; the constraint rows of a batch are those
+the whole grid needs, so a lone run with fewer rows agrees to round-off per step, not
+bitwise over a chaotic run).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+
+import jax
+import numpy as np
+
+from cdjax import batch
+from cdjax.compaction import (
+    CompactionConfig,
+    Progress,
+    RestMonitor,
+    build,
+    deposit,
+    deposit_porosity,
+    dtype_of,
+    measurements,
+)
+from cdjax.model import Model, State
+from cdjax.params import ContactLaw, InputError, Rows
+from cdjax.timestep import StepInfo
+
+#: The paper's Fig. 5 grid of μ_t and μ_n (includes all of Table 1's points).
+FIG5_VALUES = (0.0, 0.1, 0.2, 0.3, 0.5, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class GridConfig:
+    mu_t: tuple[float, ...] = FIG5_VALUES  # rolling friction values μ_t [-]
+    mu_n: tuple[float, ...] = FIG5_VALUES  # torsion friction values μ_n [-]
+    seeds: int = 4  # deposits per grid point: seeds scene.seed, scene.seed + 1, … [-]
+
+    def validate(self, prefix: str) -> None:
+        for name in ("mu_t", "mu_n"):
+            values = getattr(self, name)
+            if not values:
+                raise InputError(f"{prefix}.{name} must list at least one value.")
+            if any(v < 0 for v in values):
+                raise InputError(f"{prefix}.{name} must be >= 0, got {values}.")
+            if len(set(values)) != len(values):
+                raise InputError(f"{prefix}.{name} lists a value twice: {values}.")
+        if self.seeds < 1:
+            raise InputError(f"{prefix}.seeds must be >= 1, got {self.seeds}.")
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig(CompactionConfig):
+    """A compaction config (``law.mu_t``/``law.mu_n`` are ignored) plus the grid."""
+
+    sweep: GridConfig = GridConfig()
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(n_t, n_n, n_seeds)."""
+        return len(self.sweep.mu_t), len(self.sweep.mu_n), self.sweep.seeds
+
+    @property
+    def n_scenes(self) -> int:
+        return math.prod(self.shape)
+
+
+def points(config: SweepConfig) -> list[tuple[float, float, int]]:
+    """(μ_t, μ_n, seed) of every scene, in batch order (see module docstring)."""
+    g = config.sweep
+    return [(t, n, config.scene.seed + s) for t in g.mu_t for n in g.mu_n for s in range(g.seeds)]
+
+
+def scene_config(config: SweepConfig, mu_t: float, mu_n: float, seed: int) -> CompactionConfig:
+    """The single compaction of one scene of the sweep."""
+    fields = {f.name: getattr(config, f.name) for f in dataclasses.fields(CompactionConfig)}
+    fields["law"] = dataclasses.replace(config.law, mu_t=mu_t, mu_n=mu_n)
+    fields["scene"] = dataclasses.replace(config.scene, seed=seed)
+    return CompactionConfig(**fields)
+
+
+def rows_of(config: SweepConfig) -> Rows:
+    """The constraint rows the whole grid needs (shared by every scene of the batch)."""
+    law = config.law
+    return Rows.needed_by(
+        ContactLaw(
+            mu=law.mu,
+            mu_t=np.asarray(config.sweep.mu_t),
+            mu_n=np.asarray(config.sweep.mu_n),
+            f_coh=law.f_coh,
+            d_coh=law.d_coh,
+        )
+    )
+
+
+def deposits(config: SweepConfig) -> dict[int, np.ndarray]:
+    """The ballistic deposit of every seed (float64), computed once per seed."""
+    seeds = sorted({s for _, _, s in points(config)})
+    return {s: deposit(scene_config(config, 0.0, 0.0, s)) for s in seeds}
+
+
+@dataclasses.dataclass
+class SweepProgress:
+    """What a sweep has done: one :class:`Progress` per scene it holds, and the wall time.
+
+    ``indices`` are the held scenes' numbers in the whole sweep (all of them, unless the
+    sweep is split over processes, see :func:`owned`).
+    """
+
+    scenes: list[Progress]
+    indices: list[int]
+    wall_time: float = 0.0
+
+    @property
+    def finished(self) -> bool:
+        return all(p.finished for p in self.scenes)
+
+    @property
+    def n_blocked(self) -> int:
+        return sum(p.blocked for p in self.scenes)
+
+    @property
+    def n_finished(self) -> int:
+        return sum(p.finished for p in self.scenes)
+
+
+def owned(config: SweepConfig, process: int, n_processes: int) -> list[int]:
+    """The scenes process ``process`` of ``n_processes`` runs (b ≡ process mod n)."""
+    if not 0 <= process < n_processes:
+        raise InputError(f"process id {process} is not in [0, {n_processes}).")
+    return list(range(process, config.n_scenes, n_processes))
+
+
+def build_sweep(
+    config: SweepConfig,
+    initial: dict[int, np.ndarray] | None = None,
+    scenes: list[int] | None = None,
+) -> tuple[Model, State, list[np.ndarray]]:
+    """Stacked models and states of the sweep's scenes (all, or the numbers ``scenes``),
+    buffers shared, and their deposits."""
+    dtype_of(config)
+    initial = deposits(config) if initial is None else initial
+    rows = rows_of(config)
+    models, states, positions = [], [], []
+    every = points(config)
+    for mu_t, mu_n, seed in (every[b] for b in (range(len(every)) if scenes is None else scenes)):
+        model, state = build(scene_config(config, mu_t, mu_n, seed), initial[seed], rows=rows)
+        models.append(model)
+        states.append(state)
+        positions.append(initial[seed])
+    states = batch.share_buffers(models, states)
+    return batch.stack(models), batch.stack(states), positions
+
+
+def new_progress(config: SweepConfig, scenes: list[int] | None = None) -> SweepProgress:
+    """A fresh progress for the sweep's scenes (all, or the numbers ``scenes``)."""
+    indices = list(range(config.n_scenes)) if scenes is None else list(scenes)
+    dt = config.solver.dt
+    held = [
+        Progress(monitor=RestMonitor(config.rest, config.scene.n_particles, dt, config.load)) for _ in indices
+    ]
+    return SweepProgress(scenes=held, indices=indices)
+
+
+def run(
+    config: SweepConfig,
+    models: Model,
+    states: State,
+    progress: SweepProgress,
+    *,
+    mesh: jax.sharding.Mesh | None = None,
+    on_chunk: Callable[[State, SweepProgress, float], None] | None = None,
+    checkpoint: Callable[[State, SweepProgress], None] | None = None,
+    stop: Callable[[], bool] | None = None,
+) -> tuple[State, SweepProgress]:
+    """Advance every unfinished scene by ``output.chunk`` steps at a time until all are
+    blocked or at ``rest.max_time``.
+
+    The callbacks are those of :func:`cdjax.compaction.run`, for the whole batch
+    (``on_chunk`` gets the rate in scene-steps per second).  Resuming is calling ``run``
+    again with the checkpointed states and progress.
+    """
+    out = config.output
+    dt = config.solver.dt
+    grains = config.scene.n_particles * 4.0 / 3.0 * math.pi
+    area = config.scene.box[0] * config.scene.box[1]
+    max_steps = math.ceil(config.rest.max_time / dt - 1e-9)
+    last_checkpoint = time.perf_counter()
+    while not progress.finished:
+        budgets = np.array(
+            [0 if p.finished else min(out.chunk, max_steps - p.steps) for p in progress.scenes]
+        )
+        t0 = time.perf_counter()
+        states, infos = batch.advance(models, states, budgets, chunk=out.chunk, mesh=mesh)
+        jax.block_until_ready(states.position)
+        elapsed = time.perf_counter() - t0
+        progress.wall_time += elapsed
+        for p, n, info in zip(progress.scenes, budgets, infos, strict=True):
+            if n:
+                _record(p, info, int(n), dt, out.series_every, grains, area, max_steps)
+        if on_chunk is not None:
+            on_chunk(states, progress, float(budgets.sum()) / max(elapsed, 1e-9))
+        if progress.finished:
+            break
+        now = time.perf_counter()
+        if stop is not None and stop():
+            if checkpoint is not None:
+                checkpoint(states, progress)
+            break
+        if checkpoint is not None and now - last_checkpoint > 60 * out.checkpoint_minutes:
+            checkpoint(states, progress)
+            last_checkpoint = now
+    return states, progress
+
+
+def _record(
+    p: Progress,
+    info: StepInfo,
+    n: int,
+    dt: float,
+    every: int,
+    grains: float,
+    area: float,
+    max_steps: int,
+) -> None:
+    """Feed one scene's chunk to its series and rest monitor (as compaction.run does)."""
+    p.series.extend(info, p.steps + 1, dt, every, grains, area)
+    p.steps += n
+    assert p.monitor is not None
+    p.blocked = p.monitor.update(p.steps * dt, info)
+    p.finished = p.blocked or p.steps >= max_steps
+
+
+#: Result arrays of a sweep, each of shape (n_t, n_n, n_seeds); stresses in units of p.
+RESULT_FIELDS = (
+    "porosity",
+    "sigma_zz",
+    "sigma_zz_plus",
+    "sigma_zz_minus",
+    "coordination",
+    "sim_time",
+    "piston_height",
+)
+
+
+def results(
+    config: SweepConfig,
+    models: Model,
+    states: State,
+    progress: SweepProgress,
+    initial: list[np.ndarray],
+) -> dict[str, np.ndarray]:
+    """Results as arrays of shape (n_t, n_n, n_seeds).
+
+    Scenes the progress does not hold (another process's) are NaN, ``blocked`` and
+    ``finished`` false, ``steps`` −1; :func:`merge` combines the parts.
+    """
+    per_scene = [
+        measurements(batch.take(models, k), batch.take(states, k), config.piston.pressure)
+        for k in range(len(progress.indices))
+    ]
+    values: dict[str, list] = {k: [r[k] for r in per_scene] for k in RESULT_FIELDS}
+    values["blocked"] = [p.blocked for p in progress.scenes]
+    values["finished"] = [p.finished for p in progress.scenes]
+    values["steps"] = [p.steps for p in progress.scenes]
+    values["initial_porosity"] = [deposit_porosity(x, config.scene.box) for x in initial]
+    out = {}
+    for name, v in values.items():
+        fill, dtype = MISSING[name] if name in MISSING else (np.nan, float)
+        full = np.full(config.n_scenes, fill, dtype)
+        full[progress.indices] = v
+        out[name] = full.reshape(config.shape)
+    return out
+
+
+#: Fill value and dtype of a result array at scenes a part does not hold.
+MISSING: dict[str, tuple[object, type]] = {
+    "blocked": (False, bool),
+    "finished": (False, bool),
+    "steps": (-1, np.int64),
+}
+
+
+def merge(parts: list[dict[str, np.ndarray]], n_processes: int) -> dict[str, np.ndarray]:
+    """Combine the result arrays of the ``n_processes`` parts of a split sweep: scene b
+    comes from part b mod n_processes."""
+    shape = parts[0]["porosity"].shape
+    owner = (np.arange(math.prod(shape)).reshape(shape) % n_processes)[None]
+    return {
+        name: np.take_along_axis(np.stack([p[name] for p in parts]), owner, axis=0)[0] for name in parts[0]
+    }

@@ -1,0 +1,223 @@
+"""Throughput of the batched sweep program against running the same scenes one by one.
+
+    python experiments/bench_sweep.py [--batches 1 6 36 144] [--steps 20] [--repeats 3]
+
+Scenes: the paper's scene (configs/fig5.toml: N = 1015, float64, K = 50) at the first B
+points of the Fig. 5 batch order (grid points × seeds), from their deposits.  For each B:
+
+* batched: ``cdjax.batch.advance`` of all B scenes by ``--steps`` steps, sharded over one
+  XLA CPU device per core (the ``cdjax sweep`` layout); compile time measured on the first
+  call, then the median of ``--repeats`` timed calls;
+* sequential: the same B scenes one after another through the single-run path
+  (``cdjax.advance``, one device), median of ``--repeats``.
+
+A profile of one paper-scene step (single-run path, one core) splits the step into the
+neighbour-list update, contact detection and frames, local blocks, and the K Jacobi
+iterations (scatter of impulses to bodies vs. gather + projection).
+
+Writes experiments/results/bench_sweep.json.  Run it on an otherwise idle machine.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={os.cpu_count()}"
+    ).strip()
+
+import argparse
+import json
+import platform
+import resource
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from cdjax import batch, compaction, simulate, sweep
+from cdjax import config as cfgmod
+from cdjax._pytree import replace
+from cdjax.contacts import detect
+from cdjax.solver import body_velocities, project
+from cdjax.timestep import prepare, step
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}"
+
+
+def median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def scenes(config: sweep.SweepConfig, size: int):
+    """Models and states of the first ``size`` scenes of the (repeated) batch order."""
+    pts = sweep.points(config)
+    deposits = sweep.deposits(config)
+    rows = sweep.rows_of(config)
+    out = []
+    for b in range(size):
+        mu_t, mu_n, seed = pts[b % len(pts)]
+        single = sweep.scene_config(config, mu_t, mu_n, seed)
+        model, state = compaction.build(single, deposits[seed], rows=rows)
+        out.append((model, simulate.initial_buffers(model, state)))
+    return out
+
+
+def bench_batch(config, size: int, steps: int, repeats: int) -> dict:
+    sc = scenes(config, size)
+    models = [m for m, _ in sc]
+    states = batch.share_buffers(models, [s for _, s in sc])
+    stacked_m, stacked_s = batch.stack(models), batch.stack(states)
+    budget = [steps] * size
+    mesh = batch.scene_mesh()
+
+    def batched() -> None:
+        out, _ = batch.advance(stacked_m, stacked_s, budget, chunk=steps, mesh=mesh)
+        jax.block_until_ready(out.position)
+
+    t0 = time.perf_counter()
+    batched()
+    compile_s = time.perf_counter() - t0
+    t_batch = median_time(batched, repeats)
+
+    def sequential() -> None:
+        for m, s in zip(models, states, strict=True):
+            out, _ = simulate.advance(m, s, steps, chunk=steps)
+            jax.block_until_ready(out.position)
+
+    sequential_first = time.perf_counter()
+    for m, s in zip(models[:1], states[:1], strict=True):  # compile the single-run chunk
+        jax.block_until_ready(simulate.advance(m, s, steps, chunk=steps)[0].position)
+    sequential_compile = time.perf_counter() - sequential_first
+    t_seq = median_time(sequential, max(1, repeats if size <= 36 else 1))
+    slots = states[0].contacts.capacity
+    batched_rate = size * steps / t_batch
+    sequential_rate = size * steps / t_seq
+    return {
+        "B": size,
+        "contact_slots": slots,
+        "compile_s_batched": compile_s - t_batch,
+        "compile_s_sequential": sequential_compile,
+        "batched_scene_steps_per_s": batched_rate,
+        "sequential_scene_steps_per_s": sequential_rate,
+        "speedup": batched_rate / sequential_rate,
+        "batched_ns_per_contact_update": 1e9 / (batched_rate * slots * config.solver.iterations),
+        "sequential_ns_per_contact_update": 1e9 / (sequential_rate * slots * config.solver.iterations),
+    }
+
+
+def profile_step(config, repeats: int) -> dict:
+    """Split one step of the paper scene (after 300 steps of compaction) into its parts."""
+    (model, state), *_ = scenes(config, 1)
+    state, _ = simulate.advance(model, state, 300)
+    K = model.iterations
+
+    def timed(fn, *args) -> float:
+        jitted = jax.jit(fn)
+        jax.block_until_ready(jitted(*args))
+        return median_time(lambda: jax.block_until_ready(jitted(*args)), max(repeats, 5))
+
+    t_step = timed(lambda m, s: step(m, s)[0].position, model, state)
+    t_step1 = timed(lambda m, s: step(replace(m, iterations=1), s)[0].position, model, state)
+    nbrs = state.neighbors
+    t_nbr = timed(lambda s: s.neighbors.update(s.position).idx, state)
+    t_detect = timed(
+        lambda m, s: detect(m, s.position, s.piston_height, nbrs, s.contacts.capacity)[0].normal, model, state
+    )
+    prep = jax.jit(prepare)(model, state)
+    problem, warm = prep.problem, prep.warm
+
+    def scatter_loop(pr, p):
+        return jax.lax.fori_loop(0, K, lambda _, v: v + body_velocities(pr, p) * 1e-30, pr.velocity6)
+
+    def gather_loop(pr, p):
+        v6 = body_velocities(pr, p)
+        return jax.lax.fori_loop(0, K, lambda _, q: project(model, pr, q, v6, model.relaxation), p)
+
+    t_scatter = timed(scatter_loop, problem, warm)
+    t_gather = timed(gather_loop, problem, warm)
+    per_iter = (t_step - t_step1) / (K - 1)
+    overhead = t_step - K * per_iter
+    n_contacts = int(np.sum(np.asarray(state.contacts.key) != np.iinfo(np.int32).max))
+    return {
+        "scene_step_s": t_step,
+        "K": K,
+        "contact_slots": state.contacts.capacity,
+        "contacts_in_use": n_contacts,
+        "jacobi_iteration_s": per_iter,
+        "jacobi_share": K * per_iter / t_step,
+        "overhead_s": overhead,
+        "overhead_share": overhead / t_step,
+        "neighbor_update_s": t_nbr,
+        "detect_and_frames_s": t_detect,
+        "scatter_share_of_iteration": t_scatter / K / per_iter,
+        "gather_project_share_of_iteration": t_gather / K / per_iter,
+        "ns_per_contact_update_single": per_iter / state.contacts.capacity * 1e9,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--batches", type=int, nargs="+", default=[1, 6, 36, 144])
+    parser.add_argument("--steps", type=int, default=20, help="time steps per timed call")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--config", default=str(ROOT / "configs" / "fig5.toml"))
+    parser.add_argument("--out", default=str(ROOT / "experiments" / "results" / "bench_sweep.json"))
+    args = parser.parse_args(argv)
+    config, _ = cfgmod.load(sweep.SweepConfig, args.config)
+    compaction.dtype_of(config)
+    result = {
+        "machine": machine(),
+        "jax_version": jax.__version__,
+        "devices": f"{len(jax.devices())} x {jax.devices()[0].device_kind}",
+        "dtype": config.solver.dtype,
+        "n_particles": config.scene.n_particles,
+        "iterations_K": config.solver.iterations,
+        "steps_per_call": args.steps,
+        "repeats": args.repeats,
+        "timing": "median wall time of the repeats",
+        "batches": [],
+    }
+    for size in args.batches:
+        row = bench_batch(config, size, args.steps, args.repeats)
+        print(json.dumps(row), flush=True)
+        result["batches"].append(row)
+    by_b = {r["B"]: r for r in result["batches"]}
+    result["compile_s"] = max(r["compile_s_batched"] for r in result["batches"])
+    if 36 in by_b:
+        result["speedup_B36"] = by_b[36]["speedup"]
+    result["profile"] = profile_step(config, args.repeats)
+    print(json.dumps(result["profile"]), flush=True)
+    result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(args.out + ".tmp")
+    tmp.write_text(json.dumps(result, indent=2) + "\n")
+    tmp.replace(args.out)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

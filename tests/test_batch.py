@@ -1,0 +1,171 @@
+"""Batches of scenes: one compiled program, frozen scenes, shared buffers, sharding."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scenes import random_tree
+
+import cdjax
+from cdjax import batch
+from cdjax._pytree import replace
+
+PARAMS = [(0.0, 0.0, 0), (0.3, 0.1, 1), (1.0, 1.0, 2)]
+
+
+def scene(mu_t: float, mu_n: float, seed: int, n: int = 8):
+    """A cohesive random tree under a piston; deposit (and size) differ with the seed."""
+    x = random_tree(n + seed, seed=11 + seed, centre=(10.0, 10.0, 1.0 + 6.0))
+    x[:, 2] -= x[:, 2].min() - 1.0  # lowest sphere on the floor
+    law = cdjax.ContactLaw(mu=0.3, mu_t=mu_t, mu_n=mu_n, f_coh=1.0, d_coh=0.05)
+    piston = cdjax.Piston(height=float(x[:, 2].max()) + 1.05, mass=1000.0, load=2.0)
+    return cdjax.make_scene(
+        x, box=(20.0, 20.0), piston=piston, law=law, dt=0.1, iterations=30, rows=cdjax.Rows()
+    )
+
+
+def same_size_scenes():
+    """Scenes of equal N (a batch needs equal shapes), different laws and deposits."""
+    out = []
+    for mu_t, mu_n, seed in PARAMS:
+        x = random_tree(10, seed=20 + seed, centre=(10.0, 10.0, 7.0))
+        x[:, 2] -= x[:, 2].min() - 1.0
+        law = cdjax.ContactLaw(mu=0.3, mu_t=mu_t, mu_n=mu_n, f_coh=1.0, d_coh=0.05)
+        piston = cdjax.Piston(height=float(x[:, 2].max()) + 1.05, mass=1000.0, load=2.0)
+        out.append(
+            cdjax.make_scene(
+                x, box=(20.0, 20.0), piston=piston, law=law, dt=0.1, iterations=30, rows=cdjax.Rows()
+            )
+        )
+    return out
+
+
+def test_batch_equals_separate_runs_with_per_scene_budgets():
+    """Scenes differing in law and deposit, with different step budgets (one frozen),
+    advanced as one batch, equal the same scenes advanced one by one."""
+    scenes = same_size_scenes()
+    models = [m for m, _ in scenes]
+    states = batch.share_buffers(models, [s for _, s in scenes])
+    budgets = [60, 0, 35]
+    out, infos = batch.advance(batch.stack(models), batch.stack(states), budgets, chunk=25)
+    for k, ((m, _), s0) in enumerate(zip(scenes, states, strict=True)):
+        single, single_info = cdjax.advance(m, s0, budgets[k], chunk=25)
+        got = batch.take(out, k)
+        np.testing.assert_allclose(np.asarray(got.position), np.asarray(single.position), atol=1e-12)
+        np.testing.assert_allclose(
+            np.asarray(got.angular_velocity), np.asarray(single.angular_velocity), atol=1e-10
+        )
+        assert int(got.step) == budgets[k]
+        assert len(infos[k].piston_height) == budgets[k]
+        np.testing.assert_allclose(infos[k].piston_height, np.asarray(single_info.piston_height), atol=1e-12)
+    # the frozen scene did not change at all
+    frozen = batch.take(out, 1)
+    np.testing.assert_array_equal(np.asarray(frozen.position), np.asarray(states[1].position))
+
+
+def test_batch_overflow_is_recovered_without_losing_contacts():
+    """Shared buffers that are far too small (4 contact slots, 4 pair slots) overflow in
+    every scene; the batch grows them and redoes the steps: the result equals a batch
+    with ample buffers."""
+    scenes = same_size_scenes()
+    models = [m for m, _ in scenes]
+    ample = batch.share_buffers(models, [s for _, s in scenes])
+    tiny = []
+    for m, s in zip(models, ample, strict=True):
+        spec = s.neighbors.spec
+        nb = cdjax.simulate.allocate_neighbors(
+            m,
+            s.position,
+            s.piston_height,
+            capacity=4,
+            z_extent=spec.z_extent,
+            cell_capacity=spec.cell_capacity,
+        )
+        tiny.append(
+            replace(s, neighbors=nb, contacts=cdjax.model.empty_contact_set(4, m.rows, s.position.dtype))
+        )
+    stacked_models = batch.stack(models)
+    ref, _ = batch.advance(stacked_models, batch.stack(ample), [40, 40, 40], chunk=20)
+    got, infos = batch.advance(stacked_models, batch.stack(tiny), [40, 40, 40], chunk=20)
+    assert got.contacts.capacity > 4 and got.neighbors.spec.capacity > 4
+    np.testing.assert_allclose(np.asarray(got.position), np.asarray(ref.position), atol=1e-12)
+    assert all(not np.any(i.overflow) for i in infos)  # only applied steps are reported
+
+
+def test_balance_deals_active_scenes_evenly():
+    active = np.array([True, True, True, False, False, False, True, False])
+    order = batch.balance(active, 2)
+    assert sorted(order.tolist()) == list(range(8))
+    assert active[order[:4]].sum() == 2 and active[order[4:]].sum() == 2
+
+
+def test_stack_names_the_difference():
+    (m0, _), (m1, _) = scene(0.0, 0.0, 0), scene(0.3, 0.0, 0)
+    m1 = replace(m1, rows=cdjax.Rows(rolling=False))
+    with pytest.raises(ValueError, match="same rows"):
+        batch.stack([m0, m1])
+
+
+SHARDED = textwrap.dedent(
+    """
+    import json, sys
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    sys.path.insert(0, {tests!r})
+    import numpy as np
+    from test_batch import same_size_scenes
+    from cdjax import batch
+    scenes = same_size_scenes()
+    models = [m for m, _ in scenes]
+    states = batch.stack(batch.share_buffers(models, [s for _, s in scenes]))
+    models = batch.stack(models)
+    budgets = [50, 20, 50]
+    two, _ = batch.advance(models, states, budgets, chunk=25, mesh=batch.scene_mesh())
+    one, _ = batch.advance(models, states, budgets, chunk=25, mesh=batch.scene_mesh(jax.devices()[:1]))
+    print(json.dumps({{
+        "devices": len(jax.devices()),
+        "max_diff": float(np.max(np.abs(np.asarray(two.position) - np.asarray(one.position)))),
+        "moved": float(np.max(np.abs(np.asarray(two.position) - np.asarray(states.position)))),
+        "steps": np.asarray(two.step).tolist(),
+    }}))
+    """
+)
+
+
+def test_sharded_over_two_cpu_devices_equals_one_device():
+    """The batch axis sharded over 2 host devices (XLA_FLAGS) gives the one-device result."""
+    tests = str(Path(__file__).parent)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    out = subprocess.run(
+        [sys.executable, "-c", SHARDED.format(tests=tests)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result["devices"] == 2
+    assert result["steps"] == [50, 20, 50]
+    assert result["moved"] > 1e-3  # the scenes did move
+    assert result["max_diff"] < 1e-12
+
+
+def test_jit_cache_is_shared_by_equal_batches():
+    """A second batch with the same structure reuses the compiled chunk."""
+    scenes = same_size_scenes()
+    models = [m for m, _ in scenes]
+    states = batch.stack(batch.share_buffers(models, [s for _, s in scenes]))
+    models = batch.stack(models)
+    batch.advance(models, states, [5, 5, 5], chunk=5)
+    before = batch.run_chunk._cache_size()
+    batch.advance(models, states, [5, 3, 0], chunk=5)
+    assert batch.run_chunk._cache_size() == before

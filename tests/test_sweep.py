@@ -1,0 +1,169 @@
+"""The batched sweep: scene layout, per-scene freezing, checkpoint/resume, file layout."""
+
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+
+from cdjax import batch, compaction, io, sweep
+from cdjax import config as cfgmod
+from cdjax.params import InputError
+
+TINY = """
+[scene]
+n_particles = 24
+box = [7.0, 7.0]
+seed = 3
+[piston]
+mass = 10.0
+[solver]
+iterations = 20
+dtype = "float64"
+[rest]
+window = 20.0
+max_time = 300.0
+[output]
+chunk = 100
+series_every = 10
+[sweep]
+mu_t = [0.0, 1.0]
+mu_n = [0.0]
+seeds = 2
+"""
+
+
+def tiny(**overrides: str) -> tuple[sweep.SweepConfig, str]:
+    data = cfgmod.tomllib.loads(TINY)
+    for k, v in overrides.items():
+        cfgmod.set_key(data, f"{k}={v}")
+    return cfgmod.from_dict(sweep.SweepConfig, data), TINY
+
+
+def test_scene_order_and_single_scene_config():
+    config, _ = tiny()
+    assert sweep.points(config) == [(0.0, 0.0, 3), (0.0, 0.0, 4), (1.0, 0.0, 3), (1.0, 0.0, 4)]
+    single = sweep.scene_config(config, 1.0, 0.0, 4)
+    assert single.law.mu_t == 1.0 and single.scene.seed == 4 and single.piston == config.piston
+    rows = sweep.rows_of(config)
+    assert rows.rolling and not rows.torsion  # the grid's union: μ_n = 0 everywhere
+
+
+def test_grid_validation():
+    with pytest.raises(InputError, match=r"sweep\.mu_t"):
+        tiny(**{"sweep.mu_t": "[0.1, 0.1]"})
+    with pytest.raises(InputError, match=r"sweep\.seeds"):
+        tiny(**{"sweep.seeds": "0"})
+
+
+def test_batched_scene_equals_its_single_run():
+    """A scene of the batch equals ``cdjax compact`` of its scene_config with the same rows
+    (chunks, rest monitor and series included)."""
+    config, _ = tiny()
+    models, states, initial = sweep.build_sweep(config)
+    progress = sweep.new_progress(config)
+    states, progress = sweep.run(config, models, states, progress)
+    b = 2  # (μ_t, μ_n, seed) = (1, 0, 3)
+    single = sweep.scene_config(config, *sweep.points(config)[b])
+    model, state = compaction.build(single, initial[b], rows=sweep.rows_of(config))
+    state, alone = compaction.run(single, model, state, compaction.Progress())
+    got = batch.take(states, b)
+    assert progress.scenes[b].steps == alone.steps and progress.scenes[b].blocked == alone.blocked
+    np.testing.assert_allclose(np.asarray(got.position), np.asarray(state.position), atol=1e-10)
+    np.testing.assert_allclose(
+        progress.scenes[b].series.piston_height, alone.series.piston_height, atol=1e-10
+    )
+
+
+def test_resume_is_bitwise_and_file_layout(tmp_path):
+    """Interrupt after one chunk, write, load, go on: the same as an uninterrupted sweep."""
+    config, text = tiny()
+    models, states, initial = sweep.build_sweep(config)
+    ref_states, ref = sweep.run(config, models, states, sweep.new_progress(config))
+
+    path = tmp_path / "sweep.h5"
+    calls = {"n": 0}
+
+    def stop() -> bool:
+        calls["n"] += 1
+        return True
+
+    _, cut = sweep.run(
+        config,
+        models,
+        states,
+        sweep.new_progress(config),
+        stop=stop,
+        checkpoint=lambda s, p: io.write_sweep(path, config, text, models, s, p, initial),
+    )
+    assert calls["n"] == 1 and not cut.finished
+    with h5py.File(path) as f:
+        assert f.attrs["format"] == "cdjax.sweep" and f.attrs["status"] == "interrupted"
+        assert f["porosity"].shape == (2, 1, 2)
+    config2, _, models2, states2, progress2, _ = io.load_sweep(path)
+    assert config2 == config
+    states2, progress2 = sweep.run(config2, models2, states2, progress2)
+    np.testing.assert_array_equal(np.asarray(states2.position), np.asarray(ref_states.position))
+    assert [p.steps for p in progress2.scenes] == [p.steps for p in ref.scenes]
+    assert [p.series.porosity for p in progress2.scenes] == [p.series.porosity for p in ref.scenes]
+
+    res = io.write_sweep(path, config, text, models2, states2, progress2, initial)
+    with h5py.File(path) as f:
+        for name in (
+            "porosity",
+            "sigma_zz",
+            "sigma_zz_plus",
+            "sigma_zz_minus",
+            "blocked",
+            "steps",
+            "sim_time",
+            "initial_porosity",
+        ):
+            assert f[name].shape == (2, 1, 2), name
+        np.testing.assert_array_equal(f["mu_t"][:], [0.0, 1.0])
+        for name in ("config", "cdjax_version", "wall_time_s", "device", "dtype"):
+            assert name in f.attrs
+        assert f.attrs["status"] == "finished"
+    # physics: a finished scene's packing carries the load (σ_zz = p within the rest
+    # criterion's 1%, up to the inertia left), and compaction lowered the porosity
+    done = res["blocked"]
+    assert done[0, 0].all()  # (0, 0) blocks well within 300 τ; μ_t = 1 creeps on
+    assert np.all(np.abs(res["sigma_zz"][done] - 1.0) < 0.05)
+    assert np.all(res["porosity"] < res["initial_porosity"])
+
+
+@pytest.mark.slow
+def test_two_processes_with_jax_distributed_equal_one(tmp_path):
+    """``cdjax sweep`` split over two processes (jax.distributed on loopback, gloo CPU
+    collectives) writes a combined file equal to a one-process sweep."""
+    import socket
+    import subprocess
+    import sys
+
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    base = [sys.executable, "-m", "cdjax.cli", "sweep", str(cfg), "--cpu-devices", "1"]
+    dist = ["--coordinator", f"127.0.0.1:{port}", "--num-processes", "2"]
+    procs = [
+        subprocess.Popen(
+            [*base, "--out", str(tmp_path / "two.h5"), *dist, "--process-id", str(p)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        for p in (0, 1)
+    ]
+    one = subprocess.run(
+        [*base, "--out", str(tmp_path / "one.h5")], capture_output=True, text=True, check=False
+    )
+    outs = [p.communicate(timeout=900)[0] for p in procs]
+    assert all(p.returncode in (0, 3) for p in procs), outs
+    assert one.returncode in (0, 3), one.stdout + one.stderr
+    with h5py.File(tmp_path / "two.h5") as a, h5py.File(tmp_path / "one.h5") as b:
+        assert list(a.attrs["parts"]) == ["two.part0of2.h5", "two.part1of2.h5"]
+        for name in ("porosity", "sigma_zz_plus", "steps", "blocked"):
+            np.testing.assert_allclose(a[name][:], b[name][:], atol=1e-12, err_msg=name)
+        assert (a["steps"][:] > 0).all()
