@@ -356,7 +356,8 @@ def load_sweep(path: str | Path) -> tuple[SweepConfig, str, Model, State, SweepP
     with h5py.File(path, "r") as f:
         initial = list(np.asarray(f["initial/positions"]))
         g = f["checkpoint"]
-        indices = [int(b) for b in g["indices"]]
+        # files written before sweeps could be split over processes hold every scene
+        indices = [int(b) for b in g["indices"]] if "indices" in g else list(range(config.n_scenes))
         labels = points(config)
         deposits = {labels[b][2]: x for b, x in zip(indices, initial, strict=True)}
         models, fresh, _ = build_sweep(config, deposits, indices)

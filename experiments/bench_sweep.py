@@ -36,6 +36,7 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from cdjax import batch, compaction, simulate, sweep
@@ -147,12 +148,21 @@ def profile_step(config, repeats: int) -> dict:
     prep = jax.jit(prepare)(model, state)
     problem, warm = prep.problem, prep.warm
 
+    # Each loop carries what the other half would produce, perturbed by a negligible
+    # data dependence, so that XLA cannot hoist the timed half out of the loop.
     def scatter_loop(pr, p):
-        return jax.lax.fori_loop(0, K, lambda _, v: v + body_velocities(pr, p) * 1e-30, pr.velocity6)
+        def body(_, q):
+            v = body_velocities(pr, q)
+            return replace(q, normal=q.normal * (1.0 + 1e-30 * jnp.sum(v)))
+
+        return jax.lax.fori_loop(0, K, body, p).normal
 
     def gather_loop(pr, p):
-        v6 = body_velocities(pr, p)
-        return jax.lax.fori_loop(0, K, lambda _, q: project(model, pr, q, v6, model.relaxation), p)
+        def body(_, v6):
+            q = project(model, pr, p, v6, model.relaxation)
+            return v6 * (1.0 + 1e-30 * jnp.sum(q.normal))
+
+        return jax.lax.fori_loop(0, K, body, body_velocities(pr, p))
 
     t_scatter = timed(scatter_loop, problem, warm)
     t_gather = timed(gather_loop, problem, warm)
@@ -170,6 +180,8 @@ def profile_step(config, repeats: int) -> dict:
         "overhead_share": overhead / t_step,
         "neighbor_update_s": t_nbr,
         "detect_and_frames_s": t_detect,
+        "scatter_s": t_scatter / K,
+        "gather_project_s": t_gather / K,
         "scatter_share_of_iteration": t_scatter / K / per_iter,
         "gather_project_share_of_iteration": t_gather / K / per_iter,
         "ns_per_contact_update_single": per_iter / state.contacts.capacity * 1e9,
@@ -185,6 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--config", default=str(ROOT / "configs" / "fig5.toml"))
     parser.add_argument("--out", default=str(ROOT / "experiments" / "results" / "bench_sweep.json"))
+    parser.add_argument("--profile-only", action="store_true", help="only the step profile (printed)")
     args = parser.parse_args(argv)
     config, _ = cfgmod.load(sweep.SweepConfig, args.config)
     compaction.dtype_of(config)
@@ -200,6 +213,9 @@ def main(argv: list[str] | None = None) -> int:
         "timing": "median wall time of the repeats",
         "batches": [],
     }
+    if args.profile_only:
+        print(json.dumps(profile_step(config, args.repeats), indent=2))
+        return 0
     for size in args.batches:
         row = bench_batch(config, size, args.steps, args.repeats)
         print(json.dumps(row), flush=True)
