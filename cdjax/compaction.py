@@ -90,6 +90,7 @@ class SolverConfig:
     dt: float = 0.1  # time step [τ]
     iterations: int = 50  # projected Jacobi iterations per step K [-]
     relaxation: float = 1.0  # Jacobi relaxation ω_r in (0, 2) [-]
+    acceleration: str = "none"  # "none" or "nesterov" (momentum with restarts) [-]
     overlap_correction: float = 0.0  # β: fraction of an overlap removed per step [-]
     margin: float = 0.1  # contact detection gap [R]
     skin: float = 0.5  # neighbour-list skin [R]
@@ -99,6 +100,10 @@ class SolverConfig:
         _positive(prefix, dt=self.dt, margin=self.margin)
         if self.iterations < 1:
             raise InputError(f"{prefix}.iterations must be >= 1, got {self.iterations}.")
+        if self.acceleration not in ("none", "nesterov"):
+            raise InputError(
+                f"{prefix}.acceleration must be 'none' or 'nesterov', got {self.acceleration!r}."
+            )
         if self.dtype not in ("float32", "float64"):
             raise InputError(f"{prefix}.dtype must be 'float32' or 'float64', got {self.dtype!r}.")
 
@@ -206,6 +211,7 @@ def build(
         dt=s.dt,
         iterations=s.iterations,
         relaxation=s.relaxation,
+        acceleration=s.acceleration,
         overlap_correction=s.overlap_correction,
         margin=s.margin,
         skin=s.skin,

@@ -57,6 +57,8 @@ class Model:
       wall_friction: whether the floor and piston contacts have sliding, rolling and
         torsion friction (the paper is silent; default yes, same laws as sphere pairs).
       wall_cohesion: whether the floor and piston are cohesive (default yes).
+      acceleration: ``"none"`` (plain projected Jacobi) or ``"nesterov"`` (momentum on
+        the Jacobi sweep with adaptive restart, see :func:`cdjax.solver.solve`) (static).
     """
 
     radius: Array
@@ -80,6 +82,7 @@ class Model:
     skin: float = static_field()
     wall_friction: bool = static_field(default=True)
     wall_cohesion: bool = static_field(default=True)
+    acceleration: str = static_field(default="none")
 
     @property
     def n_spheres(self) -> int:

@@ -26,6 +26,7 @@ import numpy as np
 from cdjax.model import Model, State, empty_contact_set
 from cdjax.params import ContactLaw, InputError, Rows, law_as_arrays, validate_law
 from cdjax.simulate import allocate_neighbors, initial_buffers
+from cdjax.solver import ACCELERATIONS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,6 +94,7 @@ def make_scene(
     iterations: int = 50,
     relaxation: float = 1.0,
     mass_splitting: bool = True,
+    acceleration: str = "none",
     overlap_correction: float = 0.0,
     margin: float = 0.1,
     skin: float = 0.5,
@@ -124,6 +126,7 @@ def make_scene(
       relaxation: Jacobi relaxation ω_r in (0, 2).
       mass_splitting: the solver's stabilisation (see :mod:`cdjax.solver`); ``False``
         gives plain Jacobi, for comparison only.
+      acceleration: ``"none"`` or ``"nesterov"`` (see :func:`cdjax.solver.solve`).
       overlap_correction: β in [0, 1], fraction of an existing overlap removed per step
         through the velocity.  Default 0: with a finite K, any β > 0 pumps energy into
         a column under the heavy piston (measured: the piston is launched, see the
@@ -181,6 +184,8 @@ def make_scene(
         raise InputError(f"iterations must be an integer >= 1, got {iterations}.")
     if not 0 < relaxation < 2:
         raise InputError(f"relaxation must lie in (0, 2), got {relaxation}.")
+    if acceleration not in ACCELERATIONS:
+        raise InputError(f"acceleration must be one of {ACCELERATIONS}, got {acceleration!r}.")
     if not 0 <= overlap_correction <= 1:
         raise InputError(f"overlap_correction must lie in [0, 1], got {overlap_correction}.")
     validate_law(law)
@@ -236,6 +241,7 @@ def make_scene(
         skin=float(skin),
         wall_friction=bool(wall_friction),
         wall_cohesion=bool(wall_cohesion),
+        acceleration=acceleration,
     )
     pos = jnp.asarray(x, dtype)
     height = jnp.asarray(0.0 if piston is None else piston.height, dtype)

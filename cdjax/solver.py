@@ -242,15 +242,72 @@ def residual(model: Model, problem: Problem, p: Impulses, v6: Array) -> Residual
     return Residual(max=jnp.sqrt(jnp.max(sq)), rms=jnp.sqrt(jnp.sum(sq) / count))
 
 
+#: The solver variants (``Model.acceleration``).
+ACCELERATIONS = ("none", "nesterov")
+
+
+def _metric_dot(problem: Problem, a: Impulses, b: Impulses) -> Array:
+    """Σ D·a·b over contacts and modes (the local blocks as metric; units of energy)."""
+    blocks = problem.blocks
+    total = jnp.sum(blocks.normal * a.normal * b.normal)
+    if a.sliding is not None:
+        total = total + jnp.sum(blocks.sliding[:, None] * a.sliding * b.sliding)
+    if a.torsion is not None:
+        total = total + jnp.sum(blocks.rotation * a.torsion * b.torsion)
+    if a.rolling is not None:
+        total = total + jnp.sum(blocks.rotation[:, None] * a.rolling * b.rolling)
+    return total
+
+
 def solve(model: Model, problem: Problem, warm: Impulses) -> tuple[Impulses, Array, Residual]:
     """K = ``model.iterations`` projected Jacobi iterations from the warm start.
+
+    ``model.acceleration``:
+
+    * ``"none"``: p ← proj(p − ω_r D⁻¹(H v(p) − target)), every contact at once;
+    * ``"nesterov"``: the same sweep taken at an extrapolated point,
+      p_{k+1} = sweep(y_k), y_{k+1} = p_{k+1} + β_k (p_{k+1} − p_k) with Nesterov's
+      β_k = (θ_k − 1)/θ_{k+1}, θ_{k+1} = (1 + √(1 + 4θ_k²))/2, and the gradient restart of
+      O'Donoghue & Candès (2015) — θ ← 1 (no momentum) whenever
+      ⟨p_{k+1} − y_k, p_{k+1} − p_k⟩_D < 0, the step turned against the momentum — and
+      a residual restart: also when the sweep's correction ‖p_{k+1} − y_k‖_D grew (the
+      tangential modes' Jacobi map rotates, which momentum alone amplifies: measured on a
+      chain with a heavy middle sphere, stuck at a 17% error without it).
+      Same cost per iteration plus one reduction; the returned impulses are always a
+      projected (admissible) iterate.  The contact law stays non-associated, so this
+      is a heuristic acceleration of the fixed-point map, not a convex solver: its
+      benefit is measured, not assumed (experiments/speed_vs_error.py).
 
     Returns the impulses, the end-of-step body velocities (B, 6) and the residual.
     """
 
-    def iteration(_: int, p: Impulses) -> Impulses:
+    def sweep(p: Impulses) -> Impulses:
         return project(model, problem, p, body_velocities(problem, p), model.relaxation)
 
-    p = jax.lax.fori_loop(0, model.iterations, iteration, warm)
+    if model.acceleration == "none":
+        p = jax.lax.fori_loop(0, model.iterations, lambda _, q: sweep(q), warm)
+    elif model.acceleration == "nesterov":
+        tree_map = jax.tree_util.tree_map
+
+        Carry = tuple[Impulses, Impulses, Array, Array]
+
+        def accelerated(_: int, carry: Carry) -> Carry:
+            p, y, theta, last = carry
+            new = sweep(y)
+            step_ = tree_map(jnp.subtract, new, p)
+            moved = tree_map(jnp.subtract, new, y)  # the sweep's correction at y
+            size = _metric_dot(problem, moved, moved)
+            restart = (_metric_dot(problem, moved, step_) < 0) | (size > last)
+            theta_next = 0.5 * (1.0 + jnp.sqrt(1.0 + 4.0 * theta**2))
+            beta = jnp.where(restart, 0.0, (theta - 1.0) / theta_next)
+            theta_next = jnp.where(restart, 1.0, theta_next)
+            y_next = tree_map(lambda a, d: a + beta * d, new, step_)
+            return new, y_next, theta_next, size
+
+        one = jnp.ones((), problem.valid.dtype)
+        start = (warm, warm, one, jnp.asarray(jnp.inf, one.dtype))
+        p, _, _, _ = jax.lax.fori_loop(0, model.iterations, accelerated, start)
+    else:
+        raise ValueError(f"unknown acceleration {model.acceleration!r}; choose from {ACCELERATIONS}")
     v6 = body_velocities(problem, p)
     return p, v6, residual(model, problem, p, v6)

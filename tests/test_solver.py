@@ -262,3 +262,27 @@ def test_piston_1000_sphere_masses_is_stable():
     assert overlap.max() < 5e-3
     assert overlap[2000:].max() < 0.5 * overlap[:1000].max()
     assert abs(float(state.piston_height) - 10.0) < 0.05
+
+
+# Nesterov momentum on the Jacobi sweep (with restarts) converges to the same fixed point
+# and needs far fewer iterations where plain Jacobi is slow (measured, error relative to
+# the largest force: column K = 10³: 3e-8 against 0.16 plain; tree K = 100: 1e-10
+# against 3e-3 plain; the heavy chain, where plain Jacobi is already fast, 3e-14 at
+# K = 100 against 1e-16).
+NESTEROV = {
+    "column5_piston": (column_scene, (1000,), 1e-6),
+    "chain3_heavy": (heavy_chain_scene, (100,), 1e-10),
+    "tree20_cohesive": (tree_scene, (100,), 1e-8),
+}
+
+
+@pytest.mark.parametrize("case", list(NESTEROV))
+def test_nesterov_jacobi_converges_to_the_reference_in_fewer_iterations(case):
+    build, ks, tol = NESTEROV[case]
+    model, state, piston = build()
+    ref = reference_of(model, state, LAW, piston)
+    fast = jacobi_errors(dataclasses.replace(model, acceleration="nesterov"), state, ref, ks)
+    assert fast[-1] < tol
+    if case != "chain3_heavy":
+        plain = jacobi_errors(model, state, ref, ks)
+        assert fast[-1] < 1e-3 * plain[-1]

@@ -161,9 +161,10 @@ def test_bad_per_sphere_arrays(field: str, value: Any) -> None:
         ("relaxation", 2.0),
         ("relaxation", 0.0),
         ("overlap_correction", 1.5),
+        ("acceleration", "anderson"),
     ],
 )
-def test_bad_solver_settings(field: str, value: float) -> None:
+def test_bad_solver_settings(field: str, value: float | str) -> None:
     with pytest.raises(cdjax.InputError, match=field):
         _scene(**{field: value})
 

@@ -1,0 +1,208 @@
+"""Hard cases, in float32 and float64: no NaN/inf, bounded overlap, no energy from nowhere,
+the right equilibrium forces.
+
+The heavy-piston cases use the Nesterov-accelerated Jacobi sweep: plain Jacobi at K = 50
+leaves a column of 20 spheres under the paper's piston out of balance after 200 τ (contact
+forces 0.85 F, still oscillating), Nesterov balances it to 1e-8 (measured).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scenes import MASS, column
+
+import cdjax
+from cdjax.deposit import ballistic_deposit
+from cdjax.measure import contact_forces
+
+DTYPES = [jnp.float32, jnp.float64]
+#: Relative force-balance tolerance per dtype where the solver converges.
+BALANCE = {jnp.float32: 0.02, jnp.float64: 1e-6}
+
+
+def ids(dtype) -> str:
+    return jnp.dtype(dtype).name
+
+
+def finite(state: cdjax.State) -> bool:
+    return all(bool(np.all(np.isfinite(np.asarray(a)))) for a in (state.position, state.velocity))
+
+
+def assert_no_energy_from_nowhere(model, info, h0: float, n_contacts: int) -> None:
+    """E_kin(t) ≤ work of the piston load F·(h0 − h(t)) + the most cohesion can do
+    (F_coh·d_coh per contact), plus round-off."""
+    load = float(model.piston_load)
+    work = load * np.maximum.accumulate(np.maximum(h0 - np.asarray(info.piston_height, float), 0.0))
+    cohesion = float(model.law.f_coh) * float(model.law.d_coh) * n_contacts
+    assert np.all(np.asarray(info.kinetic_energy, float) <= work + cohesion + 1e-6)
+
+
+def column_under_piston(n: int, piston_mass: float, dtype, iterations: int = 50):
+    piston = cdjax.Piston(height=2.0 * n, mass=piston_mass, load=1.0)
+    law = cdjax.ContactLaw(mu=0.3, mu_t=0.0, mu_n=0.0, f_coh=1.0, d_coh=0.05)
+    return cdjax.make_scene(
+        column(n),
+        box=(10.0, 10.0),
+        piston=piston,
+        law=law,
+        dt=0.1,
+        iterations=iterations,
+        acceleration="nesterov",
+        dtype=dtype,
+    )
+
+
+@pytest.mark.parametrize("dtype", DTYPES, ids=ids)
+def test_column_of_20_under_the_paper_piston(dtype):
+    model, state = column_under_piston(20, 1000.0, dtype)
+    h0 = float(state.piston_height)
+    state, info = cdjax.advance(model, state, 3000)
+    assert finite(state)
+    assert float(np.max(info.max_overlap)) < 1e-3
+    assert_no_energy_from_nowhere(model, info, h0, 21)
+    f = contact_forces(model, state)
+    fn = np.asarray(f.normal_force)[np.asarray(f.valid)]
+    assert len(fn) == 21  # floor, 19 pairs, piston
+    np.testing.assert_allclose(fn, 1.0, rtol=BALANCE[dtype])  # every contact carries F
+
+
+@pytest.mark.parametrize("dtype", DTYPES, ids=ids)
+def test_piston_1e5_times_heavier_than_a_sphere(dtype):
+    """Measured at K = 200 after 200 τ: balance to 1.7% in float64; float32 resolves a
+    velocity change of the 4·10⁵-mass piston only to ~1e-7 relative and stays 29% off
+    (still oscillating slowly, bounded) — a precision limit, stated as such."""
+    model, state = column_under_piston(5, 1e5 * MASS, dtype, iterations=200)
+    h0 = float(state.piston_height)
+    state, info = cdjax.advance(model, state, 2000)
+    assert finite(state)
+    assert float(np.max(info.max_overlap)) < 1e-3
+    assert_no_energy_from_nowhere(model, info, h0, 6)
+    f = contact_forces(model, state)
+    fn = np.asarray(f.normal_force)[np.asarray(f.valid)]
+    tol = 0.03 if dtype == jnp.float64 else 0.35
+    np.testing.assert_allclose(fn, 1.0, rtol=tol)
+
+
+def deposit_scene(dtype, law: cdjax.ContactLaw, n: int = 60, box: float = 8.0, seed: int = 0):
+    x = np.asarray(ballistic_deposit(jax.random.PRNGKey(seed), n, (box, box)), float)
+    load = 0.0025 * box * box
+    piston = cdjax.Piston(height=float(x[:, 2].max()) + 1.2, mass=50.0, load=load)
+    return cdjax.make_scene(
+        x, box=(box, box), piston=piston, law=law, dt=0.1, iterations=50, acceleration="nesterov", dtype=dtype
+    )
+
+
+def compacted(dtype, law, steps: int):
+    model, state = deposit_scene(dtype, law)
+    h0 = float(state.piston_height)
+    state, info = cdjax.advance(model, state, steps)
+    assert finite(state)
+    assert float(np.max(info.max_overlap)) < 1e-2
+    assert_no_energy_from_nowhere(model, info, h0, 4 * model.n_spheres)
+    return model, state, info
+
+
+def porosity(model, state) -> float:
+    return float(cdjax.measure.porosity(model, state))
+
+
+@pytest.mark.parametrize("dtype", DTYPES, ids=ids)
+def test_no_cohesion_no_friction_collapses_to_a_dense_packing(dtype):
+    law = cdjax.ContactLaw(mu=0.0, mu_t=0.0, mu_n=0.0, f_coh=0.0, d_coh=0.05)
+    model, state, info = compacted(dtype, law, 6000)
+    assert porosity(model, state) < 0.5  # from a deposit at ~0.9
+    support = np.asarray(info.piston_support)[-500:]
+    np.testing.assert_allclose(support.mean(), float(model.piston_load), rtol=0.05)
+
+
+@pytest.mark.parametrize("dtype", DTYPES, ids=ids)
+def test_cohesion_without_friction_collapses(dtype):
+    law = cdjax.ContactLaw(mu=0.0, mu_t=0.0, mu_n=0.0, f_coh=1.0, d_coh=0.05)
+    model, state, _ = compacted(dtype, law, 3000)
+    assert porosity(model, state) < 0.65  # from ~0.9; cohesion keeps it looser than without
+
+
+@pytest.mark.parametrize("dtype", DTYPES, ids=ids)
+def test_thresholds_far_beyond_the_physical_range(dtype):
+    """μ = μ_t = μ_n = 100: everything sticks; the deposit carries the piston almost as
+    deposited (porosity stays near the deposit's), stably."""
+    law = cdjax.ContactLaw(mu=100.0, mu_t=100.0, mu_n=100.0, f_coh=1.0, d_coh=0.05)
+    model, state, info = compacted(dtype, law, 2000)
+    assert porosity(model, state) > 0.8
+    assert float(np.asarray(info.kinetic_energy)[-1]) < 1e-3
+
+
+@pytest.mark.parametrize("dtype", DTYPES, ids=ids)
+def test_dense_pile_at_rest_does_not_creep(dtype):
+    """A compacted frictional pile left for 10⁴ more steps: over the last 5000 the piston
+    moves by < 1e-3 R and the kinetic energy stays tiny."""
+    law = cdjax.ContactLaw(mu=0.3, mu_t=0.0, mu_n=0.0, f_coh=0.0, d_coh=0.05)
+    model, state, _ = compacted(dtype, law, 4000)
+    state, info = cdjax.advance(model, state, 10_000, chunk=2500)
+    assert finite(state)
+    h = np.asarray(info.piston_height, float)[-5000:]
+    assert np.ptp(h) < 1e-3
+    per_sphere = np.asarray(info.kinetic_energy)[-5000:] / model.n_spheres
+    assert float(np.max(per_sphere)) < 1e-6  # the rest criterion's bound (measured ~4e-7)
+
+
+@pytest.mark.parametrize("dtype", DTYPES, ids=ids)
+def test_fast_sphere_does_not_tunnel_at_the_largest_safe_speed(dtype):
+    """A sphere moving at 0.95·margin/dt (the fastest a contact is still caught within
+    one step) hits a resting one head on: no tunnelling, no overlap, momentum kept, and
+    contact dynamics' perfectly inelastic normal impact (both move at v/2)."""
+    margin, dt = 0.1, 0.1
+    v = 0.95 * margin / dt
+    x = np.array([[5.0, 5.0, 5.0], [7.0 + 3.3 * v * dt, 5.0, 5.0]])
+    model, state = cdjax.make_scene(
+        x,
+        box=(20.0, 20.0),
+        floor=False,
+        velocities=np.array([[0.0, 0, 0], [-v, 0, 0]]),
+        law=cdjax.ContactLaw(mu=0.3, f_coh=0.0),
+        dt=dt,
+        margin=margin,
+        iterations=50,
+        dtype=dtype,
+    )
+    state, info = cdjax.advance(model, state, 20)
+    assert float(np.max(info.max_displacement)) < margin
+    vx = np.asarray(state.velocity)[:, 0]
+    np.testing.assert_allclose(vx, [-v / 2, -v / 2], rtol=1e-5)
+    assert float(np.max(info.max_overlap)) < 1e-5
+    assert np.asarray(state.position)[1, 0] > np.asarray(state.position)[0, 0]  # not passed through
+
+
+@pytest.mark.parametrize("dtype", DTYPES, ids=ids)
+def test_pile_across_the_periodic_boundaries_equals_one_inside(dtype):
+    """A pyramid of three spheres under the piston whose contacts cross the x and y
+    boundaries gives the same contact forces as the same pyramid inside the box."""
+    results = []
+    pyramid = np.array([[-1.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.0, 0.0, 1.0 + np.sqrt(3.0)]])
+    for xy in ((5.0, 5.0), (0.0, 9.9)):  # inside; across x (the two feet) and y (all three)
+        x = pyramid + np.array([xy[0], xy[1], 0.0])
+        x[:, :2] %= 10.0
+        piston = cdjax.Piston(height=float(x[:, 2].max()) + 1.0, mass=1000.0, load=1.0)
+        model, state = cdjax.make_scene(
+            x,
+            box=(10.0, 10.0),
+            piston=piston,
+            law=cdjax.ContactLaw(mu=0.3, mu_t=0.1, mu_n=0.1, f_coh=1.0, d_coh=0.05),
+            dt=0.1,
+            iterations=50,
+            acceleration="nesterov",
+            dtype=dtype,
+        )
+        state, _ = cdjax.advance(model, state, 300)
+        assert finite(state)
+        f = contact_forces(model, state)
+        valid = np.asarray(f.valid)
+        results.append(np.sort(np.asarray(f.normal_force)[valid]))
+    # float64 agrees to 1e-9.  The frictional pyramid is statically indeterminate (the
+    # floor contacts' share of the load is not unique), so float32's different rounding
+    # at x ≈ 0 and x ≈ 5 selects slightly different force sets: 0.5% of the load measured.
+    tol = 2e-2 if dtype == jnp.float32 else 1e-9
+    np.testing.assert_allclose(results[1], results[0], atol=tol)
