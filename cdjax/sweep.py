@@ -286,6 +286,9 @@ def results(
     return out
 
 
+#: Every result array of a sweep file, shape (n_t, n_n, n_seeds) (public names).
+GRID_FIELDS = (*RESULT_FIELDS, "blocked", "finished", "steps", "initial_porosity")
+
 #: Fill value and dtype of a result array at scenes a part does not hold.
 MISSING: dict[str, tuple[object, type]] = {
     "blocked": (False, bool),

@@ -20,68 +20,20 @@ Writes experiments/results/bench_sweep.json.  Run it on an otherwise idle machin
 
 from __future__ import annotations
 
-import os
-import sys
-
-if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={os.cpu_count()}"
-    ).strip()
-
 import argparse
 import json
-import platform
 import resource
+import sys
 import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
-import numpy as np
+from benchlib import machine, median_time, profile_step, scenes
 
 from cdjax import batch, compaction, simulate, sweep
 from cdjax import config as cfgmod
-from cdjax._pytree import replace
-from cdjax.contacts import detect
-from cdjax.solver import body_velocities, project
-from cdjax.timestep import prepare, step
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}"
-
-
-def median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
-
-
-def scenes(config: sweep.SweepConfig, size: int):
-    """Models and states of the first ``size`` scenes of the (repeated) batch order."""
-    pts = sweep.points(config)
-    deposits = sweep.deposits(config)
-    rows = sweep.rows_of(config)
-    out = []
-    for b in range(size):
-        mu_t, mu_n, seed = pts[b % len(pts)]
-        single = sweep.scene_config(config, mu_t, mu_n, seed)
-        model, state = compaction.build(single, deposits[seed], rows=rows)
-        out.append((model, simulate.initial_buffers(model, state)))
-    return out
 
 
 def bench_batch(config, size: int, steps: int, repeats: int) -> dict:
@@ -124,67 +76,6 @@ def bench_batch(config, size: int, steps: int, repeats: int) -> dict:
         "speedup": batched_rate / sequential_rate,
         "batched_ns_per_contact_update": 1e9 / (batched_rate * slots * config.solver.iterations),
         "sequential_ns_per_contact_update": 1e9 / (sequential_rate * slots * config.solver.iterations),
-    }
-
-
-def profile_step(config, repeats: int) -> dict:
-    """Split one step of the paper scene (after 300 steps of compaction) into its parts."""
-    (model, state), *_ = scenes(config, 1)
-    state, _ = simulate.advance(model, state, 300)
-    K = model.iterations
-
-    def timed(fn, *args) -> float:
-        jitted = jax.jit(fn)
-        jax.block_until_ready(jitted(*args))
-        return median_time(lambda: jax.block_until_ready(jitted(*args)), max(repeats, 5))
-
-    t_step = timed(lambda m, s: step(m, s)[0].position, model, state)
-    t_step1 = timed(lambda m, s: step(replace(m, iterations=1), s)[0].position, model, state)
-    nbrs = state.neighbors
-    t_nbr = timed(lambda s: s.neighbors.update(s.position).idx, state)
-    t_detect = timed(
-        lambda m, s: detect(m, s.position, s.piston_height, nbrs, s.contacts.capacity)[0].normal, model, state
-    )
-    prep = jax.jit(prepare)(model, state)
-    problem, warm = prep.problem, prep.warm
-
-    # Each loop carries what the other half would produce, perturbed by a negligible
-    # data dependence, so that XLA cannot hoist the timed half out of the loop.
-    def scatter_loop(pr, p):
-        def body(_, q):
-            v = body_velocities(pr, q)
-            return replace(q, normal=q.normal * (1.0 + 1e-30 * jnp.sum(v)))
-
-        return jax.lax.fori_loop(0, K, body, p).normal
-
-    def gather_loop(pr, p):
-        def body(_, v6):
-            q = project(model, pr, p, v6, model.relaxation)
-            return v6 * (1.0 + 1e-30 * jnp.sum(q.normal))
-
-        return jax.lax.fori_loop(0, K, body, body_velocities(pr, p))
-
-    t_scatter = timed(scatter_loop, problem, warm)
-    t_gather = timed(gather_loop, problem, warm)
-    per_iter = (t_step - t_step1) / (K - 1)
-    overhead = t_step - K * per_iter
-    n_contacts = int(np.sum(np.asarray(state.contacts.key) != np.iinfo(np.int32).max))
-    return {
-        "scene_step_s": t_step,
-        "K": K,
-        "contact_slots": state.contacts.capacity,
-        "contacts_in_use": n_contacts,
-        "jacobi_iteration_s": per_iter,
-        "jacobi_share": K * per_iter / t_step,
-        "overhead_s": overhead,
-        "overhead_share": overhead / t_step,
-        "neighbor_update_s": t_nbr,
-        "detect_and_frames_s": t_detect,
-        "scatter_s": t_scatter / K,
-        "gather_project_s": t_gather / K,
-        "scatter_share_of_iteration": t_scatter / K / per_iter,
-        "gather_project_share_of_iteration": t_gather / K / per_iter,
-        "ns_per_contact_update_single": per_iter / state.contacts.capacity * 1e9,
     }
 
 

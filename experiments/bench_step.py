@@ -1,0 +1,106 @@
+"""Cost of the time step: ns per contact-update, per-step overhead, scene-steps per second.
+
+    python experiments/bench_step.py [--config configs/paper.toml] [--set KEY=VALUE ...]
+                                     [--steps 20] [--repeats 5] [--compaction]
+
+On the paper's scene (after 300 steps of compaction from its deposit):
+
+* one Jacobi iteration in ns per contact slot, single-run path (B = 1, one device) and
+  in the batched layout at B = 36 (``shard_map`` over one XLA CPU device per core,
+  ``lax.map`` inside), the latter per slot of the whole machine;
+* the per-step overhead (everything but the K iterations: neighbour list, contact
+  frames, local blocks, warm start) as a share of the step at the config's K;
+* scene-steps per second at B = 36;
+* with ``--compaction``: the wall time of one paper-scene compaction to blocking at the
+  config's settings, alone, and the 36-point sweep's time estimated as 36 compactions'
+  steps at the B = 36 throughput.
+
+Writes experiments/results/bench_step.json.  Run it on an otherwise idle machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+from benchlib import machine, median_time, profile_step, scenes
+
+from cdjax import batch, compaction, sweep
+from cdjax import config as cfgmod
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def batched_rate(config: sweep.SweepConfig, size: int, steps: int, repeats: int) -> tuple[float, int]:
+    """Scene-steps per second of the batched program at batch size ``size``."""
+    sc = scenes(config, size)
+    models = [m for m, _ in sc]
+    states = batch.share_buffers(models, [s for _, s in sc])
+    stacked_m, stacked_s = batch.stack(models), batch.stack(states)
+    stacked_s, _ = batch.advance(stacked_m, stacked_s, [300] * size, chunk=300)  # into compaction
+
+    def call() -> None:
+        out, _ = batch.advance(stacked_m, stacked_s, [steps] * size, chunk=steps)
+        jax.block_until_ready(out.position)
+
+    call()  # compile
+    return size * steps / median_time(call, repeats), states[0].contacts.capacity
+
+
+def main(argv: list[str] | None = None) -> int:
+    fmt = argparse.RawDescriptionHelpFormatter
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=fmt)
+    parser.add_argument("--config", default=str(ROOT / "configs" / "fig5.toml"))
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--steps", type=int, default=20)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--compaction", action="store_true", help="also time one compaction to blocking")
+    parser.add_argument("--out", default=str(ROOT / "experiments" / "results" / "bench_step.json"))
+    args = parser.parse_args(argv)
+    config, _ = cfgmod.load(sweep.SweepConfig, args.config, args.set)
+    compaction.dtype_of(config)
+    K = config.solver.iterations
+    prof = profile_step(config, args.repeats)
+    rate36, slots = batched_rate(config, 36, args.steps, args.repeats)
+    result = {
+        "machine": machine(),
+        "jax_version": jax.__version__,
+        "devices": f"{len(jax.devices())} x {jax.devices()[0].device_kind}",
+        "dtype": config.solver.dtype,
+        "iterations_K": K,
+        "dt": config.solver.dt,
+        "acceleration": config.solver.acceleration,
+        "contact_slots": slots,
+        "timing": f"median of {args.repeats} calls",
+        "ns_per_contact_update_B1": prof["ns_per_contact_update_single"],
+        # per slot of the whole machine: the iterations' share of a batched step, per slot
+        "ns_per_contact_update_B36": 1e9 * prof["jacobi_share"] / (rate36 * slots * K),
+        "overhead_share_K50" if K == 50 else f"overhead_share_K{K}": prof["overhead_share"],
+        "scene_steps_per_s_B36": rate36,
+        "profile": prof,
+    }
+    if args.compaction:
+        single = sweep.scene_config(config, 0.0, 0.0, config.scene.seed)
+        model, state = compaction.build(single)
+        t0 = time.perf_counter()
+        state, progress = compaction.run(single, model, state, compaction.Progress())
+        result["compaction_wall_s_single"] = time.perf_counter() - t0
+        result["compaction_steps_single"] = progress.steps
+        result["compaction_blocked"] = progress.blocked
+        result["sweep36_wall_s_estimate"] = 36 * progress.steps / rate36
+        result["sweep36_estimate_note"] = (
+            "36 scenes x the (0,0) scene's steps to blocking / B = 36 throughput"
+        )
+    tmp = Path(args.out + ".tmp")
+    tmp.write_text(json.dumps(result, indent=2) + "\n")
+    tmp.replace(args.out)
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

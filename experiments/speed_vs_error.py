@@ -1,0 +1,247 @@
+"""Speed against error: iterations K, time step dt, dtype and solver variant.
+
+    python experiments/speed_vs_error.py --scene small [--seeds 4] [--only NAME ...]
+    python experiments/speed_vs_error.py --scene paper00 --seeds 1
+    python experiments/speed_vs_error.py --report
+
+Every variant is a compaction to the blocked state of the same deposits (``--seeds``
+seeds, run as one batch through :mod:`cdjax.sweep`), timed; its error is measured
+against the scene's reference variant (float64, the smallest dt, the largest K,
+Nesterov) in the final porosity, σ_zz⁺, σ_zz⁻ (seed by seed, then averaged: the deposits
+are the same, so the pairing removes the deposit noise; what remains is the chaotic
+sensitivity of a compaction to any perturbation, which is reported beside it), the
+largest overlap and the mean residual.
+
+Scenes: ``small`` (N = 300, 12R × 12R, piston 230.4 ρR³ so that F/M is the paper's,
+4 seeds), ``paper00`` and ``paper11`` (the paper's
+scene at (μ_t, μ_n) = (0, 0) and (1, 1), one seed).  Results go to
+experiments/results/speed_vs_error/ (runs.json, table.csv, pareto.png); run files to
+runs/speed_vs_error/ (a finished variant is not run again, an interrupted one resumes).
+The wall times stored with the runs are those of the run (which may have shared the
+machine); the Pareto plot's time axis must come from timings on an idle machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import time
+from pathlib import Path
+
+import benchlib  # noqa: F401  (first: one XLA CPU device per core)
+import h5py
+import numpy as np
+
+from cdjax import config as cfgmod
+from cdjax import io, sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "experiments" / "results" / "speed_vs_error"
+RUNS = ROOT / "runs" / "speed_vs_error"
+
+SCENES = {
+    "small": {
+        "config": "configs/fig5.toml",
+        # the piston's mass scaled with the area (1000·144/625 ρR³): the same load per
+        # mass, hence the same piston dynamics, as in the paper's scene
+        "set": ["scene.n_particles=300", "scene.box=[12.0, 12.0]", "piston.mass=230.4"],
+        "mu": (0.0, 0.0),
+        "seeds": 4,
+    },
+    "paper00": {"config": "configs/fig5.toml", "set": [], "mu": (0.0, 0.0), "seeds": 1},
+    "paper11": {"config": "configs/fig5.toml", "set": [], "mu": (1.0, 1.0), "seeds": 1},
+}
+
+#: The reference: float64, dt = 0.05, K = 200, Nesterov (checked against K = 400).
+REFERENCE = {"dt": 0.05, "K": 200, "dtype": "float64", "acceleration": "nesterov"}
+
+
+def variants(scene: str) -> dict[str, dict]:
+    """name → solver settings: every K and both solvers at dt = 0.1 (float64), and cuts
+    through dt and dtype at K = 20 and 50.  The paper's scene gets a smaller cut."""
+    out = {"reference": dict(REFERENCE)}
+    accs = ("none", "nesterov")
+    if scene == "small":
+        grid = [(k, 0.1, "float64", a) for k in (5, 10, 20, 50, 100, 200) for a in accs]
+        grid += [(k, dt, "float64", a) for k in (20, 50) for dt in (0.05, 0.2) for a in accs]
+        grid += [(k, 0.1, "float32", a) for k in (20, 50) for a in accs]
+    else:
+        grid = [(k, 0.1, "float64", a) for k in (10, 20, 50, 100) for a in accs]
+        grid += [(20, 0.2, "float64", "nesterov"), (50, 0.1, "float32", "nesterov")]
+    for k, dt, dtype, acc in grid:
+        out[f"K{k}_dt{dt}_{dtype}_{acc}"] = {"dt": dt, "K": k, "dtype": dtype, "acceleration": acc}
+    out["reference_K400"] = dict(REFERENCE, K=400)  # is the reference converged in K?
+    return out
+
+
+def overrides(scene: str, v: dict, seeds: int) -> list[str]:
+    s = SCENES[scene]
+    mu_t, mu_n = s["mu"]
+    return [
+        *s["set"],
+        f"sweep.mu_t=[{mu_t}]",
+        f"sweep.mu_n=[{mu_n}]",
+        f"sweep.seeds={seeds}",
+        f"solver.dt={v['dt']}",
+        f"solver.iterations={v['K']}",
+        f'solver.dtype="{v["dtype"]}"',
+        f'solver.acceleration="{v["acceleration"]}"',
+        # the rest window and max time are in τ: the same physical criterion at every dt
+        "rest.max_time=8000.0",
+    ]
+
+
+def run_variant(scene: str, name: str, v: dict, seeds: int) -> dict:
+    """Run (or reuse) one variant; return its per-seed results."""
+    RUNS.mkdir(parents=True, exist_ok=True)
+    path = RUNS / f"{scene}_{name}.h5"
+    if path.exists():
+        with h5py.File(path) as f:
+            done = str(f.attrs["status"]) == "finished"
+    else:
+        done = False
+    if not done:
+        if path.exists():
+            config, text, models, states, progress, initial = io.load_sweep(path)
+        else:
+            config, text = cfgmod.load(
+                sweep.SweepConfig, ROOT / SCENES[scene]["config"], overrides(scene, v, seeds)
+            )
+            models, states, initial = sweep.build_sweep(config)
+            progress = sweep.new_progress(config)
+
+        def checkpoint(st, pr) -> None:
+            io.write_sweep(path, config, text, models, st, pr, initial)
+
+        t0 = time.perf_counter()
+        states, progress = sweep.run(config, models, states, progress, checkpoint=checkpoint)
+        io.write_sweep(path, config, text, models, states, progress, initial)
+        print(f"{scene} {name}: {time.perf_counter() - t0:.0f} s", flush=True)
+    with h5py.File(path) as f:
+        res = {k: np.asarray(f[k]).ravel().tolist() for k in sweep.GRID_FIELDS}
+        res["wall_time_s"] = float(f.attrs["wall_time_s"])
+        overlap, residual = [], []
+        for g in f["series"].values():
+            overlap.append(float(np.max(g["max_overlap"])))
+            residual.append(float(np.mean(g["residual_max"])))
+        res["max_overlap"] = overlap
+        res["mean_residual"] = residual
+    return {"scene": scene, "name": name, **v, **res}
+
+
+def errors(rows: list[dict]) -> list[dict]:
+    """Per variant: mean over seeds of |x − x_ref| (paired by seed)."""
+    out = []
+    by_scene: dict[str, dict[str, dict]] = {}
+    for r in rows:
+        by_scene.setdefault(r["scene"], {})[r["name"]] = r
+    for scene, runs in by_scene.items():
+        ref = runs.get("reference")
+        if ref is None:
+            continue
+        for name, r in runs.items():
+            row = {
+                "scene": scene,
+                "name": name,
+                "K": r["K"],
+                "dt": r["dt"],
+                "dtype": r["dtype"],
+                "acceleration": r["acceleration"],
+                "wall_time_s": r["wall_time_s"],
+                "all_blocked": bool(all(r["blocked"])),
+                "mean_steps": float(np.mean(r["steps"])),
+            }
+            for key in ("porosity", "sigma_zz_plus", "sigma_zz_minus"):
+                d = np.abs(np.asarray(r[key]) - np.asarray(ref[key]))
+                row[f"err_{key}"] = float(np.mean(d))
+            row["porosity"] = float(np.mean(r["porosity"]))
+            row["max_overlap"] = float(np.max(r["max_overlap"]))
+            row["mean_residual"] = float(np.mean(r["mean_residual"]))
+            out.append(row)
+    return out
+
+
+def pareto(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scenes = sorted({r["scene"] for r in rows})
+    fig, axes = plt.subplots(1, len(scenes), figsize=(5.5 * len(scenes), 4.5), squeeze=False)
+    for ax, scene in zip(axes[0], scenes, strict=True):
+        for acc, marker in (("none", "o"), ("nesterov", "s")):
+            for dtype, fill in (("float64", "full"), ("float32", "none")):
+                pts = [
+                    r
+                    for r in rows
+                    if r["scene"] == scene
+                    and r["acceleration"] == acc
+                    and r["dtype"] == dtype
+                    and r["name"] != "reference"
+                ]
+                if not pts:
+                    continue
+                ax.scatter(
+                    [r["wall_time_s"] for r in pts],
+                    [max(r["err_porosity"], 1e-5) for r in pts],
+                    marker=marker,
+                    facecolors="none" if fill == "none" else None,
+                    label=f"{acc}, {dtype}",
+                )
+                for r in pts:
+                    ax.annotate(
+                        f"K{r['K']},dt{r['dt']}", (r["wall_time_s"], max(r["err_porosity"], 1e-5)), fontsize=5
+                    )
+        ax.axhline(0.01, color="k", lw=0.8, ls="--", label="1% porosity")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("wall time to blocked [s]")
+        ax.set_ylabel("|E − E_ref| (mean over seeds)")
+        ax.set_title(scene)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--scene", choices=sorted(SCENES))
+    parser.add_argument("--seeds", type=int)
+    parser.add_argument("--only", nargs="*", help="variant names")
+    parser.add_argument("--report", action="store_true", help="tables and plot from the finished runs")
+    args = parser.parse_args(argv)
+    OUT.mkdir(parents=True, exist_ok=True)
+    runs_json = OUT / "runs.json"
+    rows = json.loads(runs_json.read_text()) if runs_json.exists() else []
+    if args.scene:
+        seeds = args.seeds or SCENES[args.scene]["seeds"]
+        for name, v in variants(args.scene).items():
+            if args.only and name not in args.only:
+                continue
+            row = run_variant(args.scene, name, v, seeds)
+            rows = [r for r in rows if (r["scene"], r["name"]) != (args.scene, name)] + [row]
+            tmp = runs_json.with_suffix(".tmp")
+            tmp.write_text(json.dumps(rows, indent=1))
+            tmp.replace(runs_json)
+    if args.report:
+        table = errors(rows)
+        if not table:
+            print("no scene has its reference run yet: nothing to report")
+            return 1
+        with open(OUT / "table.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(table[0]))
+            w.writeheader()
+            w.writerows(table)
+        pareto(table, OUT / "pareto.png")
+        print(f"wrote {OUT / 'table.csv'} and {OUT / 'pareto.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
