@@ -372,22 +372,56 @@ def run(
         new_state, info = advance(model, state, n, chunk=out.chunk)
         jax.block_until_ready(new_state.position)
         elapsed = time.perf_counter() - t0
-        progress.series.extend(info, progress.steps + 1, dt, out.series_every, grains, area)
         progress.wall_time += elapsed
-        progress.steps += n
         state = new_state
-        progress.blocked = progress.monitor.update(progress.steps * dt, info)
-        progress.finished = progress.blocked or progress.steps >= max_steps
+        record_chunk(progress, info, n, dt, out.series_every, grains, area, max_steps)
         if on_chunk is not None:
             on_chunk(state, progress, n / max(elapsed, 1e-9))
         if progress.finished:
             break
-        now = time.perf_counter()
-        if stop is not None and stop():
-            if checkpoint is not None:
-                checkpoint(state, progress)
+        halt, last_checkpoint = checkpoint_or_stop(
+            state, progress, checkpoint, stop, out.checkpoint_minutes, last_checkpoint
+        )
+        if halt:
             break
-        if checkpoint is not None and now - last_checkpoint > 60 * out.checkpoint_minutes:
-            checkpoint(state, progress)
-            last_checkpoint = now
     return state, progress
+
+
+def record_chunk(
+    progress: Progress,
+    info: StepInfo,
+    n: int,
+    dt: float,
+    every: int,
+    grains: float,
+    area: float,
+    max_steps: int,
+) -> None:
+    """Feed a chunk of ``n`` applied steps to a run's series and rest monitor."""
+    assert progress.monitor is not None
+    progress.series.extend(info, progress.steps + 1, dt, every, grains, area)
+    progress.steps += n
+    progress.blocked = progress.monitor.update(progress.steps * dt, info)
+    progress.finished = progress.blocked or progress.steps >= max_steps
+
+
+def checkpoint_or_stop(
+    state: Any,
+    progress: Any,
+    checkpoint: Callable[[Any, Any], None] | None,
+    stop: Callable[[], bool] | None,
+    minutes: float,
+    last: float,
+) -> tuple[bool, float]:
+    """Between chunks: if ``stop()``, checkpoint and return True (stop the run);
+    otherwise checkpoint when ``minutes`` of wall time have passed since ``last``.
+    Returns (stop, time of the last checkpoint)."""
+    now = time.perf_counter()
+    if stop is not None and stop():
+        if checkpoint is not None:
+            checkpoint(state, progress)
+        return True, last
+    if checkpoint is not None and now - last > 60 * minutes:
+        checkpoint(state, progress)
+        return False, now
+    return False, last

@@ -30,14 +30,15 @@ from cdjax.compaction import (
     Progress,
     RestMonitor,
     build,
+    checkpoint_or_stop,
     deposit,
     deposit_porosity,
     dtype_of,
     measurements,
+    record_chunk,
 )
 from cdjax.model import Model, State
 from cdjax.params import ContactLaw, InputError, Rows
-from cdjax.timestep import StepInfo
 
 #: The paper's Fig. 5 grid of μ_t and μ_n (includes all of Table 1's points).
 FIG5_VALUES = (0.0, 0.1, 0.2, 0.3, 0.5, 1.0)
@@ -210,38 +211,17 @@ def run(
         progress.wall_time += elapsed
         for p, n, info in zip(progress.scenes, budgets, infos, strict=True):
             if n:
-                _record(p, info, int(n), dt, out.series_every, grains, area, max_steps)
+                record_chunk(p, info, int(n), dt, out.series_every, grains, area, max_steps)
         if on_chunk is not None:
             on_chunk(states, progress, float(budgets.sum()) / max(elapsed, 1e-9))
         if progress.finished:
             break
-        now = time.perf_counter()
-        if stop is not None and stop():
-            if checkpoint is not None:
-                checkpoint(states, progress)
+        halt, last_checkpoint = checkpoint_or_stop(
+            states, progress, checkpoint, stop, out.checkpoint_minutes, last_checkpoint
+        )
+        if halt:
             break
-        if checkpoint is not None and now - last_checkpoint > 60 * out.checkpoint_minutes:
-            checkpoint(states, progress)
-            last_checkpoint = now
     return states, progress
-
-
-def _record(
-    p: Progress,
-    info: StepInfo,
-    n: int,
-    dt: float,
-    every: int,
-    grains: float,
-    area: float,
-    max_steps: int,
-) -> None:
-    """Feed one scene's chunk to its series and rest monitor (as compaction.run does)."""
-    p.series.extend(info, p.steps + 1, dt, every, grains, area)
-    p.steps += n
-    assert p.monitor is not None
-    p.blocked = p.monitor.update(p.steps * dt, info)
-    p.finished = p.blocked or p.steps >= max_steps
 
 
 #: Result arrays of a sweep, each of shape (n_t, n_n, n_seeds); stresses in units of p.

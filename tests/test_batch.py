@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scenes import random_tree
+from test_vmap import scene
 
 import cdjax
 from cdjax import batch
@@ -20,31 +20,9 @@ from cdjax._pytree import replace
 PARAMS = [(0.0, 0.0, 0), (0.3, 0.1, 1), (1.0, 1.0, 2)]
 
 
-def scene(mu_t: float, mu_n: float, seed: int, n: int = 8):
-    """A cohesive random tree under a piston; deposit (and size) differ with the seed."""
-    x = random_tree(n + seed, seed=11 + seed, centre=(10.0, 10.0, 1.0 + 6.0))
-    x[:, 2] -= x[:, 2].min() - 1.0  # lowest sphere on the floor
-    law = cdjax.ContactLaw(mu=0.3, mu_t=mu_t, mu_n=mu_n, f_coh=1.0, d_coh=0.05)
-    piston = cdjax.Piston(height=float(x[:, 2].max()) + 1.05, mass=1000.0, load=2.0)
-    return cdjax.make_scene(
-        x, box=(20.0, 20.0), piston=piston, law=law, dt=0.1, iterations=30, rows=cdjax.Rows()
-    )
-
-
 def same_size_scenes():
     """Scenes of equal N (a batch needs equal shapes), different laws and deposits."""
-    out = []
-    for mu_t, mu_n, seed in PARAMS:
-        x = random_tree(10, seed=20 + seed, centre=(10.0, 10.0, 7.0))
-        x[:, 2] -= x[:, 2].min() - 1.0
-        law = cdjax.ContactLaw(mu=0.3, mu_t=mu_t, mu_n=mu_n, f_coh=1.0, d_coh=0.05)
-        piston = cdjax.Piston(height=float(x[:, 2].max()) + 1.05, mass=1000.0, load=2.0)
-        out.append(
-            cdjax.make_scene(
-                x, box=(20.0, 20.0), piston=piston, law=law, dt=0.1, iterations=30, rows=cdjax.Rows()
-            )
-        )
-    return out
+    return [scene(mu_t, mu_n, n=10, tree_seed=20 + seed) for mu_t, mu_n, seed in PARAMS]
 
 
 def test_batch_equals_separate_runs_with_per_scene_budgets():
@@ -107,7 +85,7 @@ def test_balance_deals_active_scenes_evenly():
 
 
 def test_stack_names_the_difference():
-    (m0, _), (m1, _) = scene(0.0, 0.0, 0), scene(0.3, 0.0, 0)
+    (m0, _), (m1, _) = scene(0.0, 0.0), scene(0.3, 0.0)
     m1 = replace(m1, rows=cdjax.Rows(rolling=False))
     with pytest.raises(ValueError, match="same rows"):
         batch.stack([m0, m1])

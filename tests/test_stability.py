@@ -40,6 +40,21 @@ def assert_no_energy_from_nowhere(model, info, h0: float, n_contacts: int) -> No
     assert np.all(np.asarray(info.kinetic_energy, float) <= work + cohesion + 1e-6)
 
 
+def run_checked(model, state, steps: int, max_overlap: float, n_contacts: int):
+    """Advance, asserting finite state, bounded overlap and no energy from nowhere."""
+    h0 = float(state.piston_height)
+    state, info = cdjax.advance(model, state, steps)
+    assert finite(state)
+    assert float(np.max(info.max_overlap)) < max_overlap
+    assert_no_energy_from_nowhere(model, info, h0, n_contacts)
+    return state, info
+
+
+def normal_forces(model, state) -> np.ndarray:
+    f = contact_forces(model, state)
+    return np.asarray(f.normal_force)[np.asarray(f.valid)]
+
+
 def column_under_piston(n: int, piston_mass: float, dtype, iterations: int = 50):
     piston = cdjax.Piston(height=2.0 * n, mass=piston_mass, load=1.0)
     law = cdjax.ContactLaw(mu=0.3, mu_t=0.0, mu_n=0.0, f_coh=1.0, d_coh=0.05)
@@ -58,13 +73,8 @@ def column_under_piston(n: int, piston_mass: float, dtype, iterations: int = 50)
 @pytest.mark.parametrize("dtype", DTYPES, ids=ids)
 def test_column_of_20_under_the_paper_piston(dtype):
     model, state = column_under_piston(20, 1000.0, dtype)
-    h0 = float(state.piston_height)
-    state, info = cdjax.advance(model, state, 3000)
-    assert finite(state)
-    assert float(np.max(info.max_overlap)) < 1e-3
-    assert_no_energy_from_nowhere(model, info, h0, 21)
-    f = contact_forces(model, state)
-    fn = np.asarray(f.normal_force)[np.asarray(f.valid)]
+    state, _ = run_checked(model, state, 3000, 1e-3, 21)
+    fn = normal_forces(model, state)
     assert len(fn) == 21  # floor, 19 pairs, piston
     np.testing.assert_allclose(fn, 1.0, rtol=BALANCE[dtype])  # every contact carries F
 
@@ -75,13 +85,8 @@ def test_piston_1e5_times_heavier_than_a_sphere(dtype):
     velocity change of the 4·10⁵-mass piston only to ~1e-7 relative and stays 29% off
     (still oscillating slowly, bounded) — a precision limit, stated as such."""
     model, state = column_under_piston(5, 1e5 * MASS, dtype, iterations=200)
-    h0 = float(state.piston_height)
-    state, info = cdjax.advance(model, state, 2000)
-    assert finite(state)
-    assert float(np.max(info.max_overlap)) < 1e-3
-    assert_no_energy_from_nowhere(model, info, h0, 6)
-    f = contact_forces(model, state)
-    fn = np.asarray(f.normal_force)[np.asarray(f.valid)]
+    state, _ = run_checked(model, state, 2000, 1e-3, 6)
+    fn = normal_forces(model, state)
     tol = 0.03 if dtype == jnp.float64 else 0.35
     np.testing.assert_allclose(fn, 1.0, rtol=tol)
 
@@ -97,11 +102,7 @@ def deposit_scene(dtype, law: cdjax.ContactLaw, n: int = 60, box: float = 8.0, s
 
 def compacted(dtype, law, steps: int):
     model, state = deposit_scene(dtype, law)
-    h0 = float(state.piston_height)
-    state, info = cdjax.advance(model, state, steps)
-    assert finite(state)
-    assert float(np.max(info.max_overlap)) < 1e-2
-    assert_no_energy_from_nowhere(model, info, h0, 4 * model.n_spheres)
+    state, info = run_checked(model, state, steps, 1e-2, 4 * model.n_spheres)
     return model, state, info
 
 
@@ -198,9 +199,7 @@ def test_pile_across_the_periodic_boundaries_equals_one_inside(dtype):
         )
         state, _ = cdjax.advance(model, state, 300)
         assert finite(state)
-        f = contact_forces(model, state)
-        valid = np.asarray(f.valid)
-        results.append(np.sort(np.asarray(f.normal_force)[valid]))
+        results.append(np.sort(normal_forces(model, state)))
     # float64 agrees to 1e-9.  The frictional pyramid is statically indeterminate (the
     # floor contacts' share of the load is not unique), so float32's different rounding
     # at x ≈ 0 and x ≈ 5 selects slightly different force sets: 0.5% of the load measured.

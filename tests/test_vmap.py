@@ -10,8 +10,9 @@ from scenes import random_tree
 import cdjax
 
 
-def scene(mu_t: float, mu_n: float):
-    x = random_tree(8, seed=11, centre=(10.0, 10.0, 1.0 + 6.0))
+def scene(mu_t: float, mu_n: float, n: int = 8, tree_seed: int = 11):
+    """A cohesive random tree of ``n`` spheres on the floor under a piston, all rows built."""
+    x = random_tree(n, seed=tree_seed, centre=(10.0, 10.0, 1.0 + 6.0))
     x[:, 2] -= x[:, 2].min() - 1.0  # lowest sphere on the floor
     law = cdjax.ContactLaw(mu=0.3, mu_t=mu_t, mu_n=mu_n, f_coh=1.0, d_coh=0.05)
     piston = cdjax.Piston(height=float(x[:, 2].max()) + 1.05, mass=1000.0, load=2.0)
