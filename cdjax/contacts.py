@@ -137,7 +137,9 @@ def frame_from_keys(model: Model, position: Array, piston_height: Array, keys: A
     r_j = jnp.where(is_pair, radius[jj], 0.0)
     e_z = jnp.array([0.0, 0.0, 1.0], dtype)
     d = periodic_xy_displacement(model.box)(position[jj], position[i])
-    dist = jnp.sqrt(jnp.sum(d * d, axis=-1))
+    # an empty slot joins body 0 with itself (d = 0): keep sqrt away from 0 so that
+    # derivatives stay finite (0·∞ would be NaN)
+    dist = jnp.sqrt(jnp.where(valid & is_pair, jnp.sum(d * d, axis=-1), 1.0))
     normal_pair = safe_unit(d, e_z)
     z = position[i, 2]
     gap = jnp.where(is_floor, z - r_i, jnp.where(is_piston, piston_height - z - r_i, dist - r_i - r_j))

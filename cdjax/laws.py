@@ -10,21 +10,45 @@ The laws are *non-associated*: sliding, rolling and twisting never push a contac
 have finite derivatives everywhere, kinks included: exactly at a kink the derivative is
 the one-sided value of the sticking (inside) branch for the friction laws and of the
 open branch (zero) for the normal law; no NaN at zero trial or zero threshold.
+
+Smoothed friction laws (for derivatives, :mod:`cdjax.derivatives`): with a temperature
+``smoothing`` s > 0 the radial projection p ↦ p·min(1, r/|p|) becomes
+p ↦ p·r/(r^q + |p|^q)^(1/q), q = 1/s: a smooth saturation that is still admissible
+(|p| ≤ r) and dissipative, differs from the exact law only near the threshold
+(|p| ≈ r, where it slips by at most a factor 2^(−s)), and tends to it as s → 0.
+s = 0 (the default) is the exact law of the paper, computed by the exact formula.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 Array = jnp.ndarray
 
 
-def project_disk(trial: Array, radius: Array) -> Array:
+def soft_saturation(norm2: Array, limit: Array, smoothing: float) -> Array:
+    """The factor c = r/(r^q + |p|^q)^(1/q), q = 1/s, by which a trial of squared size
+    ``norm2`` = |p|² is scaled onto the threshold ``limit`` = r ≥ 0 (smoothed law).
+
+    Computed as exp(−s·softplus(q·log(|p|/r))), stable for any q; c = 1 at p = 0 and
+    c = 0 at r = 0 (as the exact law), with finite derivatives everywhere.
+    """
+    inside = (norm2 > 0) & (limit > 0)
+    log_ratio = 0.5 * jnp.log(jnp.where(inside, norm2, 1.0)) - jnp.log(jnp.where(inside, limit, 1.0))
+    c = jnp.exp(-smoothing * jax.nn.softplus(log_ratio / smoothing))
+    return jnp.where(inside, c, jnp.where(limit > 0, 1.0, 0.0))
+
+
+def project_disk(trial: Array, radius: Array, smoothing: float = 0.0) -> Array:
     """Project 2-vectors ``trial`` (..., 2) radially onto the disk |p| ≤ radius.
 
-    ``radius`` (...) ≥ 0 has the shape of ``trial`` without its last axis.
+    ``radius`` (...) ≥ 0 has the shape of ``trial`` without its last axis.  With
+    ``smoothing`` > 0 the smoothed projection (module docstring).
     """
     norm2 = jnp.sum(trial * trial, axis=-1)
+    if smoothing > 0:
+        return trial * soft_saturation(norm2, radius, smoothing)[..., None]
     outside = norm2 > radius * radius
     safe_norm = jnp.sqrt(jnp.where(outside, norm2, 1.0))
     scale = jnp.where(outside, radius / safe_norm, 1.0)
@@ -41,7 +65,7 @@ def normal_law(trial: Array) -> Array:
     return jnp.where(trial > 0.0, trial, 0.0)
 
 
-def sliding_law(trial: Array, excluded: Array, mu: Array) -> Array:
+def sliding_law(trial: Array, excluded: Array, mu: Array, smoothing: float = 0.0) -> Array:
     """Eq. (2), Coulomb friction with cohesion: |P_t| ≤ μ Λ.
 
     ``trial`` (..., 2) is the tangential impulse that would stop sliding (``excluded``
@@ -49,15 +73,28 @@ def sliding_law(trial: Array, excluded: Array, mu: Array) -> Array:
     sits on the threshold, opposite to the sliding velocity (radial projection, exact
     for an isotropic local block).
     """
-    return project_disk(trial, mu * excluded)
+    return project_disk(trial, mu * excluded, smoothing)
 
 
-def torsion_law(trial: Array, excluded: Array, mu_n: Array, r_eff: Array) -> Array:
+def torsion_law(trial: Array, excluded: Array, mu_n: Array, r_eff: Array, smoothing: float = 0.0) -> Array:
     """Eq. (3), torsion friction: |M_n| ≤ μ_n Λ r_eff (couple about the normal)."""
     limit = mu_n * excluded * r_eff
+    if smoothing > 0:
+        return trial * soft_saturation(trial * trial, limit, smoothing)
     return jnp.where(trial > limit, limit, jnp.where(trial < -limit, -limit, trial))
 
 
-def rolling_law(trial: Array, excluded: Array, mu_t: Array, r_eff: Array) -> Array:
+def rolling_law(trial: Array, excluded: Array, mu_t: Array, r_eff: Array, smoothing: float = 0.0) -> Array:
     """Eq. (4), rolling friction: |M_t| ≤ μ_t Λ r_eff (couple in the tangent plane)."""
-    return project_disk(trial, mu_t * excluded * r_eff)
+    return project_disk(trial, mu_t * excluded * r_eff, smoothing)
+
+
+def cohesion_switch(gap: Array, d_coh: Array, smoothing: float = 0.0) -> Array:
+    """Eq. (1)'s cohesion: 1 while the gap is below d_coh, else 0 (dimensionless).
+
+    With ``smoothing`` s > 0 a logistic step of width s·d_coh, 1/(1 + exp((g − d_coh)/(s·d_coh))),
+    so that the outcome has a derivative with respect to d_coh (the exact step has none).
+    """
+    if smoothing > 0:
+        return jax.nn.sigmoid((d_coh - gap) / (smoothing * d_coh))
+    return jnp.where(gap < d_coh, 1.0, 0.0).astype(gap.dtype)

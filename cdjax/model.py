@@ -59,6 +59,9 @@ class Model:
       wall_cohesion: whether the floor and piston are cohesive (default yes).
       acceleration: ``"none"`` (plain projected Jacobi) or ``"nesterov"`` (momentum on
         the Jacobi sweep with adaptive restart, see :func:`cdjax.solver.solve`) (static).
+      smoothing: temperature s ≥ 0 of the smoothed friction projections and cohesion
+        switch (:mod:`cdjax.laws`), for informative derivatives (static; 0 = the exact
+        laws of the paper, the default for every simulation).
     """
 
     radius: Array
@@ -83,6 +86,7 @@ class Model:
     wall_friction: bool = static_field(default=True)
     wall_cohesion: bool = static_field(default=True)
     acceleration: str = static_field(default="none")
+    smoothing: float = static_field(default=0.0)
 
     @property
     def n_spheres(self) -> int:

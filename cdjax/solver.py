@@ -215,13 +215,13 @@ def project(model: Model, problem: Problem, p: Impulses, v6: Array, relax: Array
     sliding = torsion = rolling = None
     if p.sliding is not None:
         trial = p.sliding - relax * u_t * b.inv_sliding[:, None]
-        sliding = keep[:, None] * laws.sliding_law(trial, lam_f, law.mu)
+        sliding = keep[:, None] * laws.sliding_law(trial, lam_f, law.mu, model.smoothing)
     if p.torsion is not None:
         trial = p.torsion - relax * w_n * b.inv_rotation
-        torsion = keep * laws.torsion_law(trial, lam_f, law.mu_n, r_eff)
+        torsion = keep * laws.torsion_law(trial, lam_f, law.mu_n, r_eff, model.smoothing)
     if p.rolling is not None:
         trial = p.rolling - relax * w_t * b.inv_rotation[:, None]
-        rolling = keep[:, None] * laws.rolling_law(trial, lam_f, law.mu_t, r_eff)
+        rolling = keep[:, None] * laws.rolling_law(trial, lam_f, law.mu_t, r_eff, model.smoothing)
     return Impulses(normal=lam, sliding=sliding, torsion=torsion, rolling=rolling)
 
 

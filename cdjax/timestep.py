@@ -15,6 +15,7 @@ import jax.numpy as jnp
 
 from cdjax._pytree import pytree_dataclass, replace
 from cdjax.contacts import ContactFrame, detect, local_to_world, world_to_local
+from cdjax.laws import cohesion_switch
 from cdjax.measure import kinetic_energy
 from cdjax.model import EMPTY_KEY, ContactSet, Model, State
 from cdjax.neighbors import Neighbors
@@ -157,10 +158,10 @@ def prepare(model: Model, state: State) -> Prepared:
     wall = frame.j >= n
     cohesion = None
     if model.rows.cohesion:
-        cohesive = gap < model.law.d_coh
+        cohesive = cohesion_switch(gap, model.law.d_coh, model.smoothing)
         if not model.wall_cohesion:
-            cohesive = cohesive & ~wall
-        cohesion = valid * jnp.where(cohesive, model.law.f_coh * dt, 0.0)
+            cohesive = jnp.where(wall, 0.0, cohesive)
+        cohesion = valid * cohesive * (model.law.f_coh * dt)
     problem = Problem(
         frame=frame,
         inv_mass6=inv_mass6,

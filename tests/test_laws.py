@@ -239,3 +239,57 @@ def test_kink_derivatives_are_one_sided(case: str) -> None:
     pair = (float(g[0]), float(g[1]))
     # inside (sticking) value, as sliding_law gives on its threshold, or the outside value
     assert pair in ((1.0, 0.0), (0.0, mu_n * r_eff))
+
+
+# --- smoothed laws (cdjax.derivatives) ---------------------------------------------
+
+
+@pytest.mark.parametrize("smoothing", [0.02, 0.1, 0.5])
+def test_smoothed_disk_projection_is_admissible_and_close(smoothing: float) -> None:
+    rng = np.random.default_rng(0)
+    trial = jnp.asarray(rng.normal(size=(2000, 2)) * 2.0)
+    radius = jnp.asarray(rng.uniform(0.0, 3.0, size=2000))
+    soft = np.asarray(laws.project_disk(trial, radius, smoothing))
+    hard = np.asarray(laws.project_disk(trial, radius))
+    norm = np.linalg.norm(soft, axis=-1)
+    assert np.all(norm <= np.asarray(radius) + 1e-12)  # still inside the disk
+    # same direction as the trial, and never longer than the exact projection
+    assert np.all(norm <= np.linalg.norm(hard, axis=-1) + 1e-12)
+    cross = soft[:, 0] * np.asarray(trial)[:, 1] - soft[:, 1] * np.asarray(trial)[:, 0]
+    assert np.allclose(cross, 0.0, atol=1e-12)
+    # the largest shortening is the factor 2^(-s), at |p| = r
+    ratio = norm / np.maximum(np.linalg.norm(hard, axis=-1), 1e-300)
+    assert np.min(ratio[np.linalg.norm(hard, axis=-1) > 0]) >= 2.0**-smoothing - 1e-12
+
+
+def test_smoothed_laws_tend_to_exact_laws() -> None:
+    rng = np.random.default_rng(1)
+    trial = jnp.asarray(rng.normal(size=(500, 2)))
+    lam = jnp.asarray(rng.uniform(0.0, 2.0, size=500))
+    hard = np.asarray(laws.sliding_law(trial, lam, 0.3))
+    errors = [
+        np.max(np.abs(np.asarray(laws.sliding_law(trial, lam, 0.3, s)) - hard)) for s in (0.1, 0.01, 0.001)
+    ]
+    assert errors[0] > errors[1] > errors[2] and errors[2] < 1e-3
+    t = jnp.asarray(rng.normal(size=500))
+    hard_t = np.asarray(laws.torsion_law(t, lam, 0.3, 0.5))
+    assert np.max(np.abs(np.asarray(laws.torsion_law(t, lam, 0.3, 0.5, 0.001)) - hard_t)) < 1e-3
+    gap = jnp.linspace(-0.05, 0.1, 301)
+    switch = np.asarray(laws.cohesion_switch(gap, 0.05, 0.001))
+    exact = np.asarray(laws.cohesion_switch(gap, 0.05))
+    assert np.array_equal(exact, (np.asarray(gap) < 0.05).astype(float))
+    far = np.abs(np.asarray(gap) - 0.05) > 0.001
+    assert np.allclose(switch[far], exact[far], atol=1e-6)
+
+
+def test_smoothed_law_derivatives_finite_at_kinks() -> None:
+    trial, excluded, mu = _columns(DISK_KINKS)
+    sliding = lambda t_, l_, m_: laws.sliding_law(t_, l_, m_, 0.1)  # noqa: E731
+    torsion = lambda t_, l_, m_, r_: laws.torsion_law(t_, l_, m_, r_, 0.1)  # noqa: E731
+    for jacobian in (jax.jacfwd, jax.jacrev):
+        assert _finite(_batched(jacobian, sliding, (0, 1, 2))(trial, excluded, mu))
+        assert _finite(_batched(jacobian, torsion, (0, 1, 2, 3))(*_columns(TORSION_KINKS)))
+    g = jax.vmap(jax.grad(laws.cohesion_switch, argnums=(0, 1)), in_axes=(0, None, None))(
+        jnp.asarray([0.0, 0.05, 0.1, -0.01]), 0.05, 0.1
+    )
+    assert _finite(g)

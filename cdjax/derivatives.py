@@ -1,0 +1,298 @@
+"""Derivatives of a compaction's outcome with respect to the contact parameters.
+
+The outcome of a compaction (:class:`Outcome`: porosity, Eq. 5, and σ_zz, σ⁺_zz, σ⁻_zz,
+Eq. 8, in units of the piston pressure p) is differentiated through the whole
+simulation with JAX.  The blocked-state stop of :func:`cdjax.compaction.run` is a
+host-side decision and not differentiable; here the run has a **fixed horizon** of
+``n_steps`` steps, to be chosen long enough for the packing to block (check it with the
+forward run: :func:`cdjax.compaction.run` reports when it blocked).
+
+Two modes, both with bounded memory:
+
+* ``"forward"`` (:func:`jax.jacfwd`): one tangent per free parameter carried along the
+  run; memory of (1 + P) states whatever the horizon, cost about (1 + P)·forward.
+  The cheaper mode here, where P ≤ 5 parameters and the state is large.
+* ``"reverse"`` (:func:`jax.jacrev`) with checkpointing: the run is ``lax.scan`` over
+  segments of ``checkpoint_every`` steps, each segment and each step inside it under
+  :func:`jax.checkpoint`; the backward pass stores one state per segment and per step
+  of one segment (memory ∝ n_steps/c + c states, minimal at c ≈ √n_steps) and
+  recomputes the rest (about 3 forward runs in all).
+
+Buffers (neighbour list, contact slots) must be large enough for the whole run, since
+nothing can be re-allocated inside a differentiated program: :func:`sized_buffers`
+makes room, and a run that overflowed reports it (``overflow``) — its derivative is
+invalid and :func:`derivatives` raises, naming the fix.
+
+Pathwise derivatives of a long, non-smooth, chaotic compaction are noisy and grow with
+the horizon (``experiments/gradient_quality.py`` measures how); a model with
+``smoothing`` > 0 (:func:`smoothed`, :mod:`cdjax.laws`) has smooth friction laws and
+cohesion switch, whose bias is measured by the same study.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cdjax._pytree import pytree_dataclass, replace
+from cdjax.measure import porosity, stress
+from cdjax.model import Model, State
+from cdjax.params import InputError
+from cdjax.timestep import step
+
+Array = jnp.ndarray
+
+#: Contact parameters the outcome can be differentiated by (fields of ContactLaw).
+PARAMETERS = ("mu", "mu_t", "mu_n", "f_coh", "d_coh")
+#: Derivative modes of :func:`derivatives`.
+MODES = ("forward", "reverse")
+
+
+@pytree_dataclass
+class Outcome:
+    """What a compaction produces (each a scalar, or batched).
+
+    Attributes:
+      porosity: E of Eq. (5), V = Lx·Ly·(piston height) [-].
+      sigma_zz, sigma_zz_plus, sigma_zz_minus: σ_zz of Eq. (8) and its compressive and
+        tensile parts, of the last step, in units of the piston pressure p [-].
+    """
+
+    porosity: Array
+    sigma_zz: Array
+    sigma_zz_plus: Array
+    sigma_zz_minus: Array
+
+
+def outcome(model: Model, state: State, pressure: Array | float) -> Outcome:
+    """The :class:`Outcome` of ``state`` (``pressure`` p in F_coh/R²).  Differentiable."""
+    s = stress(model, state)
+    return Outcome(
+        porosity=porosity(model, state),
+        sigma_zz=s.total[2, 2] / pressure,
+        sigma_zz_plus=s.plus[2, 2] / pressure,
+        sigma_zz_minus=s.minus[2, 2] / pressure,
+    )
+
+
+def check_names(names: Sequence[str]) -> tuple[str, ...]:
+    """``names`` as a tuple, or :class:`InputError` if one is not a contact parameter."""
+    names = tuple(names)
+    bad = [n for n in names if n not in PARAMETERS]
+    if bad or not names or len(set(names)) != len(names):
+        raise InputError(
+            f"parameters {list(names)}: give one or more distinct names from {list(PARAMETERS)}."
+        )
+    return names
+
+
+def with_parameters(model: Model, names: Sequence[str], values: Array) -> Model:
+    """``model`` with the law parameters ``names`` set to ``values`` (P,) (traceable).
+
+    The rows of a free parameter must exist in the model (a friction coefficient that
+    was zero when the scene was built has no rows: build it with ``rows=Rows()``).
+    """
+    names = check_names(names)
+    row = {"mu": "sliding", "mu_t": "rolling", "mu_n": "torsion", "f_coh": "cohesion", "d_coh": "cohesion"}
+    missing = [n for n in names if not getattr(model.rows, row[n])]
+    if missing:
+        raise InputError(
+            f"the model has no {[row[n] for n in missing]} rows, so {missing} cannot vary: build "
+            "the scene with rows=cdjax.Rows() (compaction.build(config, rows=Rows()))."
+        )
+    law = replace(model.law, **{n: values[k].astype(model.dt.dtype) for k, n in enumerate(names)})
+    return replace(model, law=law)
+
+
+def smoothed(model: Model, smoothing: float) -> Model:
+    """``model`` with the smoothed laws of temperature ``smoothing`` ≥ 0 (0: exact)."""
+    if not (math.isfinite(smoothing) and smoothing >= 0):
+        raise InputError(f"smoothing must be a finite number >= 0, got {smoothing}.")
+    return replace(model, smoothing=float(smoothing))
+
+
+def rollout(
+    model: Model, state: State, n_steps: int, checkpoint_every: int | None = None
+) -> tuple[State, Array]:
+    """``n_steps`` time steps in one ``lax.scan`` (pure, differentiable).
+
+    Returns the final state and whether any step overflowed a buffer (then the result
+    is invalid).  ``checkpoint_every`` = c: segments of c steps under
+    :func:`jax.checkpoint` (for reverse mode; ``n_steps`` must be a multiple of c).
+    """
+
+    def one(s: State, _: None) -> tuple[State, Array]:
+        new, info = step(model, s)
+        return new, info.overflow
+
+    if checkpoint_every is None:
+        final, overflow = jax.lax.scan(one, state, None, length=n_steps)
+        return final, jnp.any(overflow)
+    if n_steps % checkpoint_every:
+        raise InputError(f"n_steps ({n_steps}) must be a multiple of checkpoint_every ({checkpoint_every}).")
+    inner = jax.checkpoint(one)
+
+    @jax.checkpoint
+    def segment(s: State, _: None) -> tuple[State, Array]:
+        new, overflow = jax.lax.scan(inner, s, None, length=checkpoint_every)
+        return new, jnp.any(overflow)
+
+    final, overflow = jax.lax.scan(segment, state, None, length=n_steps // checkpoint_every)
+    return final, jnp.any(overflow)
+
+
+def outcome_function(
+    model: Model,
+    names: Sequence[str],
+    n_steps: int,
+    pressure: float,
+    checkpoint_every: int | None = None,
+) -> Callable[[Array, State], tuple[Outcome, Array]]:
+    """f(values (P,), initial state) → (outcome after ``n_steps``, overflow flag)."""
+    names = check_names(names)
+
+    def f(values: Array, state: State) -> tuple[Outcome, Array]:
+        m = with_parameters(model, names, values)
+        final, overflow = rollout(m, state, n_steps, checkpoint_every)
+        return outcome(m, final, pressure), overflow
+
+    return f
+
+
+def jacobian_function(
+    model: Model,
+    names: Sequence[str],
+    n_steps: int,
+    pressure: float,
+    mode: str = "forward",
+    checkpoint_every: int | None = None,
+) -> Callable[[Array, State], tuple[Outcome, Outcome, Array]]:
+    """f(values, state) → (outcome, its Jacobian (each field (P,)), overflow); jittable.
+
+    ``mode``: ``"forward"`` or ``"reverse"`` (module docstring); reverse mode
+    checkpoints every ``checkpoint_every`` steps (default ≈ √n_steps, a divisor).
+    """
+    if mode not in MODES:
+        raise InputError(f"mode must be one of {MODES}, got {mode!r}.")
+    if mode == "reverse" and checkpoint_every is None:
+        checkpoint_every = _divisor_near_sqrt(n_steps)
+    f = outcome_function(model, names, n_steps, pressure, checkpoint_every if mode == "reverse" else None)
+
+    def with_aux(values: Array, state: State) -> tuple[Outcome, tuple[Outcome, Array]]:
+        out, overflow = f(values, state)
+        return out, (out, overflow)
+
+    jac = jax.jacfwd if mode == "forward" else jax.jacrev
+
+    def g(values: Array, state: State) -> tuple[Outcome, Outcome, Array]:
+        d, (out, overflow) = jac(with_aux, has_aux=True)(values, state)
+        return out, d, overflow
+
+    return g
+
+
+def _divisor_near_sqrt(n: int) -> int:
+    best = 1
+    for c in range(1, math.isqrt(n) + 1):
+        if n % c == 0:
+            best = c
+    return best
+
+
+def sized_buffers(
+    model: Model, state: State, neighbor_factor: float = 3.0, contacts_per_sphere: int = 4
+) -> State:
+    """``state`` with buffers large enough for a compaction (host side).
+
+    The neighbour list gets ``neighbor_factor`` times the capacity the deposit needs
+    (a compaction raises the density from the deposit's towards a dense packing's: ~3×
+    from a loose deposit) and at least ``contacts_per_sphere``·N contact slots.  Too
+    small shows as ``overflow``; :func:`derivatives` raises then.
+    """
+    return sized_batch([model], [state], neighbor_factor, contacts_per_sphere)[0]
+
+
+def sized_batch(
+    models: Sequence[Model],
+    states: Sequence[State],
+    neighbor_factor: float = 3.0,
+    contacts_per_sphere: int = 4,
+) -> list[State]:
+    """:func:`sized_buffers` for a batch: every scene gets the same (largest) buffers,
+    ready for :func:`cdjax.batch.stack`."""
+    from cdjax.batch import share_buffers
+
+    shared = share_buffers(models, states)
+    capacity = math.ceil(neighbor_factor * shared[0].neighbors.idx.shape[1])
+    return share_buffers(
+        models,
+        shared,
+        min_neighbor_capacity=capacity,
+        min_contact_capacity=contacts_per_sphere * models[0].n_spheres,
+    )
+
+
+def derivatives(
+    model: Model,
+    state: State,
+    parameters: Mapping[str, float],
+    n_steps: int,
+    pressure: float,
+    mode: str = "forward",
+    checkpoint_every: int | None = None,
+) -> tuple[Outcome, dict[str, Outcome]]:
+    """The outcome after ``n_steps`` and its derivative with respect to ``parameters``.
+
+    Args:
+      model, state: the scene (rows for every free parameter, buffers from
+        :func:`sized_buffers`); ``state`` may be a batch (leading axis) of deposits,
+        which are run one after another with ``lax.map``.
+      parameters: name → value at which to differentiate (names from
+        :data:`PARAMETERS`).
+      n_steps: the horizon, in steps of ``model.dt``.
+      pressure: piston pressure p (F_coh/R²), the unit of the stresses.
+      mode: ``"forward"`` or ``"reverse"``.
+
+    Returns:
+      ``(outcome, {name: d outcome / d name})`` (batched like ``state``).
+
+    Raises:
+      InputError: if a buffer overflowed during the run (the derivative would be of
+        another simulation); enlarge them with :func:`sized_buffers`.
+    """
+    names = check_names(list(parameters))
+    values = jnp.asarray([parameters[n] for n in names], model.dt.dtype)
+    g = jacobian_function(model, names, n_steps, pressure, mode, checkpoint_every)
+    batched = state.position.ndim == 3
+    if batched:
+        out, d, overflow = jax.jit(lambda v, s: jax.lax.map(lambda x: g(v, x), s))(values, state)
+    else:
+        out, d, overflow = jax.jit(g)(values, state)
+    if bool(np.any(np.asarray(overflow))):
+        raise InputError(
+            "a neighbour-list or contact buffer overflowed during the differentiated run; "
+            "give the state larger buffers: derivatives.sized_buffers(model, state, neighbor_factor=...)"
+        )
+    per_name = {n: jax.tree_util.tree_map(lambda a, k=k: a[..., k], d) for k, n in enumerate(names)}
+    return out, per_name
+
+
+__all__ = [
+    "MODES",
+    "PARAMETERS",
+    "Outcome",
+    "check_names",
+    "derivatives",
+    "jacobian_function",
+    "outcome",
+    "outcome_function",
+    "rollout",
+    "sized_batch",
+    "sized_buffers",
+    "smoothed",
+    "with_parameters",
+]
