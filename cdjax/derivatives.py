@@ -109,40 +109,49 @@ def with_parameters(model: Model, names: Sequence[str], values: Array) -> Model:
 
 
 def smoothed(model: Model, smoothing: float) -> Model:
-    """``model`` with the smoothed laws of temperature ``smoothing`` ≥ 0 (0: exact)."""
-    if not (math.isfinite(smoothing) and smoothing >= 0):
-        raise InputError(f"smoothing must be a finite number >= 0, got {smoothing}.")
+    """``model`` with the smoothed laws of temperature ``smoothing`` in [0, 1/2] (0: exact)."""
+    if not (math.isfinite(smoothing) and 0 <= smoothing <= 0.5):
+        raise InputError(f"smoothing must lie in [0, 0.5] (0: the exact laws), got {smoothing}.")
     return replace(model, smoothing=float(smoothing))
 
 
 def rollout(
-    model: Model, state: State, n_steps: int, checkpoint_every: int | None = None
-) -> tuple[State, Array]:
+    model: Model,
+    state: State,
+    n_steps: int,
+    checkpoint_every: int | None = None,
+    measure: Callable[[State], object] | None = None,
+    every: int | None = None,
+) -> tuple[State, Array, object]:
     """``n_steps`` time steps in one ``lax.scan`` (pure, differentiable).
 
-    Returns the final state and whether any step overflowed a buffer (then the result
-    is invalid).  ``checkpoint_every`` = c: segments of c steps under
-    :func:`jax.checkpoint` (for reverse mode; ``n_steps`` must be a multiple of c).
+    Returns the final state, whether any step overflowed a buffer (then the result is
+    invalid) and ``measure(state)`` after every ``every`` steps (stacked; ``None``
+    without ``measure``).  ``checkpoint_every`` = c: segments of c steps, each and each
+    step in it under :func:`jax.checkpoint` (reverse mode); ``every`` and c must divide
+    ``n_steps`` and, if both are given, be equal.
     """
+    if checkpoint_every is not None and every is not None and checkpoint_every != every:
+        raise InputError(f"checkpoint_every ({checkpoint_every}) and every ({every}) must be equal.")
+    segment = checkpoint_every or every or n_steps
+    if n_steps % segment:
+        raise InputError(f"n_steps ({n_steps}) must be a multiple of the segment length {segment}.")
+    checkpoint = checkpoint_every is not None
 
     def one(s: State, _: None) -> tuple[State, Array]:
         new, info = step(model, s)
         return new, info.overflow
 
-    if checkpoint_every is None:
-        final, overflow = jax.lax.scan(one, state, None, length=n_steps)
-        return final, jnp.any(overflow)
-    if n_steps % checkpoint_every:
-        raise InputError(f"n_steps ({n_steps}) must be a multiple of checkpoint_every ({checkpoint_every}).")
-    inner = jax.checkpoint(one)
+    inner = jax.checkpoint(one) if checkpoint else one
 
-    @jax.checkpoint
-    def segment(s: State, _: None) -> tuple[State, Array]:
-        new, overflow = jax.lax.scan(inner, s, None, length=checkpoint_every)
-        return new, jnp.any(overflow)
+    def run_segment(s: State, _: None) -> tuple[State, tuple[object, Array]]:
+        new, overflow = jax.lax.scan(inner, s, None, length=segment)
+        return new, (None if measure is None else measure(new), jnp.any(overflow))
 
-    final, overflow = jax.lax.scan(segment, state, None, length=n_steps // checkpoint_every)
-    return final, jnp.any(overflow)
+    if checkpoint:
+        run_segment = jax.checkpoint(run_segment)
+    final, (series, overflow) = jax.lax.scan(run_segment, state, None, length=n_steps // segment)
+    return final, jnp.any(overflow), series
 
 
 def outcome_function(
@@ -151,14 +160,24 @@ def outcome_function(
     n_steps: int,
     pressure: float,
     checkpoint_every: int | None = None,
+    every: int | None = None,
 ) -> Callable[[Array, State], tuple[Outcome, Array]]:
-    """f(values (P,), initial state) → (outcome after ``n_steps``, overflow flag)."""
+    """f(values (P,), initial state) → (outcome after ``n_steps``, overflow flag).
+
+    With ``every``: the outcome after every ``every`` steps instead (fields of shape
+    (n_steps/every,)): one run gives the derivative at every horizon.
+    """
     names = check_names(names)
 
     def f(values: Array, state: State) -> tuple[Outcome, Array]:
         m = with_parameters(model, names, values)
-        final, overflow = rollout(m, state, n_steps, checkpoint_every)
-        return outcome(m, final, pressure), overflow
+
+        def measure(s: State) -> Outcome:
+            return outcome(m, s, pressure)
+
+        segment = every or checkpoint_every or n_steps
+        _, overflow, series = rollout(m, state, n_steps, checkpoint_every, measure, segment)
+        return (series if every else jax.tree_util.tree_map(lambda a: a[-1], series)), overflow
 
     return f
 
@@ -170,17 +189,25 @@ def jacobian_function(
     pressure: float,
     mode: str = "forward",
     checkpoint_every: int | None = None,
+    every: int | None = None,
 ) -> Callable[[Array, State], tuple[Outcome, Outcome, Array]]:
-    """f(values, state) → (outcome, its Jacobian (each field (P,)), overflow); jittable.
+    """f(values, state) → (outcome, its Jacobian (fields (..., P)), overflow); jittable.
 
     ``mode``: ``"forward"`` or ``"reverse"`` (module docstring); reverse mode
     checkpoints every ``checkpoint_every`` steps (default ≈ √n_steps, a divisor).
+    ``every``: outcomes and derivatives at every ``every`` steps (see
+    :func:`outcome_function`; forward mode only).
     """
     if mode not in MODES:
         raise InputError(f"mode must be one of {MODES}, got {mode!r}.")
-    if mode == "reverse" and checkpoint_every is None:
-        checkpoint_every = _divisor_near_sqrt(n_steps)
-    f = outcome_function(model, names, n_steps, pressure, checkpoint_every if mode == "reverse" else None)
+    if mode == "reverse":
+        if every is not None:
+            raise InputError("derivatives at every horizon (every=...) need mode='forward'.")
+        if checkpoint_every is None:
+            checkpoint_every = _divisor_near_sqrt(n_steps)
+    else:
+        checkpoint_every = None
+    f = outcome_function(model, names, n_steps, pressure, checkpoint_every, every)
 
     def with_aux(values: Array, state: State) -> tuple[Outcome, tuple[Outcome, Array]]:
         out, overflow = f(values, state)
@@ -244,6 +271,7 @@ def derivatives(
     pressure: float,
     mode: str = "forward",
     checkpoint_every: int | None = None,
+    every: int | None = None,
 ) -> tuple[Outcome, dict[str, Outcome]]:
     """The outcome after ``n_steps`` and its derivative with respect to ``parameters``.
 
@@ -256,6 +284,9 @@ def derivatives(
       n_steps: the horizon, in steps of ``model.dt``.
       pressure: piston pressure p (F_coh/R²), the unit of the stresses.
       mode: ``"forward"`` or ``"reverse"``.
+      checkpoint_every: reverse mode's segment length (default ≈ √n_steps).
+      every: also the outcome and derivatives after every ``every`` steps (forward
+        mode): each field gets a trailing axis of n_steps/every horizons.
 
     Returns:
       ``(outcome, {name: d outcome / d name})`` (batched like ``state``).
@@ -266,7 +297,7 @@ def derivatives(
     """
     names = check_names(list(parameters))
     values = jnp.asarray([parameters[n] for n in names], model.dt.dtype)
-    g = jacobian_function(model, names, n_steps, pressure, mode, checkpoint_every)
+    g = jacobian_function(model, names, n_steps, pressure, mode, checkpoint_every, every)
     batched = state.position.ndim == 3
     if batched:
         out, d, overflow = jax.jit(lambda v, s: jax.lax.map(lambda x: g(v, x), s))(values, state)

@@ -44,6 +44,7 @@ from cdjax import config as cfgmod
 from cdjax._pytree import replace
 from cdjax.batch import share_buffers, stack, unstack
 from cdjax.compaction import CompactionConfig, Progress, RestMonitor, Series, build, measurements
+from cdjax.fit import FitConfig, FitResult
 from cdjax.measure import branch_vectors, contact_forces, stress
 from cdjax.model import ContactSet, Model, State
 from cdjax.simulate import allocate_neighbors
@@ -377,3 +378,55 @@ def load_sweep(path: str | Path) -> tuple[SweepConfig, str, Model, State, SweepP
             p.series = Series(**{k: np.asarray(v).tolist() for k, v in s.items()})
     shared = share_buffers(unstack(models), unstack(states), min_neighbor_capacity=capacity)
     return config, text, models, stack(shared), progress, initial
+
+
+FIT_FORMAT = "cdjax.fit"
+
+
+def write_fit(path: str | Path, config: FitConfig, config_text: str, result: FitResult) -> None:
+    """A fit's whole trajectory (atomic).  Layout (public; see the README):
+
+    file attributes as for a compaction file plus ``status`` ("running", "converged",
+    "unreachable", "not converged"), ``message``, ``free`` (the groups, e.g.
+    "mu_t" or "mu_t,mu_n", one string each), ``target_porosity``,
+    ``target_sigma_zz_plus`` (NaN if none), ``simulations``; datasets, one row per
+    iteration: ``values`` (n, G), ``porosity`` and ``sigma_zz_plus`` (n, S) per seed,
+    ``porosity_mean``, ``porosity_sem``, ``loss``, ``wall_s`` (n,),
+    ``gradient_porosity`` and ``gradient_sigma_zz_plus`` (n, G) (seed means, per unit
+    of each free value); ``seeds`` (S,).
+    """
+    steps = result.steps
+    with atomic_h5(path) as f:
+        _write_header(f, config, config_text, result.status, FIT_FORMAT)
+        f.attrs["message"] = result.message
+        f.attrs["free"] = [",".join(g) for g in result.groups]
+        f.attrs["target_porosity"] = result.targets.porosity
+        sigma = result.targets.sigma_zz_plus
+        f.attrs["target_sigma_zz_plus"] = np.nan if sigma is None else sigma
+        f.attrs["simulations"] = result.simulations
+        f.create_dataset("seeds", data=config.scene.seed + np.arange(config.fit.seeds))
+        g = len(result.groups)
+        s = config.fit.seeds
+
+        def rows(get: Any, width: int | None) -> np.ndarray:
+            shape = (0,) if width is None else (0, width)
+            return np.array([get(st) for st in steps]) if steps else np.zeros(shape)
+
+        f.create_dataset("values", data=rows(lambda st: st.values, g))
+        f.create_dataset("porosity", data=rows(lambda st: st.porosity, s))
+        f.create_dataset("sigma_zz_plus", data=rows(lambda st: st.sigma_zz_plus, s))
+        f.create_dataset("gradient_porosity", data=rows(lambda st: st.gradient_porosity, g))
+        f.create_dataset("gradient_sigma_zz_plus", data=rows(lambda st: st.gradient_sigma, g))
+        for name in ("mean", "sem", "loss", "wall_s"):
+            key = {"mean": "porosity_mean", "sem": "porosity_sem"}.get(name, name)
+            f.create_dataset(key, data=rows(lambda st, n=name: getattr(st, n), None))
+
+
+def read_fit(path: str | Path) -> dict[str, Any]:
+    """The datasets and attributes of a fit file, as NumPy arrays and Python values."""
+    with h5py.File(path, "r") as f:
+        if f.attrs.get("format") != FIT_FORMAT:
+            raise ValueError(f"{path} is not a cdjax fit file (format {f.attrs.get('format')!r}).")
+        out: dict[str, Any] = {k: np.asarray(v) for k, v in f.items() if isinstance(v, h5py.Dataset)}
+        out.update({k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in f.attrs.items()})
+    return out

@@ -31,13 +31,22 @@ def soft_saturation(norm2: Array, limit: Array, smoothing: float) -> Array:
     """The factor c = r/(r^q + |p|^q)^(1/q), q = 1/s, by which a trial of squared size
     ``norm2`` = |p|² is scaled onto the threshold ``limit`` = r ≥ 0 (smoothed law).
 
-    Computed as exp(−s·softplus(q·log(|p|/r))), stable for any q; c = 1 at p = 0 and
-    c = 0 at r = 0 (as the exact law), with finite derivatives everywhere.
+    Evaluated through the ratio x = min(|p|, r)/max(|p|, r) ∈ [0, 1] (no overflow for
+    any q): c = 1/(1 + x^q)^(1/q) inside, x/(1 + x^q)^(1/q) outside the disk.  c = 1 at
+    p = 0 and c = 0 at r = 0, as for the exact law, with finite derivatives everywhere
+    (∂c/∂r = 1/|p| at r = 0, so a threshold that starts at zero can still be fitted).
+    Needs s ≤ 1/2 (q ≥ 2) for a finite derivative at x = 0.
     """
-    inside = (norm2 > 0) & (limit > 0)
-    log_ratio = 0.5 * jnp.log(jnp.where(inside, norm2, 1.0)) - jnp.log(jnp.where(inside, limit, 1.0))
-    c = jnp.exp(-smoothing * jax.nn.softplus(log_ratio / smoothing))
-    return jnp.where(inside, c, jnp.where(limit > 0, 1.0, 0.0))
+    q = 1.0 / smoothing
+    outside = norm2 >= limit * limit
+    # each branch only sees safe values (a masked branch's derivative must stay finite)
+    out_ok = outside & (norm2 > 0)
+    in_ok = ~outside & (norm2 > 0)  # then limit > |p| > 0
+    x_out = jnp.where(out_ok, limit / jnp.sqrt(jnp.where(out_ok, norm2, 1.0)), 0.0)
+    x_in = jnp.where(in_ok, jnp.sqrt(jnp.where(in_ok, norm2, 1.0)) / jnp.where(in_ok, limit, 1.0), 0.0)
+    x = jnp.where(outside, x_out, x_in)
+    root = jnp.exp(smoothing * jnp.log1p(x**q))
+    return jnp.where(outside, x, 1.0) / root
 
 
 def project_disk(trial: Array, radius: Array, smoothing: float = 0.0) -> Array:

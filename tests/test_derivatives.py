@@ -35,7 +35,7 @@ def _final(model, state, names, n_steps, read):
     """jit(values ↦ read(final state)) and its forward- and reverse-mode Jacobians."""
 
     def f(values):
-        final, _ = derivatives.rollout(derivatives.with_parameters(model, names, values), state, n_steps)
+        final, _, _ = derivatives.rollout(derivatives.with_parameters(model, names, values), state, n_steps)
         return read(final)
 
     return jax.jit(f), jax.jit(jax.jacfwd(f)), jax.jit(jax.jacrev(f))
@@ -189,12 +189,16 @@ def test_batched_derivatives_equal_single_runs() -> None:
     model = built[0][0]
     states = derivatives.sized_batch([m for m, _ in built], [s for _, s in built])
     params = {"mu_t": 0.2}
-    out, d = derivatives.derivatives(model, batch.stack(states), params, 50, 0.0025)
-    assert float(out.porosity[0]) != float(out.porosity[1])  # two different deposits
+    # batched, and at every horizon (25, 50 steps) in one run
+    out, d = derivatives.derivatives(model, batch.stack(states), params, 50, 0.0025, every=25)
+    assert out.porosity.shape == (2, 2)
+    assert float(out.porosity[0, 1]) != float(out.porosity[1, 1])  # two different deposits
     for k, s in enumerate(states):
-        o, dk = derivatives.derivatives(model, s, params, 50, 0.0025)
-        assert float(out.porosity[k]) == pytest.approx(float(o.porosity), rel=1e-12)
-        assert float(d["mu_t"].porosity[k]) == pytest.approx(float(dk["mu_t"].porosity), rel=1e-9, abs=1e-15)
+        for h, n_steps in enumerate((25, 50)):
+            o, dk = derivatives.derivatives(model, s, params, n_steps, 0.0025)
+            assert float(out.porosity[k, h]) == pytest.approx(float(o.porosity), rel=1e-12)
+            got, want = float(d["mu_t"].porosity[k, h]), float(dk["mu_t"].porosity)
+            assert got == pytest.approx(want, rel=1e-9, abs=1e-15)
 
 
 def test_overflow_and_bad_parameters_raise_clear_errors() -> None:

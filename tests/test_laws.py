@@ -289,6 +289,9 @@ def test_smoothed_law_derivatives_finite_at_kinks() -> None:
     for jacobian in (jax.jacfwd, jax.jacrev):
         assert _finite(_batched(jacobian, sliding, (0, 1, 2))(trial, excluded, mu))
         assert _finite(_batched(jacobian, torsion, (0, 1, 2, 3))(*_columns(TORSION_KINKS)))
+    # a zero threshold still has a derivative (fitting can start from μ_t = 0)
+    d_radius = jax.grad(lambda r: laws.project_disk(jnp.array([0.3, 0.4]), r, 0.1)[0])(0.0)
+    assert float(d_radius) == pytest.approx(0.6)  # (0.3/0.5)
     g = jax.vmap(jax.grad(laws.cohesion_switch, argnums=(0, 1)), in_axes=(0, None, None))(
         jnp.asarray([0.0, 0.05, 0.1, -0.01]), 0.05, 0.1
     )

@@ -1,0 +1,308 @@
+"""Fitting contact parameters to a target porosity (and σ⁺_zz) with optax.
+
+The inverse of Fig. 5: which μ_t, μ_n (or μ, F_coh, d_coh) give a measured porosity?
+Each iteration is one batched simulation of ``fit.seeds`` deposits (the same deposits
+every iteration: common random numbers, so the objective is a deterministic function
+of the parameters) over a fixed horizon (:mod:`cdjax.derivatives`), with the outcome's
+forward-mode derivative averaged over the seeds.  The runs use the smoothed laws of
+temperature ``fit.smoothing`` (pathwise derivatives of the exact laws are uninformative
+over a compaction; ``experiments/gradient_quality.py`` measures it), so a fitted value
+must be verified with the exact laws on fresh seeds (``experiments/fit_verify.py``).
+
+Free parameters are groups of law parameters that share one value (``"mu_t"``, or
+``"mu_t,mu_n"`` for μ_t = μ_n = μ̃), kept in [0, ``fit.upper``] by projection after each
+step.  The loss is ((Ē − E*)/tol_E)² [+ ((σ̄⁺ − σ⁺*)/tol_σ)²]; the step is optax's
+``adam`` (default) or a Gauss–Newton step from the same Jacobian
+(``fit.optimizer = "gauss-newton"``, capped at ``fit.max_step``).  A fit stops when
+every target is met within its tolerance ("converged"), when a parameter sits on a
+bound and the gradient pushes it outwards twice in a row ("unreachable", with the
+porosity at the bound), or after ``fit.max_iterations`` ("not converged").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from cdjax import batch, derivatives
+from cdjax.compaction import CompactionConfig, _positive, build, deposit, dtype_of
+from cdjax.model import Model, State
+from cdjax.params import InputError, Rows
+
+OPTIMIZERS = ("adam", "gauss-newton")
+
+
+@dataclasses.dataclass(frozen=True)
+class FitSettings:
+    seeds: int = 4  # deposits per evaluation, seeds scene.seed, scene.seed + 1, … [-]
+    horizon: float = 800.0  # fixed simulated time of every run, long enough to block [τ]
+    smoothing: float = 0.1  # temperature of the smoothed laws in the fit runs [-]
+    optimizer: str = "adam"  # "adam" (optax) or "gauss-newton" [-]
+    learning_rate: float = 0.1  # adam's step size, in units of the free parameters [-]
+    max_step: float = 0.3  # largest Gauss–Newton step of a parameter [-]
+    max_iterations: int = 20  # optimizer steps at most [-]
+    tolerance: float = 0.01  # |mean porosity − target| that counts as met [-]
+    sigma_tolerance: float = 0.1  # |mean σ⁺_zz − target| that counts as met [p]
+    upper: float = 2.0  # free parameters are kept in [0, upper] [-]
+    neighbor_factor: float = 3.0  # neighbour-list head room for the compaction [-]
+
+    def validate(self, prefix: str) -> None:
+        if self.seeds < 1 or self.max_iterations < 1:
+            raise InputError(f"{prefix}.seeds and {prefix}.max_iterations must be >= 1.")
+        _positive(
+            prefix,
+            horizon=self.horizon,
+            learning_rate=self.learning_rate,
+            max_step=self.max_step,
+            tolerance=self.tolerance,
+            sigma_tolerance=self.sigma_tolerance,
+            upper=self.upper,
+        )
+        if not 0 <= self.smoothing <= 0.5:
+            raise InputError(f"{prefix}.smoothing must lie in [0, 0.5], got {self.smoothing}.")
+        if self.optimizer not in OPTIMIZERS:
+            raise InputError(f"{prefix}.optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}.")
+        if self.neighbor_factor < 1:
+            raise InputError(f"{prefix}.neighbor_factor must be >= 1, got {self.neighbor_factor}.")
+
+
+@dataclasses.dataclass(frozen=True)
+class FitConfig(CompactionConfig):
+    """A compaction config (its law gives the start values and the fixed parameters)
+    plus the fit settings."""
+
+    fit: FitSettings = FitSettings()
+
+
+@dataclasses.dataclass(frozen=True)
+class Targets:
+    """What to fit: a mean porosity E* [-] and optionally a mean σ⁺_zz [p]."""
+
+    porosity: float
+    sigma_zz_plus: float | None = None
+
+    def validate(self) -> None:
+        if not 0 < self.porosity < 1:
+            raise InputError(f"the target porosity must lie in (0, 1), got {self.porosity}.")
+        if self.sigma_zz_plus is not None and not self.sigma_zz_plus >= 0:
+            raise InputError(f"the target σ⁺_zz must be >= 0 (units of p), got {self.sigma_zz_plus}.")
+
+
+def parse_free(free: Sequence[str]) -> tuple[tuple[str, ...], ...]:
+    """``["mu_t", "mu_n"]`` → two free values; ``["mu_t,mu_n"]`` → one shared value."""
+    groups = tuple(tuple(n.strip() for n in f.split(",")) for f in free)
+    names = [n for g in groups for n in g]
+    derivatives.check_names(names)
+    return groups
+
+
+@dataclasses.dataclass
+class Step:
+    """One iteration of a fit (means over the seeds; per-seed values alongside)."""
+
+    values: np.ndarray  # (G,) free values
+    porosity: np.ndarray  # (S,)
+    sigma_zz_plus: np.ndarray  # (S,) [p]
+    gradient_porosity: np.ndarray  # (G,) d mean E / d value
+    gradient_sigma: np.ndarray  # (G,)
+    loss: float
+    wall_s: float
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.porosity))
+
+    @property
+    def sem(self) -> float:
+        n = len(self.porosity)
+        return float(np.std(self.porosity, ddof=1) / math.sqrt(n)) if n > 1 else float("nan")
+
+
+@dataclasses.dataclass
+class FitResult:
+    groups: tuple[tuple[str, ...], ...]
+    targets: Targets
+    steps: list[Step]
+    status: str = "running"  # "converged", "unreachable", "not converged"
+    message: str = ""
+
+    @property
+    def fitted(self) -> dict[str, float]:
+        last = self.steps[-1].values
+        return {",".join(g): float(v) for g, v in zip(self.groups, last, strict=True)}
+
+    @property
+    def simulations(self) -> int:
+        return sum(len(s.porosity) for s in self.steps)
+
+
+def build_batch(config: FitConfig) -> tuple[Model, State]:
+    """The model (smoothed, every row) and the stacked deposits of the fit's seeds."""
+    dtype_of(config)
+    models, states = [], []
+    for k in range(config.fit.seeds):
+        scene = dataclasses.replace(config.scene, seed=config.scene.seed + k)
+        c = dataclasses.replace(config, scene=scene)
+        m, s = build(c, deposit(c), rows=Rows())
+        models.append(m)
+        states.append(s)
+    states = derivatives.sized_batch(models, states, config.fit.neighbor_factor)
+    return derivatives.smoothed(models[0], config.fit.smoothing), batch.stack(states)
+
+
+def evaluator(
+    config: FitConfig, model: Model, groups: tuple[tuple[str, ...], ...]
+) -> Callable[[np.ndarray, State], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """values (G,) → per-seed porosity and σ⁺_zz (S,), and their Jacobians (S, G).
+
+    Compiled once; the seeds run one after another (``lax.map``)."""
+    names = tuple(n for g in groups for n in g)
+    column = np.array([k for k, g in enumerate(groups) for _ in g])
+    n_steps = round(config.fit.horizon / config.solver.dt)
+    g = derivatives.jacobian_function(model, names, n_steps, config.piston.pressure, "forward")
+    expand = jnp.asarray(np.eye(len(groups))[column])  # (P, G): names ← groups
+
+    @jax.jit
+    def run(values: jax.Array, states: State) -> tuple[jax.Array, ...]:
+        def one(s: State) -> tuple[jax.Array, ...]:
+            out, d, overflow = g(expand @ values, s)
+            return out.porosity, out.sigma_zz_plus, d.porosity @ expand, d.sigma_zz_plus @ expand, overflow
+
+        return jax.lax.map(one, states)
+
+    def evaluate(values: np.ndarray, states: State) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        e, s, de, ds, overflow = run(jnp.asarray(values, model.dt.dtype), states)
+        if bool(np.any(np.asarray(overflow))):
+            raise InputError(
+                "a buffer overflowed in a fit run: raise fit.neighbor_factor (now "
+                f"{config.fit.neighbor_factor}) in the config."
+            )
+        return tuple(np.asarray(a, np.float64) for a in (e, s, de, ds))  # type: ignore[return-value]
+
+    return evaluate
+
+
+def _loss(
+    step_e: float, step_s: float, targets: Targets, settings: FitSettings
+) -> tuple[float, float, float]:
+    """Loss and its derivatives with respect to the mean porosity and mean σ⁺."""
+    re = (step_e - targets.porosity) / settings.tolerance
+    loss, de, ds = re * re, 2.0 * re / settings.tolerance, 0.0
+    if targets.sigma_zz_plus is not None:
+        rs = (step_s - targets.sigma_zz_plus) / settings.sigma_tolerance
+        loss, ds = loss + rs * rs, 2.0 * rs / settings.sigma_tolerance
+    return loss, de, ds
+
+
+def met(step: Step, targets: Targets, settings: FitSettings) -> bool:
+    ok = abs(step.mean - targets.porosity) <= settings.tolerance
+    if targets.sigma_zz_plus is not None:
+        ok = (
+            ok and abs(float(np.mean(step.sigma_zz_plus)) - targets.sigma_zz_plus) <= settings.sigma_tolerance
+        )
+    return ok
+
+
+def gauss_newton(step: Step, targets: Targets, settings: FitSettings) -> np.ndarray:
+    """Least-squares step −J⁺r on the scaled residuals, each parameter capped."""
+    rows = [(step.mean - targets.porosity) / settings.tolerance]
+    jac = [step.gradient_porosity / settings.tolerance]
+    if targets.sigma_zz_plus is not None:
+        rows.append((float(np.mean(step.sigma_zz_plus)) - targets.sigma_zz_plus) / settings.sigma_tolerance)
+        jac.append(step.gradient_sigma / settings.sigma_tolerance)
+    delta = -np.linalg.lstsq(np.array(jac), np.array(rows), rcond=None)[0]
+    return np.clip(delta, -settings.max_step, settings.max_step)
+
+
+def fit(
+    config: FitConfig,
+    groups: tuple[tuple[str, ...], ...],
+    targets: Targets,
+    start: np.ndarray | None = None,
+    on_step: Callable[[FitResult], None] | None = None,
+    stop: Callable[[], bool] | None = None,
+) -> FitResult:
+    """Fit the free ``groups`` to ``targets`` (module docstring).
+
+    ``start``: the free values to start from (default: the config's law, the first
+    name of each group).  ``on_step`` is called after every iteration (progress,
+    writing the result file); the fit ends ("interrupted") when ``stop()`` is true.
+    """
+    targets.validate()
+    settings = config.fit
+    model, states = build_batch(config)
+    evaluate = evaluator(config, model, groups)
+    values = np.array(
+        [getattr(config.law, g[0]) for g in groups] if start is None else start, dtype=np.float64
+    )
+    values = np.clip(values, 0.0, settings.upper)
+    result = FitResult(groups=groups, targets=targets, steps=[])
+    optimizer = optax.adam(settings.learning_rate)
+    opt_state = optimizer.init(jnp.asarray(values))
+    outward = 0
+    for _ in range(settings.max_iterations):
+        t0 = time.perf_counter()
+        e, s, de, ds = evaluate(values, states)
+        mean_e, mean_s = float(np.mean(e)), float(np.mean(s))
+        loss, d_loss_e, d_loss_s = _loss(mean_e, mean_s, targets, settings)
+        step = Step(
+            values=values.copy(),
+            porosity=e,
+            sigma_zz_plus=s,
+            gradient_porosity=np.mean(de, axis=0),
+            gradient_sigma=np.mean(ds, axis=0),
+            loss=loss,
+            wall_s=time.perf_counter() - t0,
+        )
+        result.steps.append(step)
+        if met(step, targets, settings):
+            result.status = "converged"
+            result.message = f"target met: mean porosity {step.mean:.4f} ± {step.sem:.4f} (sem)"
+            break
+        gradient = d_loss_e * step.gradient_porosity + d_loss_s * step.gradient_sigma
+        if settings.optimizer == "adam":
+            updates, opt_state = optimizer.update(jnp.asarray(gradient), opt_state)
+            proposal = values + np.asarray(updates)
+        else:
+            proposal = values + gauss_newton(step, targets, settings)
+        at_bound = ((values <= 0.0) & (proposal < 0.0)) | (
+            (values >= settings.upper) & (proposal > settings.upper)
+        )
+        outward = outward + 1 if np.any(at_bound) else 0
+        if outward >= 2:
+            which = [",".join(g) for g, b in zip(groups, at_bound, strict=True) if b]
+            result.status = "unreachable"
+            result.message = (
+                f"cannot reach the target: {which} at its bound {values[at_bound].tolist()} gives "
+                f"mean porosity {step.mean:.4f} ± {step.sem:.4f} and the gradient still points out "
+                f"of the range [0, {settings.upper}]"
+            )
+            break
+        values = np.clip(proposal, 0.0, settings.upper)
+        if on_step is not None:
+            on_step(result)
+        if stop is not None and stop():
+            result.status = "interrupted"
+            result.message = (
+                f"interrupted after {len(result.steps)} iterations (restart from the last values)"
+            )
+            break
+    else:
+        result.status = "not converged"
+        last = result.steps[-1]
+        result.message = (
+            f"no convergence in {settings.max_iterations} iterations: mean porosity {last.mean:.4f}"
+        )
+    if on_step is not None:
+        on_step(result)
+    return result
+
+
+__all__ = ["OPTIMIZERS", "FitConfig", "FitResult", "FitSettings", "Step", "Targets", "fit", "parse_free"]
