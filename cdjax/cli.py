@@ -226,6 +226,44 @@ def _sweep(args: argparse.Namespace) -> int:
     return 0 if blocked == c.n_scenes else 3
 
 
+def _fit(args: argparse.Namespace) -> int:
+    import jax
+
+    from cdjax import compaction, fit, io
+    from cdjax import config as cfgmod
+
+    config, text = cfgmod.load(fit.FitConfig, args.config, args.set)
+    groups = fit.parse_free(args.free)
+    targets = fit.Targets(porosity=args.target_porosity, sigma_zz_plus=args.target_sigma_plus)
+    targets.validate()
+    compaction.dtype_of(config)
+    f = config.fit
+    print(
+        f"cdjax fit: free {[','.join(g) for g in groups]} -> porosity {targets.porosity}"
+        + ("" if targets.sigma_zz_plus is None else f", sigma_zz+/p {targets.sigma_zz_plus}")
+        + f"; N = {config.scene.n_particles}, {f.seeds} seeds, horizon {f.horizon} τ, "
+        f"smoothing {f.smoothing}, {f.optimizer}, device {jax.devices()[0].device_kind}",
+        flush=True,
+    )
+
+    def on_step(result: fit.FitResult) -> None:
+        io.write_fit(args.out, config, text, result)
+        st = result.steps[-1]
+        values = ", ".join(f"{','.join(g)} = {v:.4f}" for g, v in zip(result.groups, st.values, strict=True))
+        grads = ", ".join(f"{v:+.3g}" for v in st.gradient_porosity)
+        print(
+            f"  step {len(result.steps):3d}  {values}  E = {st.mean:.4f} ± {st.sem:.4f}  "
+            f"sigma+ = {float(st.sigma_zz_plus.mean()):.3f}  dE/dθ = [{grads}]  loss = {st.loss:.3g}  "
+            f"{st.wall_s:.0f} s",
+            flush=True,
+        )
+
+    with _interruptible() as interrupted:
+        result = fit.fit(config, groups, targets, on_step=on_step, stop=interrupted)
+    print(f"{result.status}: {result.message}; {result.simulations} simulations -> {args.out}")
+    return 0 if result.status == "converged" else 4
+
+
 def _report(args: argparse.Namespace) -> int:
     from cdjax.report import report
 
@@ -272,6 +310,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     sw.add_argument("--num-processes", type=int, default=1, help="processes sharing the sweep")
     sw.add_argument("--process-id", type=int, default=0, help="this process's number, 0 … num-processes − 1")
     sw.set_defaults(func=_sweep)
+    ft = sub.add_parser("fit", help="fit friction thresholds to a target porosity (autodiff + optax)")
+    ft.add_argument("config", help="TOML config with a [fit] section, e.g. configs/fit-small.toml")
+    ft.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
+    ft.add_argument("--target-porosity", type=float, required=True, help="target mean porosity E* in (0, 1)")
+    ft.add_argument("--target-sigma-plus", type=float, help="also fit the mean σ⁺_zz (units of p)")
+    ft.add_argument(
+        "--free",
+        action="append",
+        required=True,
+        help="a free parameter (mu, mu_t, mu_n, f_coh, d_coh); repeat for more; 'mu_t,mu_n' ties them",
+    )
+    ft.add_argument("--out", required=True, help="result file (HDF5), rewritten after every step")
+    ft.set_defaults(func=_fit)
     rep_ = sub.add_parser("report", help="Fig. 5, Table 1, additivity and summary.json of a sweep file")
     rep_.add_argument("file", help="sweep result file (HDF5)")
     rep_.add_argument("--out", required=True, help="output folder")
