@@ -13,7 +13,8 @@ Free parameters are groups of law parameters that share one value (``"mu_t"``, o
 ``"mu_t,mu_n"`` for μ_t = μ_n = μ̃), kept in [0, ``fit.upper``] by projection after each
 step.  The loss is ((Ē − E*)/tol_E)² [+ ((σ̄⁺ − σ⁺*)/tol_σ)²]; the step is optax's
 ``adam`` (default) or a Gauss–Newton step from the same Jacobian
-(``fit.optimizer = "gauss-newton"``, capped at ``fit.max_step``).  A fit stops when
+(``fit.optimizer = "gauss-newton"``, capped at ``fit.max_step``; for one free value
+and a porosity target it is safeguarded: :func:`safeguarded_newton`).  A fit stops when
 every target is met within its tolerance ("converged"), when a parameter sits on a
 bound and the gradient pushes it outwards twice in a row ("unreachable", with the
 porosity at the bound), or after ``fit.max_iterations`` ("not converged").
@@ -22,6 +23,7 @@ porosity at the bound), or after ``fit.max_iterations`` ("not converged").
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -114,6 +116,7 @@ class Step:
     gradient_sigma: np.ndarray  # (G,)
     loss: float
     wall_s: float
+    kind: str = ""  # the step taken from here: adam, newton, secant, bisection, capped, gauss-newton
 
     @property
     def mean(self) -> float:
@@ -189,6 +192,25 @@ def evaluator(
     return evaluate
 
 
+def prepared(config: FitConfig, groups: tuple[tuple[str, ...], ...]) -> tuple[Callable, State]:
+    """The compiled :func:`evaluator` and the deposits of a fit, shared by fits whose
+    simulations are the same (they differ only in targets or optimizer settings)."""
+    f = config.fit
+    simulation = dataclasses.replace(
+        config,
+        fit=FitSettings(
+            seeds=f.seeds, horizon=f.horizon, smoothing=f.smoothing, neighbor_factor=f.neighbor_factor
+        ),
+    )
+    return _prepared(simulation, groups)
+
+
+@functools.lru_cache(maxsize=4)
+def _prepared(config: FitConfig, groups: tuple[tuple[str, ...], ...]) -> tuple[Callable, State]:
+    model, states = build_batch(config)
+    return evaluator(config, model, groups), states
+
+
 def _loss(
     step_e: float, step_s: float, targets: Targets, settings: FitSettings
 ) -> tuple[float, float, float]:
@@ -221,6 +243,46 @@ def gauss_newton(step: Step, targets: Targets, settings: FitSettings) -> np.ndar
     return np.clip(delta, -settings.max_step, settings.max_step)
 
 
+def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitSettings) -> tuple[float, str]:
+    """Step of one free value towards E = E*: Newton with the autodiff derivative where
+    it is credible, else secant or bisection (the root-finder's safeguard).
+
+    With r = Ē − E* at the evaluated values: a *bracket* is the closest pair of values
+    with opposite signs of r.  The Newton step −r/J is taken when J is finite, nonzero,
+    has the sign of the secant through the last two values (when there are two), and
+    lands inside the bracket (when there is one) within ``max_step``.  Otherwise: the
+    bracket's midpoint, or the secant step (capped), or — with one point and no usable
+    J — ``max_step`` in the direction the sign of J suggests.  Returns (step, kind).
+    """
+    last = history[-1]
+    x = float(last.values[0])
+    r = last.mean - targets.porosity
+    xs = np.array([float(h.values[0]) for h in history])
+    rs = np.array([h.mean - targets.porosity for h in history])
+    below, above = xs[rs < 0], xs[rs > 0]
+    bracket = None
+    if len(below) and len(above):
+        pairs = [(a, b) for a in below for b in above]
+        a, b = min(pairs, key=lambda ab: abs(ab[0] - ab[1]))
+        bracket = (min(a, b), max(a, b))
+    secant = None
+    if len(history) >= 2 and xs[-1] != xs[-2]:
+        secant = (rs[-1] - rs[-2]) / (xs[-1] - xs[-2])
+    jac = float(last.gradient_porosity[0])
+    credible = np.isfinite(jac) and jac != 0 and (secant is None or np.sign(jac) == np.sign(secant))
+    if credible:
+        newton = x - r / jac
+        inside = bracket is None or bracket[0] < newton < bracket[1]
+        if inside and abs(newton - x) <= settings.max_step:
+            return newton - x, "newton"
+    if bracket is not None:
+        return 0.5 * (bracket[0] + bracket[1]) - x, "bisection"
+    if secant is not None and secant != 0:
+        return float(np.clip(-r / secant, -settings.max_step, settings.max_step)), "secant"
+    direction = -np.sign(r) * (np.sign(jac) if np.isfinite(jac) and jac != 0 else 1.0)
+    return float(direction * settings.max_step), "capped"
+
+
 def fit(
     config: FitConfig,
     groups: tuple[tuple[str, ...], ...],
@@ -237,8 +299,7 @@ def fit(
     """
     targets.validate()
     settings = config.fit
-    model, states = build_batch(config)
-    evaluate = evaluator(config, model, groups)
+    evaluate, states = prepared(config, groups)
     values = np.array(
         [getattr(config.law, g[0]) for g in groups] if start is None else start, dtype=np.float64
     )
@@ -269,9 +330,12 @@ def fit(
         gradient = d_loss_e * step.gradient_porosity + d_loss_s * step.gradient_sigma
         if settings.optimizer == "adam":
             updates, opt_state = optimizer.update(jnp.asarray(gradient), opt_state)
-            proposal = values + np.asarray(updates)
+            proposal, step.kind = values + np.asarray(updates), "adam"
+        elif len(groups) == 1 and targets.sigma_zz_plus is None:
+            delta, step.kind = safeguarded_newton(result.steps, targets, settings)
+            proposal = values + delta
         else:
-            proposal = values + gauss_newton(step, targets, settings)
+            proposal, step.kind = values + gauss_newton(step, targets, settings), "gauss-newton"
         at_bound = ((values <= 0.0) & (proposal < 0.0)) | (
             (values >= settings.upper) & (proposal > settings.upper)
         )

@@ -393,7 +393,8 @@ def write_fit(path: str | Path, config: FitConfig, config_text: str, result: Fit
     iteration: ``values`` (n, G), ``porosity`` and ``sigma_zz_plus`` (n, S) per seed,
     ``porosity_mean``, ``porosity_sem``, ``loss``, ``wall_s`` (n,),
     ``gradient_porosity`` and ``gradient_sigma_zz_plus`` (n, G) (seed means, per unit
-    of each free value); ``seeds`` (S,).
+    of each free value), ``step_kind`` (n,) (the step taken from that row: adam,
+    newton, secant, bisection, capped, gauss-newton; empty on the last); ``seeds`` (S,).
     """
     steps = result.steps
     with atomic_h5(path) as f:
@@ -417,6 +418,7 @@ def write_fit(path: str | Path, config: FitConfig, config_text: str, result: Fit
         f.create_dataset("sigma_zz_plus", data=rows(lambda st: st.sigma_zz_plus, s))
         f.create_dataset("gradient_porosity", data=rows(lambda st: st.gradient_porosity, g))
         f.create_dataset("gradient_sigma_zz_plus", data=rows(lambda st: st.gradient_sigma, g))
+        f.create_dataset("step_kind", data=np.array([st.kind for st in steps], dtype=h5py.string_dtype()))
         for name in ("mean", "sem", "loss", "wall_s"):
             key = {"mean": "porosity_mean", "sem": "porosity_sem"}.get(name, name)
             f.create_dataset(key, data=rows(lambda st, n=name: getattr(st, n), None))

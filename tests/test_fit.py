@@ -1,0 +1,83 @@
+"""Fitting (cdjax.fit, cdjax fit): a small fit converges, an unreachable target is said
+to be unreachable, the result file holds the trajectory, bad input is refused."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cdjax import InputError, fit, io
+from cdjax import config as cfgmod
+from cdjax.cli import main
+
+#: 40 spheres in 6R × 6R, K = 20, 2 deposits; a 100 τ horizon (the piston's descent,
+#: before the collapse: there the outcome is smooth in μ_t, see gradient_quality.py).
+SMALL = [
+    "scene.n_particles=40",
+    "scene.box=[6.0, 6.0]",
+    "piston.mass=57.6",
+    "solver.iterations=20",
+    "fit.seeds=2",
+    "fit.horizon=100.0",
+    "fit.max_iterations=8",
+]
+
+
+def _config(*extra: str) -> tuple[fit.FitConfig, str]:
+    return cfgmod.load(fit.FitConfig, "configs/fit-small.toml", [*SMALL, *extra])
+
+
+@pytest.fixture(scope="module")
+def porosity_at() -> dict[float, float]:
+    """Mean porosity of the small fit scene at a few μ_t (the fit's own objective)."""
+    config, _ = _config()
+    evaluate, states = fit.prepared(config, (("mu_t",),))
+    return {m: float(np.mean(evaluate(np.array([m]), states)[0])) for m in (0.0, 0.2)}
+
+
+def test_small_fit_converges_to_the_value_that_made_the_target(porosity_at: dict[float, float]) -> None:
+    target = porosity_at[0.2]
+    assert target > porosity_at[0.0] + 1e-3  # μ_t matters in this scene
+    config, _ = _config("fit.tolerance=1e-4", "fit.optimizer='gauss-newton'")
+    result = fit.fit(config, (("mu_t",),), fit.Targets(porosity=target), start=np.array([0.05]))
+    assert result.status == "converged", result.message
+    assert abs(result.steps[-1].mean - target) <= 1e-4
+    assert abs(result.fitted["mu_t"] - 0.2) < 0.05
+    assert len(result.steps) <= 6
+    # the derivative points the right way (porosity grows with rolling friction) and
+    # the autodiff Newton step was used
+    assert result.steps[0].gradient_porosity[0] > 0
+    assert result.steps[0].kind == "newton"
+
+
+def test_unreachable_target_is_reported(porosity_at: dict[float, float], tmp_path) -> None:
+    """Below E(μ_t = 0) no μ_t ≥ 0 can go: the CLI says so and writes the trajectory."""
+    out = tmp_path / "fit.h5"
+    target = porosity_at[0.0] - 0.01
+    args = ["fit", "configs/fit-small.toml", "--target-porosity", f"{target}", "--free", "mu_t"]
+    args += [f"--set={s}" for s in [*SMALL, "fit.optimizer='adam'", "fit.learning_rate=0.3"]]
+    code = main([*args, "--out", str(out)])
+    assert code == 4
+    data = io.read_fit(out)
+    assert data["status"] == "unreachable"
+    assert "mu_t" in data["message"] and "cannot reach" in data["message"]
+    assert data["values"].shape[1] == 1 and data["values"][-1, 0] == 0.0
+    assert data["porosity"].shape == (len(data["values"]), 2)
+    assert data["simulations"] == 2 * len(data["values"])
+    assert np.allclose(data["porosity_mean"], data["porosity"].mean(axis=1))
+    first = data["step_kind"][0]
+    assert (first.decode() if isinstance(first, bytes) else first) == "adam"
+
+
+def test_bad_input_is_refused() -> None:
+    with pytest.raises(InputError, match="distinct names"):
+        fit.parse_free(["mu_t", "mu_t"])
+    with pytest.raises(InputError, match="distinct names"):
+        fit.parse_free(["mu_q"])
+    assert fit.parse_free(["mu_t,mu_n"]) == (("mu_t", "mu_n"),)
+    with pytest.raises(InputError, match="target porosity"):
+        fit.Targets(porosity=1.2).validate()
+    with pytest.raises(InputError, match="smoothing"):
+        _config("fit.smoothing=0.9")
+    with pytest.raises(InputError, match="optimizer"):
+        _config("fit.optimizer='sgd'")
