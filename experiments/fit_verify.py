@@ -1,0 +1,216 @@
+"""Verification of `cdjax fit`: fit, re-simulate on fresh seeds with the exact laws,
+compare with bisection.
+
+    python experiments/fit_verify.py [--scene tiny] [--only NAME ...] [--report]
+
+Every fit (FITS) runs :func:`cdjax.fit.fit` on the scene's fit objective (``fit.seeds``
+deposits, fixed horizon, smoothed laws), then :func:`cdjax.fit.verify` re-simulates the
+fitted value with the exact laws to the blocked state on 8 fresh deposits (seeds
+1000–1007), and :func:`cdjax.fit.bisection` counts the simulations that bisection on
+the same objective needs for the same tolerance.  A fit is within tolerance when the
+verified mean porosity is within ``fit.tolerance`` of the target, or within two
+standard errors of the mean when the seed spread is larger.
+
+Results: experiments/results/fit/ (summary.json with the keys of issue 6, README.md,
+fits.png).  Finished fits are kept in runs/fit/partial.json (the study resumes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import benchlib  # (first: XLA CPU devices)
+import jax
+import numpy as np
+
+from cdjax import config as cfgmod
+from cdjax import fit
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "experiments" / "results" / "fit"
+PARTIAL = ROOT / "runs" / "fit" / "partial.json"
+
+SCENES = {
+    # as experiments/gradient_quality.py: 40 spheres in 6R × 6R, K = 20; 400 τ horizon
+    "tiny": [
+        "scene.n_particles=40",
+        "scene.box=[6.0, 6.0]",
+        "piston.mass=57.6",
+        "solver.iterations=20",
+        "fit.horizon=400.0",
+        "fit.seeds=4",
+    ],
+}
+VERIFY_SEEDS, FIRST_VERIFY_SEED = 8, 1000
+
+#: name → (free groups, target porosity, target σ⁺ or None, config overrides, start)
+FITS: dict[str, tuple[list[str], float, float | None, list[str], list[float] | None]] = {
+    **{f"mu_t_{e}": (["mu_t"], e, None, ["law.mu_n=0.0"], [0.3]) for e in (0.62, 0.70, 0.76)},
+    **{f"mu_n_{e}": (["mu_n"], e, None, ["law.mu_t=0.0"], [0.3]) for e in (0.62, 0.70, 0.76)},
+    "tied_0.76": (["mu_t,mu_n"], 0.76, None, [], [0.3]),
+    # (μ_t, μ_n) to a porosity and a σ⁺_zz together: the targets are the objective's
+    # values at REFERENCE (so a solution exists); the fit starts elsewhere
+    "two_target": (["mu_t", "mu_n"], float("nan"), float("nan"), [], [0.5, 0.1]),
+}
+REFERENCE = (0.2, 0.4)
+
+
+def _load() -> dict:
+    return json.loads(PARTIAL.read_text()) if PARTIAL.exists() else {}
+
+
+def _save(data: dict) -> None:
+    PARTIAL.parent.mkdir(parents=True, exist_ok=True)
+    tmp = PARTIAL.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    tmp.replace(PARTIAL)
+
+
+def one(name: str, scene: str) -> dict:
+    free, target, sigma, overrides, start = FITS[name]
+    config, _ = cfgmod.load(
+        fit.FitConfig, str(ROOT / "configs" / "fit-small.toml"), [*SCENES[scene], *overrides]
+    )
+    groups = fit.parse_free(free)
+    if np.isnan(target):  # the two-target fit: targets from the reference point
+        evaluate, states = fit.prepared(config, groups)
+        e, s, _, _ = evaluate(np.array(REFERENCE), states)
+        target, sigma = float(np.mean(e)), float(np.mean(s))
+        print(
+            f"  {name}: targets E = {target:.4f}, sigma+ = {sigma:.3f} (objective at {REFERENCE})", flush=True
+        )
+    targets = fit.Targets(porosity=target, sigma_zz_plus=sigma)
+    t0 = time.perf_counter()
+
+    def show(r: fit.FitResult) -> None:
+        st = r.steps[-1]
+        print(
+            f"  {name} step {len(r.steps)}: {st.values.tolist()} E = {st.mean:.4f} "
+            f"dE = {st.gradient_porosity.tolist()} {st.kind}",
+            flush=True,
+        )
+
+    result = fit.fit(config, groups, targets, start=None if start is None else np.array(start), on_step=show)
+    fit_wall = time.perf_counter() - t0
+    entry: dict = {
+        "free": [",".join(g) for g in groups],
+        "target_porosity": target,
+        "target_sigma_zz_plus": sigma,
+        "status": result.status,
+        "message": result.message,
+        "fitted": result.fitted,
+        "simulations_used": result.simulations,
+        "fit_wall_s": fit_wall,
+        "trajectory": [
+            {
+                "values": st.values.tolist(),
+                "porosity_mean": st.mean,
+                "porosity_sem": st.sem,
+                "sigma_zz_plus_mean": float(np.mean(st.sigma_zz_plus)),
+                "gradient_porosity": st.gradient_porosity.tolist(),
+                "kind": st.kind,
+            }
+            for st in result.steps
+        ],
+        "n_verify_seeds": VERIFY_SEEDS,
+    }
+    if result.status == "converged":
+        v = fit.verify(config, result.fitted, VERIFY_SEEDS, FIRST_VERIFY_SEED)
+        e = v["porosity"]
+        mean, sem = float(np.mean(e)), float(np.std(e, ddof=1) / np.sqrt(len(e)))
+        entry.update(
+            verified_mean=mean,
+            verified_sem=sem,
+            verified_all_blocked=bool(np.all(v["blocked"])),
+            verified_sigma_zz_plus=float(np.mean(v["sigma_zz_plus"])),
+            within_tolerance=bool(abs(mean - target) <= max(config.fit.tolerance, 2 * sem)),
+        )
+    else:
+        entry.update(verified_mean=None, verified_sem=None, within_tolerance=False)
+    if len(groups) == 1 and sigma is None:
+        value, sims, history = fit.bisection(config, groups[0], targets)
+        entry.update(
+            bisection_simulations=sims,
+            bisection_value=None if np.isnan(value) else value,
+            bisection_history=history,
+        )
+    else:
+        entry.update(bisection_simulations=None)
+    entry["wall_s"] = time.perf_counter() - t0
+    return entry
+
+
+def report(data: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    OUT.mkdir(parents=True, exist_ok=True)
+    fits = [data[k] for k in FITS if k in data]
+    keys = (
+        "free",
+        "target_porosity",
+        "target_sigma_zz_plus",
+        "fitted",
+        "verified_mean",
+        "verified_sem",
+        "n_verify_seeds",
+        "within_tolerance",
+        "simulations_used",
+        "bisection_simulations",
+        "status",
+        "message",
+    )
+    summary = {"meta": data.get("meta", {}), "fits": [{k: f.get(k) for k in keys} for f in fits]}
+    (OUT / "summary.json").write_text(json.dumps(summary, indent=1))
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name in FITS:
+        if name in data:
+            traj = data[name]["trajectory"]
+            ax.plot(range(1, len(traj) + 1), [t["porosity_mean"] for t in traj], "o-", label=name)
+            ax.axhline(data[name]["target_porosity"], ls=":", lw=0.8, color=ax.lines[-1].get_color())
+    ax.set_xlabel("fit iteration")
+    ax.set_ylabel("mean porosity of the fit objective")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(OUT / "fits.png", dpi=120)
+    plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scene", default="tiny", choices=sorted(SCENES))
+    ap.add_argument("--only", nargs="*", help="run only these fits")
+    ap.add_argument("--report", action="store_true", help="only write the report from runs/fit/partial.json")
+    args = ap.parse_args()
+    data = _load()
+    data.setdefault(
+        "meta",
+        {
+            "scene": args.scene,
+            "overrides": SCENES[args.scene],
+            "machine": benchlib.machine(),
+            "jax_version": jax.__version__,
+            "verify_seeds": f"{FIRST_VERIFY_SEED}..",
+        },
+    )
+    if not args.report:
+        for name in args.only or list(FITS):
+            if name in data:
+                continue
+            data[name] = one(name, args.scene)
+            _save(data)
+            print(
+                f"{name}: {data[name]['status']} fitted {data[name]['fitted']} "
+                f"verified {data[name].get('verified_mean')}",
+                flush=True,
+            )
+    report(data)
+
+
+if __name__ == "__main__":
+    main()
