@@ -81,3 +81,53 @@ def test_bad_input_is_refused() -> None:
         _config("fit.smoothing=0.9")
     with pytest.raises(InputError, match="optimizer"):
         _config("fit.optimizer='sgd'")
+
+
+def _step(x: float, e: float, de: float) -> fit.Step:
+    return fit.Step(
+        values=np.array([x]),
+        porosity=np.array([e, e]),
+        sigma_zz_plus=np.zeros(2),
+        gradient_porosity=np.array([de]),
+        gradient_sigma=np.zeros(1),
+        loss=0.0,
+        wall_s=0.0,
+    )
+
+
+def test_safeguarded_newton_uses_the_derivative_only_where_credible() -> None:
+    settings = fit.FitSettings(max_step=0.3)
+    target = fit.Targets(porosity=0.70)
+    # credible derivative: the Newton step (0.1 → 0.1 + 0.05/0.5 = 0.2)
+    delta, kind = fit.safeguarded_newton([_step(0.1, 0.65, 0.5)], target, settings)
+    assert kind == "newton" and delta == pytest.approx(0.1)
+    # derivative against the secant's sign (an exploded pathwise derivative): secant step
+    history = [_step(0.1, 0.65, 0.5), _step(0.2, 0.67, -40.0)]
+    delta, kind = fit.safeguarded_newton(history, target, settings)
+    assert kind == "secant" and delta == pytest.approx(0.15)
+    # a Newton step that leaves the bracket [0.2, 0.4]: bisection
+    history = [_step(0.2, 0.67, 0.2), _step(0.4, 0.72, 0.01)]
+    delta, kind = fit.safeguarded_newton(history, target, settings)
+    assert kind == "bisection" and 0.4 + delta == pytest.approx(0.3)
+    # no usable derivative, one point: the largest step, downhill by the derivative's sign
+    delta, kind = fit.safeguarded_newton([_step(0.5, 0.75, float("nan"))], target, settings)
+    assert kind == "capped" and delta == pytest.approx(-0.3)
+
+
+def test_bisection_counts_simulations_and_detects_unreachable(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Bisection on a synthetic objective E(μ) = 0.6 + 0.2·μ (2 seeds per evaluation)."""
+
+    def prepared(config, groups):
+        def evaluate(values, states):
+            e = 0.6 + 0.2 * float(values[0])
+            return np.array([e, e]), np.zeros(2), np.zeros((2, 1)), np.zeros((2, 1))
+
+        return evaluate, None
+
+    monkeypatch.setattr(fit, "prepared", prepared)
+    config, _ = _config("fit.tolerance=0.001", "fit.upper=1.0")
+    value, sims, history = fit.bisection(config, ("mu_t",), fit.Targets(porosity=0.7))
+    assert value == pytest.approx(0.5, abs=0.005)
+    assert sims == 2 * len(history) and len(history) == 3  # both ends, then the midpoint 0.5
+    value, sims, history = fit.bisection(config, ("mu_t",), fit.Targets(porosity=0.55))
+    assert np.isnan(value) and len(history) == 2
