@@ -4,10 +4,13 @@ The inverse of Fig. 5: which μ_t, μ_n (or μ, F_coh, d_coh) give a measured po
 Each iteration is one batched simulation of ``fit.seeds`` deposits (the same deposits
 every iteration: common random numbers, so the objective is a deterministic function
 of the parameters) over a fixed horizon (:mod:`cdjax.derivatives`), with the outcome's
-forward-mode derivative averaged over the seeds.  The runs use the smoothed laws of
-temperature ``fit.smoothing`` (pathwise derivatives of the exact laws are uninformative
-over a compaction; ``experiments/gradient_quality.py`` measures it), so a fitted value
-must be verified with the exact laws on fresh seeds (``experiments/fit_verify.py``).
+forward-mode derivative combined over the seeds (``fit.seed_average``: the median by
+default — pathwise derivatives through a compaction are heavy-tailed, one seed's can be
+10⁵ times the slope of the seed-averaged curve, see ``experiments/gradient_quality.py``).
+The runs use the laws of temperature ``fit.smoothing`` (default 0: the exact laws; the
+study found smoothing the friction laws makes the pathwise derivatives worse, not
+better); a fitted value is verified with the exact laws to the blocked state on fresh
+seeds (:func:`verify`, ``experiments/fit_verify.py``).
 
 Free parameters are groups of law parameters that share one value (``"mu_t"``, or
 ``"mu_t,mu_n"`` for μ_t = μ_n = μ̃), kept in [0, ``fit.upper``] by projection after each
@@ -45,7 +48,7 @@ OPTIMIZERS = ("adam", "gauss-newton")
 class FitSettings:
     seeds: int = 4  # deposits per evaluation, seeds scene.seed, scene.seed + 1, … [-]
     horizon: float = 800.0  # fixed simulated time of every run, long enough to block [τ]
-    smoothing: float = 0.1  # temperature of the smoothed laws in the fit runs [-]
+    smoothing: float = 0.0  # temperature of the smoothed laws in the fit runs (0: exact) [-]
     optimizer: str = "adam"  # "adam" (optax) or "gauss-newton" [-]
     learning_rate: float = 0.1  # adam's step size, in units of the free parameters [-]
     max_step: float = 0.3  # largest Gauss–Newton step of a parameter [-]
@@ -54,6 +57,7 @@ class FitSettings:
     sigma_tolerance: float = 0.1  # |mean σ⁺_zz − target| that counts as met [p]
     upper: float = 2.0  # free parameters are kept in [0, upper] [-]
     neighbor_factor: float = 3.0  # neighbour-list head room for the compaction [-]
+    seed_average: str = "median"  # how the seeds' derivatives are combined: "median" or "mean" [-]
 
     def validate(self, prefix: str) -> None:
         if self.seeds < 1 or self.max_iterations < 1:
@@ -71,6 +75,8 @@ class FitSettings:
             raise InputError(f"{prefix}.smoothing must lie in [0, 0.5], got {self.smoothing}.")
         if self.optimizer not in OPTIMIZERS:
             raise InputError(f"{prefix}.optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}.")
+        if self.seed_average not in ("median", "mean"):
+            raise InputError(f"{prefix}.seed_average must be 'median' or 'mean', got {self.seed_average!r}.")
         if self.neighbor_factor < 1:
             raise InputError(f"{prefix}.neighbor_factor must be >= 1, got {self.neighbor_factor}.")
 
@@ -112,7 +118,7 @@ class Step:
     values: np.ndarray  # (G,) free values
     porosity: np.ndarray  # (S,)
     sigma_zz_plus: np.ndarray  # (S,) [p]
-    gradient_porosity: np.ndarray  # (G,) d mean E / d value
+    gradient_porosity: np.ndarray  # (G,) dE/d value, median (or mean) over the seeds
     gradient_sigma: np.ndarray  # (G,)
     loss: float
     wall_s: float
@@ -308,6 +314,7 @@ def fit(
     optimizer = optax.adam(settings.learning_rate)
     opt_state = optimizer.init(jnp.asarray(values))
     outward = 0
+    average = np.median if settings.seed_average == "median" else np.mean
     for _ in range(settings.max_iterations):
         t0 = time.perf_counter()
         e, s, de, ds = evaluate(values, states)
@@ -317,8 +324,8 @@ def fit(
             values=values.copy(),
             porosity=e,
             sigma_zz_plus=s,
-            gradient_porosity=np.mean(de, axis=0),
-            gradient_sigma=np.mean(ds, axis=0),
+            gradient_porosity=average(de, axis=0),
+            gradient_sigma=average(ds, axis=0),
             loss=loss,
             wall_s=time.perf_counter() - t0,
         )
