@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 import jax
-from benchlib import machine, median_time, profile_step, scenes
+from benchlib import machine, median_time, profile_step, scenes, write_json
 
 from cdjax import batch, compaction, sweep
 from cdjax import config as cfgmod
@@ -95,9 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         result["sweep36_estimate_note"] = (
             "36 scenes x the (0,0) scene's steps to blocking / B = 36 throughput"
         )
-    tmp = Path(args.out + ".tmp")
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    tmp.replace(args.out)
+    write_json(Path(args.out), result, indent=2)
     print(json.dumps(result, indent=2))
     return 0
 

@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 import jax
-from benchlib import machine, median_time, profile_step, scenes
+from benchlib import machine, median_time, profile_step, scenes, write_json
 
 from cdjax import batch, compaction, simulate, sweep
 from cdjax import config as cfgmod
@@ -118,10 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     result["profile"] = profile_step(config, args.repeats)
     print(json.dumps(result["profile"]), flush=True)
     result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(args.out + ".tmp")
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    tmp.replace(args.out)
+    write_json(Path(args.out), result, indent=2)
     print(f"wrote {args.out}")
     return 0
 

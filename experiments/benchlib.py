@@ -7,6 +7,7 @@ Import this module before anything imports jax-md (which starts JAX's backend): 
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import time
@@ -26,6 +27,20 @@ from cdjax._pytree import replace
 from cdjax.contacts import detect
 from cdjax.solver import body_velocities, project
 from cdjax.timestep import prepare, step
+
+
+def read_json(path: Path, default: object = None) -> object:
+    """The JSON document at ``path``, or ``default`` if there is none."""
+    return json.loads(path.read_text()) if path.exists() else default
+
+
+def write_json(path: Path, data: object, indent: int = 1) -> None:
+    """Write ``data`` as JSON to ``path`` atomically (``path.tmp``, then renamed)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=indent) + "\n")
+    tmp.replace(path)
 
 
 def machine() -> str:

@@ -18,7 +18,6 @@ fits.png).  Finished fits are kept in runs/fit/partial.json (the study resumes).
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -56,17 +55,6 @@ FITS: dict[str, tuple[list[str], float, float | None, list[str], list[float] | N
     "two_target": (["mu_t", "mu_n"], float("nan"), float("nan"), [], [0.5, 0.1]),
 }
 REFERENCE = (0.2, 0.4)
-
-
-def _load() -> dict:
-    return json.loads(PARTIAL.read_text()) if PARTIAL.exists() else {}
-
-
-def _save(data: dict) -> None:
-    PARTIAL.parent.mkdir(parents=True, exist_ok=True)
-    tmp = PARTIAL.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    tmp.replace(PARTIAL)
 
 
 def one(name: str, scene: str) -> dict:
@@ -166,7 +154,7 @@ def report(data: dict) -> None:
         "message",
     )
     summary = {"meta": data.get("meta", {}), "fits": [{k: f.get(k) for k in keys} for f in fits]}
-    (OUT / "summary.json").write_text(json.dumps(summary, indent=1))
+    benchlib.write_json(OUT / "summary.json", summary)
     fig, ax = plt.subplots(figsize=(6, 4))
     for name in FITS:
         if name in data:
@@ -187,7 +175,7 @@ def main() -> None:
     ap.add_argument("--only", nargs="*", help="run only these fits")
     ap.add_argument("--report", action="store_true", help="only write the report from runs/fit/partial.json")
     args = ap.parse_args()
-    data = _load()
+    data = benchlib.read_json(PARTIAL, {})
     data.setdefault(
         "meta",
         {
@@ -203,7 +191,7 @@ def main() -> None:
             if name in data:
                 continue
             data[name] = one(name, args.scene)
-            _save(data)
+            benchlib.write_json(PARTIAL, data)
             print(
                 f"{name}: {data[name]['status']} fitted {data[name]['fitted']} "
                 f"verified {data[name].get('verified_mean')}",

@@ -20,7 +20,6 @@ an interrupted study resumes where it stopped.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -48,17 +47,6 @@ HORIZON_STEPS = 4000  # 400 τ at dt = 0.1
 EVERY = 250
 
 
-def _load(path: Path) -> dict:
-    return json.loads(path.read_text()) if path.exists() else {}
-
-
-def _save(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    tmp.replace(path)
-
-
 def run(scene: str, seeds: int) -> dict:
     config, _ = cfgmod.load(
         fit.FitConfig,
@@ -66,7 +54,7 @@ def run(scene: str, seeds: int) -> dict:
         [*SCENES[scene], f"fit.seeds={seeds}", "fit.smoothing=0.0"],
     )
     exact, states = fit.build_batch(config)  # the exact laws; smoothed copies below
-    data = _load(PARTIAL)
+    data = benchlib.read_json(PARTIAL, {})
     data.setdefault(
         "meta",
         {
@@ -103,7 +91,7 @@ def run(scene: str, seeds: int) -> dict:
             "d_porosity": np.asarray(d.porosity)[..., 0].tolist(),
             "wall_s": time.perf_counter() - t0,
         }
-        _save(PARTIAL, data)
+        benchlib.write_json(PARTIAL, data)
         print(
             f"{key}: E(T_end) = {np.mean(out.porosity[:, -1]):.4f}, {time.perf_counter() - t0:.0f} s",
             flush=True,
@@ -115,7 +103,7 @@ def run(scene: str, seeds: int) -> dict:
             out, overflow = program("E", s)(np.array([mu_t]), states)
             assert not np.any(np.asarray(overflow)), "buffer overflow: raise fit.neighbor_factor"
             data[key] = np.asarray(out.porosity).tolist()
-            _save(PARTIAL, data)
+            benchlib.write_json(PARTIAL, data)
 
     for s in SMOOTHING:
         for mu_t in POINTS:
@@ -129,7 +117,7 @@ def run(scene: str, seeds: int) -> dict:
             forward(mu_t, s)
         print(f"finite differences and curve done for s = {s}", flush=True)
     data["horizons_tau"] = (np.arange(1, HORIZON_STEPS // EVERY + 1) * EVERY * config.solver.dt).tolist()
-    _save(PARTIAL, data)
+    benchlib.write_json(PARTIAL, data)
     return data
 
 
@@ -218,7 +206,7 @@ def report(data: dict) -> dict:
     fig.savefig(OUT / "derivative_vs_smoothing.png", dpi=120)
     plt.close(fig)
     summary = {"meta": data["meta"], "points": list(POINTS), "smoothing": list(SMOOTHING), "table": table}
-    (OUT / "gradient_quality.json").write_text(json.dumps(summary, indent=1))
+    benchlib.write_json(OUT / "gradient_quality.json", summary)
     return summary
 
 
@@ -230,7 +218,7 @@ def main() -> None:
         "--report", action="store_true", help="only make the report from runs/gradients/partial.json"
     )
     args = ap.parse_args()
-    data = _load(PARTIAL) if args.report else run(args.scene, args.seeds)
+    data = benchlib.read_json(PARTIAL, {}) if args.report else run(args.scene, args.seeds)
     report(data)
     print(f"report written to {OUT}")
 

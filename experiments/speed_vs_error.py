@@ -25,12 +25,11 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import sys
 import time
 from pathlib import Path
 
-import benchlib  # noqa: F401  (first: one XLA CPU device per core)
+import benchlib
 import h5py
 import numpy as np
 
@@ -218,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     OUT.mkdir(parents=True, exist_ok=True)
     runs_json = OUT / "runs.json"
-    rows = json.loads(runs_json.read_text()) if runs_json.exists() else []
+    rows = benchlib.read_json(runs_json, [])
     if args.scene:
         seeds = args.seeds or SCENES[args.scene]["seeds"]
         for name, v in variants(args.scene).items():
@@ -226,9 +225,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             row = run_variant(args.scene, name, v, seeds)
             rows = [r for r in rows if (r["scene"], r["name"]) != (args.scene, name)] + [row]
-            tmp = runs_json.with_suffix(".tmp")
-            tmp.write_text(json.dumps(rows, indent=1))
-            tmp.replace(runs_json)
+            benchlib.write_json(runs_json, rows)
     if args.report:
         table = errors(rows)
         if not table:
