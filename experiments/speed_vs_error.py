@@ -31,10 +31,11 @@ from pathlib import Path
 
 import benchlib
 import h5py
+import jax
 import numpy as np
 
+from cdjax import batch, io, sweep
 from cdjax import config as cfgmod
-from cdjax import io, sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "experiments" / "results" / "speed_vs_error"
@@ -130,6 +131,23 @@ def run_variant(scene: str, name: str, v: dict, seeds: int) -> dict:
     return {"scene": scene, "name": name, **v, **res}
 
 
+def step_seconds(scene: str, v: dict, seeds: int, steps: int = 50, repeats: int = 3) -> float:
+    """Seconds per scene-step of the variant's batched program (all seeds, every device),
+    timed on the deposits after a warm-up: run it on an idle machine.  The cost of a
+    step is set by the contact *slots* (fixed per run), not by the contacts in use, so
+    this × the steps to blocking is the run's machine time."""
+    config, _ = cfgmod.load(sweep.SweepConfig, ROOT / SCENES[scene]["config"], overrides(scene, v, seeds))
+    models, states, _ = sweep.build_sweep(config)
+    budget = np.full(seeds, steps)
+    states, _ = batch.advance(models, states, budget, chunk=steps)  # compile and warm up
+
+    def run() -> None:
+        out, _ = batch.advance(models, states, budget, chunk=steps)
+        jax.block_until_ready(out.position)
+
+    return benchlib.median_time(run, repeats) / (steps * seeds)
+
+
 def errors(rows: list[dict]) -> list[dict]:
     """Per variant: mean over seeds of |x − x_ref| (paired by seed)."""
     out = []
@@ -149,6 +167,8 @@ def errors(rows: list[dict]) -> list[dict]:
                 "dtype": r["dtype"],
                 "acceleration": r["acceleration"],
                 "wall_time_s": r["wall_time_s"],
+                # machine time per scene to blocking, from idle timings (--time), if measured
+                "scene_time_s": r.get("scene_step_s", float("nan")) * float(np.mean(r["steps"])),
                 "all_blocked": bool(all(r["blocked"])),
                 "mean_steps": float(np.mean(r["steps"])),
             }
@@ -169,6 +189,8 @@ def pareto(rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     scenes = sorted({r["scene"] for r in rows})
+    idle = all(np.isfinite(r["scene_time_s"]) for r in rows)  # idle timings for every variant?
+    when = (lambda r: r["scene_time_s"]) if idle else (lambda r: r["wall_time_s"])
     fig, axes = plt.subplots(1, len(scenes), figsize=(5.5 * len(scenes), 4.5), squeeze=False)
     for ax, scene in zip(axes[0], scenes, strict=True):
         for acc, marker in (("none", "o"), ("nesterov", "s")):
@@ -184,20 +206,22 @@ def pareto(rows: list[dict], path: Path) -> None:
                 if not pts:
                     continue
                 ax.scatter(
-                    [r["wall_time_s"] for r in pts],
+                    [when(r) for r in pts],
                     [max(r["err_porosity"], 1e-5) for r in pts],
                     marker=marker,
                     facecolors="none" if fill == "none" else None,
                     label=f"{acc}, {dtype}",
                 )
                 for r in pts:
-                    ax.annotate(
-                        f"K{r['K']},dt{r['dt']}", (r["wall_time_s"], max(r["err_porosity"], 1e-5)), fontsize=5
-                    )
+                    ax.annotate(f"K{r['K']},dt{r['dt']}", (when(r), max(r["err_porosity"], 1e-5)), fontsize=5)
         ax.axhline(0.01, color="k", lw=0.8, ls="--", label="1% porosity")
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlabel("wall time to blocked [s]")
+        ax.set_xlabel(
+            "machine time per scene to blocked [s] (idle step timing × steps)"
+            if idle
+            else "wall time of the batch to blocked [s] (shared machine)"
+        )
         ax.set_ylabel("|E − E_ref| (mean over seeds)")
         ax.set_title(scene)
         ax.legend(fontsize=7)
@@ -214,6 +238,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int)
     parser.add_argument("--only", nargs="*", help="variant names")
     parser.add_argument("--report", action="store_true", help="tables and plot from the finished runs")
+    parser.add_argument(
+        "--time", action="store_true", help="time every finished variant's step (run on an idle machine)"
+    )
     args = parser.parse_args(argv)
     OUT.mkdir(parents=True, exist_ok=True)
     runs_json = OUT / "runs.json"
@@ -225,6 +252,16 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             row = run_variant(args.scene, name, v, seeds)
             rows = [r for r in rows if (r["scene"], r["name"]) != (args.scene, name)] + [row]
+            benchlib.write_json(runs_json, rows)
+    if args.time:
+        for r in rows:
+            if args.only and r["name"] not in args.only:
+                continue
+            seeds = len(r["porosity"])
+            r["scene_step_s"] = step_seconds(
+                r["scene"], {k: r[k] for k in ("dt", "K", "dtype", "acceleration")}, seeds
+            )
+            print(f"{r['scene']} {r['name']}: {1e3 * r['scene_step_s']:.2f} ms per scene-step", flush=True)
             benchlib.write_json(runs_json, rows)
     if args.report:
         table = errors(rows)
