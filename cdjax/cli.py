@@ -132,9 +132,13 @@ def _sweep(args: argparse.Namespace) -> int:
     import numpy as np
 
     n_proc, proc = args.num_processes, args.process_id
-    if n_proc > 1:  # before anything starts JAX's backend (importing jax-md does)
-        if not args.coordinator:
-            raise InputError("--num-processes > 1 needs --coordinator HOST:PORT (process 0's address).")
+    # with a coordinator, the parts gather their results at the end; without one, each
+    # part runs alone (a batch-queue array job, or one part per session) and `cdjax merge`
+    # combines the part files afterwards
+    together = n_proc > 1 and bool(args.coordinator)
+    if args.coordinator and n_proc == 1:
+        raise InputError("--coordinator needs --num-processes > 1.")
+    if together:  # before anything starts JAX's backend (importing jax-md does)
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
         jax.distributed.initialize(args.coordinator, num_processes=n_proc, process_id=proc)
 
@@ -204,7 +208,17 @@ def _sweep(args: argparse.Namespace) -> int:
             stop=interrupted,
         )
     res = io.write_sweep(out, config, text, models, states, progress, initial)
-    if n_proc > 1:
+    if n_proc > 1 and not together:
+        part = f"--num-processes {n_proc} --process-id {proc}"
+        if not progress.finished:
+            print(f"interrupted; resume with: cdjax sweep --resume {combined} {part}")
+            return 130
+        print(
+            f"part {proc} of {n_proc} finished -> {out}; "
+            f"when every part is: cdjax merge {combined} --num-processes {n_proc}"
+        )
+        return 0
+    if together:
         from jax.experimental import multihost_utils
 
         gathered = {k: np.asarray(multihost_utils.process_allgather(v)) for k, v in res.items()}
@@ -224,6 +238,24 @@ def _sweep(args: argparse.Namespace) -> int:
         f"wall {progress.wall_time:.0f} s -> {combined}"
     )
     return 0 if blocked == c.n_scenes else 3
+
+
+def _merge(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from cdjax import io
+
+    n = args.num_processes
+    parts = [_part_path(args.file, p, n) for p in range(n)]
+    missing = [q for q in parts if not Path(q).exists()]
+    if missing:
+        raise InputError(f"missing part files: {', '.join(missing)}")
+    res = io.merge_sweep_parts(args.file, parts)
+    print(
+        f"merged {n} parts -> {args.file}: {int(np.sum(res['blocked']))}/{res['blocked'].size} blocked, "
+        f"{int(np.sum(res['finished']))} finished"
+    )
+    return 0 if bool(np.all(res["finished"])) else 3
 
 
 def _fit(args: argparse.Namespace) -> int:
@@ -306,10 +338,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=0,
         help=f"CPU devices for the batch (default: one per core; ignored if XLA_FLAGS has {DEVICE_FLAG})",
     )
-    sw.add_argument("--coordinator", metavar="HOST:PORT", help="jax.distributed coordinator (process 0)")
-    sw.add_argument("--num-processes", type=int, default=1, help="processes sharing the sweep")
+    sw.add_argument(
+        "--coordinator",
+        metavar="HOST:PORT",
+        help="jax.distributed coordinator (process 0); without it each part runs alone (then: cdjax merge)",
+    )
+    sw.add_argument("--num-processes", type=int, default=1, help="processes (parts) sharing the sweep")
     sw.add_argument("--process-id", type=int, default=0, help="this process's number, 0 … num-processes − 1")
     sw.set_defaults(func=_sweep)
+    mg = sub.add_parser("merge", help="combine the part files of a sweep run without a coordinator")
+    mg.add_argument("file", help="combined sweep file FILE.h5 (parts: FILE.partPofN.h5)")
+    mg.add_argument("--num-processes", type=int, required=True, help="number of parts N")
+    mg.set_defaults(func=_merge)
     ft = sub.add_parser("fit", help="fit friction thresholds to a target porosity (autodiff + optax)")
     ft.add_argument("config", help="TOML config with a [fit] section, e.g. configs/fit-small.toml")
     ft.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")

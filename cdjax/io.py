@@ -47,8 +47,9 @@ from cdjax.compaction import CompactionConfig, Progress, RestMonitor, Series, bu
 from cdjax.fit import FitConfig, FitResult
 from cdjax.measure import branch_vectors, contact_forces, stress
 from cdjax.model import ContactSet, Model, State
+from cdjax.params import InputError
 from cdjax.simulate import allocate_neighbors
-from cdjax.sweep import SweepConfig, SweepProgress, build_sweep, new_progress, points
+from cdjax.sweep import GRID_FIELDS, SweepConfig, SweepProgress, build_sweep, merge, new_progress, points
 from cdjax.sweep import results as sweep_results
 
 FORMAT = "cdjax.compaction"
@@ -333,13 +334,50 @@ def write_merged_sweep(
     res: dict[str, np.ndarray],
     wall_time: float,
     parts: list[str],
+    attrs: dict[str, Any] | None = None,
 ) -> None:
     """The combined result file of a sweep split over processes (results only; the
-    series and checkpoints stay in the part files named in attribute ``parts``)."""
+    series and checkpoints stay in the part files named in attribute ``parts``);
+    ``attrs``: further file attributes."""
     status = "finished" if bool(np.all(res["finished"])) else "interrupted"
     with atomic_h5(path) as f:
         _write_sweep_results(f, config, config_text, status, res, wall_time)
         f.attrs["parts"] = parts
+        f.attrs.update(attrs or {})
+
+
+def merge_sweep_parts(path: str | Path, parts: list[str | Path]) -> dict[str, np.ndarray]:
+    """Combine the part files of a split sweep (``cdjax sweep --num-processes N``, with or
+    without a coordinator) into the combined file ``path``: results only, the series and
+    checkpoints stay in the parts.  Part p must hold the scenes b ≡ p (mod N), in the order
+    given; all parts must hold the same config.  ``wall_time_s`` of the combined file is
+    the sum of the parts' (the compute spent, whether they ran one after another or side
+    by side); attribute ``parts_wall_time_s`` lists them.  Unfinished parts are merged
+    too (status "interrupted").  Returns the merged result arrays."""
+    n = len(parts)
+    if n < 2:
+        raise InputError(f"merging needs at least 2 part files, got {n}.")
+    texts, results, walls = [], [], []
+    for p, part in enumerate(parts):
+        config, text = read_sweep_config(part)
+        with h5py.File(part, "r") as f:
+            indices = np.asarray(f["checkpoint/indices"])
+            expected = np.arange(p, config.n_scenes, n)
+            if not np.array_equal(indices, expected):
+                raise InputError(
+                    f"{part} holds scenes {indices.tolist()[:4]}…, not part {p} of {n} "
+                    f"(scenes {expected.tolist()[:4]}…): give the parts in order 0 … {n - 1}."
+                )
+            results.append({k: np.asarray(f[k]) for k in GRID_FIELDS})
+            walls.append(float(f.attrs["wall_time_s"]))
+        texts.append(text)
+    if any(t != texts[0] for t in texts):
+        raise InputError("the part files hold different configs: they are not parts of one sweep.")
+    config, text = read_sweep_config(parts[0])
+    res = merge(results, n)
+    names = [Path(q).name for q in parts]
+    write_merged_sweep(path, config, text, res, sum(walls), names, {"parts_wall_time_s": walls})
+    return res
 
 
 def read_sweep_config(path: str | Path) -> tuple[SweepConfig, str]:

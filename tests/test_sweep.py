@@ -167,3 +167,35 @@ def test_two_processes_with_jax_distributed_equal_one(tmp_path):
         for name in ("porosity", "sigma_zz_plus", "steps", "blocked"):
             np.testing.assert_allclose(a[name][:], b[name][:], atol=1e-12, err_msg=name)
         assert (a["steps"][:] > 0).all()
+
+
+def test_parts_without_coordinator_merge_to_the_one_program_result(tmp_path, capsys):
+    """Parts run one after another without a coordinator (``--num-processes 2
+    --process-id p``), then ``cdjax merge``: the combined file equals one in-process sweep
+    of all scenes; parts given out of order or missing are refused."""
+    from cdjax import cli
+
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY)
+    out = tmp_path / "split.h5"
+    for p in (0, 1):
+        args = ["sweep", str(cfg), "--out", str(out), "--num-processes", "2", "--process-id", str(p)]
+        assert cli.main(args) == 0
+    assert not out.exists()  # nothing combined until merged
+    assert cli.main(["merge", str(out), "--num-processes", "3"]) == 2  # parts of 3: missing
+    assert "missing part files" in capsys.readouterr().err
+    assert cli.main(["merge", str(out), "--num-processes", "2"]) == 0
+
+    config, text = tiny()
+    models, states, initial = sweep.build_sweep(config)
+    states, progress = sweep.run(config, models, states, sweep.new_progress(config))
+    one = sweep.results(config, models, states, progress, initial)
+    with h5py.File(out) as f:
+        assert list(f.attrs["parts"]) == ["split.part0of2.h5", "split.part1of2.h5"]
+        assert f.attrs["wall_time_s"] == pytest.approx(sum(f.attrs["parts_wall_time_s"]))
+        assert f.attrs["status"] == "finished"
+        for name in ("porosity", "sigma_zz_plus", "steps", "blocked", "initial_porosity"):
+            np.testing.assert_allclose(f[name][:], one[name], atol=1e-10, err_msg=name)
+    parts = [tmp_path / "split.part1of2.h5", tmp_path / "split.part0of2.h5"]
+    with pytest.raises(InputError, match="not part 0 of 2"):
+        io.merge_sweep_parts(tmp_path / "bad.h5", parts)
