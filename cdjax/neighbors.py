@@ -9,9 +9,12 @@ registry of templates keyed by that spec, so equal specs share one compiled step
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import math
+import warnings
+from collections.abc import Iterator
 
 import jax
 import jax.numpy as jnp
@@ -21,6 +24,18 @@ from jax_md import partition
 
 from cdjax._pytree import pytree_dataclass, static_field
 from cdjax.space import neighbor_list_fn
+
+
+@contextlib.contextmanager
+def _quiet_jaxmd_scatter() -> Iterator[None]:
+    """jax-md 0.2.29's pruning scatters int64 indices into an int32 array (a FutureWarning
+    of JAX, raised while tracing); the values are neighbour indices < N, exact in int32."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings(
+            "ignore", message="scatter inputs have incompatible types", category=FutureWarning
+        )
+        yield
+
 
 Array = jax.Array
 
@@ -88,7 +103,8 @@ class Neighbors:
 
     def update(self, position: Array) -> Neighbors:
         """Rebuild if a sphere moved more than skin/2 since the last build (jit-able)."""
-        nl = self._as_jaxmd().update(position)
+        with _quiet_jaxmd_scatter():
+            nl = self._as_jaxmd().update(position)
         return Neighbors(nl.idx, nl.reference_position, nl.error.code, self.spec)
 
     @property
@@ -118,7 +134,8 @@ def allocate(
     """
     z_extent = 8.0 * math.ceil(max(z_extent, 1.0) / 8.0)
     fn = _neighbor_fn(box, z_extent, cutoff, skin)
-    nl = fn.allocate(position, extra_capacity=EXTRA_CAPACITY)
+    with _quiet_jaxmd_scatter():
+        nl = fn.allocate(position, extra_capacity=EXTRA_CAPACITY)
     if capacity is None:
         capacity = max(nl.idx.shape[1], min_capacity)
     if capacity != nl.idx.shape[1]:

@@ -6,7 +6,7 @@
 
 Every variant is a compaction to the blocked state of the same deposits (``--seeds``
 seeds, run as one batch through :mod:`cdjax.sweep`), timed; its error is measured
-against the scene's reference variant (float64, the smallest dt, the largest K,
+against the scene's reference variant (float64, dt = 0.05, K = 200,
 Nesterov) in the final porosity, σ_zz⁺, σ_zz⁻ (seed by seed, then averaged: the deposits
 are the same, so the pairing removes the deposit noise; what remains is the chaotic
 sensitivity of a compaction to any perturbation, which is reported beside it), the
@@ -54,25 +54,28 @@ SCENES = {
     "paper11": {"config": "configs/fig5.toml", "set": [], "mu": (1.0, 1.0), "seeds": 1},
 }
 
-#: The reference: float64, dt = 0.05, K = 200, Nesterov (checked against K = 400).
+#: The reference: float64, dt = 0.05, K = 200, Nesterov (checked against K = 100 at the
+#: same dt: their difference is the reference's own error plus the chaotic floor).
 REFERENCE = {"dt": 0.05, "K": 200, "dtype": "float64", "acceleration": "nesterov"}
 
 
 def variants(scene: str) -> dict[str, dict]:
     """name → solver settings: every K and both solvers at dt = 0.1 (float64), and cuts
-    through dt and dtype at K = 20 and 50.  The paper's scene gets a smaller cut."""
+    through dt and dtype at K = 50 (and K = 20 at the large dt).  The paper's scene gets a
+    smaller cut."""
     out = {"reference": dict(REFERENCE)}
     accs = ("none", "nesterov")
     if scene == "small":
         grid = [(k, 0.1, "float64", a) for k in (5, 10, 20, 50, 100, 200) for a in accs]
-        grid += [(k, dt, "float64", a) for k in (20, 50) for dt in (0.05, 0.2) for a in accs]
-        grid += [(k, 0.1, "float32", a) for k in (20, 50) for a in accs]
+        grid += [(50, dt, "float64", a) for dt in (0.05, 0.2) for a in accs]
+        grid += [(20, 0.2, "float64", a) for a in accs]
+        grid += [(50, 0.1, "float32", a) for a in accs]
     else:
         grid = [(k, 0.1, "float64", a) for k in (10, 20, 50, 100) for a in accs]
         grid += [(20, 0.2, "float64", "nesterov"), (50, 0.1, "float32", "nesterov")]
     for k, dt, dtype, acc in grid:
         out[f"K{k}_dt{dt}_{dtype}_{acc}"] = {"dt": dt, "K": k, "dtype": dtype, "acceleration": acc}
-    out["reference_K400"] = dict(REFERENCE, K=400)  # is the reference converged in K?
+    out["reference_K100"] = dict(REFERENCE, K=100)  # is the reference converged in K?
     return out
 
 
