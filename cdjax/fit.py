@@ -19,7 +19,8 @@ step.  The loss is ((Ē − E*)/tol_E)² [+ ((σ̄⁺ − σ⁺*)/tol_σ)²]; th
 (``fit.optimizer = "gauss-newton"``, capped at ``fit.max_step``; for one free value
 and a porosity target it is safeguarded: :func:`safeguarded_newton`).  A fit stops when
 every target is met within its tolerance ("converged"), when a parameter sits on a
-bound and the gradient pushes it outwards twice in a row ("unreachable", with the
+bound and the step points outwards (confirmed by a secant for one free value, twice
+in a row for several; "unreachable", with the
 porosity at the bound), or after ``fit.max_iterations`` ("not converged").
 """
 
@@ -122,7 +123,7 @@ class Step:
     gradient_sigma: np.ndarray  # (G,)
     loss: float
     wall_s: float
-    kind: str = ""  # the step taken from here: adam, newton, secant, bisection, capped, gauss-newton
+    kind: str = ""  # step taken from here: adam, newton, secant, bisection, capped, probe, gauss-newton
 
     @property
     def mean(self) -> float:
@@ -254,11 +255,18 @@ def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitS
     it is credible, else secant or bisection (the root-finder's safeguard).
 
     With r = Ē − E* at the evaluated values: a *bracket* is the closest pair of values
-    with opposite signs of r.  The Newton step −r/J is taken when J is finite, nonzero,
-    has the sign of the secant through the last two values (when there are two), and
-    lands inside the bracket (when there is one) within ``max_step``.  Otherwise: the
-    bracket's midpoint, or the secant step (capped), or — with one point and no usable
-    J — ``max_step`` in the direction the sign of J suggests.  Returns (step, kind).
+    with opposite signs of r; the *secant* runs through the last value and the latest
+    different one before it.  The Newton step −r/J is taken when J is finite, nonzero,
+    has the sign of the secant (when there is one), and lands inside the bracket (when
+    there is one) within ``max_step``.  Otherwise: the bracket's midpoint, or the secant
+    step (capped), or — with one point and no usable J — ``max_step`` in the direction
+    the sign of J suggests.
+
+    At a bound of [0, ``upper``], a step that points out of the range is not taken: if
+    the secant confirms that the target lies outside (moving inwards takes Ē away from
+    E*), the kind is "unreachable" (step 0); without a secant, a step of ``max_step``
+    inwards probes it ("probe").  The objective is deterministic (common random
+    numbers), so a value is never evaluated twice.  Returns (step, kind).
     """
     last = history[-1]
     x = float(last.values[0])
@@ -272,21 +280,31 @@ def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitS
         a, b = min(pairs, key=lambda ab: abs(ab[0] - ab[1]))
         bracket = (min(a, b), max(a, b))
     secant = None
-    if len(history) >= 2 and xs[-1] != xs[-2]:
-        secant = (rs[-1] - rs[-2]) / (xs[-1] - xs[-2])
+    other = np.flatnonzero(xs[:-1] != x)
+    if len(other):
+        k = other[-1]
+        secant = (r - rs[k]) / (x - xs[k])
     jac = float(last.gradient_porosity[0])
     credible = np.isfinite(jac) and jac != 0 and (secant is None or np.sign(jac) == np.sign(secant))
+    step, kind = None, ""
     if credible:
         newton = x - r / jac
         inside = bracket is None or bracket[0] < newton < bracket[1]
         if inside and abs(newton - x) <= settings.max_step:
-            return newton - x, "newton"
-    if bracket is not None:
-        return 0.5 * (bracket[0] + bracket[1]) - x, "bisection"
-    if secant is not None and secant != 0:
-        return float(np.clip(-r / secant, -settings.max_step, settings.max_step)), "secant"
-    direction = -np.sign(r) * (np.sign(jac) if np.isfinite(jac) and jac != 0 else 1.0)
-    return float(direction * settings.max_step), "capped"
+            step, kind = newton - x, "newton"
+    if step is None and bracket is not None:
+        step, kind = 0.5 * (bracket[0] + bracket[1]) - x, "bisection"
+    if step is None and secant is not None and secant != 0:
+        step, kind = float(np.clip(-r / secant, -settings.max_step, settings.max_step)), "secant"
+    if step is None:
+        direction = -np.sign(r) * (np.sign(jac) if np.isfinite(jac) and jac != 0 else 1.0)
+        step, kind = float(direction * settings.max_step), "capped"
+    inward = 1.0 if x <= 0.0 else -1.0 if x >= settings.upper else 0.0
+    if inward and step * inward < 0:  # at a bound, pointing out of the range
+        if secant is not None and np.sign(secant) * np.sign(r) * inward > 0:
+            return 0.0, "unreachable"
+        return inward * settings.max_step, "probe"
+    return step, kind
 
 
 def fit(
@@ -340,6 +358,15 @@ def fit(
             proposal, step.kind = values + np.asarray(updates), "adam"
         elif len(groups) == 1 and targets.sigma_zz_plus is None:
             delta, step.kind = safeguarded_newton(result.steps, targets, settings)
+            if step.kind == "unreachable":
+                side = "lower" if values[0] <= 0.0 else "upper"
+                result.status = "unreachable"
+                result.message = (
+                    f"cannot reach the target: {','.join(groups[0])} at its {side} bound "
+                    f"{values[0]:g} gives mean porosity {step.mean:.4f} ± {step.sem:.4f}, and moving "
+                    f"into [0, {settings.upper}] takes it further from {targets.porosity}"
+                )
+                break
             proposal = values + delta
         else:
             proposal, step.kind = values + gauss_newton(step, targets, settings), "gauss-newton"

@@ -114,6 +114,34 @@ def test_safeguarded_newton_uses_the_derivative_only_where_credible() -> None:
     assert kind == "capped" and delta == pytest.approx(-0.3)
 
 
+def test_safeguarded_newton_at_a_bound_probes_then_reports_unreachable() -> None:
+    """The case of the tiny scene's fit of μ_t to E* = 0.62 < E(μ_t = 0): at the bound the
+    pathwise derivative exploded (−1800), the secant from a different value decides, and
+    the bound is never evaluated twice."""
+    settings = fit.FitSettings(max_step=0.3)
+    target = fit.Targets(porosity=0.62)
+    # the first value sits on the bound and the derivative points outwards, nothing to
+    # compare with: probe inwards
+    delta, kind = fit.safeguarded_newton([_step(0.0, 0.658, 0.3)], target, settings)
+    assert kind == "probe" and delta == pytest.approx(0.3)
+    # 0.3 then 0.0: the secant (+0.31) says E grows inwards and E(0) > E*: unreachable
+    history = [_step(0.3, 0.7526, 0.13), _step(0.0, 0.658, -1800.0)]
+    assert fit.safeguarded_newton(history, target, settings) == (0.0, "unreachable")
+    # at the upper bound with the target above: unreachable the same way
+    high = fit.Targets(porosity=0.95)
+    settings = fit.FitSettings(max_step=0.3, upper=2.0)
+    history = [_step(1.7, 0.85, 0.05), _step(2.0, 0.86, 0.05)]
+    assert fit.safeguarded_newton(history, high, settings) == (0.0, "unreachable")
+    # on the bound but the target inside: an ordinary step inwards
+    history = [_step(0.3, 0.7526, 0.13), _step(0.0, 0.658, 0.3)]
+    delta, kind = fit.safeguarded_newton(history, fit.Targets(porosity=0.70), settings)
+    assert kind == "newton" and delta > 0
+    # the secant ignores repeated values: it uses the latest different one
+    history = [_step(0.3, 0.7526, 0.13), _step(0.0, 0.658, 0.3), _step(0.0, 0.658, 0.3)]
+    delta, kind = fit.safeguarded_newton(history, fit.Targets(porosity=0.70), settings)
+    assert kind == "newton"
+
+
 def test_bisection_counts_simulations_and_detects_unreachable(monkeypatch: pytest.MonkeyPatch) -> None:
     """Bisection on a synthetic objective E(μ) = 0.6 + 0.2·μ (2 seeds per evaluation)."""
 

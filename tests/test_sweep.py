@@ -186,7 +186,7 @@ def test_parts_without_coordinator_merge_to_the_one_program_result(tmp_path, cap
     assert "missing part files" in capsys.readouterr().err
     assert cli.main(["merge", str(out), "--num-processes", "2"]) == 0
 
-    config, text = tiny()
+    config, _ = tiny()
     models, states, initial = sweep.build_sweep(config)
     states, progress = sweep.run(config, models, states, sweep.new_progress(config))
     one = sweep.results(config, models, states, progress, initial)
