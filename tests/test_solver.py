@@ -6,59 +6,12 @@ import dataclasses
 
 import numpy as np
 import pytest
-from reference_gs import gauss_seidel_step
+from gs_compare import jacobi_errors, reference_of
 from scenes import INERTIA, MASS, column, random_tree
 
 import cdjax
 
 LAW = cdjax.ContactLaw(mu=0.3, mu_t=0.2, mu_n=0.1, f_coh=1.0, d_coh=0.05)
-
-
-def reference_of(model: cdjax.Model, state: cdjax.State, law: cdjax.ContactLaw, piston):
-    """Run the NumPy reference on the same scene (one step, from rest of impulses)."""
-    return gauss_seidel_step(
-        np.asarray(state.position),
-        np.asarray(state.velocity),
-        np.asarray(state.angular_velocity),
-        np.asarray(model.radius),
-        1.0 / np.asarray(model.inv_mass),
-        1.0 / np.asarray(model.inv_inertia),
-        np.asarray(model.external_force),
-        np.asarray(model.external_torque),
-        model.box,
-        floor=model.floor,
-        piston=None
-        if piston is None
-        else dict(height=piston.height, velocity=piston.velocity, mass=piston.mass, load=piston.load),
-        mu=law.mu,
-        mu_t=law.mu_t,
-        mu_n=law.mu_n,
-        f_coh=law.f_coh,
-        d_coh=law.d_coh,
-        dt=float(model.dt),
-        beta=float(model.overlap_correction),
-        margin=model.margin,
-        tol=1e-15,
-    )
-
-
-def jacobi_errors(model, state, ref, ks):
-    """Largest force/couple error of one Jacobi step, relative to the largest force."""
-    scale = np.max(np.abs(ref["force"]))
-    out = []
-    for k in ks:
-        new, _ = cdjax.advance(dataclasses.replace(model, iterations=k), state, 1)
-        f = cdjax.contact_forces(model, new)
-        valid = np.asarray(f.valid)
-        keys = np.asarray(f.i)[valid] * (model.n_spheres + 2) + np.asarray(f.j)[valid]
-        ref_keys = ref["i"] * (model.n_spheres + 2) + ref["j"]
-        np.testing.assert_array_equal(keys, ref_keys)  # same contacts, same order
-        err_f = np.max(np.abs(np.asarray(f.force)[valid] - ref["force"]))
-        twist = np.asarray(f.torsion)[valid, None] * np.asarray(f.normal)[valid]
-        couple = np.asarray(f.rolling)[valid] + twist
-        err_m = np.max(np.abs(couple - ref["couple"]))
-        out.append(max(err_f, err_m) / scale)
-    return np.array(out)
 
 
 def perturbed_scene(x: np.ndarray, seed: int, force_bias: np.ndarray | float = 0.0, **kw):
@@ -79,19 +32,19 @@ def perturbed_scene(x: np.ndarray, seed: int, force_bias: np.ndarray | float = 0
 
 def column_scene():
     piston = cdjax.Piston(height=10.0, mass=1000.0, load=2.0)
-    return (*perturbed_scene(column(5), 1, box=(10.0, 10.0), piston=piston), piston)
+    return perturbed_scene(column(5), 1, box=(10.0, 10.0), piston=piston)
 
 
 def heavy_chain_scene():
     x = np.array([[8.0, 10.0, 10.0], [10.0, 10.0, 10.0], [12.0, 10.0, 10.0]])
     mass = np.array([MASS, 1000.0 * MASS, MASS])
     squeeze = np.array([[1.0, 0, 0], [0, 0, 0], [-1.0, 0, 0]])
-    return (*perturbed_scene(x, 2, squeeze, box=(20.0, 20.0), floor=False, mass=mass), None)
+    return perturbed_scene(x, 2, squeeze, box=(20.0, 20.0), floor=False, mass=mass)
 
 
 def tree_scene():
     x = random_tree(20, seed=3, centre=(15.0, 15.0, 15.0))
-    return (*perturbed_scene(x, 3, box=(30.0, 30.0), floor=False), None)
+    return perturbed_scene(x, 3, box=(30.0, 30.0), floor=False)
 
 
 # Tolerance reached at the largest K, relative to the largest contact force.  The
@@ -110,8 +63,8 @@ CASES = {
 @pytest.mark.parametrize("case", list(CASES))
 def test_jacobi_converges_to_gauss_seidel_reference(case):
     build, ks, tol = CASES[case]
-    model, state, piston = build()
-    ref = reference_of(model, state, LAW, piston)
+    model, state = build()
+    ref = reference_of(model, state)
     assert ref["converged"]
     assert len(ref["i"]) >= 2
     errors = jacobi_errors(model, state, ref, ks)
@@ -279,8 +232,8 @@ NESTEROV = {
 @pytest.mark.parametrize("case", list(NESTEROV))
 def test_nesterov_jacobi_converges_to_the_reference_in_fewer_iterations(case):
     build, ks, tol = NESTEROV[case]
-    model, state, piston = build()
-    ref = reference_of(model, state, LAW, piston)
+    model, state = build()
+    ref = reference_of(model, state)
     fast = jacobi_errors(dataclasses.replace(model, acceleration="nesterov"), state, ref, ks)
     assert fast[-1] < tol
     if case != "chain3_heavy":
