@@ -33,17 +33,28 @@ OUT = ROOT / "experiments" / "results" / "fit"
 PARTIAL = ROOT / "runs" / "fit" / "partial.json"
 
 SCENES = {
-    # as experiments/gradient_quality.py: 40 spheres in 6R × 6R, K = 20; 400 τ horizon
+    # as experiments/gradient_quality.py: 40 spheres in 6R × 6R, K = 20; 400 τ horizon.
+    # The seed spread of this scene is large (0.015–0.036 per deposit), so the objective
+    # averages 8 deposits and the fit stops within 0.005 of the target
     "tiny": [
         "scene.n_particles=40",
         "scene.box=[6.0, 6.0]",
         "piston.mass=57.6",
         "solver.iterations=20",
         "fit.horizon=400.0",
-        "fit.seeds=4",
+        "fit.seeds=8",
+        "fit.tolerance=0.005",
     ],
 }
 VERIFY_SEEDS, FIRST_VERIFY_SEED = 8, 1000
+#: issue 6: the verified mean within 1% (absolute) of the target, or within two standard
+#: errors where the seed spread is larger
+VERIFY_TOLERANCE = 0.01
+
+
+def within_tolerance(mean: float, sem: float, target: float) -> bool:
+    return bool(abs(mean - target) <= max(VERIFY_TOLERANCE, 2 * sem))
+
 
 #: name → (free groups, target porosity, target σ⁺ or None, config overrides, start)
 FITS: dict[str, tuple[list[str], float, float | None, list[str], list[float] | None]] = {
@@ -114,7 +125,7 @@ def one(name: str, scene: str) -> dict:
             verified_sem=sem,
             verified_all_blocked=bool(np.all(v["blocked"])),
             verified_sigma_zz_plus=float(np.mean(v["sigma_zz_plus"])),
-            within_tolerance=bool(abs(mean - target) <= max(config.fit.tolerance, 2 * sem)),
+            within_tolerance=within_tolerance(mean, sem, target),
         )
     else:
         entry.update(verified_mean=None, verified_sem=None, within_tolerance=False)
@@ -139,6 +150,10 @@ def report(data: dict) -> None:
 
     OUT.mkdir(parents=True, exist_ok=True)
     fits = [data[k] for k in FITS if k in data]
+    for f in fits:  # (recomputed: files from runs with another criterion)
+        if f.get("verified_mean") is not None:
+            ok = within_tolerance(f["verified_mean"], f["verified_sem"], f["target_porosity"])
+            f["within_tolerance"] = ok
     keys = (
         "free",
         "target_porosity",
