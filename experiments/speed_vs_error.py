@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -34,6 +35,7 @@ import h5py
 import jax
 import numpy as np
 
+import cdjax
 from cdjax import batch, io, sweep
 from cdjax import config as cfgmod
 
@@ -151,6 +153,44 @@ def step_seconds(scene: str, v: dict, seeds: int, steps: int = 50, repeats: int 
     return benchlib.median_time(run, repeats) / (steps * seeds)
 
 
+def gs_check(scene: str, ks: tuple[int, ...] = (20, 50, 200, 1000)) -> dict:
+    """One step from the reference run's final (blocked) state of its first seed, solved
+    by the independent dense Gauss–Seidel reference (tests/reference_gs.py) and by cdjax
+    at several K (warm-started as in a run, plain and Nesterov): the largest contact
+    force/couple difference relative to the largest contact force, and the largest
+    difference in end-of-step velocity.  In a hyperstatic frictional packing the impulses
+    of a step need not be unique (the velocities are): a difference in impulses with equal
+    velocities is indeterminacy, not error."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from gs_compare import jacobi_errors, reference_of
+
+    _, _, models, states, _, _ = io.load_sweep(RUNS / f"{scene}_reference.h5")
+    model, state = batch.take(models, 0), batch.take(states, 0)
+    t0 = time.perf_counter()
+    ref = reference_of(model, state, tol=1e-10, max_sweeps=3000)
+    out = {
+        "scene": scene,
+        "state": "final state of the reference run, seed 0",
+        "contacts": len(ref["i"]),
+        "gs_sweeps": int(ref["sweeps"]),
+        "gs_converged": bool(ref["converged"]),
+        "gs_wall_s": time.perf_counter() - t0,
+        "K": list(ks),
+    }
+    v_scale = max(float(np.max(np.abs(ref["v"]))), 1e-12)
+    for acc in ("none", "nesterov"):
+        m = dataclasses.replace(model, acceleration=acc)
+        out[f"relative_error_{acc}"] = jacobi_errors(m, state, ref, ks).tolist()
+        dv = []
+        for k in ks:
+            new, _ = cdjax.advance(dataclasses.replace(m, iterations=k), state, 1)
+            dv.append(float(np.max(np.abs(np.asarray(new.velocity) - ref["v"]))))
+        out[f"velocity_difference_{acc}"] = dv  # [R/τ]
+    out["velocity_scale"] = v_scale  # largest end-of-step sphere velocity of the reference [R/τ]
+    print(out, flush=True)
+    return out
+
+
 def errors(rows: list[dict]) -> list[dict]:
     """Per variant: mean over seeds of |x − x_ref| (paired by seed)."""
     out = []
@@ -244,6 +284,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--time", action="store_true", help="time every finished variant's step (run on an idle machine)"
     )
+    parser.add_argument("--gs-check", metavar="SCENE", help="check the reference step against Gauss–Seidel")
     args = parser.parse_args(argv)
     OUT.mkdir(parents=True, exist_ok=True)
     runs_json = OUT / "runs.json"
@@ -266,6 +307,8 @@ def main(argv: list[str] | None = None) -> int:
             )
             print(f"{r['scene']} {r['name']}: {1e3 * r['scene_step_s']:.2f} ms per scene-step", flush=True)
             benchlib.write_json(runs_json, rows)
+    if args.gs_check:
+        benchlib.write_json(OUT / f"gs_check_{args.gs_check}.json", gs_check(args.gs_check))
     if args.report:
         table = errors(rows)
         if not table:
