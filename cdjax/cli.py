@@ -247,6 +247,8 @@ def _merge(args: argparse.Namespace) -> int:
 
     n = args.num_processes
     parts = [_part_path(args.file, p, n) for p in range(n)]
+    if args.parts_dir:
+        parts = [str(Path(args.parts_dir) / Path(q).name) for q in parts]
     missing = [q for q in parts if not Path(q).exists()]
     if missing:
         raise InputError(f"missing part files: {', '.join(missing)}")
@@ -256,6 +258,14 @@ def _merge(args: argparse.Namespace) -> int:
         f"{int(np.sum(res['finished']))} finished"
     )
     return 0 if bool(np.all(res["finished"])) else 3
+
+
+def _slim(args: argparse.Namespace) -> int:
+    from cdjax import io
+
+    io.results_only(args.file, args.out)
+    print(f"{args.file} -> {args.out} ({Path(args.out).stat().st_size / 2**20:.1f} MiB)")
+    return 0
 
 
 def _fit(args: argparse.Namespace) -> int:
@@ -349,7 +359,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     mg = sub.add_parser("merge", help="combine the part files of a sweep run without a coordinator")
     mg.add_argument("file", help="combined sweep file FILE.h5 (parts: FILE.partPofN.h5)")
     mg.add_argument("--num-processes", type=int, required=True, help="number of parts N")
+    mg.add_argument(
+        "--parts-dir", help="folder of the part files (default: FILE's); e.g. results-only copies"
+    )
     mg.set_defaults(func=_merge)
+    sl = sub.add_parser("slim", help="results-only copy of a sweep file (no checkpoint; for archiving)")
+    sl.add_argument("file", help="sweep file (HDF5)")
+    sl.add_argument("--out", required=True, help="the copy (HDF5)")
+    sl.set_defaults(func=_slim)
     ft = sub.add_parser("fit", help="fit friction thresholds to a target porosity (autodiff + optax)")
     ft.add_argument("config", help="TOML config with a [fit] section, e.g. configs/fit-small.toml")
     ft.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")

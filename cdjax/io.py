@@ -380,6 +380,28 @@ def merge_sweep_parts(path: str | Path, parts: list[str | Path]) -> dict[str, np
     return res
 
 
+def results_only(src: str | Path, dst: str | Path) -> None:
+    """Write a copy of the sweep file ``src`` without its checkpoint state and deposits:
+    the result arrays, the series (gzip) and the scene indices, enough for ``cdjax merge``
+    and ``cdjax report`` (a few MB instead of ~15 MB for 36 paper scenes), not for a
+    resume.  Atomic."""
+    with h5py.File(src, "r") as f, atomic_h5(dst) as g:
+        if f.attrs.get("format") != SWEEP_FORMAT:
+            raise InputError(f"{src} is not a cdjax sweep file (format {f.attrs.get('format')!r}).")
+        g.attrs.update(dict(f.attrs))
+        g.attrs["results_only"] = True
+        for name, item in f.items():
+            if isinstance(item, h5py.Dataset):
+                g.create_dataset(name, data=item[()])
+        if "series" in f:
+            for scene, group in f["series"].items():
+                out = g.create_group(f"series/{scene}")
+                out.attrs.update(dict(group.attrs))
+                for k, v in group.items():
+                    out.create_dataset(k, data=v[()], compression="gzip", shuffle=True)
+        g.create_dataset("checkpoint/indices", data=f["checkpoint/indices"][()])
+
+
 def read_sweep_config(path: str | Path) -> tuple[SweepConfig, str]:
     """The config stored in a sweep file."""
     with h5py.File(path, "r") as f:
@@ -393,6 +415,8 @@ def load_sweep(path: str | Path) -> tuple[SweepConfig, str, Model, State, SweepP
     """Everything needed to continue the sweep stored in ``path`` (bitwise resume)."""
     config, text = read_sweep_config(path)
     with h5py.File(path, "r") as f:
+        if f.attrs.get("results_only", False):
+            raise InputError(f"{path} is a results-only copy (no checkpoint): it cannot be resumed.")
         initial = list(np.asarray(f["initial/positions"]))
         g = f["checkpoint"]
         # files written before sweeps could be split over processes hold every scene

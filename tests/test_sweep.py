@@ -199,3 +199,18 @@ def test_parts_without_coordinator_merge_to_the_one_program_result(tmp_path, cap
     parts = [tmp_path / "split.part1of2.h5", tmp_path / "split.part0of2.h5"]
     with pytest.raises(InputError, match="not part 0 of 2"):
         io.merge_sweep_parts(tmp_path / "bad.h5", parts)
+    # results-only copies of the parts (archived without checkpoints) merge the same
+    slim = tmp_path / "slim"
+    slim.mkdir()
+    for p in (0, 1):
+        name = f"split.part{p}of2.h5"
+        assert cli.main(["slim", str(tmp_path / name), "--out", str(slim / name)]) == 0
+    with pytest.raises(InputError, match="cannot be resumed"):
+        io.load_sweep(slim / "split.part0of2.h5")
+    again = tmp_path / "again.h5"
+    for p in (0, 1):
+        (slim / f"split.part{p}of2.h5").rename(slim / f"again.part{p}of2.h5")
+    assert cli.main(["merge", str(again), "--num-processes", "2", "--parts-dir", str(slim)]) == 0
+    with h5py.File(again) as a, h5py.File(out) as b:
+        for name in ("porosity", "sigma_zz_plus", "steps", "blocked"):
+            np.testing.assert_array_equal(a[name][:], b[name][:], err_msg=name)
