@@ -114,7 +114,7 @@ class RestConfig:
 
     window: float = 100.0  # time window the criterion must hold over [τ]
     piston_velocity: float = 1e-4  # max |v_piston| in the window [R/τ]
-    kinetic_energy: float = 1e-6  # max kinetic energy per sphere in the window [F_coh·R]
+    kinetic_energy: float = 1e-6  # max translational kinetic energy per sphere in the window [F_coh·R]
     force_balance: float = 0.01  # max |support − F|/F of the piston in the window [-]
     max_time: float = 20000.0  # give up (reported "not blocked") after this time [τ]
 
@@ -226,7 +226,10 @@ class RestMonitor:
     """Decides when the packing is blocked: the piston has come to rest *and* is carried.
 
     Blocked at time t when, for every step in the window [t − W, t]:
-    |v_piston| < ``piston_velocity``, E_kin/N < ``kinetic_energy`` and the packing carries
+    |v_piston| < ``piston_velocity``, E_trans/N < ``kinetic_energy`` (translational: a
+    sphere spinning about the axis through its one or two contacts never stops at μ_n = 0
+    and moves nothing; measured in a 300-sphere scene at (μ_t, μ_n) = (0, 0): 5·10⁻⁶ per
+    sphere of spin, constant for 2000 τ) and the packing carries
     the piston, |support − F| < ``force_balance``·F; and the piston moved by less than
     W·``piston_velocity`` over the window (no slow creep).  The window restarts whenever
     a step violates a bound.  The force condition matters: a heavy piston on a packing
@@ -244,7 +247,7 @@ class RestMonitor:
     def update(self, time_end: float, info: StepInfo) -> bool:
         """Feed one chunk of step infos ending at time ``time_end`` [τ]; True once blocked."""
         v = np.abs(np.asarray(info.piston_velocity))
-        e = np.asarray(info.kinetic_energy) / self.n_particles
+        e = np.asarray(info.translational_energy) / self.n_particles
         h = np.asarray(info.piston_height)
         support = np.asarray(info.piston_support)
         n = len(v)

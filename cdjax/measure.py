@@ -65,8 +65,15 @@ def contact_forces(model: Model, state: State) -> ContactForces:
 
 def kinetic_energy(model: Model, state: State) -> Array:
     """Translational + rotational kinetic energy of spheres and piston, in F_coh·R."""
+    spin = 0.5 * jnp.sum(jnp.sum(state.angular_velocity**2, -1) / model.inv_inertia)
+    return translational_energy(model, state) + spin
+
+
+def translational_energy(model: Model, state: State) -> Array:
+    """Translational kinetic energy of spheres and piston, in F_coh·R (the rest criterion's:
+    at μ_n = 0 a sphere held by one or two contacts can turn forever about the axis
+    through them, without sliding, and its spin never decays nor moves the packing)."""
     e = 0.5 * jnp.sum(jnp.sum(state.velocity**2, -1) / model.inv_mass)
-    e = e + 0.5 * jnp.sum(jnp.sum(state.angular_velocity**2, -1) / model.inv_inertia)
     if model.piston:
         e = e + 0.5 * state.piston_velocity**2 / model.piston_inv_mass
     return e

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 from cdjax._pytree import pytree_dataclass, replace
 from cdjax.contacts import ContactFrame, detect, local_to_world, world_to_local
 from cdjax.laws import cohesion_switch
-from cdjax.measure import kinetic_energy
+from cdjax.measure import kinetic_energy, translational_energy
 from cdjax.model import EMPTY_KEY, ContactSet, Model, State
 from cdjax.neighbors import Neighbors
 from cdjax.solver import Impulses, Problem, Residual, local_blocks, solve, split_counts
@@ -39,6 +39,7 @@ class StepInfo:
       max_displacement: largest distance a sphere moved in the step, in R.  Must stay
         below ``model.margin`` or approaching pairs may be missed (tunnelling).
       kinetic_energy: of spheres and piston at the end of the step, in F_coh·R.
+      translational_energy: its translational part (the rest criterion's), in F_coh·R.
       piston_height, piston_velocity: at the end of the step, in R and R/τ.
       piston_support: total upward contact force on the piston during the step, in F_coh
         (equals the load when the piston is in force balance).
@@ -50,6 +51,7 @@ class StepInfo:
     max_overlap: Array
     max_displacement: Array
     kinetic_energy: Array
+    translational_energy: Array
     piston_height: Array
     piston_velocity: Array
     piston_support: Array
@@ -210,6 +212,7 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
         max_overlap=jnp.max(jnp.where(frame.valid, -gap, 0.0), initial=0.0),
         max_displacement=dt * jnp.sqrt(jnp.max(jnp.sum(velocity**2, -1))),
         kinetic_energy=kinetic_energy(model, new_state),
+        translational_energy=translational_energy(model, new_state),
         piston_height=new_state.piston_height,
         piston_velocity=new_state.piston_velocity,
         piston_support=(v6[n + 1, 2] - velocity6[n + 1, 2])

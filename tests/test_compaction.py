@@ -67,7 +67,7 @@ def test_rest_monitor_requires_a_full_quiet_window():
     rest = compaction.RestConfig(window=1.0, piston_velocity=1e-3, kinetic_energy=1.0, max_time=10.0)
     mon = compaction.RestMonitor(rest, n_particles=1, dt=0.1, load=1.0)
 
-    def info(v):
+    def info(v, spin=0.0, moving=0.0):
         n = len(v)
         return cdjax.StepInfo(
             overflow=np.zeros(n, bool),
@@ -75,7 +75,8 @@ def test_rest_monitor_requires_a_full_quiet_window():
             residual=cdjax.solver.Residual(max=np.zeros(n), rms=np.zeros(n)),
             max_overlap=np.zeros(n),
             max_displacement=np.zeros(n),
-            kinetic_energy=np.zeros(n),
+            kinetic_energy=np.full(n, spin + moving),
+            translational_energy=np.full(n, moving),
             piston_height=np.zeros(n),
             piston_velocity=np.asarray(v, float),
             piston_support=np.ones(n),
@@ -90,6 +91,12 @@ def test_rest_monitor_requires_a_full_quiet_window():
     unsupported = dataclasses.replace(unsupported, piston_support=np.full(20, 0.9))
     mon3 = compaction.RestMonitor(rest, n_particles=1, dt=0.1, load=1.0)
     assert not mon3.update(2.0, unsupported)  # at rest but not carried: not blocked
+    # a sphere spinning forever about its contact axis (μ_n = 0) does not stop the rest;
+    # translational motion above the bound does
+    mon4 = compaction.RestMonitor(rest, n_particles=1, dt=0.1, load=1.0)
+    assert mon4.update(1.5, info([0.0] * 15, spin=10.0))
+    mon5 = compaction.RestMonitor(rest, n_particles=1, dt=0.1, load=1.0)
+    assert not mon5.update(1.5, info([0.0] * 15, moving=2.0))
 
 
 def test_interrupted_and_resumed_run_is_bitwise_identical(blocked_run, tmp_path: Path):
