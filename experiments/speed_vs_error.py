@@ -78,7 +78,23 @@ def variants(scene: str) -> dict[str, dict]:
     for k, dt, dtype, acc in grid:
         out[f"K{k}_dt{dt}_{dtype}_{acc}"] = {"dt": dt, "K": k, "dtype": dtype, "acceleration": acc}
     out["reference_K100"] = dict(REFERENCE, K=100)  # is the reference converged in K?
+    # the rest criterion decides when a run ends (its cost), not the porosity (the piston
+    # stops abruptly): the same solvers with a looser one
+    for k, acc in ((50, "none"), (20, "nesterov"), (50, "nesterov")):
+        out[f"K{k}_dt0.1_float64_{acc}_rest_loose"] = {
+            "dt": 0.1,
+            "K": k,
+            "dtype": "float64",
+            "acceleration": acc,
+            "rest": "loose",
+        }
     return out
+
+
+#: Rest criteria besides the config's (rest.* keys).
+REST = {
+    "loose": {"window": 50.0, "piston_velocity": 1e-3, "kinetic_energy": 1e-5, "force_balance": 0.02},
+}
 
 
 def overrides(scene: str, v: dict, seeds: int) -> list[str]:
@@ -95,6 +111,7 @@ def overrides(scene: str, v: dict, seeds: int) -> list[str]:
         f'solver.acceleration="{v["acceleration"]}"',
         # the rest window and max time are in τ: the same physical criterion at every dt
         "rest.max_time=8000.0",
+        *(f"rest.{k}={val}" for k, val in REST.get(v.get("rest", ""), {}).items()),
     ]
 
 
@@ -209,6 +226,7 @@ def errors(rows: list[dict]) -> list[dict]:
                 "dt": r["dt"],
                 "dtype": r["dtype"],
                 "acceleration": r["acceleration"],
+                "rest": r.get("rest", "default"),
                 "wall_time_s": r["wall_time_s"],
                 # machine time per scene to blocking, from idle timings (--time), if measured
                 "scene_time_s": r.get("scene_step_s", float("nan")) * float(np.mean(r["steps"])),
@@ -256,7 +274,8 @@ def pareto(rows: list[dict], path: Path) -> None:
                     label=f"{acc}, {dtype}",
                 )
                 for r in pts:
-                    ax.annotate(f"K{r['K']},dt{r['dt']}", (when(r), max(r["err_porosity"], 1e-5)), fontsize=5)
+                    label = f"K{r['K']},dt{r['dt']}" + ("" if r["rest"] == "default" else f",{r['rest']}")
+                    ax.annotate(label, (when(r), max(r["err_porosity"], 1e-5)), fontsize=5)
         ax.axhline(0.01, color="k", lw=0.8, ls="--", label="1% porosity")
         ax.set_xscale("log")
         ax.set_yscale("log")
