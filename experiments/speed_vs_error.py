@@ -36,7 +36,7 @@ import jax
 import numpy as np
 
 import cdjax
-from cdjax import batch, io, sweep
+from cdjax import batch, compaction, io, sweep
 from cdjax import config as cfgmod
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -170,41 +170,49 @@ def step_seconds(scene: str, v: dict, seeds: int, steps: int = 50, repeats: int 
     return benchlib.median_time(run, repeats) / (steps * seeds)
 
 
-def gs_check(scene: str, ks: tuple[int, ...] = (20, 50, 200, 1000)) -> dict:
-    """One step from the reference run's final (blocked) state of its first seed, solved
-    by the independent dense Gauss–Seidel reference (tests/reference_gs.py) and by cdjax
-    at several K (warm-started as in a run, plain and Nesterov): the largest contact
-    force/couple difference relative to the largest contact force, and the largest
-    difference in end-of-step velocity.  In a hyperstatic frictional packing the impulses
-    of a step need not be unique (the velocities are): a difference in impulses with equal
-    velocities is indeterminacy, not error."""
+def gs_check(scene: str, ks: tuple[int, ...] = (20, 50, 200, 1000), mid_steps: int = 400) -> dict:
+    """One step solved by the independent dense Gauss–Seidel reference
+    (tests/reference_gs.py, from zero impulses) and by cdjax at several K (warm-started
+    from the previous step, as in a run; plain and Nesterov), at two states of the
+    reference run's first seed: during the compaction (``mid_steps`` steps from the
+    deposit, the piston descending) and the final blocked state.  Reported: the largest
+    contact force/couple difference relative to the largest contact force, and the
+    largest difference in end-of-step sphere velocity.  In a hyperstatic frictional
+    packing the impulses of a step need not be unique (the velocities are): a difference
+    in impulses with equal velocities is indeterminacy, not error."""
     sys.path.insert(0, str(ROOT / "tests"))
     from gs_compare import jacobi_errors, reference_of
 
-    _, _, models, states, _, _ = io.load_sweep(RUNS / f"{scene}_reference.h5")
-    model, state = batch.take(models, 0), batch.take(states, 0)
-    t0 = time.perf_counter()
-    ref = reference_of(model, state, tol=1e-10, max_sweeps=3000)
-    out = {
-        "scene": scene,
-        "state": "final state of the reference run, seed 0",
-        "contacts": len(ref["i"]),
-        "gs_sweeps": int(ref["sweeps"]),
-        "gs_converged": bool(ref["converged"]),
-        "gs_wall_s": time.perf_counter() - t0,
-        "K": list(ks),
-    }
-    v_scale = max(float(np.max(np.abs(ref["v"]))), 1e-12)
-    for acc in ("none", "nesterov"):
-        m = dataclasses.replace(model, acceleration=acc)
-        out[f"relative_error_{acc}"] = jacobi_errors(m, state, ref, ks).tolist()
-        dv = []
-        for k in ks:
-            new, _ = cdjax.advance(dataclasses.replace(m, iterations=k), state, 1)
-            dv.append(float(np.max(np.abs(np.asarray(new.velocity) - ref["v"]))))
-        out[f"velocity_difference_{acc}"] = dv  # [R/τ]
-    out["velocity_scale"] = v_scale  # largest end-of-step sphere velocity of the reference [R/τ]
-    print(out, flush=True)
+    config, _, models, states, _, initial = io.load_sweep(RUNS / f"{scene}_reference.h5")
+    final_model, final = batch.take(models, 0), batch.take(states, 0)
+    single = sweep.scene_config(config, *sweep.points(config)[0])
+    model, state = compaction.build(single, initial[0], rows=sweep.rows_of(config))
+    mid, _ = cdjax.advance(model, state, mid_steps)
+    out: dict = {"scene": scene, "K": list(ks), "gs_max_sweeps": 3000, "states": []}
+    for label, m0, st in (
+        (f"compaction, {mid_steps * single.solver.dt:g} τ from the deposit", model, mid),
+        ("final blocked state", final_model, final),
+    ):
+        t0 = time.perf_counter()
+        ref = reference_of(m0, st, tol=1e-10, max_sweeps=3000)
+        row = {
+            "state": label,
+            "contacts": len(ref["i"]),
+            "gs_sweeps": int(ref["sweeps"]),
+            "gs_converged": bool(ref["converged"]),
+            "gs_wall_s": time.perf_counter() - t0,
+            "velocity_scale": float(np.max(np.abs(ref["v"]))),  # largest reference |v| [R/τ]
+        }
+        for acc in ("none", "nesterov"):
+            m = dataclasses.replace(m0, acceleration=acc)
+            row[f"relative_error_{acc}"] = jacobi_errors(m, st, ref, ks).tolist()
+            dv = []
+            for k in ks:
+                new, _ = cdjax.advance(dataclasses.replace(m, iterations=k), st, 1)
+                dv.append(float(np.max(np.abs(np.asarray(new.velocity) - ref["v"]))))
+            row[f"velocity_difference_{acc}"] = dv  # [R/τ]
+        print(row, flush=True)
+        out["states"].append(row)
     return out
 
 
