@@ -123,7 +123,8 @@ class Step:
     gradient_sigma: np.ndarray  # (G,)
     loss: float
     wall_s: float
-    kind: str = ""  # step taken from here: adam, newton, secant, bisection, capped, probe, gauss-newton
+    kind: str = ""  # step from here: adam, newton, secant, bisection, capped, probe, gauss-newton
+    # (or why the fit stopped: unreachable, saturated)
 
     @property
     def mean(self) -> float:
@@ -250,6 +251,10 @@ def gauss_newton(step: Step, targets: Targets, settings: FitSettings) -> np.ndar
     return np.clip(delta, -settings.max_step, settings.max_step)
 
 
+#: Iterations without progress after which a target outside every bracket is given up.
+STALL = 3
+
+
 def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitSettings) -> tuple[float, str]:
     """Step of one free value towards E = E*: Newton with the autodiff derivative where
     it is credible, else secant or bisection (the root-finder's safeguard).
@@ -266,7 +271,10 @@ def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitS
     the secant confirms that the target lies outside (moving inwards takes Ē away from
     E*), the kind is "unreachable" (step 0); without a secant, a step of ``max_step``
     inwards probes it ("probe").  The objective is deterministic (common random
-    numbers), so a value is never evaluated twice.  Returns (step, kind).
+    numbers), so a value is never evaluated twice.  Without a bracket, when the last
+    ``STALL`` values came no closer to the target (by half the tolerance) than the best
+    before them, the porosity saturates short of the target inside the range: kind
+    "saturated" (step 0).  Returns (step, kind).
     """
     last = history[-1]
     x = float(last.values[0])
@@ -299,6 +307,10 @@ def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitS
     if step is None:
         direction = -np.sign(r) * (np.sign(jac) if np.isfinite(jac) and jac != 0 else 1.0)
         step, kind = float(direction * settings.max_step), "capped"
+    if bracket is None and len(history) > STALL:
+        best_before = np.min(np.abs(rs[:-STALL]))
+        if np.min(np.abs(rs[-STALL:])) > best_before - 0.5 * settings.tolerance:
+            return 0.0, "saturated"
     inward = 1.0 if x <= 0.0 else -1.0 if x >= settings.upper else 0.0
     if inward and step * inward < 0:  # at a bound, pointing out of the range
         if secant is not None and np.sign(secant) * np.sign(r) * inward > 0:
@@ -365,6 +377,17 @@ def fit(
                     f"cannot reach the target: {','.join(groups[0])} at its {side} bound "
                     f"{values[0]:g} gives mean porosity {step.mean:.4f} ± {step.sem:.4f}, and moving "
                     f"into [0, {settings.upper}] takes it further from {targets.porosity}"
+                )
+                break
+            if step.kind == "saturated":
+                best = min(result.steps, key=lambda st: abs(st.mean - targets.porosity))
+                tried = sorted({round(float(st.values[0]), 4) for st in result.steps})
+                result.status = "unreachable"
+                result.message = (
+                    f"cannot reach the target: the mean porosity saturates at {best.mean:.4f} ± "
+                    f"{best.sem:.4f} ({','.join(groups[0])} = {best.values[0]:.4g}) short of "
+                    f"{targets.porosity}; no value tried in [0, {settings.upper}] ({tried}) "
+                    f"comes closer"
                 )
                 break
             proposal = values + delta

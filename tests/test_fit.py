@@ -136,6 +136,14 @@ def test_safeguarded_newton_at_a_bound_probes_then_reports_unreachable() -> None
     history = [_step(0.3, 0.7526, 0.13), _step(0.0, 0.658, 0.3)]
     delta, kind = fit.safeguarded_newton(history, fit.Targets(porosity=0.70), settings)
     assert kind == "newton" and delta > 0
+    # a plateau short of the target (the tiny scene's torsion-only fit to 0.76): after
+    # STALL iterations without progress, "saturated"
+    target = fit.Targets(porosity=0.76)
+    plateau = [(0.3, 0.710), (0.6, 0.718), (0.9, 0.727), (1.2, 0.731), (1.5, 0.7302), (1.2, 0.731)]
+    history = [_step(x, e, 0.01) for x, e in plateau[:4]]
+    assert fit.safeguarded_newton(history, target, settings)[1] != "saturated"  # still improving
+    history = [_step(x, e, 0.01) for x, e in plateau]
+    assert fit.safeguarded_newton(history, target, settings) == (0.0, "saturated")
     # the secant ignores repeated values: it uses the latest different one
     history = [_step(0.3, 0.7526, 0.13), _step(0.0, 0.658, 0.3), _step(0.0, 0.658, 0.3)]
     delta, kind = fit.safeguarded_newton(history, fit.Targets(porosity=0.70), settings)
