@@ -251,7 +251,18 @@ def errors(rows: list[dict]) -> list[dict]:
     return out
 
 
+#: Pareto panels: (table column, axis label, reference line or None).
+PANELS = (
+    ("err_porosity", "|E − E_ref| (mean over seeds)", 0.01),
+    ("err_sigma_zz_plus", "|σ⁺_zz − σ⁺_ref| / p (mean over seeds)", None),
+    ("max_overlap", "largest overlap [R]", None),
+)
+
+
 def pareto(rows: list[dict], path: Path) -> None:
+    """Error against time, one column per scene, one row per error measure.  The dotted
+    line is the difference between the reference and its K = 100 twin (the reference's
+    own error plus the chaotic floor: any perturbation of a compaction moves E by this)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -260,41 +271,43 @@ def pareto(rows: list[dict], path: Path) -> None:
     scenes = sorted({r["scene"] for r in rows})
     idle = all(np.isfinite(r["scene_time_s"]) for r in rows)  # idle timings for every variant?
     when = (lambda r: r["scene_time_s"]) if idle else (lambda r: r["wall_time_s"])
-    fig, axes = plt.subplots(1, len(scenes), figsize=(5.5 * len(scenes), 4.5), squeeze=False)
-    for ax, scene in zip(axes[0], scenes, strict=True):
-        for acc, marker in (("none", "o"), ("nesterov", "s")):
-            for dtype, fill in (("float64", "full"), ("float32", "none")):
-                pts = [
-                    r
-                    for r in rows
-                    if r["scene"] == scene
-                    and r["acceleration"] == acc
-                    and r["dtype"] == dtype
-                    and r["name"] != "reference"
-                ]
-                if not pts:
-                    continue
-                ax.scatter(
-                    [when(r) for r in pts],
-                    [max(r["err_porosity"], 1e-5) for r in pts],
-                    marker=marker,
-                    facecolors="none" if fill == "none" else None,
-                    label=f"{acc}, {dtype}",
-                )
-                for r in pts:
-                    label = f"K{r['K']},dt{r['dt']}" + ("" if r["rest"] == "default" else f",{r['rest']}")
-                    ax.annotate(label, (when(r), max(r["err_porosity"], 1e-5)), fontsize=5)
-        ax.axhline(0.01, color="k", lw=0.8, ls="--", label="1% porosity")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel(
+    fig, axes = plt.subplots(
+        len(PANELS), len(scenes), figsize=(5.5 * len(scenes), 3.6 * len(PANELS)), squeeze=False
+    )
+    for col, scene in enumerate(scenes):
+        mine = [r for r in rows if r["scene"] == scene and r["name"] != "reference"]
+        twin = next((r for r in mine if r["name"] == "reference_K100"), None)
+        for (key, label, line), ax in zip(PANELS, axes[:, col], strict=True):
+            for acc, marker in (("none", "o"), ("nesterov", "s")):
+                for dtype, fill in (("float64", "full"), ("float32", "none")):
+                    pts = [r for r in mine if r["acceleration"] == acc and r["dtype"] == dtype]
+                    if not pts:
+                        continue
+                    ys = [max(r[key], 1e-5) for r in pts]
+                    ax.scatter(
+                        [when(r) for r in pts],
+                        ys,
+                        marker=marker,
+                        facecolors="none" if fill == "none" else None,
+                        label=f"{acc}, {dtype}",
+                    )
+                    for r, y in zip(pts, ys, strict=True):
+                        name = f"K{r['K']},dt{r['dt']}" + ("" if r["rest"] == "default" else f",{r['rest']}")
+                        ax.annotate(name, (when(r), y), fontsize=5)
+            if line is not None:
+                ax.axhline(line, color="k", lw=0.8, ls="--", label="1% porosity")
+            if twin is not None and key != "max_overlap":
+                ax.axhline(max(twin[key], 1e-5), color="gray", lw=0.8, ls=":", label="reference vs K = 100")
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_ylabel(label)
+            ax.set_title(scene)
+        axes[-1, col].set_xlabel(
             "machine time per scene to blocked [s] (idle step timing × steps)"
             if idle
             else "wall time of the batch to blocked [s] (shared machine)"
         )
-        ax.set_ylabel("|E − E_ref| (mean over seeds)")
-        ax.set_title(scene)
-        ax.legend(fontsize=7)
+        axes[0, col].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
