@@ -63,7 +63,10 @@ FITS: dict[str, tuple[list[str], float, float | None, list[str], list[float] | N
     "tied_0.76": (["mu_t,mu_n"], 0.76, None, [], [0.3]),
     # (μ_t, μ_n) to a porosity and a σ⁺_zz together: the targets are the objective's
     # values at REFERENCE (so a solution exists); the fit starts elsewhere
-    "two_target": (["mu_t", "mu_n"], float("nan"), float("nan"), [], [0.5, 0.1]),
+    # σ⁺_zz of 8 tiny deposits has a standard error of ~0.2 p and jumps by ±0.5 p between
+    # neighbouring parameter values (first run, tolerance 0.1 p: not converged in 12
+    # iterations): the σ⁺ tolerance is set to the objective's resolution, 0.3 p
+    "two_target": (["mu_t", "mu_n"], float("nan"), float("nan"), ["fit.sigma_tolerance=0.3"], [0.5, 0.1]),
 }
 REFERENCE = (0.2, 0.4)
 
@@ -109,6 +112,7 @@ def one(name: str, scene: str) -> dict:
                 "porosity_mean": st.mean,
                 "porosity_sem": st.sem,
                 "sigma_zz_plus_mean": float(np.mean(st.sigma_zz_plus)),
+                "sigma_zz_plus_sem": float(np.std(st.sigma_zz_plus, ddof=1) / np.sqrt(len(st.sigma_zz_plus))),
                 "gradient_porosity": st.gradient_porosity.tolist(),
                 "kind": st.kind,
             }
