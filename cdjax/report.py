@@ -61,6 +61,11 @@ def load(path: str | Path) -> SweepData:
             raise ValueError(f"{path} is not a cdjax sweep file (format {f.attrs.get('format')!r}).")
         names = [k for k in f if isinstance(f[k], h5py.Dataset) and f[k].ndim == 3]
         fields = {k: np.asarray(f[k]) for k in names}
+        # a part of a split sweep holds only some seeds (the others: steps −1): report those
+        held = np.all(fields["steps"] >= 0, axis=(0, 1))
+        if not held.any():
+            raise ValueError(f"{path} holds no seed at every grid point: nothing to report.")
+        fields = {k: v[..., held] for k, v in fields.items()}
         return SweepData(
             mu_t=np.asarray(f["mu_t"]),
             mu_n=np.asarray(f["mu_n"]),

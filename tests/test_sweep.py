@@ -196,6 +196,12 @@ def test_parts_without_coordinator_merge_to_the_one_program_result(tmp_path, cap
         assert f.attrs["status"] == "finished"
         for name in ("porosity", "sigma_zz_plus", "steps", "blocked", "initial_porosity"):
             np.testing.assert_allclose(f[name][:], one[name], atol=1e-10, err_msg=name)
+    # a part alone reports the seeds it holds (here: part p = the deposit seed p)
+    from cdjax import report
+
+    part = report.load(tmp_path / "split.part1of2.h5")
+    assert part.fields["porosity"].shape == (2, 1, 1)
+    np.testing.assert_allclose(part.fields["porosity"][..., 0], one["porosity"][..., 1], atol=1e-10)
     parts = [tmp_path / "split.part1of2.h5", tmp_path / "split.part0of2.h5"]
     with pytest.raises(InputError, match="not part 0 of 2"):
         io.merge_sweep_parts(tmp_path / "bad.h5", parts)
