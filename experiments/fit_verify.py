@@ -33,15 +33,18 @@ OUT = ROOT / "experiments" / "results" / "fit"
 PARTIAL = ROOT / "runs" / "fit" / "partial.json"
 
 SCENES = {
-    # as experiments/gradient_quality.py: 40 spheres in 6R × 6R, K = 20; 400 τ horizon.
-    # The seed spread of this scene is large (0.015–0.036 per deposit), so the objective
-    # averages 8 deposits and the fit stops within 0.005 of the target
+    # as experiments/gradient_quality.py: 40 spheres in 6R × 6R, K = 20.  The horizon must
+    # reach the blocked state: at (μ_t, μ_n) = (0.2, 0.4) these deposits block at
+    # 650–1100 τ (rest window included), and at 400 τ (the first run's horizon,
+    # results/fit/first_run_horizon400.json) their porosity is still 0.008 above its blocked
+    # value.  The seed spread of this scene is large (0.015–0.036 per deposit), so the
+    # objective averages 8 deposits and the fit stops within 0.005 of the target
     "tiny": [
         "scene.n_particles=40",
         "scene.box=[6.0, 6.0]",
         "piston.mass=57.6",
         "solver.iterations=20",
-        "fit.horizon=400.0",
+        "fit.horizon=1000.0",
         "fit.seeds=8",
         "fit.tolerance=0.005",
     ],
