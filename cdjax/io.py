@@ -436,7 +436,7 @@ def load_sweep(path: str | Path) -> tuple[SweepConfig, str, Model, State, SweepP
             if np.isfinite(g["quiet_since"][b]):
                 p.monitor.quiet_since = float(g["quiet_since"][b])
                 p.monitor.height_at_quiet = float(g["height_at_quiet"][b])
-            s = f[f"series/scene_{b:03d}"]
+            s = f[f"series/scene_{indices[b]:03d}"]
             p.series = Series(**{k: np.asarray(v).tolist() for k, v in s.items()})
     shared = share_buffers(unstack(models), unstack(states), min_neighbor_capacity=capacity)
     return config, text, models, stack(shared), progress, initial

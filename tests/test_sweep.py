@@ -196,6 +196,10 @@ def test_parts_without_coordinator_merge_to_the_one_program_result(tmp_path, cap
         assert f.attrs["status"] == "finished"
         for name in ("porosity", "sigma_zz_plus", "steps", "blocked", "initial_porosity"):
             np.testing.assert_allclose(f[name][:], one[name], atol=1e-10, err_msg=name)
+    # a part file loads for a resume (its series are named by global scene number)
+    _, _, _, _, progress1, _ = io.load_sweep(tmp_path / "split.part1of2.h5")
+    assert progress1.indices == [1, 3] and progress1.finished
+    assert progress1.scenes[1].steps == int(one["steps"].ravel()[3])
     # a part alone reports the seeds it holds (here: part p = the deposit seed p)
     from cdjax import report
 
