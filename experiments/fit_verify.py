@@ -12,7 +12,7 @@ verified mean porosity is within ``fit.tolerance`` of the target, or within two
 standard errors of the mean when the seed spread is larger.
 
 Results: experiments/results/fit/ (summary.json with the keys of issue 6, README.md,
-fits.png).  Finished fits are kept in runs/fit/partial.json (the study resumes).
+fits.png).  Finished fits are kept in experiments/results/fit/partial.json (the study resumes).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from cdjax import fit
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "experiments" / "results" / "fit"
-PARTIAL = ROOT / "runs" / "fit" / "partial.json"
+PARTIAL = OUT / "partial.json"  # finished fits, committed: a later session resumes
 
 SCENES = {
     # as experiments/gradient_quality.py: 40 spheres in 6R × 6R, K = 20.  The horizon must
@@ -195,7 +195,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default="tiny", choices=sorted(SCENES))
     ap.add_argument("--only", nargs="*", help="run only these fits")
-    ap.add_argument("--report", action="store_true", help="only write the report from runs/fit/partial.json")
+    ap.add_argument("--report", action="store_true", help="only write the report from the finished fits")
     args = ap.parse_args()
     data = benchlib.read_json(PARTIAL, {})
     data.setdefault(

@@ -13,7 +13,7 @@ around μ_t).  The exact laws (s = 0) give the bias reference for the smoothed o
 E_s − E_0 at every point.
 
 Results: experiments/results/gradients/ (gradient_quality.json, derivative_vs_horizon.png,
-derivative_vs_smoothing.png).  Partial results are kept in runs/gradients/partial.json:
+derivative_vs_smoothing.png).  Partial results are kept in experiments/results/gradients/partial.json:
 an interrupted study resumes where it stopped.
 """
 
@@ -32,7 +32,7 @@ from cdjax import derivatives, fit
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "experiments" / "results" / "gradients"
-PARTIAL = ROOT / "runs" / "gradients" / "partial.json"
+PARTIAL = OUT / "partial.json"  # raw per-seed data, committed: a later session resumes
 
 SCENES = {
     # 40 spheres in 6R × 6R: the paper's areal density, pressure and load per piston mass;
@@ -214,9 +214,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default="tiny", choices=sorted(SCENES))
     ap.add_argument("--seeds", type=int, default=4)
-    ap.add_argument(
-        "--report", action="store_true", help="only make the report from runs/gradients/partial.json"
-    )
+    ap.add_argument("--report", action="store_true", help="only make the report from the partial results")
     args = ap.parse_args()
     data = benchlib.read_json(PARTIAL, {}) if args.report else run(args.scene, args.seeds)
     report(data)
