@@ -115,6 +115,7 @@ def test_cohesive_pair_separation_derivatives_match_finite_differences() -> None
             assert jac_f[1] == 0.0
 
 
+@pytest.mark.slow  # ~35 s each: kept out of the default run (CI time), run with -m slow
 def test_no_nan_in_derivatives_at_kinks() -> None:
     """A column at rest on the floor (zero relative velocities, λ on the normal law's
     kink for the top sphere's free surface) with μ_t = μ_n = 0 exactly (zero
@@ -182,6 +183,7 @@ def test_forward_and_reverse_mode_agree_with_finite_differences_on_a_deposit() -
         assert float(d[name].sigma_zz_plus) == pytest.approx(fd_s, rel=1e-3, abs=1e-6), name
 
 
+@pytest.mark.slow  # ~35 s each: kept out of the default run (CI time), run with -m slow
 def test_batched_derivatives_equal_single_runs() -> None:
     from cdjax import batch
 
