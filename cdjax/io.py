@@ -350,16 +350,17 @@ def merge_sweep_parts(path: str | Path, parts: list[str | Path]) -> dict[str, np
     """Combine the part files of a split sweep (``cdjax sweep --num-processes N``, with or
     without a coordinator) into the combined file ``path``: results only, the series and
     checkpoints stay in the parts.  Part p must hold the scenes b ≡ p (mod N), in the order
-    given; all parts must hold the same config.  ``wall_time_s`` of the combined file is
+    given; all parts must hold the same config (its values; the TOML text, comments
+    included, is part 0's).  ``wall_time_s`` of the combined file is
     the sum of the parts' (the compute spent, whether they ran one after another or side
     by side); attribute ``parts_wall_time_s`` lists them.  Unfinished parts are merged
     too (status "interrupted").  Returns the merged result arrays."""
     n = len(parts)
     if n < 2:
         raise InputError(f"merging needs at least 2 part files, got {n}.")
-    texts, results, walls = [], [], []
+    configs, results, walls = [], [], []
     for p, part in enumerate(parts):
-        config, text = read_sweep_config(part)
+        config, _ = read_sweep_config(part)
         with h5py.File(part, "r") as f:
             indices = np.asarray(f["checkpoint/indices"])
             expected = np.arange(p, config.n_scenes, n)
@@ -370,8 +371,8 @@ def merge_sweep_parts(path: str | Path, parts: list[str | Path]) -> dict[str, np
                 )
             results.append({k: np.asarray(f[k]) for k in GRID_FIELDS})
             walls.append(float(f.attrs["wall_time_s"]))
-        texts.append(text)
-    if any(t != texts[0] for t in texts):
+        configs.append(config)
+    if any(c != configs[0] for c in configs):  # values, not text: comments may differ
         raise InputError("the part files hold different configs: they are not parts of one sweep.")
     config, text = read_sweep_config(parts[0])
     res = merge(results, n)
