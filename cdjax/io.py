@@ -358,9 +358,10 @@ def merge_sweep_parts(path: str | Path, parts: list[str | Path]) -> dict[str, np
     n = len(parts)
     if n < 2:
         raise InputError(f"merging needs at least 2 part files, got {n}.")
-    configs, results, walls = [], [], []
+    configs, texts, results, walls = [], [], [], []
     for p, part in enumerate(parts):
-        config, _ = read_sweep_config(part)
+        config, text = read_sweep_config(part)
+        texts.append(text)
         with h5py.File(part, "r") as f:
             indices = np.asarray(f["checkpoint/indices"])
             expected = np.arange(p, config.n_scenes, n)
@@ -374,10 +375,9 @@ def merge_sweep_parts(path: str | Path, parts: list[str | Path]) -> dict[str, np
         configs.append(config)
     if any(c != configs[0] for c in configs):  # values, not text: comments may differ
         raise InputError("the part files hold different configs: they are not parts of one sweep.")
-    config, text = read_sweep_config(parts[0])
     res = merge(results, n)
     names = [Path(q).name for q in parts]
-    write_merged_sweep(path, config, text, res, sum(walls), names, {"parts_wall_time_s": walls})
+    write_merged_sweep(path, configs[0], texts[0], res, sum(walls), names, {"parts_wall_time_s": walls})
     return res
 
 

@@ -65,8 +65,12 @@ def contact_forces(model: Model, state: State) -> ContactForces:
 
 def kinetic_energy(model: Model, state: State) -> Array:
     """Translational + rotational kinetic energy of spheres and piston, in F_coh·R."""
-    spin = 0.5 * jnp.sum(jnp.sum(state.angular_velocity**2, -1) / model.inv_inertia)
-    return translational_energy(model, state) + spin
+    return translational_energy(model, state) + rotational_energy(model, state)
+
+
+def rotational_energy(model: Model, state: State) -> Array:
+    """Rotational kinetic energy of the spheres, in F_coh·R."""
+    return 0.5 * jnp.sum(jnp.sum(state.angular_velocity**2, -1) / model.inv_inertia)
 
 
 def translational_energy(model: Model, state: State) -> Array:

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 from cdjax._pytree import pytree_dataclass, replace
 from cdjax.contacts import ContactFrame, detect, local_to_world, world_to_local
 from cdjax.laws import cohesion_switch
-from cdjax.measure import kinetic_energy, translational_energy
+from cdjax.measure import rotational_energy, translational_energy
 from cdjax.model import EMPTY_KEY, ContactSet, Model, State
 from cdjax.neighbors import Neighbors
 from cdjax.solver import Impulses, Problem, Residual, local_blocks, solve, split_counts
@@ -205,14 +205,15 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
         contacts=record(frame, impulses, cohesion),
         neighbors=prep.neighbors,
     )
+    translational = translational_energy(model, new_state)  # (once: both fields use it)
     info = StepInfo(
         overflow=prep.overflow,
         n_contacts=prep.n_found.astype(jnp.int32),
         residual=res,
         max_overlap=jnp.max(jnp.where(frame.valid, -gap, 0.0), initial=0.0),
         max_displacement=dt * jnp.sqrt(jnp.max(jnp.sum(velocity**2, -1))),
-        kinetic_energy=kinetic_energy(model, new_state),
-        translational_energy=translational_energy(model, new_state),
+        kinetic_energy=translational + rotational_energy(model, new_state),
+        translational_energy=translational,
         piston_height=new_state.piston_height,
         piston_velocity=new_state.piston_velocity,
         piston_support=(v6[n + 1, 2] - velocity6[n + 1, 2])
