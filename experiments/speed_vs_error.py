@@ -205,12 +205,9 @@ def gs_check(scene: str, ks: tuple[int, ...] = (20, 50, 200, 1000), mid_steps: i
         }
         for acc in ("none", "nesterov"):
             m = dataclasses.replace(m0, acceleration=acc)
-            row[f"relative_error_{acc}"] = jacobi_errors(m, st, ref, ks).tolist()
-            dv = []
-            for k in ks:
-                new, _ = cdjax.advance(dataclasses.replace(m, iterations=k), st, 1)
-                dv.append(float(np.max(np.abs(np.asarray(new.velocity) - ref["v"]))))
-            row[f"velocity_difference_{acc}"] = dv  # [R/τ]
+            ends: list[np.ndarray] = []
+            row[f"relative_error_{acc}"] = jacobi_errors(m, st, ref, ks, ends).tolist()
+            row[f"velocity_difference_{acc}"] = [float(np.max(np.abs(v - ref["v"]))) for v in ends]  # [R/τ]
         print(row, flush=True)
         out["states"].append(row)
     return out

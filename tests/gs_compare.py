@@ -55,15 +55,22 @@ def reference_of(
 
 
 def jacobi_errors(
-    model: cdjax.Model, state: cdjax.State, ref: dict[str, Any], ks: tuple[int, ...]
+    model: cdjax.Model,
+    state: cdjax.State,
+    ref: dict[str, Any],
+    ks: tuple[int, ...],
+    velocities: list[np.ndarray] | None = None,
 ) -> np.ndarray:
     """Largest contact force/couple error of one cdjax step at each K (warm-started from
-    the state's impulses, as in a run), relative to the reference's largest force."""
+    the state's impulses, as in a run), relative to the reference's largest force.
+    ``velocities``, if given, receives each K's end-of-step sphere velocities."""
     scale = np.max(np.abs(ref["force"]))
     out = []
     for k in ks:
         new, _ = cdjax.advance(dataclasses.replace(model, iterations=k), state, 1)
         f = cdjax.contact_forces(model, new)
+        if velocities is not None:
+            velocities.append(np.asarray(new.velocity))
         valid = np.asarray(f.valid)
         keys = np.asarray(f.i)[valid] * (model.n_spheres + 2) + np.asarray(f.j)[valid]
         ref_keys = ref["i"] * (model.n_spheres + 2) + ref["j"]
