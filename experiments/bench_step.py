@@ -9,7 +9,8 @@ On the paper's scene (after 300 steps of compaction from its deposit):
   in the batched layout at B = 36 (``shard_map`` over one XLA CPU device per core,
   ``lax.map`` inside), the latter per slot of the whole machine;
 * the per-step overhead (everything but the K iterations: neighbour list, contact
-  frames, local blocks, warm start) as a share of the step at the config's K;
+  frames, local blocks, warm start) as a share of the step at the config's K and at
+  K = 50 (the issue's reference point);
 * scene-steps per second at B = 36;
 * with ``--compaction``: the wall time of one paper-scene compaction to blocking at the
   config's settings, alone, and the 36-point sweep's time estimated as 36 compactions'
@@ -27,6 +28,7 @@ import time
 from pathlib import Path
 
 import jax
+import numpy as np
 from benchlib import machine, median_time, profile_step, scenes, write_json
 
 from cdjax import batch, compaction, sweep
@@ -59,12 +61,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--compaction", action="store_true", help="also time one compaction to blocking")
+    parser.add_argument(
+        "--sweep36-from",
+        nargs="*",
+        default=[],
+        metavar="PART.h5",
+        help="part files of configs/fig5.toml run one seed each (--num-processes 4): their measured "
+        "wall times give sweep36_wall_s",
+    )
     parser.add_argument("--out", default=str(ROOT / "experiments" / "results" / "bench_step.json"))
     args = parser.parse_args(argv)
     config, _ = cfgmod.load(sweep.SweepConfig, args.config, args.set)
     compaction.dtype_of(config)
     K = config.solver.iterations
     prof = profile_step(config, args.repeats)
+    if K == 50:
+        prof50 = prof
+    else:
+        config50, _ = cfgmod.load(sweep.SweepConfig, args.config, [*args.set, "solver.iterations=50"])
+        prof50 = profile_step(config50, args.repeats)
     rate36, slots = batched_rate(config, 36, args.steps, args.repeats)
     result = {
         "machine": machine(),
@@ -79,9 +94,11 @@ def main(argv: list[str] | None = None) -> int:
         "ns_per_contact_update_B1": prof["ns_per_contact_update_single"],
         # per slot of the whole machine: the iterations' share of a batched step, per slot
         "ns_per_contact_update_B36": 1e9 * prof["jacobi_share"] / (rate36 * slots * K),
-        "overhead_share_K50" if K == 50 else f"overhead_share_K{K}": prof["overhead_share"],
+        f"overhead_share_K{K}": prof["overhead_share"],
+        "overhead_share_K50": prof50["overhead_share"],
         "scene_steps_per_s_B36": rate36,
         "profile": prof,
+        "profile_K50": prof50,
     }
     if args.compaction:
         single = sweep.scene_config(config, 0.0, 0.0, config.scene.seed)
@@ -94,6 +111,21 @@ def main(argv: list[str] | None = None) -> int:
         result["sweep36_wall_s_estimate"] = 36 * progress.steps / rate36
         result["sweep36_estimate_note"] = (
             "36 scenes x the (0,0) scene's steps to blocking / B = 36 throughput"
+        )
+    if args.sweep36_from:
+        import h5py
+
+        walls, steps = [], []
+        for name in args.sweep36_from:
+            with h5py.File(name, "r") as f:
+                walls.append(float(f.attrs["wall_time_s"]))
+                steps.append(int(np.sum(f["steps"][...][np.isfinite(f["porosity"][...])])))
+        result["sweep36_wall_s"] = float(np.median(walls))
+        result["sweep36_wall_s_runs"] = walls
+        result["sweep36_scene_steps_runs"] = steps
+        result["sweep36_note"] = (
+            "measured: the 36-point grid of configs/fig5.toml, one deposit seed per run "
+            "(sweep parts), to blocking or the 6000 τ cut; median over the runs given"
         )
     write_json(Path(args.out), result, indent=2)
     print(json.dumps(result, indent=2))
