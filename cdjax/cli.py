@@ -4,7 +4,7 @@
   ``cdjax compact --resume FILE.h5`` continues an interrupted one.
 * ``cdjax sweep CONFIG [--set key=value ...] --out FILE.h5`` — the batched (μ_t, μ_n)
   sweep; ``cdjax sweep --resume FILE.h5`` continues one.
-* ``cdjax report FILE.h5 --out DIR`` — Fig. 5, Table 1, additivity and summary of a sweep.
+* ``cdjax report FILE.h5 [PART.h5 ...] --out DIR`` — Fig. 5, Table 1, additivity and summary of a sweep.
 * ``cdjax render FILE.h5 --out DIR`` — pictures and extended-XYZ files of a run.
 """
 
@@ -381,7 +381,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ft.add_argument("--out", required=True, help="result file (HDF5), rewritten after every step")
     ft.set_defaults(func=_fit)
     rep_ = sub.add_parser("report", help="Fig. 5, Table 1, additivity and summary.json of a sweep file")
-    rep_.add_argument("file", help="sweep result file (HDF5)")
+    rep_.add_argument(
+        "file",
+        nargs="+",
+        help="sweep result file (HDF5), or several part files of one sweep (their seeds together)",
+    )
     rep_.add_argument("--out", required=True, help="output folder")
     rep_.set_defaults(func=_report)
     rend = sub.add_parser("render", help="draw the initial and final configurations of a run")

@@ -55,23 +55,65 @@ class SweepData:
         return None if ij is None else self.fields[name][ij]
 
 
-def load(path: str | Path) -> SweepData:
+def _load_one(path: str | Path) -> SweepData:
     with h5py.File(path, "r") as f:
         if f.attrs.get("format") != "cdjax.sweep":
             raise ValueError(f"{path} is not a cdjax sweep file (format {f.attrs.get('format')!r}).")
         names = [k for k in f if isinstance(f[k], h5py.Dataset) and f[k].ndim == 3]
-        fields = {k: np.asarray(f[k]) for k in names}
-        # a part of a split sweep holds only some seeds (the others: steps −1): report those
-        held = np.all(fields["steps"] >= 0, axis=(0, 1))
-        if not held.any():
-            raise ValueError(f"{path} holds no seed at every grid point: nothing to report.")
-        fields = {k: v[..., held] for k, v in fields.items()}
         return SweepData(
             mu_t=np.asarray(f["mu_t"]),
             mu_n=np.asarray(f["mu_n"]),
-            fields=fields,
-            attrs={k: (v.item() if hasattr(v, "item") else v) for k, v in f.attrs.items()},
+            fields={k: np.asarray(f[k]) for k in names},
+            attrs={k: _plain(v) for k, v in f.attrs.items()},
         )
+
+
+def _plain(value: Any) -> Any:
+    """An HDF5 attribute as a Python value (scalars, lists for arrays, e.g. a merged
+    file's ``parts``)."""
+    if isinstance(value, np.ndarray):
+        return value.tolist() if value.ndim else value.item()
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def load(*paths: str | Path) -> SweepData:
+    """The seeds of a sweep that are held at every grid point.
+
+    One file (a whole sweep, or one part of a split sweep: its seeds), or several part
+    files of one sweep (same config; e.g. the parts finished so far): each seed is taken
+    from the file that holds it at every grid point.  ``wall_time_s`` is then the sum of
+    the files' and attribute ``files`` names them.
+    """
+    if not paths:
+        raise ValueError("load needs at least one sweep file.")
+    parts = [_load_one(p) for p in paths]
+    first = parts[0]
+    if len(parts) > 1:
+        from cdjax.io import read_sweep_config  # (values, not text: comments may differ)
+
+        config = read_sweep_config(paths[0])[0]
+        for path in paths[1:]:
+            if read_sweep_config(path)[0] != config:
+                raise ValueError(f"{path} holds another config than {paths[0]}: not parts of one sweep.")
+    # a part of a split sweep holds only some seeds (the others: steps −1)
+    held = [np.all(d.fields["steps"] >= 0, axis=(0, 1)) for d in parts]
+    if any(np.any(a & b) for k, a in enumerate(held) for b in held[k + 1 :]):
+        raise ValueError(f"the files {[str(p) for p in paths]} hold the same seed twice.")
+    owner = np.full(held[0].shape, -1)
+    for k, h in enumerate(held):
+        owner[h] = k
+    keep = np.flatnonzero(owner >= 0)
+    if not len(keep):
+        names = ", ".join(map(str, paths))
+        raise ValueError(f"{names}: no seed is held at every grid point: nothing to report.")
+    fields = {
+        name: np.stack([parts[owner[s]].fields[name][..., s] for s in keep], axis=-1) for name in first.fields
+    }
+    attrs = dict(first.attrs)
+    if len(parts) > 1:
+        attrs["wall_time_s"] = float(sum(float(d.attrs.get("wall_time_s", np.nan)) for d in parts))
+        attrs["files"] = [Path(p).name for p in paths]
+    return SweepData(mu_t=first.mu_t, mu_n=first.mu_n, fields=fields, attrs=attrs)
 
 
 def mean_sem(values: np.ndarray | None) -> tuple[float | None, float | None]:
@@ -316,9 +358,10 @@ def figure(data: SweepData, path: Path) -> None:
     plt.close(fig)
 
 
-def report(path: str | Path, out_dir: str | Path) -> list[Path]:
-    """Write fig5.png, table1.md, additivity.md and summary.json for sweep file ``path``."""
-    data = load(path)
+def report(path: str | Path | list[str | Path], out_dir: str | Path) -> list[Path]:
+    """Write fig5.png, table1.md, additivity.md and summary.json for sweep file ``path``
+    (or a list of part files of one sweep, see :func:`load`)."""
+    data = load(*path) if isinstance(path, list) else load(path)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "fig5.png", out / "table1.md", out / "additivity.md", out / "summary.json"]

@@ -53,6 +53,28 @@ def batched_rate(config: sweep.SweepConfig, size: int, steps: int, repeats: int)
     return size * steps / median_time(call, repeats), states[0].contacts.capacity
 
 
+def measured_sweep36(parts: list[str]) -> dict:
+    """``sweep36_wall_s`` and its details from sweep part files (none: empty)."""
+    if not parts:
+        return {}
+    import h5py
+
+    walls, steps = [], []
+    for name in parts:
+        with h5py.File(name, "r") as f:
+            walls.append(float(f.attrs["wall_time_s"]))
+            steps.append(int(np.sum(f["steps"][...][np.isfinite(f["porosity"][...])])))
+    return {
+        "sweep36_wall_s": float(np.median(walls)),
+        "sweep36_wall_s_runs": walls,
+        "sweep36_scene_steps_runs": steps,
+        "sweep36_note": (
+            "measured: the 36-point grid of configs/fig5.toml, one deposit seed per run "
+            "(sweep parts run on this machine), to blocking or the 6000 τ cut; median over the runs given"
+        ),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     fmt = argparse.RawDescriptionHelpFormatter
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=fmt)
@@ -69,8 +91,19 @@ def main(argv: list[str] | None = None) -> int:
         help="part files of configs/fig5.toml run one seed each (--num-processes 4): their measured "
         "wall times give sweep36_wall_s",
     )
+    parser.add_argument(
+        "--sweep36-only",
+        action="store_true",
+        help="only replace the sweep36 fields of an existing --out file (parts finished after the timing)",
+    )
     parser.add_argument("--out", default=str(ROOT / "experiments" / "results" / "bench_step.json"))
     args = parser.parse_args(argv)
+    if args.sweep36_only:
+        old = json.loads(Path(args.out).read_text())
+        measured = ("sweep36_wall_s", "sweep36_wall_s_runs", "sweep36_scene_steps_runs", "sweep36_note")
+        old = {k: v for k, v in old.items() if k not in measured}
+        write_json(Path(args.out), {**old, **measured_sweep36(args.sweep36_from)}, indent=2)
+        return 0
     config, _ = cfgmod.load(sweep.SweepConfig, args.config, args.set)
     compaction.dtype_of(config)
     K = config.solver.iterations
@@ -112,21 +145,7 @@ def main(argv: list[str] | None = None) -> int:
         result["sweep36_estimate_note"] = (
             "36 scenes x the (0,0) scene's steps to blocking / B = 36 throughput"
         )
-    if args.sweep36_from:
-        import h5py
-
-        walls, steps = [], []
-        for name in args.sweep36_from:
-            with h5py.File(name, "r") as f:
-                walls.append(float(f.attrs["wall_time_s"]))
-                steps.append(int(np.sum(f["steps"][...][np.isfinite(f["porosity"][...])])))
-        result["sweep36_wall_s"] = float(np.median(walls))
-        result["sweep36_wall_s_runs"] = walls
-        result["sweep36_scene_steps_runs"] = steps
-        result["sweep36_note"] = (
-            "measured: the 36-point grid of configs/fig5.toml, one deposit seed per run "
-            "(sweep parts), to blocking or the 6000 τ cut; median over the runs given"
-        )
+    result.update(measured_sweep36(args.sweep36_from))
     write_json(Path(args.out), result, indent=2)
     print(json.dumps(result, indent=2))
     return 0

@@ -1,7 +1,7 @@
 """Why a sweep scene does not block: the spheres that keep moving, and how.
 
     python experiments/diagnose_unblocked.py [--config configs/fig5.toml] [--mu-t 1.0]
-                                             [--mu-n 0.0] [--seed 0] [--time 2600]
+                                             [--mu-n 0.0] [--seed 0] [--time 1300]
 
 Runs one scene of the sweep (its grid point and deposit seed, the sweep's rows) on the
 single-run path to ``--time`` τ, then lists the spheres whose translational kinetic
@@ -41,7 +41,7 @@ def main() -> None:
     ap.add_argument("--mu-t", type=float, default=1.0)
     ap.add_argument("--mu-n", type=float, default=0.0)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--time", type=float, default=2600.0, help="simulated time before the analysis [τ]")
+    ap.add_argument("--time", type=float, default=1300.0, help="simulated time before the analysis [τ]")
     args = ap.parse_args()
     config, _ = cfgmod.load(sweep.SweepConfig, args.config)
     single = sweep.scene_config(config, args.mu_t, args.mu_n, args.seed)

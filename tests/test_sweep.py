@@ -192,7 +192,8 @@ def test_parts_without_coordinator_merge_to_the_one_program_result(tmp_path, cap
     one = sweep.results(config, models, states, progress, initial)
     with h5py.File(out) as f:
         assert list(f.attrs["parts"]) == ["split.part0of2.h5", "split.part1of2.h5"]
-        assert f.attrs["wall_time_s"] == pytest.approx(sum(f.attrs["parts_wall_time_s"]))
+        walls = list(f.attrs["parts_wall_time_s"])
+        assert f.attrs["wall_time_s"] == pytest.approx(sum(walls))
         assert f.attrs["status"] == "finished"
         for name in ("porosity", "sigma_zz_plus", "steps", "blocked", "initial_porosity"):
             np.testing.assert_allclose(f[name][:], one[name], atol=1e-10, err_msg=name)
@@ -206,6 +207,15 @@ def test_parts_without_coordinator_merge_to_the_one_program_result(tmp_path, cap
     part = report.load(tmp_path / "split.part1of2.h5")
     assert part.fields["porosity"].shape == (2, 1, 1)
     np.testing.assert_allclose(part.fields["porosity"][..., 0], one["porosity"][..., 1], atol=1e-10)
+    # the parts together report every seed, in seed order, before any merge
+    both = report.load(tmp_path / "split.part1of2.h5", tmp_path / "split.part0of2.h5")
+    np.testing.assert_allclose(both.fields["porosity"], one["porosity"], atol=1e-10)
+    assert both.attrs["wall_time_s"] == pytest.approx(sum(walls))
+    with pytest.raises(ValueError, match="same seed twice"):
+        report.load(tmp_path / "split.part1of2.h5", out)
+    merged = report.load(out)  # (its attrs hold arrays: the part names and wall times)
+    np.testing.assert_allclose(merged.fields["porosity"], one["porosity"], atol=1e-10)
+    assert merged.attrs["parts"] == ["split.part0of2.h5", "split.part1of2.h5"]
     parts = [tmp_path / "split.part1of2.h5", tmp_path / "split.part0of2.h5"]
     with pytest.raises(InputError, match="not part 0 of 2"):
         io.merge_sweep_parts(tmp_path / "bad.h5", parts)
