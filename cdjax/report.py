@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -358,10 +359,10 @@ def figure(data: SweepData, path: Path) -> None:
     plt.close(fig)
 
 
-def report(path: str | Path | list[str | Path], out_dir: str | Path) -> list[Path]:
-    """Write fig5.png, table1.md, additivity.md and summary.json for sweep file ``path``
-    (or a list of part files of one sweep, see :func:`load`)."""
-    data = load(*path) if isinstance(path, list) else load(path)
+def report(paths: str | Path | Sequence[str | Path], out_dir: str | Path) -> list[Path]:
+    """Write fig5.png, table1.md, additivity.md and summary.json for a sweep file, or for
+    several part files of one sweep (see :func:`load`)."""
+    data = load(*([paths] if isinstance(paths, str | Path) else paths))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "fig5.png", out / "table1.md", out / "additivity.md", out / "summary.json"]

@@ -53,8 +53,12 @@ def batched_rate(config: sweep.SweepConfig, size: int, steps: int, repeats: int)
     return size * steps / median_time(call, repeats), states[0].contacts.capacity
 
 
+#: the fields :func:`measured_sweep36` writes (``--sweep36-only`` replaces exactly these)
+SWEEP36_KEYS = ("sweep36_wall_s", "sweep36_wall_s_runs", "sweep36_scene_steps_runs", "sweep36_note")
+
+
 def measured_sweep36(parts: list[str]) -> dict:
-    """``sweep36_wall_s`` and its details from sweep part files (none: empty)."""
+    """The :data:`SWEEP36_KEYS` from sweep part files (none: empty)."""
     if not parts:
         return {}
     import h5py
@@ -63,7 +67,8 @@ def measured_sweep36(parts: list[str]) -> dict:
     for name in parts:
         with h5py.File(name, "r") as f:
             walls.append(float(f.attrs["wall_time_s"]))
-            steps.append(int(np.sum(f["steps"][...][np.isfinite(f["porosity"][...])])))
+            held = f["steps"][...]  # scenes of other parts: −1
+            steps.append(int(np.sum(held[held >= 0])))
     return {
         "sweep36_wall_s": float(np.median(walls)),
         "sweep36_wall_s_runs": walls,
@@ -100,8 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.sweep36_only:
         old = json.loads(Path(args.out).read_text())
-        measured = ("sweep36_wall_s", "sweep36_wall_s_runs", "sweep36_scene_steps_runs", "sweep36_note")
-        old = {k: v for k, v in old.items() if k not in measured}
+        old = {k: v for k, v in old.items() if k not in SWEEP36_KEYS}
         write_json(Path(args.out), {**old, **measured_sweep36(args.sweep36_from)}, indent=2)
         return 0
     config, _ = cfgmod.load(sweep.SweepConfig, args.config, args.set)
