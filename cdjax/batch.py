@@ -36,7 +36,7 @@ from typing import TypeVar
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, PartitionSpec
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from cdjax._pytree import replace
 from cdjax.model import Model, State
@@ -149,6 +149,16 @@ def scene_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
     return Mesh(devs, (AXIS,))
 
 
+def on_mesh(tree: T, mesh: Mesh) -> T:
+    """Place a stacked batch on ``mesh``, split along the batch axis.
+
+    :func:`run_chunk` returns its states in this layout; giving it its inputs in the same
+    layout from the first chunk on keeps it at one compilation per buffer size (host
+    arrays in the first call and mesh-sharded ones after would compile it twice).
+    """
+    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec(AXIS)))
+
+
 @functools.partial(jax.jit, static_argnames=("length", "mesh"))
 def run_chunk(
     model: Model, state: State, n_steps: jax.Array, length: int, mesh: Mesh
@@ -255,9 +265,14 @@ def advance(
         order = balance(todo > 0, n_dev)
         inverse = np.argsort(order)
         new, info, applied = run_chunk(
-            _permute(models_p, order),
-            _permute(_pad(states, padded), order),
-            jnp.asarray(todo[order], jnp.int32),
+            *on_mesh(
+                (
+                    _permute(models_p, order),
+                    _permute(_pad(states, padded), order),
+                    jnp.asarray(todo[order], jnp.int32),
+                ),
+                mesh,
+            ),
             length,
             mesh,
         )

@@ -32,13 +32,22 @@ def _sphere_on_floor(velocity: list[float], spin: list[float], law: ContactLaw):
 
 
 def _final(model, state, names, n_steps, read):
-    """jit(values ↦ read(final state)) and its forward- and reverse-mode Jacobians."""
+    """values ↦ read(final state) and its forward- and reverse-mode Jacobians.
+
+    The value and the forward Jacobian come from one compiled program (the value is the
+    primal of the forward pass), which halves the compilation time of the tests."""
 
     def f(values):
         final, _, _ = derivatives.rollout(derivatives.with_parameters(model, names, values), state, n_steps)
-        return read(final)
+        out = read(final)
+        return out, out
 
-    return jax.jit(f), jax.jit(jax.jacfwd(f)), jax.jit(jax.jacrev(f))
+    forward = jax.jit(jax.jacfwd(f, has_aux=True))
+    return (
+        lambda values: forward(values)[1],
+        lambda values: forward(values)[0],
+        jax.jit(lambda values: jax.jacrev(f, has_aux=True)(values)[0]),
+    )
 
 
 def test_sliding_sphere_derivative_matches_discrete_analytic_solution() -> None:
