@@ -138,12 +138,13 @@ def test_sharded_over_two_cpu_devices_equals_one_device():
 
 
 def test_jit_cache_is_shared_by_equal_batches():
-    """A second batch with the same structure reuses the compiled chunk."""
+    """A second batch with the same structure reuses the compiled chunk, and so do the
+    later chunks of a run (their inputs are the first chunk's mesh-sharded outputs)."""
     scenes = same_size_scenes()
     models = [m for m, _ in scenes]
     states = batch.stack(batch.share_buffers(models, [s for _, s in scenes]))
     models = batch.stack(models)
     batch.advance(models, states, [5, 5, 5], chunk=5)
     before = batch.run_chunk._cache_size()
-    batch.advance(models, states, [5, 3, 0], chunk=5)
+    batch.advance(models, states, [15, 3, 0], chunk=5)  # three chunks
     assert batch.run_chunk._cache_size() == before
