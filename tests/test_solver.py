@@ -60,7 +60,10 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("case", list(CASES))
+# column5_piston (~70 s on a 2-core CI machine) runs with -m slow; the other cases stay in CI
+@pytest.mark.parametrize(
+    "case", [pytest.param(c, marks=pytest.mark.slow) if c == "column5_piston" else c for c in CASES]
+)
 def test_jacobi_converges_to_gauss_seidel_reference(case):
     build, ks, tol = CASES[case]
     model, state = build()

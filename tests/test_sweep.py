@@ -169,6 +169,7 @@ def test_two_processes_with_jax_distributed_equal_one(tmp_path):
         assert (a["steps"][:] > 0).all()
 
 
+@pytest.mark.slow  # ~100 s on a 2-core CI machine: run with -m slow
 def test_parts_without_coordinator_merge_to_the_one_program_result(tmp_path, capsys):
     """Parts run one after another without a coordinator (``--num-processes 2
     --process-id p``), then ``cdjax merge``: the combined file equals one in-process sweep
