@@ -61,14 +61,11 @@ def measured_sweep36(parts: list[str]) -> dict:
     """The :data:`SWEEP36_KEYS` from sweep part files (none: empty)."""
     if not parts:
         return {}
-    import h5py
+    from cdjax import report
 
-    walls, steps = [], []
-    for name in parts:
-        with h5py.File(name, "r") as f:
-            walls.append(float(f.attrs["wall_time_s"]))
-            held = f["steps"][...]  # scenes of other parts: −1
-            steps.append(int(np.sum(held[held >= 0])))
+    loaded = [report.load(name) for name in parts]  # (each part's own seeds only)
+    walls = [float(d.attrs["wall_time_s"]) for d in loaded]
+    steps = [int(np.sum(d.fields["steps"])) for d in loaded]
     return {
         "sweep36_wall_s": float(np.median(walls)),
         "sweep36_wall_s_runs": walls,

@@ -35,7 +35,7 @@ def _final(model, state, names, n_steps, read):
     """values ↦ read(final state) and its forward- and reverse-mode Jacobians.
 
     The value and the forward Jacobian come from one compiled program (the value is the
-    primal of the forward pass), which halves the compilation time of the tests."""
+    primal of the forward pass): one compilation fewer per call than jitting them apart."""
 
     def f(values):
         final, _, _ = derivatives.rollout(derivatives.with_parameters(model, names, values), state, n_steps)
