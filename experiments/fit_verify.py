@@ -12,13 +12,15 @@ verified mean porosity is within ``fit.tolerance`` of the target, or within two
 standard errors of the mean when the seed spread is larger.
 
 Results: experiments/results/fit/ (summary.json with the keys of issue 6, README.md,
-fits.png).  Finished fits are kept in experiments/results/fit/partial.json (the study resumes).
+fits.png).  Each fit's stages (fit, verification, bisection) are saved to experiments/results/fit/partial.json
+as they finish: a stopped study resumes at the stage it was in.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import benchlib  # (first: XLA CPU devices)
@@ -74,12 +76,58 @@ FITS: dict[str, tuple[list[str], float, float | None, list[str], list[float] | N
 REFERENCE = (0.2, 0.4)
 
 
-def one(name: str, scene: str) -> dict:
+def one(name: str, scene: str, entry: dict, save: Callable[[dict], None]) -> dict:
+    """Fit ``name``, verify it, run its bisection baseline: three stages, each saved
+    (``save(entry)``) when done, so that a stopped study resumes at the stage it was in.
+    A complete entry has the key ``bisection_simulations``."""
     free, target, sigma, overrides, start = FITS[name]
     config, _ = cfgmod.load(
         fit.FitConfig, str(ROOT / "configs" / "fit-small.toml"), [*SCENES[scene], *overrides]
     )
     groups = fit.parse_free(free)
+    if "status" not in entry:
+        entry.update(_fit_stage(name, config, groups, target, sigma, start))
+        save(entry)
+    target, sigma = entry["target_porosity"], entry["target_sigma_zz_plus"]
+    if entry["status"] == "converged" and "verified_mean" not in entry:
+        t0 = time.perf_counter()
+        v = fit.verify(config, entry["fitted"], VERIFY_SEEDS, FIRST_VERIFY_SEED)
+        e = v["porosity"]
+        mean, sem = float(np.mean(e)), float(np.std(e, ddof=1) / np.sqrt(len(e)))
+        entry.update(
+            verified_mean=mean,
+            verified_sem=sem,
+            verified_all_blocked=bool(np.all(v["blocked"])),
+            verified_sigma_zz_plus=float(np.mean(v["sigma_zz_plus"])),
+            within_tolerance=within_tolerance(mean, sem, target),
+            verify_wall_s=time.perf_counter() - t0,
+        )
+        save(entry)
+    elif entry["status"] != "converged":
+        entry.update(verified_mean=None, verified_sem=None, within_tolerance=False)
+    if len(groups) == 1 and sigma is None:
+        t0 = time.perf_counter()
+        value, sims, history = fit.bisection(config, groups[0], fit.Targets(porosity=target))
+        entry.update(
+            bisection_simulations=sims,
+            bisection_value=None if np.isnan(value) else value,
+            bisection_history=history,
+            bisection_wall_s=time.perf_counter() - t0,
+        )
+    else:
+        entry.update(bisection_simulations=None)
+    save(entry)
+    return entry
+
+
+def _fit_stage(
+    name: str,
+    config: fit.FitConfig,
+    groups: tuple[tuple[str, ...], ...],
+    target: float,
+    sigma: float | None,
+    start: list[float] | None,
+) -> dict:
     if np.isnan(target):  # the two-target fit: targets from the reference point
         evaluate, states = fit.prepared(config, groups)
         e, s, _, _ = evaluate(np.array(REFERENCE), states)
@@ -99,8 +147,7 @@ def one(name: str, scene: str) -> dict:
         )
 
     result = fit.fit(config, groups, targets, start=None if start is None else np.array(start), on_step=show)
-    fit_wall = time.perf_counter() - t0
-    entry: dict = {
+    return {
         "free": [",".join(g) for g in groups],
         "target_porosity": target,
         "target_sigma_zz_plus": sigma,
@@ -108,7 +155,7 @@ def one(name: str, scene: str) -> dict:
         "message": result.message,
         "fitted": result.fitted,
         "simulations_used": result.simulations,
-        "fit_wall_s": fit_wall,
+        "fit_wall_s": time.perf_counter() - t0,
         "trajectory": [
             {
                 "values": st.values.tolist(),
@@ -123,30 +170,6 @@ def one(name: str, scene: str) -> dict:
         ],
         "n_verify_seeds": VERIFY_SEEDS,
     }
-    if result.status == "converged":
-        v = fit.verify(config, result.fitted, VERIFY_SEEDS, FIRST_VERIFY_SEED)
-        e = v["porosity"]
-        mean, sem = float(np.mean(e)), float(np.std(e, ddof=1) / np.sqrt(len(e)))
-        entry.update(
-            verified_mean=mean,
-            verified_sem=sem,
-            verified_all_blocked=bool(np.all(v["blocked"])),
-            verified_sigma_zz_plus=float(np.mean(v["sigma_zz_plus"])),
-            within_tolerance=within_tolerance(mean, sem, target),
-        )
-    else:
-        entry.update(verified_mean=None, verified_sem=None, within_tolerance=False)
-    if len(groups) == 1 and sigma is None:
-        value, sims, history = fit.bisection(config, groups[0], targets)
-        entry.update(
-            bisection_simulations=sims,
-            bisection_value=None if np.isnan(value) else value,
-            bisection_history=history,
-        )
-    else:
-        entry.update(bisection_simulations=None)
-    entry["wall_s"] = time.perf_counter() - t0
-    return entry
 
 
 def report(data: dict) -> None:
@@ -210,10 +233,14 @@ def main() -> None:
     )
     if not args.report:
         for name in args.only or list(FITS):
-            if name in data:
-                continue
-            data[name] = one(name, args.scene)
-            benchlib.write_json(PARTIAL, data)
+            if "bisection_simulations" in data.get(name, {}):
+                continue  # complete
+
+            def save(entry: dict, name: str = name) -> None:
+                data[name] = entry
+                benchlib.write_json(PARTIAL, data)
+
+            one(name, args.scene, data.get(name, {}), save)
             print(
                 f"{name}: {data[name]['status']} fitted {data[name]['fitted']} "
                 f"verified {data[name].get('verified_mean')}",
