@@ -29,6 +29,7 @@ import numpy as np
 
 from cdjax import config as cfgmod
 from cdjax import fit
+from cdjax.report import mean_sem as report_mean_sem
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "experiments" / "results" / "fit"
@@ -92,8 +93,7 @@ def one(name: str, scene: str, entry: dict, save: Callable[[dict], None]) -> dic
     if entry["status"] == "converged" and "verified_mean" not in entry:
         t0 = time.perf_counter()
         v = fit.verify(config, entry["fitted"], VERIFY_SEEDS, FIRST_VERIFY_SEED)
-        e = v["porosity"]
-        mean, sem = float(np.mean(e)), float(np.std(e, ddof=1) / np.sqrt(len(e)))
+        mean, sem = report_mean_sem(v["porosity"])
         entry.update(
             verified_mean=mean,
             verified_sem=sem,
@@ -156,19 +156,22 @@ def _fit_stage(
         "fitted": result.fitted,
         "simulations_used": result.simulations,
         "fit_wall_s": time.perf_counter() - t0,
-        "trajectory": [
-            {
-                "values": st.values.tolist(),
-                "porosity_mean": st.mean,
-                "porosity_sem": st.sem,
-                "sigma_zz_plus_mean": float(np.mean(st.sigma_zz_plus)),
-                "sigma_zz_plus_sem": float(np.std(st.sigma_zz_plus, ddof=1) / np.sqrt(len(st.sigma_zz_plus))),
-                "gradient_porosity": st.gradient_porosity.tolist(),
-                "kind": st.kind,
-            }
-            for st in result.steps
-        ],
+        "trajectory": [_step_record(st) for st in result.steps],
         "n_verify_seeds": VERIFY_SEEDS,
+    }
+
+
+def _step_record(st: fit.Step) -> dict:
+    """One fit iteration as saved in ``partial.json``."""
+    sigma_mean, sigma_sem = report_mean_sem(st.sigma_zz_plus)
+    return {
+        "values": st.values.tolist(),
+        "porosity_mean": st.mean,
+        "porosity_sem": st.sem,
+        "sigma_zz_plus_mean": sigma_mean,
+        "sigma_zz_plus_sem": sigma_sem,
+        "gradient_porosity": st.gradient_porosity.tolist(),
+        "kind": st.kind,
     }
 
 
