@@ -108,13 +108,21 @@ class SolverConfig:
             raise InputError(f"{prefix}.dtype must be 'float32' or 'float64', got {self.dtype!r}.")
 
 
+#: ``rest.energy`` → the :class:`cdjax.StepInfo` field the rest criterion bounds.
+REST_ENERGIES = {"translational": "translational_energy", "contacts": "contact_energy"}
+
+
 @dataclasses.dataclass(frozen=True)
 class RestConfig:
     """The blocked-state criterion: the piston has come to rest (see :class:`RestMonitor`)."""
 
     window: float = 100.0  # time window the criterion must hold over [τ]
     piston_velocity: float = 1e-4  # max |v_piston| in the window [R/τ]
-    kinetic_energy: float = 1e-6  # max translational kinetic energy per sphere in the window [F_coh·R]
+    kinetic_energy: float = 1e-6  # max kinetic energy per sphere (of ``energy``) in the window [F_coh·R]
+    # which kinetic energy: "translational" (of spheres and piston) or "contacts" (of the
+    # relative motion at the contacts, twist excluded, plus free spheres' translation:
+    # also ends scenes caught in the dissipation-free twist mode at μ_n = 0)
+    energy: str = "translational"
     force_balance: float = 0.01  # max |support − F|/F of the piston in the window [-]
     max_time: float = 20000.0  # give up (reported "not blocked") after this time [τ]
 
@@ -127,6 +135,10 @@ class RestConfig:
             force_balance=self.force_balance,
             max_time=self.max_time,
         )
+        if self.energy not in REST_ENERGIES:
+            raise InputError(
+                f"{prefix}.energy must be one of {', '.join(map(repr, REST_ENERGIES))}, not {self.energy!r}."
+            )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -226,15 +238,21 @@ class RestMonitor:
     """Decides when the packing is blocked: the piston has come to rest *and* is carried.
 
     Blocked at time t when, for every step in the window [t − W, t]:
-    |v_piston| < ``piston_velocity``, E_trans/N < ``kinetic_energy`` (translational: a
-    sphere spinning about the axis through its one or two contacts never stops at μ_n = 0
-    and moves nothing; measured in a 300-sphere scene at (μ_t, μ_n) = (0, 0): 5·10⁻⁶ per
-    sphere of spin, constant for 2000 τ) and the packing carries
+    |v_piston| < ``piston_velocity``, E/N < ``kinetic_energy`` and the packing carries
     the piston, |support − F| < ``force_balance``·F; and the piston moved by less than
     W·``piston_velocity`` over the window (no slow creep).  The window restarts whenever
     a step violates a bound.  The force condition matters: a heavy piston on a packing
     made springy by a finite K oscillates slowly with a velocity below any practical
     threshold while it is not yet in balance (σ_zz off p by 15% in a test scene).
+
+    E is the energy ``config.energy`` names.  "translational" leaves out the spheres'
+    spin: a sphere spinning about the axis through its one or two contacts never stops
+    at μ_n = 0 and moves nothing (measured in a 300-sphere scene at (μ_t, μ_n) = (0, 0):
+    5·10⁻⁶ per sphere of spin, constant for 2000 τ).  It still counts the translation
+    of spheres carried by such a spin (an arm of two spheres turning about the normal of
+    its one contact), which also lasts for thousands of τ; "contacts"
+    (:func:`cdjax.timestep.contact_motion_energy`) counts only the relative motion at
+    the contacts other than twist, and the translation of spheres without a contact.
     """
 
     config: RestConfig
@@ -247,7 +265,7 @@ class RestMonitor:
     def update(self, time_end: float, info: StepInfo) -> bool:
         """Feed one chunk of step infos ending at time ``time_end`` [τ]; True once blocked."""
         v = np.abs(np.asarray(info.piston_velocity))
-        e = np.asarray(info.translational_energy) / self.n_particles
+        e = np.asarray(getattr(info, REST_ENERGIES[self.config.energy])) / self.n_particles
         h = np.asarray(info.piston_height)
         support = np.asarray(info.piston_support)
         n = len(v)

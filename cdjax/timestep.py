@@ -19,7 +19,7 @@ from cdjax.laws import cohesion_switch
 from cdjax.measure import rotational_energy, translational_energy
 from cdjax.model import EMPTY_KEY, ContactSet, Model, State
 from cdjax.neighbors import Neighbors
-from cdjax.solver import Impulses, Problem, Residual, local_blocks, solve, split_counts
+from cdjax.solver import Impulses, Problem, Residual, local_blocks, relative_velocities, solve, split_counts
 from cdjax.space import wrap_xy
 
 Array = jnp.ndarray
@@ -39,7 +39,10 @@ class StepInfo:
       max_displacement: largest distance a sphere moved in the step, in R.  Must stay
         below ``model.margin`` or approaching pairs may be missed (tunnelling).
       kinetic_energy: of spheres and piston at the end of the step, in F_coh·R.
-      translational_energy: its translational part (the rest criterion's), in F_coh·R.
+      translational_energy: its translational part (one rest criterion's), in F_coh·R.
+      contact_energy: kinetic energy of the relative motion at the contacts, twist
+        excluded, plus the translational energy of spheres without a contact, in F_coh·R
+        (the other rest criterion's, :func:`contact_motion_energy`).
       piston_height, piston_velocity: at the end of the step, in R and R/τ.
       piston_support: total upward contact force on the piston during the step, in F_coh
         (equals the load when the piston is in force balance).
@@ -52,6 +55,7 @@ class StepInfo:
     max_displacement: Array
     kinetic_energy: Array
     translational_energy: Array
+    contact_energy: Array
     piston_height: Array
     piston_velocity: Array
     piston_support: Array
@@ -177,6 +181,34 @@ def prepare(model: Model, state: State) -> Prepared:
     return Prepared(problem, warm_start(state.contacts, frame), neighbors, n_found, overflow)
 
 
+def contact_motion_energy(model: Model, problem: Problem, v6: Array) -> Array:
+    """Kinetic energy of the motion that can still change the packing, in F_coh·R.
+
+    Σ over contacts of ½ m_ij (u_n² + |u_t|²) + ½ I_ij |ω_t|² — the relative normal,
+    sliding and rolling velocities of the end-of-step velocities ``v6`` (B, 6), with the
+    reduced masses m_ij = 1/(1/m_i + 1/m_j) and inertias I_ij (a wall's inverse mass is
+    0) — plus the translational kinetic energy of the spheres without a contact.  The
+    relative twist ω_n is left out: at μ_n = 0 nothing resists it, and a sphere (or an
+    arm of spheres, carried rigidly) turning about the normal of its one contact keeps
+    its energy for thousands of τ without moving the packing (experiments/results/fig5,
+    "a dissipation-free mode").  The rest criterion that uses this (``rest.energy =
+    "contacts"``) ends such scenes; the translational one cannot.
+    """
+    f = problem.frame
+    u_n, u_t, _, w_t = relative_velocities(problem, v6)
+    inv = problem.inv_mass6
+    reduced_mass = 1.0 / jnp.maximum(inv[f.i, 0] + inv[f.j, 0], 1e-30)
+    reduced_inertia = 1.0 / jnp.maximum(inv[f.i, 3] + inv[f.j, 3], 1e-30)
+    relative = 0.5 * (reduced_mass * (u_n**2 + jnp.sum(u_t**2, -1)) + reduced_inertia * jnp.sum(w_t**2, -1))
+    n = model.n_spheres
+    touching = (
+        jnp.zeros(model.n_bodies, problem.valid.dtype).at[f.i].add(problem.valid).at[f.j].add(problem.valid)
+    )
+    free = touching[:n] == 0
+    free_energy = 0.5 * jnp.sum(jnp.where(free, jnp.sum(v6[:n, :3] ** 2, -1) / model.inv_mass, 0.0))
+    return jnp.sum(problem.valid * relative) + free_energy
+
+
 def step(model: Model, state: State) -> tuple[State, StepInfo]:
     """Advance ``state`` by one time step dt.  Pure, jit- and vmap-compatible.
 
@@ -214,6 +246,7 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
         max_displacement=dt * jnp.sqrt(jnp.max(jnp.sum(velocity**2, -1))),
         kinetic_energy=translational + rotational_energy(model, new_state),
         translational_energy=translational,
+        contact_energy=contact_motion_energy(model, problem, v6),
         piston_height=new_state.piston_height,
         piston_velocity=new_state.piston_velocity,
         piston_support=(v6[n + 1, 2] - velocity6[n + 1, 2])
@@ -222,4 +255,14 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
     return new_state, info
 
 
-__all__ = ["EMPTY_KEY", "Prepared", "StepInfo", "body_arrays", "prepare", "record", "step", "warm_start"]
+__all__ = [
+    "EMPTY_KEY",
+    "Prepared",
+    "StepInfo",
+    "body_arrays",
+    "contact_motion_energy",
+    "prepare",
+    "record",
+    "step",
+    "warm_start",
+]

@@ -73,6 +73,17 @@ FITS: dict[str, tuple[list[str], float, float | None, list[str], list[float] | N
     # neighbouring parameter values (first run, tolerance 0.1 p: not converged in 12
     # iterations): the σ⁺ tolerance is set to the objective's resolution, 0.3 p
     "two_target": (["mu_t", "mu_n"], float("nan"), float("nan"), ["fit.sigma_tolerance=0.3"], [0.5, 0.1]),
+    # the two fits whose verification missed or passed only by the two-sem rule, again
+    # with an objective of 16 deposits (half its seed variance): is the miss the
+    # objective's seed noise?
+    "mu_t_0.7_16seeds": (["mu_t"], 0.70, None, ["law.mu_n=0.0", "fit.seeds=16"], [0.3]),
+    "two_target_16seeds": (
+        ["mu_t", "mu_n"],
+        float("nan"),
+        float("nan"),
+        ["fit.sigma_tolerance=0.3", "fit.seeds=16"],
+        [0.5, 0.1],
+    ),
 }
 REFERENCE = (0.2, 0.4)
 

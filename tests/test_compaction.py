@@ -67,7 +67,7 @@ def test_rest_monitor_requires_a_full_quiet_window():
     rest = compaction.RestConfig(window=1.0, piston_velocity=1e-3, kinetic_energy=1.0, max_time=10.0)
     mon = compaction.RestMonitor(rest, n_particles=1, dt=0.1, load=1.0)
 
-    def info(v, spin=0.0, moving=0.0):
+    def info(v, spin=0.0, moving=0.0, relative=0.0):
         n = len(v)
         return cdjax.StepInfo(
             overflow=np.zeros(n, bool),
@@ -77,6 +77,7 @@ def test_rest_monitor_requires_a_full_quiet_window():
             max_displacement=np.zeros(n),
             kinetic_energy=np.full(n, spin + moving),
             translational_energy=np.full(n, moving),
+            contact_energy=np.full(n, relative),
             piston_height=np.zeros(n),
             piston_velocity=np.asarray(v, float),
             piston_support=np.ones(n),
@@ -97,6 +98,18 @@ def test_rest_monitor_requires_a_full_quiet_window():
     assert mon4.update(1.5, info([0.0] * 15, spin=10.0))
     mon5 = compaction.RestMonitor(rest, n_particles=1, dt=0.1, load=1.0)
     assert not mon5.update(1.5, info([0.0] * 15, moving=2.0))
+    # rest.energy = "contacts" bounds the contacts' relative motion instead: spheres
+    # carried by a twist (translating, no relative motion) do not stop the rest
+    by_contacts = dataclasses.replace(rest, energy="contacts")
+    mon6 = compaction.RestMonitor(by_contacts, n_particles=1, dt=0.1, load=1.0)
+    assert mon6.update(1.5, info([0.0] * 15, moving=2.0))
+    mon7 = compaction.RestMonitor(by_contacts, n_particles=1, dt=0.1, load=1.0)
+    assert not mon7.update(1.5, info([0.0] * 15, relative=2.0))
+
+
+def test_rest_energy_must_be_known():
+    with pytest.raises(cdjax.InputError, match=r"rest\.energy"):
+        compaction.RestConfig(energy="rotational").validate("rest")
 
 
 def test_interrupted_and_resumed_run_is_bitwise_identical(blocked_run, tmp_path: Path):

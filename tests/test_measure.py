@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scenes import column
+from scenes import INERTIA, MASS, column
 
 import cdjax
 from cdjax.measure import contact_statistics, porosity, stress
@@ -77,3 +77,49 @@ def test_contact_statistics_of_a_sliding_sphere():
     st = contact_statistics(model, state)
     assert int(st.n_floor) == 1 and int(st.n_closed) == 1
     assert float(st.sliding) == 1.0 and float(st.rolling) == 0.0
+
+
+def test_contact_motion_energy_of_a_pair_and_a_free_sphere():
+    """½ m_ij (u_n² + |u_t|²) + ½ I_ij |ω_t|² per contact, no twist, plus free spheres'
+    ½ m v²: a pair touching along x (sphere 0 approaching at a, rolling at b about y,
+    twisting at c about x) and a free sphere moving at d."""
+    a, b, c, d = 0.3, 0.2, 5.0, 0.1
+    model, state = cdjax.make_scene(
+        [[4.0, 5.0, 5.0], [6.0, 5.0, 5.0], [5.0, 5.0, 9.0]],
+        box=(10.0, 10.0),
+        velocities=[[a, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, d]],
+        angular_velocities=[[c, b, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
+        law=cdjax.ContactLaw(mu=0.3, mu_t=0.1, mu_n=0.1),
+    )
+    problem = cdjax.timestep.prepare(model, state).problem
+    assert int(np.sum(np.asarray(problem.valid))) == 1
+    energy = float(cdjax.timestep.contact_motion_energy(model, problem, problem.velocity6))
+    expected = 0.5 * (MASS / 2) * (a**2 + b**2) + 0.5 * (INERTIA / 2) * b**2 + 0.5 * MASS * d**2
+    np.testing.assert_allclose(energy, expected, rtol=1e-12)
+
+
+def test_arm_carried_by_a_free_twist_has_no_contact_motion():
+    """The μ_n = 0 mode of experiments/results/fig5 ("a dissipation-free mode"): a sphere
+    pressed on the floor spins about the floor's normal, and a second one, stuck to it by
+    cohesion and friction, is carried round.  Nothing resists the twist, so the pair keeps
+    turning: its translational energy stays (≈ m ω² R², the rest criterion on it never
+    holds), while the relative motion at the contacts other than twist is nil."""
+    w = 0.05
+    s = np.sqrt(2.0)
+    model, state = cdjax.make_scene(
+        [[5.0, 5.0, 1.0], [5.0 + s, 5.0, 1.0 + s]],
+        box=(10.0, 10.0),
+        velocities=[[0.0, 0.0, 0.0], [0.0, w * s, 0.0]],
+        angular_velocities=[[0.0, 0.0, w], [0.0, 0.0, w]],
+        external_force=[[0.0, 0.0, -1.0], [0.0, 0.0, 0.0]],
+        law=cdjax.ContactLaw(mu=1.0, mu_t=1.0, mu_n=0.0, f_coh=1.0),
+        dt=0.05,
+    )
+    _, info = cdjax.advance(model, state, 2000)  # 100 τ, 0.8 turns
+    translational = np.asarray(info.translational_energy)
+    relative = np.asarray(info.contact_energy)
+    assert np.all(np.asarray(info.n_contacts) == 2)
+    np.testing.assert_allclose(translational, MASS * w**2, rtol=0.05)
+    bound = cdjax.compaction.RestConfig().kinetic_energy  # per sphere
+    assert np.min(translational) / 2 > 1000 * bound
+    assert np.max(relative[10:]) / 2 < 0.01 * bound  # (K = 50: ~2e-9 measured)
