@@ -2,6 +2,7 @@
 compare with bisection.
 
     python experiments/fit_verify.py [--scene tiny] [--only NAME ...] [--report]
+    python experiments/fit_verify.py --bias NAME ...   # where a verification offset comes from
 
 Every fit (FITS) runs :func:`cdjax.fit.fit` on the scene's fit objective (``fit.seeds``
 deposits, fixed horizon, smoothed laws), then :func:`cdjax.fit.verify` re-simulates the
@@ -34,6 +35,7 @@ from cdjax.report import mean_sem as report_mean_sem
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "experiments" / "results" / "fit"
 PARTIAL = OUT / "partial.json"  # finished fits, committed: a later session resumes
+BIAS = OUT / "bias_check.json"  # bias_check of finished fits
 
 SCENES = {
     # as experiments/gradient_quality.py: 40 spheres in 6R × 6R, K = 20.  The horizon must
@@ -88,14 +90,47 @@ FITS: dict[str, tuple[list[str], float, float | None, list[str], list[float] | N
 REFERENCE = (0.2, 0.4)
 
 
+def fit_config(name: str, scene: str) -> fit.FitConfig:
+    """``configs/fit-small.toml`` with the scene's and the fit's overrides."""
+    config, _ = cfgmod.load(
+        fit.FitConfig, str(ROOT / "configs" / "fit-small.toml"), [*SCENES[scene], *FITS[name][3]]
+    )
+    return config
+
+
+def bias_check(name: str, scene: str, entry: dict, fresh: int = 32) -> dict:
+    """Where does a fit's verification offset come from?  The fitted value run to the
+    blocked state on the objective's own deposits (against the objective at the fixed
+    horizon: the horizon's bias) and on ``fresh`` fresh deposits from seed 1000 (the
+    verification's 8 among them: their sampling error)."""
+    config = fit_config(name, scene)
+    t0 = time.perf_counter()
+    own = fit.verify(config, entry["fitted"], config.fit.seeds, config.scene.seed)
+    new = fit.verify(config, entry["fitted"], fresh, FIRST_VERIFY_SEED)
+    (own_mean, own_sem), (new_mean, new_sem) = (
+        report_mean_sem(own["porosity"]),
+        report_mean_sem(new["porosity"]),
+    )
+    return {
+        "objective_at_fitted": entry["trajectory"][-1]["porosity_mean"],
+        "own_deposits_blocked_mean": own_mean,
+        "own_deposits_blocked_sem": own_sem,
+        "own_deposits_blocked_all": bool(np.all(own["blocked"])),
+        "n_fresh": fresh,
+        "fresh_blocked_mean": new_mean,
+        "fresh_blocked_sem": new_sem,
+        "fresh_blocked_all": bool(np.all(new["blocked"])),
+        "fresh_porosity": new["porosity"].tolist(),
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
 def one(name: str, scene: str, entry: dict, save: Callable[[dict], None]) -> dict:
     """Fit ``name``, verify it, run its bisection baseline: three stages, each saved
     (``save(entry)``) when done, so that a stopped study resumes at the stage it was in.
     A complete entry has the key ``bisection_simulations``."""
-    free, target, sigma, overrides, start = FITS[name]
-    config, _ = cfgmod.load(
-        fit.FitConfig, str(ROOT / "configs" / "fit-small.toml"), [*SCENES[scene], *overrides]
-    )
+    free, target, sigma, _, start = FITS[name]
+    config = fit_config(name, scene)
     groups = fit.parse_free(free)
     if "status" not in entry:
         entry.update(_fit_stage(name, config, groups, target, sigma, start))
@@ -233,6 +268,9 @@ def main() -> None:
     ap.add_argument("--scene", default="tiny", choices=sorted(SCENES))
     ap.add_argument("--only", nargs="*", help="run only these fits")
     ap.add_argument("--report", action="store_true", help="only write the report from the finished fits")
+    ap.add_argument(
+        "--bias", nargs="*", metavar="NAME", help="bias check of these finished fits (bias_check)"
+    )
     args = ap.parse_args()
     data = benchlib.read_json(PARTIAL, {})
     data.setdefault(
@@ -245,6 +283,14 @@ def main() -> None:
             "verify_seeds": f"{FIRST_VERIFY_SEED}..",
         },
     )
+    if args.bias is not None:  # (its own file: a fit may be writing partial.json meanwhile)
+        checks = benchlib.read_json(BIAS, {})
+        for name in args.bias:
+            if name not in checks:
+                checks[name] = bias_check(name, args.scene, data[name])
+                benchlib.write_json(BIAS, checks)
+            print(name, {k: v for k, v in checks[name].items() if k != "fresh_porosity"}, flush=True)
+        return
     if not args.report:
         for name in args.only or list(FITS):
             if "bisection_simulations" in data.get(name, {}):
