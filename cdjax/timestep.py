@@ -197,8 +197,8 @@ def contact_motion_energy(model: Model, problem: Problem, v6: Array) -> Array:
     f = problem.frame
     u_n, u_t, _, w_t = relative_velocities(problem, v6)
     inv = problem.inv_mass6
-    reduced_mass = 1.0 / jnp.maximum(inv[f.i, 0] + inv[f.j, 0], 1e-30)
-    reduced_inertia = 1.0 / jnp.maximum(inv[f.i, 3] + inv[f.j, 3], 1e-30)
+    reduced_mass = 1.0 / (inv[f.i, 0] + inv[f.j, 0])  # (i is a sphere, also in empty slots)
+    reduced_inertia = 1.0 / (inv[f.i, 3] + inv[f.j, 3])
     relative = 0.5 * (reduced_mass * (u_n**2 + jnp.sum(u_t**2, -1)) + reduced_inertia * jnp.sum(w_t**2, -1))
     n = model.n_spheres
     touching = (
@@ -206,7 +206,7 @@ def contact_motion_energy(model: Model, problem: Problem, v6: Array) -> Array:
     )
     free = touching[:n] == 0
     free_energy = 0.5 * jnp.sum(jnp.where(free, jnp.sum(v6[:n, :3] ** 2, -1) / model.inv_mass, 0.0))
-    return jnp.sum(problem.valid * relative) + free_energy
+    return jnp.sum(jnp.where(f.valid, relative, 0.0)) + free_energy
 
 
 def step(model: Model, state: State) -> tuple[State, StepInfo]:

@@ -3,6 +3,7 @@
     python experiments/speed_vs_error.py --scene small [--seeds 4] [--only NAME ...]
     python experiments/speed_vs_error.py --scene paper00 --seeds 1
     python experiments/speed_vs_error.py --report
+    python experiments/speed_vs_error.py --scene paper00 --cut reference --only reference
 
 Every variant is a compaction to the blocked state of the same deposits (``--seeds``
 seeds, run as one batch through :mod:`cdjax.sweep`), timed; its error is measured
@@ -163,6 +164,23 @@ def run_variant(scene: str, name: str, v: dict, seeds: int) -> dict:
         res["max_overlap"] = overlap
         res["mean_residual"] = residual
     return {"scene": scene, "name": name, **v, **res}
+
+
+def cut_variant(scene: str, name: str) -> None:
+    """End an interrupted run where its checkpoint is: its unfinished scenes are reported
+    as cut (``blocked`` false), as at ``rest.max_time``.  For a run whose piston has long
+    been at rest but whose rest criterion cannot fire (the μ_n = 0 twist mode, README),
+    when waiting for its cut at ``rest.max_time`` is not affordable."""
+    path = RUNS / f"{scene}_{name}.h5"
+    config, text, models, states, progress, initial = io.load_sweep(path)
+    if progress.finished:
+        raise SystemExit(f"{path} is finished already")
+    for p in progress.scenes:
+        p.finished = True
+    t = float(np.max(np.asarray(states.time)))
+    text += f"\n# cut by hand at t = {t:g} τ (experiments/speed_vs_error.py --cut)\n"
+    io.write_sweep(path, config, text, models, states, progress, initial)
+    print(f"{path}: cut at t = {t:g} τ")
 
 
 def step_seconds(scene: str, v: dict, seeds: int, steps: int = 50, repeats: int = 3) -> float:
@@ -334,7 +352,12 @@ def main(argv: list[str] | None = None) -> int:
         "--time", action="store_true", help="time every finished variant's step (run on an idle machine)"
     )
     parser.add_argument("--gs-check", metavar="SCENE", help="check the reference step against Gauss–Seidel")
+    parser.add_argument(
+        "--cut", nargs="*", metavar="NAME", help="end these interrupted runs of --scene (cut_variant)"
+    )
     args = parser.parse_args(argv)
+    for name in args.cut or []:
+        cut_variant(args.scene, name)
     OUT.mkdir(parents=True, exist_ok=True)
     runs_json = OUT / "runs.json"
     rows = benchlib.read_json(runs_json, [])
