@@ -247,7 +247,15 @@ def report(data: dict) -> None:
         "status",
         "message",
     )
-    summary = {"meta": data.get("meta", {}), "fits": [{k: f.get(k) for k in keys} for f in fits]}
+    names = [k for k in FITS if k in data]
+    scene = data.get("meta", {}).get("scene", "tiny")
+    summary = {
+        "meta": data.get("meta", {}),
+        "fits": [
+            {"name": n, "objective_deposits": fit_config(n, scene).fit.seeds, **{k: f.get(k) for k in keys}}
+            for n, f in zip(names, fits, strict=True)
+        ],
+    }
     benchlib.write_json(OUT / "summary.json", summary)
     fig, ax = plt.subplots(figsize=(6, 4))
     for name in FITS:
