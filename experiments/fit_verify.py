@@ -121,7 +121,22 @@ def bias_check(name: str, scene: str, entry: dict, fresh: int = 32) -> dict:
         "fresh_blocked_sem": new_sem,
         "fresh_blocked_all": bool(np.all(new["blocked"])),
         "fresh_porosity": new["porosity"].tolist(),
+        **(_reference_fresh(config, fresh) if name.startswith("two_target") else {}),
         "wall_s": time.perf_counter() - t0,
+    }
+
+
+def _reference_fresh(config: fit.FitConfig, fresh: int) -> dict:
+    """The two-target fit's targets are the objective at REFERENCE: that point on the
+    same fresh deposits, to set its verification beside."""
+    ref = fit.verify(config, dict(zip(("mu_t", "mu_n"), REFERENCE, strict=True)), fresh, FIRST_VERIFY_SEED)
+    mean, sem = report_mean_sem(ref["porosity"])
+    sigma, sigma_sem = report_mean_sem(ref["sigma_zz_plus"])
+    return {
+        "reference_fresh_blocked_mean": mean,
+        "reference_fresh_blocked_sem": sem,
+        "reference_fresh_sigma_zz_plus_mean": sigma,
+        "reference_fresh_sigma_zz_plus_sem": sigma_sem,
     }
 
 
