@@ -295,7 +295,8 @@ def pareto(rows: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    scenes = sorted({r["scene"] for r in rows})
+    # (a scene with its reference only, e.g. the paper scenes so far, has nothing to plot)
+    scenes = sorted({r["scene"] for r in rows if r["name"] != "reference"})
     idle = all(np.isfinite(r["scene_time_s"]) for r in rows)  # idle timings for every variant?
     when = (lambda r: r["scene_time_s"]) if idle else (lambda r: r["wall_time_s"])
     fig, axes = plt.subplots(
@@ -305,7 +306,7 @@ def pareto(rows: list[dict], path: Path) -> None:
         mine = [r for r in rows if r["scene"] == scene and r["name"] != "reference"]
         twin = next((r for r in mine if r["name"] == "reference_K100"), None)
         for (key, label, line), ax in zip(PANELS, axes[:, col], strict=True):
-            for acc, marker in (("none", "o"), ("nesterov", "s")):
+            for acc, marker, color in (("none", "o", "C0"), ("nesterov", "s", "C1")):
                 for dtype, fill in (("float64", "full"), ("float32", "none")):
                     pts = [r for r in mine if r["acceleration"] == acc and r["dtype"] == dtype]
                     if not pts:
@@ -315,7 +316,8 @@ def pareto(rows: list[dict], path: Path) -> None:
                         [when(r) for r in pts],
                         ys,
                         marker=marker,
-                        facecolors="none" if fill == "none" else None,
+                        edgecolors=color,
+                        facecolors="none" if fill == "none" else color,  # float32 hollow
                         label=f"{acc}, {dtype}",
                     )
                     for r, y in zip(pts, ys, strict=True):
