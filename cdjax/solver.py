@@ -110,6 +110,12 @@ class Residual:
     rms: Array
 
 
+def contact_counts(frame: ContactFrame, n_bodies: int) -> Array:
+    """Number of contacts of each body (B,), int32."""
+    w = frame.valid.astype(jnp.int32)
+    return jax.ops.segment_sum(w, frame.i, n_bodies) + jax.ops.segment_sum(w, frame.j, n_bodies)
+
+
 def split_counts(frame: ContactFrame, n_bodies: int, enabled: bool = True) -> Array:
     """Number of contacts of each body (at least 1): the mass-splitting factor.
 
@@ -117,9 +123,7 @@ def split_counts(frame: ContactFrame, n_bodies: int, enabled: bool = True) -> Ar
     """
     if not enabled:
         return jnp.ones((n_bodies,), jnp.int32)
-    w = frame.valid.astype(jnp.int32)
-    counts = jax.ops.segment_sum(w, frame.i, n_bodies) + jax.ops.segment_sum(w, frame.j, n_bodies)
-    return jnp.maximum(counts, 1)
+    return jnp.maximum(contact_counts(frame, n_bodies), 1)
 
 
 def local_blocks(frame: ContactFrame, inv_mass6: Array, split: Array) -> LocalBlocks:

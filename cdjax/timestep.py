@@ -19,7 +19,16 @@ from cdjax.laws import cohesion_switch
 from cdjax.measure import rotational_energy, translational_energy
 from cdjax.model import EMPTY_KEY, ContactSet, Model, State
 from cdjax.neighbors import Neighbors
-from cdjax.solver import Impulses, Problem, Residual, local_blocks, relative_velocities, solve, split_counts
+from cdjax.solver import (
+    Impulses,
+    Problem,
+    Residual,
+    contact_counts,
+    local_blocks,
+    relative_velocities,
+    solve,
+    split_counts,
+)
 from cdjax.space import wrap_xy
 
 Array = jnp.ndarray
@@ -201,10 +210,8 @@ def contact_motion_energy(model: Model, problem: Problem, v6: Array) -> Array:
     reduced_inertia = 1.0 / (inv[f.i, 3] + inv[f.j, 3])
     relative = 0.5 * (reduced_mass * (u_n**2 + jnp.sum(u_t**2, -1)) + reduced_inertia * jnp.sum(w_t**2, -1))
     n = model.n_spheres
-    touching = (
-        jnp.zeros(model.n_bodies, problem.valid.dtype).at[f.i].add(problem.valid).at[f.j].add(problem.valid)
-    )
-    free = touching[:n] == 0
+    # (the same counts as the mass splitting's: one scatter after XLA's CSE)
+    free = contact_counts(f, model.n_bodies)[:n] == 0
     free_energy = 0.5 * jnp.sum(jnp.where(free, jnp.sum(v6[:n, :3] ** 2, -1) / model.inv_mass, 0.0))
     return jnp.sum(jnp.where(f.valid, relative, 0.0)) + free_energy
 
