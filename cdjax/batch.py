@@ -41,9 +41,9 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from cdjax._pytree import replace
 from cdjax.model import Model, State
 from cdjax.simulate import (
-    CONTACTS_PER_SPHERE,
     GROWTH,
     allocate_neighbors,
+    contact_slots,
     count_contacts,
     empty_info,
     resize_contacts,
@@ -111,7 +111,7 @@ def share_buffers(
     Each scene's list is allocated at its own positions; the batch takes the largest
     pair capacity, cell capacity and grid height, and every scene is re-allocated with
     those.  The contact buffer holds the most contacts any scene has, with head room,
-    and at least ``CONTACTS_PER_SPHERE`` slots per sphere (as for a single run).  The
+    sized by :func:`cdjax.simulate.contact_slots` (as for a single run).  The
     contact set is kept (sorted by key), so warm starts survive.
     """
     fresh = [allocate_neighbors(m, s.position, s.piston_height) for m, s in zip(models, states, strict=True)]
@@ -136,8 +136,7 @@ def share_buffers(
     needed = max(count_contacts(m, s) for m, s in zip(models, states, strict=True))
     slots = max(
         min_contact_capacity,
-        math.ceil(GROWTH * needed) + 8,
-        CONTACTS_PER_SPHERE * models[0].n_spheres,
+        contact_slots(needed, models[0].n_spheres),
         *(s.contacts.capacity for s in states),
     )
     return [replace(s, contacts=resize_contacts(s.contacts, slots)) for s in shared]
@@ -219,7 +218,9 @@ def _grow(models: Model, states: State, infos: list[StepInfo]) -> State:
         ms,
         scenes,
         min_neighbor_capacity=math.ceil(GROWTH * neighbor_capacity) if grow_neighbors else 0,
-        min_contact_capacity=math.ceil(GROWTH * needed) + 8 if needed > contact_capacity else 0,
+        min_contact_capacity=(
+            contact_slots(needed, ms[0].n_spheres, contact_capacity) if needed > contact_capacity else 0
+        ),
     )
     return stack(shared)
 

@@ -24,12 +24,33 @@ from cdjax.model import EMPTY_KEY, ContactSet, Model, State, empty_contact_set
 from cdjax.neighbors import Neighbors, z_extent_of
 from cdjax.timestep import StepInfo, step
 
-#: Growth factor of a buffer that overflowed.
+#: Growth factor of a neighbour list that overflowed.
 GROWTH = 1.5
-#: Contact slots per sphere given to a fresh contact buffer (a dense packing of spheres
-#: has ~3 contacts per sphere, walls included), so that a compaction from a loose
-#: deposit rarely re-allocates (each re-allocation costs a recompile).
-CONTACTS_PER_SPHERE = 3
+#: Head room of a contact buffer: it is allocated, and re-allocated when it overflows,
+#: with this many slots per contact found (and at least this factor more than it had).
+#: The solver's cost is per slot, not per contact in use (every Jacobi iteration
+#: scatters all slots), so the buffer follows the contacts: a compaction from a loose
+#: deposit (≈ 1 contact per sphere) to a dense packing (≈ 2.4) re-allocates about
+#: three times, one recompile each (seconds), instead of carrying 3 slots per sphere
+#: from the start (experiments/results/speed_vs_error/README.md, "Profile").
+CONTACT_HEADROOM = 1.25
+#: Extra contact slots on top of the head room (small scenes).
+CONTACT_SLACK = 8
+
+
+def contact_slots(needed: int, n_spheres: int, current: int = 0) -> int:
+    """Slots for a contact buffer that must hold ``needed`` contacts (host side).
+
+    ``⌈CONTACT_HEADROOM · needed⌉ + CONTACT_SLACK``, at least one slot per sphere (a
+    settled deposit has about one contact per sphere) and, when a buffer of ``current``
+    slots overflowed, at least ``⌈CONTACT_HEADROOM · current⌉`` (geometric growth: a
+    contact count that creeps up re-allocates O(log) times, not once per contact).
+    """
+    return max(
+        math.ceil(CONTACT_HEADROOM * needed) + CONTACT_SLACK,
+        math.ceil(CONTACT_HEADROOM * current),
+        n_spheres,
+    )
 
 
 def allocate_neighbors(
@@ -108,7 +129,7 @@ def reallocate(model: Model, state: State, info: StepInfo | None = None) -> Stat
     if info is not None:
         needed = max(needed, int(info.n_contacts))
     if needed > state.contacts.capacity:
-        capacity = max(math.ceil(GROWTH * needed) + 8, math.ceil(GROWTH * state.contacts.capacity))
+        capacity = contact_slots(needed, model.n_spheres, state.contacts.capacity)
         state = replace(state, contacts=resize_contacts(state.contacts, capacity))
     return state
 
@@ -118,7 +139,7 @@ def initial_buffers(model: Model, state: State) -> State:
     nbrs = allocate_neighbors(model, state.position, state.piston_height)
     state = replace(state, neighbors=nbrs)
     needed = count_contacts(model, state)
-    capacity = max(math.ceil(GROWTH * needed) + 8, CONTACTS_PER_SPHERE * model.n_spheres)
+    capacity = contact_slots(needed, model.n_spheres)
     return replace(state, contacts=empty_contact_set(capacity, model.rows, state.position.dtype))
 
 

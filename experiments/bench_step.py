@@ -1,7 +1,8 @@
 """Cost of the time step: ns per contact-update, per-step overhead, scene-steps per second.
 
     python experiments/bench_step.py [--config configs/paper.toml] [--set KEY=VALUE ...]
-                                     [--steps 20] [--repeats 5] [--compaction]
+                                     [--steps 20] [--repeats 5] [--compaction [--compaction-at 0,0 1,1]]
+                                     [--buffer-policy right_sized|old] [--buffer-model PART.h5 ...]
 
 On the paper's scene (after 300 steps of compaction from its deposit):
 
@@ -13,8 +14,13 @@ On the paper's scene (after 300 steps of compaction from its deposit):
   K = 50 (the issue's reference point);
 * scene-steps per second at B = 36;
 * with ``--compaction``: the wall time of one paper-scene compaction to blocking at the
-  config's settings, alone, and the 36-point sweep's time estimated as 36 compactions'
-  steps at the B = 36 throughput.
+  config's settings, alone (at (0, 0), or each ``--compaction-at`` point), and the
+  36-point sweep's time estimated as 36 compactions' steps at the B = 36 throughput;
+* with ``--buffer-model PART.h5 ...``: measured sweep parts re-costed with right-sized
+  contact buffers (:func:`buffer_model`).
+
+``--buffer-policy old`` runs everything with the contact buffers of before (3 slots per
+sphere), for the comparison on the same machine.
 
 Writes experiments/results/bench_step.json.  Run it on an otherwise idle machine.
 """
@@ -23,16 +29,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
+import tomllib
 from pathlib import Path
 
+import h5py
 import jax
 import numpy as np
 from benchlib import machine, median_time, profile_step, scenes, write_json
 
-from cdjax import batch, compaction, sweep
+from cdjax import batch, compaction, simulate, sweep
 from cdjax import config as cfgmod
+from cdjax import measure as cdjax_measure
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -77,6 +87,69 @@ def measured_sweep36(parts: list[str]) -> dict:
     }
 
 
+def old_slots(needed: int, n_spheres: int, current: int = 0) -> int:
+    """The contact-buffer policy before right-sizing (3 slots per sphere at least, growth
+    1.5×): what the measured sweep parts ran with."""
+    return max(math.ceil(1.5 * needed) + 8, math.ceil(1.5 * current), 3 * n_spheres)
+
+
+def buffer_model(parts: list[str], prof: dict, n_devices: int) -> dict:
+    """The sweep parts' wall time re-costed with right-sized contact buffers.
+
+    Replays each part's contact counts (its time series, every scene) through the
+    batch's buffer policy: the shared buffer holds the most contacts any scene has had,
+    grown when a chunk overflows it, never shrunk.  A scene-step costs the profile's
+    overhead plus K iterations whose cost is proportional to the slots; the batch's
+    wall time per sample is the busiest device's share (⌈active / devices⌉ scenes, as
+    ``lax.map`` runs them one after another).  The ratio of the two policies' costs
+    scales the part's measured wall time.  An estimate: the overhead is taken as
+    independent of the slots (detection and frames are not), which understates the gain.
+    """
+    from cdjax.simulate import contact_slots
+
+    per_slot = prof["jacobi_iteration_s"] / prof["contact_slots"]
+    out = []
+    for name in parts:
+        with h5py.File(name) as f:
+            series = [(np.asarray(g["time"]), np.asarray(g["n_contacts"])) for g in f["series"].values()]
+            wall = float(f.attrs["wall_time_s"])
+            n_spheres = int(tomllib.loads(str(f.attrs["config"]))["scene"]["n_particles"])
+        grid = np.unique(np.concatenate([t for t, _ in series]))
+        # per sample time: active scenes and the most contacts any scene has had
+        active = np.array([sum(t[-1] >= tt for t, _ in series) for tt in grid])
+        most = np.maximum.accumulate(
+            np.array([max(int(n[min(np.searchsorted(t, tt), len(t) - 1)]) for t, n in series) for tt in grid])
+        )
+        cost = {}
+        for label, policy in (("old", old_slots), ("right_sized", contact_slots)):
+            slots = policy(int(most[0]), n_spheres)
+            per_sample = []
+            for m in most:
+                if m > slots:
+                    slots = policy(int(m), n_spheres, slots)
+                per_sample.append(prof["overhead_s"] + prof["K"] * per_slot * slots)
+            cost[label] = float(np.sum(np.ceil(active / n_devices) * np.asarray(per_sample)))
+        ratio = cost["right_sized"] / cost["old"]
+        out.append(
+            {
+                "part": Path(name).name,
+                "wall_s_measured": wall,
+                "cost_ratio": ratio,
+                "wall_s_right_sized": wall * ratio,
+            }
+        )
+    return {"parts": out, "note": " ".join(buffer_model.__doc__.split("\n\n")[1].split())}
+
+
+def _point(text: str) -> tuple[float, float]:
+    mu_t, mu_n = (float(x) for x in text.split(","))
+    return mu_t, mu_n
+
+
+def _name(path: str) -> str:
+    return Path(path).name
+
+
 def main(argv: list[str] | None = None) -> int:
     fmt = argparse.RawDescriptionHelpFormatter
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=fmt)
@@ -98,6 +171,28 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="only replace the sweep36 fields of an existing --out file (parts finished after the timing)",
     )
+    parser.add_argument(
+        "--compaction-at",
+        nargs="*",
+        type=_point,
+        default=[(0.0, 0.0)],
+        metavar="MU_T,MU_N",
+        help="grid points of the --compaction runs (the first gives compaction_wall_s_single)",
+    )
+    parser.add_argument(
+        "--buffer-policy",
+        choices=("right_sized", "old"),
+        default="right_sized",
+        help="contact-buffer sizing: cdjax's (right_sized) or the one before it (old: 3 slots per sphere)",
+    )
+    parser.add_argument(
+        "--buffer-model",
+        nargs="*",
+        default=[],
+        metavar="PART.h5",
+        help="sweep part files whose measured wall times are re-costed with right-sized contact buffers "
+        "(buffer_model), using this run's profile",
+    )
     parser.add_argument("--out", default=str(ROOT / "experiments" / "results" / "bench_step.json"))
     args = parser.parse_args(argv)
     if args.sweep36_only:
@@ -105,6 +200,8 @@ def main(argv: list[str] | None = None) -> int:
         old = {k: v for k, v in old.items() if k not in SWEEP36_KEYS}
         write_json(Path(args.out), {**old, **measured_sweep36(args.sweep36_from)}, indent=2)
         return 0
+    if args.buffer_policy == "old":  # both modules look the policy up at call time
+        simulate.contact_slots = batch.contact_slots = old_slots
     config, _ = cfgmod.load(sweep.SweepConfig, args.config, args.set)
     compaction.dtype_of(config)
     K = config.solver.iterations
@@ -124,6 +221,7 @@ def main(argv: list[str] | None = None) -> int:
         "dt": config.solver.dt,
         "acceleration": config.solver.acceleration,
         "contact_slots": slots,
+        "buffer_policy": args.buffer_policy,
         "timing": f"median of {args.repeats} calls",
         "ns_per_contact_update_B1": prof["ns_per_contact_update_single"],
         # per slot of the whole machine: the iterations' share of a batched step, per slot
@@ -135,18 +233,48 @@ def main(argv: list[str] | None = None) -> int:
         "profile_K50": prof50,
     }
     if args.compaction:
-        single = sweep.scene_config(config, 0.0, 0.0, config.scene.seed)
-        model, state = compaction.build(single)
-        t0 = time.perf_counter()
-        state, progress = compaction.run(single, model, state, compaction.Progress())
-        result["compaction_wall_s_single"] = time.perf_counter() - t0
-        result["compaction_steps_single"] = progress.steps
-        result["compaction_blocked"] = progress.blocked
-        result["sweep36_wall_s_estimate"] = 36 * progress.steps / rate36
+        runs = []
+        for mu_t, mu_n in args.compaction_at:
+            single = sweep.scene_config(config, mu_t, mu_n, config.scene.seed)
+            model, state = compaction.build(single)
+            t0 = time.perf_counter()
+            state, progress = compaction.run(single, model, state, compaction.Progress())
+            runs.append(
+                {
+                    "mu_t": mu_t,
+                    "mu_n": mu_n,
+                    "wall_s": time.perf_counter() - t0,
+                    "steps": progress.steps,
+                    "blocked": progress.blocked,
+                    "porosity": float(cdjax_measure.porosity(model, state)),
+                    "contact_slots_final": state.contacts.capacity,
+                }
+            )
+            print(runs[-1], flush=True)
+        result["compactions_single"] = runs
+        first = runs[0]
+        result["compaction_wall_s_single"] = first["wall_s"]
+        result["compaction_steps_single"] = first["steps"]
+        result["compaction_blocked"] = first["blocked"]
+        result["sweep36_wall_s_estimate"] = 36 * first["steps"] / rate36
         result["sweep36_estimate_note"] = (
             "36 scenes x the (0,0) scene's steps to blocking / B = 36 throughput"
         )
     result.update(measured_sweep36(args.sweep36_from))
+    if args.buffer_model:
+        model = buffer_model(args.buffer_model, prof, len(jax.devices()))
+        result["buffer_model"] = model
+        result["sweep36_wall_s_right_sized_estimate"] = float(
+            np.median(
+                [
+                    p["wall_s_right_sized"]
+                    for p in model["parts"]
+                    if p["part"] in map(_name, args.sweep36_from)
+                ]
+            )
+            if args.sweep36_from
+            else np.median([p["wall_s_right_sized"] for p in model["parts"]])
+        )
     write_json(Path(args.out), result, indent=2)
     print(json.dumps(result, indent=2))
     return 0

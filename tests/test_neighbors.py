@@ -238,3 +238,27 @@ def test_periodic_contact_equals_middle(periodic: tuple, copy: str) -> None:
     d = x[3 * k + 1 : 3 * k + 3] - x[3 * k]
     d[:, :2] -= np.array(BOX) * np.round(d[:, :2] / np.array(BOX))
     np.testing.assert_allclose(np.linalg.norm(d, axis=1), 2.0, atol=1e-10)
+
+
+# ------------------------------------------------------------------ contact buffer size
+
+
+def test_contact_slots_follow_the_contacts() -> None:
+    # The solver's cost is per slot: a buffer holds the contacts found with head room,
+    # at least one slot per sphere, and grows geometrically when a creeping contact
+    # count (a compaction from ~1 to ~2.4 contacts per sphere) overflows it.
+    from cdjax.simulate import CONTACT_HEADROOM, contact_slots
+
+    n = 1015
+    assert contact_slots(0, 12) == 12
+    cap = contact_slots(n, n)
+    assert n < cap <= CONTACT_HEADROOM * n + 8 + 1
+    grown = 0
+    for needed in range(n, int(2.45 * n)):
+        if needed > cap:
+            new = contact_slots(needed, n, cap)
+            assert new >= CONTACT_HEADROOM * cap and new >= needed
+            cap, grown = new, grown + 1
+    # log(2.45) / log(1.25) ≈ 4 re-allocations, each with at most 25% (+8) idle slots
+    assert grown <= 5
+    assert cap <= CONTACT_HEADROOM**2 * 2.45 * n + 8
