@@ -206,7 +206,13 @@ def _pad(tree: T, size: int) -> T:
 
 
 def _grow(models: Model, states: State, infos: list[StepInfo]) -> State:
-    """Shared buffers large enough for the failed steps ``infos`` (host side)."""
+    """Shared buffers large enough for the failed steps ``infos`` (host side).
+
+    When only the contact buffer overflowed (the common case in a compaction: the
+    contacts grow), every scene's contact set is padded to the new size and the
+    neighbour lists are kept; otherwise every scene's list is re-allocated as well
+    (:func:`share_buffers`).
+    """
     scenes, ms = unstack(states), unstack(models)
     neighbor_capacity = scenes[0].neighbors.spec.capacity
     contact_capacity = scenes[0].contacts.capacity
@@ -214,6 +220,9 @@ def _grow(models: Model, states: State, infos: list[StepInfo]) -> State:
         int(i.n_contacts) <= contact_capacity for i in infos
     )
     needed = max(int(i.n_contacts) for i in infos)
+    if not grow_neighbors:
+        slots = contact_slots(needed, ms[0].n_spheres, contact_capacity)
+        return replace(states, contacts=jax.vmap(lambda c: resize_contacts(c, slots))(states.contacts))
     shared = share_buffers(
         ms,
         scenes,

@@ -258,7 +258,9 @@ def main(argv: list[str] | None = None) -> int:
         result["compaction_blocked"] = first["blocked"]
         result["sweep36_wall_s_estimate"] = 36 * first["steps"] / rate36
         result["sweep36_estimate_note"] = (
-            "36 scenes x the (0,0) scene's steps to blocking / B = 36 throughput"
+            "36 scenes x the (0,0) scene's steps to blocking / B = 36 throughput, the latter at the "
+            "state 300 steps into compaction (contact_slots slots; a dense packing has ~2.4x the "
+            "contacts, and the right-sized buffer grows with them): a lower bound"
         )
     result.update(measured_sweep36(args.sweep36_from))
     if args.buffer_model:

@@ -48,10 +48,14 @@ def test_batch_equals_separate_runs_with_per_scene_budgets():
     np.testing.assert_array_equal(np.asarray(frozen.position), np.asarray(states[1].position))
 
 
-def test_batch_overflow_is_recovered_without_losing_contacts():
-    """Shared buffers that are far too small (4 contact slots, 4 pair slots) overflow in
-    every scene; the batch grows them and redoes the steps: the result equals a batch
-    with ample buffers."""
+@pytest.mark.parametrize("tiny_neighbors", [True, False], ids=["contacts_and_pairs", "contacts_only"])
+def test_batch_overflow_is_recovered_without_losing_contacts(
+    tiny_neighbors: bool, monkeypatch: pytest.MonkeyPatch
+):
+    """Shared buffers that are far too small (4 contact slots, and 4 pair slots or the
+    ample neighbour lists) overflow in every scene; the batch grows them and redoes the
+    steps: the result equals a batch with ample buffers.  When only the contacts
+    overflow, the neighbour lists are kept as they are."""
     scenes = same_size_scenes()
     models = [m for m, _ in scenes]
     ample = batch.share_buffers(models, [s for _, s in scenes])
@@ -67,10 +71,20 @@ def test_batch_overflow_is_recovered_without_losing_contacts():
             cell_capacity=spec.cell_capacity,
         )
         tiny.append(
-            replace(s, neighbors=nb, contacts=cdjax.model.empty_contact_set(4, m.rows, s.position.dtype))
+            replace(
+                s,
+                neighbors=nb if tiny_neighbors else s.neighbors,
+                contacts=cdjax.model.empty_contact_set(4, m.rows, s.position.dtype),
+            )
         )
     stacked_models = batch.stack(models)
     ref, _ = batch.advance(stacked_models, batch.stack(ample), [40, 40, 40], chunk=20)
+    if not tiny_neighbors:  # the lists must not be re-allocated
+
+        def no_reallocation(*args, **kwargs):
+            raise AssertionError("neighbour lists re-allocated for a contact-buffer overflow")
+
+        monkeypatch.setattr(batch, "share_buffers", no_reallocation)
     got, infos = batch.advance(stacked_models, batch.stack(tiny), [40, 40, 40], chunk=20)
     assert got.contacts.capacity > 4 and got.neighbors.spec.capacity > 4
     np.testing.assert_allclose(np.asarray(got.position), np.asarray(ref.position), atol=1e-12)
