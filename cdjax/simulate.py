@@ -32,7 +32,7 @@ GROWTH = 1.5
 #: scatters all slots), so the buffer follows the contacts: a compaction from a loose
 #: deposit (≈ 1 contact per sphere) to a dense packing (≈ 2.4) re-allocates about
 #: three times, one recompile each (seconds), instead of carrying 3 slots per sphere
-#: from the start (experiments/results/speed_vs_error/README.md, "Profile").
+#: from the start (experiments/results/speed_vs_error/README.md, "The step's cost").
 CONTACT_HEADROOM = 1.25
 #: Extra contact slots on top of the head room (small scenes).
 CONTACT_SLACK = 8
