@@ -208,30 +208,23 @@ def _pad(tree: T, size: int) -> T:
 def _grow(models: Model, states: State, infos: list[StepInfo]) -> State:
     """Shared buffers large enough for the failed steps ``infos`` (host side).
 
-    When only the contact buffer overflowed (the common case in a compaction: the
-    contacts grow), every scene's contact set is padded to the new size and the
-    neighbour lists are kept; otherwise every scene's list is re-allocated as well
-    (:func:`share_buffers`).
+    :func:`cdjax.simulate.reallocate` for a batch, its two parts independent: the
+    neighbour lists are re-allocated (every scene's, shared, :func:`share_buffers`) only
+    when one overflowed, and the contact sets are padded when the contacts outgrew them —
+    the common case in a compaction, which then costs no neighbour-list work.
     """
-    scenes, ms = unstack(states), unstack(models)
-    neighbor_capacity = scenes[0].neighbors.spec.capacity
-    contact_capacity = scenes[0].contacts.capacity
-    grow_neighbors = any(bool(s.neighbors.update(s.position).did_buffer_overflow) for s in scenes) or any(
-        int(i.n_contacts) <= contact_capacity for i in infos
-    )
+    scenes = unstack(states)
+    if any(bool(s.neighbors.update(s.position).did_buffer_overflow) for s in scenes) or any(
+        int(i.n_contacts) <= states.contacts.capacity for i in infos
+    ):
+        grown = math.ceil(GROWTH * scenes[0].neighbors.spec.capacity)
+        states = stack(share_buffers(unstack(models), scenes, min_neighbor_capacity=grown))
     needed = max(int(i.n_contacts) for i in infos)
-    if not grow_neighbors:
-        slots = contact_slots(needed, ms[0].n_spheres, contact_capacity)
-        return replace(states, contacts=jax.vmap(lambda c: resize_contacts(c, slots))(states.contacts))
-    shared = share_buffers(
-        ms,
-        scenes,
-        min_neighbor_capacity=math.ceil(GROWTH * neighbor_capacity) if grow_neighbors else 0,
-        min_contact_capacity=(
-            contact_slots(needed, ms[0].n_spheres, contact_capacity) if needed > contact_capacity else 0
-        ),
-    )
-    return stack(shared)
+    capacity = states.contacts.capacity
+    if needed > capacity:
+        padded = contact_slots(needed, models.n_spheres, capacity)
+        states = replace(states, contacts=jax.vmap(lambda c: resize_contacts(c, padded))(states.contacts))
+    return states
 
 
 def advance(

@@ -14,7 +14,7 @@ from conftest import SPHERE_MASS
 import cdjax
 from cdjax._pytree import replace
 from cdjax.model import empty_contact_set
-from cdjax.simulate import allocate_neighbors
+from cdjax.simulate import CONTACT_HEADROOM, allocate_neighbors, contact_slots
 
 BOX = (30.0, 30.0)
 DT = 0.1
@@ -247,8 +247,6 @@ def test_contact_slots_follow_the_contacts() -> None:
     # The solver's cost is per slot: a buffer holds the contacts found with head room,
     # at least one slot per sphere, and grows geometrically when a creeping contact
     # count (a compaction from ~1 to ~2.4 contacts per sphere) overflows it.
-    from cdjax.simulate import CONTACT_HEADROOM, contact_slots
-
     n = 1015
     assert contact_slots(0, 12) == 12
     cap = contact_slots(n, n)
