@@ -52,7 +52,7 @@ def _compact(args: argparse.Namespace) -> int:
         config, text, model, initial, state, progress = io.load_checkpoint(args.resume)
         out = args.out or args.resume
         print(
-            f"resuming {args.resume} at step {progress.steps} (t = {progress.steps * config.solver.dt:.1f} τ)"
+            f"resuming {args.resume} at step {progress.steps} (t = {progress.steps * float(model.dt):.1f} τ)"
         )
     else:
         if not args.config or not args.out:
@@ -79,9 +79,9 @@ def _compact(args: argparse.Namespace) -> int:
     def show(st: object, pr: compaction.Progress, rate: float) -> None:
         h = pr.series.piston_height[-1]
         print(
-            f"  t = {pr.steps * c.solver.dt:9.1f} τ  h = {h:8.3f} R  E = {pr.series.porosity[-1]:.4f}  "
+            f"  t = {pr.series.time[-1]:9.1f} τ  h = {h:8.3f} R  E = {pr.series.porosity[-1]:.4f}  "
             f"v_p = {pr.series.piston_velocity[-1]:+.2e}  E_kin = {pr.series.kinetic_energy[-1]:.2e}  "
-            f"contacts = {pr.series.n_contacts[-1]:5d}  {rate:6.0f} steps/s",
+            f"contacts = {pr.series.n_contacts[-1]:5d}  {rate:6.0f} steps/s  {_rest_state(pr, c.rest)}",
             flush=True,
         )
 
@@ -92,17 +92,27 @@ def _compact(args: argparse.Namespace) -> int:
         )
     results = io.write_run(out, config, text, model, initial, state, progress)
     if not progress.finished:
-        t_now = progress.steps * c.solver.dt
+        t_now = progress.steps * float(model.dt)
         print(f"interrupted at t = {t_now:.1f} τ; resume with: cdjax compact --resume {out}")
         return 130
     status = "blocked" if progress.blocked else "NOT BLOCKED (max_time reached; not a result)"
+    if progress.verdict is not None:
+        print(f"rest criterion at t = {progress.verdict.time:.1f} τ: {progress.verdict.summary(config.rest)}")
     print(
         f"{status}: porosity {results['porosity']:.4f}, sigma_zz/p {results['sigma_zz']:.3f} "
         f"(+ {results['sigma_zz_plus']:.3f}, - {results['sigma_zz_minus']:.3f}), coordination "
-        f"{results['coordination']:.3f}, t = {progress.steps * c.solver.dt:.1f} τ, {progress.steps} steps, "
+        f"{results['coordination']:.3f}, t = {results['sim_time']:.1f} τ, {progress.steps} steps, "
         f"wall {progress.wall_time:.1f} s -> {out}"
     )
     return 0 if progress.blocked else 3
+
+
+def _rest_state(progress: object, rest: object) -> str:
+    """The rest criterion's last verdict, short: what still fails."""
+    v = getattr(progress, "verdict", None)
+    if v is None:
+        return ""
+    return "blocked" if v.blocked else "; ".join(v.failed(rest))
 
 
 DEVICE_FLAG = "--xla_force_host_platform_device_count"
@@ -189,9 +199,9 @@ def _sweep(args: argparse.Namespace) -> int:
             p = pr.scenes[slow]
             mu_t, mu_n, seed = labels[pr.indices[slow]]
             line += (
-                f"  slowest (mu_t {mu_t}, mu_n {mu_n}, seed {seed}): t = {p.steps * c.solver.dt:7.1f} τ "
+                f"  slowest (mu_t {mu_t}, mu_n {mu_n}, seed {seed}): t = {p.series.time[-1]:7.1f} τ "
                 f"h = {p.series.piston_height[-1]:7.3f} R E = {p.series.porosity[-1]:.4f} "
-                f"v_p = {p.series.piston_velocity[-1]:+.1e}"
+                f"v_p = {p.series.piston_velocity[-1]:+.1e}  {_rest_state(p, c.rest)}"
             )
         print(line, flush=True)
 

@@ -1,16 +1,14 @@
 """The paper's experiment: ballistic deposit, piston compaction to a blocked state.
 
-Configuration (:class:`CompactionConfig`, TOML, strict), scene setup from a deposit,
-the rest criterion, and the host-side driver that runs compiled chunks, records time
-series, checkpoints and decides when the packing is blocked.  I/O (HDF5) is in
-:mod:`cdjax.io`; this module only hands out plain data.
+Configuration (:class:`CompactionConfig`, TOML, strict), the scene built from a deposit,
+and the measurements of a blocked state.  The blocked-state criterion is
+:mod:`cdjax.rest`, the chunked run (progress, checkpoints, the stop) :mod:`cdjax.driver`;
+I/O (HDF5) is in :mod:`cdjax.io`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -18,13 +16,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cdjax import driver
 from cdjax.deposit import ballistic_deposit
-from cdjax.measure import contact_statistics, porosity, stress
+from cdjax.driver import Progress
+from cdjax.measure import Stress, contact_statistics, porosity, stress
 from cdjax.model import Model, State
 from cdjax.params import ContactLaw, InputError, Rows
+from cdjax.rest import RestConfig
 from cdjax.scene import Piston, make_scene
-from cdjax.simulate import advance
-from cdjax.timestep import StepInfo
 
 
 def _positive(prefix: str, **values: float) -> None:
@@ -108,43 +107,12 @@ class SolverConfig:
             raise InputError(f"{prefix}.dtype must be 'float32' or 'float64', got {self.dtype!r}.")
 
 
-#: ``rest.energy`` → the :class:`cdjax.StepInfo` field the rest criterion bounds.
-REST_ENERGIES = {"translational": "translational_energy", "contacts": "contact_energy"}
-
-
-@dataclasses.dataclass(frozen=True)
-class RestConfig:
-    """The blocked-state criterion: the piston has come to rest (see :class:`RestMonitor`)."""
-
-    window: float = 100.0  # time window the criterion must hold over [τ]
-    piston_velocity: float = 1e-4  # max |v_piston| in the window [R/τ]
-    kinetic_energy: float = 1e-6  # max kinetic energy per sphere (of ``energy``) in the window [F_coh·R]
-    # which kinetic energy: "translational" (of spheres and piston) or "contacts" (of the
-    # relative motion at the contacts, twist excluded, plus free spheres' translation:
-    # also ends scenes caught in the dissipation-free twist mode at μ_n = 0)
-    energy: str = "translational"
-    force_balance: float = 0.01  # max |support − F|/F of the piston in the window [-]
-    max_time: float = 20000.0  # give up (reported "not blocked") after this time [τ]
-
-    def validate(self, prefix: str) -> None:
-        _positive(
-            prefix,
-            window=self.window,
-            piston_velocity=self.piston_velocity,
-            kinetic_energy=self.kinetic_energy,
-            force_balance=self.force_balance,
-            max_time=self.max_time,
-        )
-        if self.energy not in REST_ENERGIES:
-            raise InputError(
-                f"{prefix}.energy must be one of {', '.join(map(repr, REST_ENERGIES))}, not {self.energy!r}."
-            )
-
-
 @dataclasses.dataclass(frozen=True)
 class OutputConfig:
     series_every: int = 10  # steps between time-series samples [-]
-    chunk: int = 500  # steps per compiled chunk (progress, checks between chunks) [-]
+    # steps per compiled chunk; progress, checkpoints and the rest criterion's decision
+    # come between chunks, so a run stops at most one chunk after its window passes [-]
+    chunk: int = 250
     checkpoint_minutes: float = 5.0  # wall time between checkpoints [min]
 
     def validate(self, prefix: str) -> None:
@@ -233,115 +201,21 @@ def build(
     )
 
 
-@dataclasses.dataclass
-class RestMonitor:
-    """Decides when the packing is blocked: the piston has come to rest *and* is carried.
-
-    Blocked at time t when, for every step in the window [t − W, t]:
-    |v_piston| < ``piston_velocity``, E/N < ``kinetic_energy`` and the packing carries
-    the piston, |support − F| < ``force_balance``·F; and the piston moved by less than
-    W·``piston_velocity`` over the window (no slow creep).  The window restarts whenever
-    a step violates a bound.  The force condition matters: a heavy piston on a packing
-    made springy by a finite K oscillates slowly with a velocity below any practical
-    threshold while it is not yet in balance (σ_zz off p by 15% in a test scene).
-
-    E is the energy ``config.energy`` names.  "translational" leaves out the spheres'
-    spin: a sphere spinning about the axis through its one or two contacts never stops
-    at μ_n = 0 and moves nothing (measured in a 300-sphere scene at (μ_t, μ_n) = (0, 0):
-    5·10⁻⁶ per sphere of spin, constant for 2000 τ).  It still counts the translation
-    of spheres carried by such a spin (an arm of two spheres turning about the normal of
-    its one contact), which also lasts for thousands of τ; "contacts"
-    (:func:`cdjax.timestep.contact_motion_energy`) counts only the relative motion at
-    the contacts other than twist, and the translation of spheres without a contact.
-    """
-
-    config: RestConfig
-    n_particles: int
-    dt: float
-    load: float
-    quiet_since: float | None = None  # start of the current quiet stretch [τ]
-    height_at_quiet: float | None = None
-
-    def update(self, time_end: float, info: StepInfo) -> bool:
-        """Feed one chunk of step infos ending at time ``time_end`` [τ]; True once blocked."""
-        v = np.abs(np.asarray(info.piston_velocity))
-        e = np.asarray(getattr(info, REST_ENERGIES[self.config.energy])) / self.n_particles
-        h = np.asarray(info.piston_height)
-        support = np.asarray(info.piston_support)
-        n = len(v)
-        loud = (
-            (v >= self.config.piston_velocity)
-            | (e >= self.config.kinetic_energy)
-            | (np.abs(support - self.load) >= self.config.force_balance * self.load)
-        )
-        times = time_end - self.dt * (n - 1 - np.arange(n))
-        if np.any(loud):
-            last = int(np.flatnonzero(loud)[-1])
-            if last == n - 1:
-                self.quiet_since, self.height_at_quiet = None, None
-                return False
-            self.quiet_since, self.height_at_quiet = float(times[last + 1]), float(h[last + 1])
-        elif self.quiet_since is None and n:
-            self.quiet_since, self.height_at_quiet = float(times[0]), float(h[0])
-        if self.quiet_since is None:
-            return False
-        quiet = time_end - self.quiet_since
-        crept = abs(float(h[-1]) - self.height_at_quiet) if n else 0.0
-        if crept >= self.config.window * self.config.piston_velocity:
-            self.quiet_since, self.height_at_quiet = float(time_end), float(h[-1])
-            return False
-        return quiet >= self.config.window - 1e-9
+def state_stress(model: Model, state: State, progress: Progress | None = None) -> Stress:
+    """The stress of a run's state: the mean over the rest window of ``progress``'s last
+    verdict (:attr:`cdjax.rest.Verdict.stress`) if it has one, else the last step's."""
+    v = None if progress is None else progress.verdict
+    if v is not None and np.all(np.isfinite(v.stress)):
+        return Stress(total=v.stress[0], plus=v.stress[1], minus=v.stress[2])
+    return stress(model, state)
 
 
-@dataclasses.dataclass
-class Series:
-    """Time series sampled every ``series_every`` steps."""
-
-    time: list[float] = dataclasses.field(default_factory=list)
-    piston_height: list[float] = dataclasses.field(default_factory=list)
-    piston_velocity: list[float] = dataclasses.field(default_factory=list)
-    porosity: list[float] = dataclasses.field(default_factory=list)
-    kinetic_energy: list[float] = dataclasses.field(default_factory=list)
-    n_contacts: list[int] = dataclasses.field(default_factory=list)
-    residual_max: list[float] = dataclasses.field(default_factory=list)
-    max_overlap: list[float] = dataclasses.field(default_factory=list)
-
-    def extend(
-        self, info: StepInfo, first_step: int, dt: float, every: int, grains: float, area: float
-    ) -> None:
-        """Append the samples of a chunk whose first step has number ``first_step``."""
-        n = len(np.asarray(info.piston_height))
-        step_no = first_step + np.arange(n)
-        pick = np.flatnonzero(step_no % every == 0)
-        h = np.asarray(info.piston_height)[pick]
-        self.time += (step_no[pick] * dt).tolist()
-        self.piston_height += h.tolist()
-        self.piston_velocity += np.asarray(info.piston_velocity)[pick].tolist()
-        self.porosity += (1.0 - grains / (area * h)).tolist()
-        self.kinetic_energy += np.asarray(info.kinetic_energy)[pick].tolist()
-        self.n_contacts += np.asarray(info.n_contacts)[pick].tolist()
-        self.residual_max += np.asarray(info.residual.max)[pick].tolist()
-        self.max_overlap += np.asarray(info.max_overlap)[pick].tolist()
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.asarray(v) for k, v in dataclasses.asdict(self).items()}
-
-
-@dataclasses.dataclass
-class Progress:
-    """What a run has done so far (everything a checkpoint needs besides the state)."""
-
-    steps: int = 0
-    wall_time: float = 0.0
-    blocked: bool = False
-    finished: bool = False
-    series: Series = dataclasses.field(default_factory=Series)
-    monitor: RestMonitor | None = None
-
-
-def measurements(model: Model, state: State, pressure: float) -> dict[str, float]:
-    """The scalars reported for a (blocked) state; stresses in units of the pressure p."""
-    s = stress(model, state)
+def measurements(
+    model: Model, state: State, pressure: float, progress: Progress | None = None
+) -> dict[str, float]:
+    """The scalars reported for a (blocked) state; stresses (:func:`state_stress`) in
+    units of the pressure p."""
+    s = state_stress(model, state, progress)
     stats = contact_statistics(model, state)
     return {
         "porosity": float(porosity(model, state)),
@@ -370,79 +244,26 @@ def run(
     checkpoint: Callable[[State, Progress], None] | None = None,
     stop: Callable[[], bool] | None = None,
 ) -> tuple[State, Progress]:
-    """Advance until blocked or ``rest.max_time``, in chunks of ``output.chunk`` steps.
+    """Advance until blocked (:mod:`cdjax.rest`) or ``rest.max_time``, in chunks of
+    ``output.chunk`` steps (:func:`cdjax.driver.run` on one scene).
 
-    After every chunk: ``on_chunk(state, progress, steps_per_second)`` (progress line);
-    ``checkpoint(state, progress)`` every ``output.checkpoint_minutes`` of wall time; and
-    if ``stop()`` is true, a checkpoint and an early return with
-    ``progress.finished == False`` (e.g. on Ctrl-C).  Resuming is calling ``run`` again
-    with the checkpointed state and progress; the result is bitwise the same as an
-    uninterrupted run.
+    The callbacks are the driver's, for this one scene's progress: ``on_chunk(state,
+    progress, steps_per_second)`` after every chunk, ``checkpoint(state, progress)``
+    every ``output.checkpoint_minutes``, and a checkpoint and an early return with
+    ``progress.finished == False`` once ``stop()`` is true.  Resuming is calling ``run``
+    again with the checkpointed state and progress (bitwise the same result).
     """
     out = config.output
-    dt = float(model.dt)
-    if progress.monitor is None:
-        progress.monitor = RestMonitor(config.rest, model.n_spheres, dt, config.load)
-    grains = float(np.sum(4.0 / 3.0 * np.pi * np.asarray(model.radius) ** 3))
-    area = model.box[0] * model.box[1]
-    max_steps = math.ceil(config.rest.max_time / dt - 1e-9)
-    last_checkpoint = time.perf_counter()
-    while not progress.finished:
-        n = min(out.chunk, max_steps - progress.steps)
-        t0 = time.perf_counter()
-        new_state, info = advance(model, state, n, chunk=out.chunk)
-        jax.block_until_ready(new_state.position)
-        elapsed = time.perf_counter() - t0
-        progress.wall_time += elapsed
-        state = new_state
-        record_chunk(progress, info, n, dt, out.series_every, grains, area, max_steps)
-        if on_chunk is not None:
-            on_chunk(state, progress, n / max(elapsed, 1e-9))
-        if progress.finished:
-            break
-        halt, last_checkpoint = checkpoint_or_stop(
-            state, progress, checkpoint, stop, out.checkpoint_minutes, last_checkpoint
-        )
-        if halt:
-            break
+    state, _ = driver.run(
+        driver.SingleScene(model),
+        state,
+        driver.scenes_of([progress]),
+        config.rest,
+        chunk=out.chunk,
+        series_every=out.series_every,
+        checkpoint_minutes=out.checkpoint_minutes,
+        on_chunk=None if on_chunk is None else (lambda s, r, rate: on_chunk(s, r.scenes[0], rate)),
+        checkpoint=None if checkpoint is None else (lambda s, r: checkpoint(s, r.scenes[0])),
+        stop=stop,
+    )
     return state, progress
-
-
-def record_chunk(
-    progress: Progress,
-    info: StepInfo,
-    n: int,
-    dt: float,
-    every: int,
-    grains: float,
-    area: float,
-    max_steps: int,
-) -> None:
-    """Feed a chunk of ``n`` applied steps to a run's series and rest monitor."""
-    assert progress.monitor is not None
-    progress.series.extend(info, progress.steps + 1, dt, every, grains, area)
-    progress.steps += n
-    progress.blocked = progress.monitor.update(progress.steps * dt, info)
-    progress.finished = progress.blocked or progress.steps >= max_steps
-
-
-def checkpoint_or_stop(
-    state: Any,
-    progress: Any,
-    checkpoint: Callable[[Any, Any], None] | None,
-    stop: Callable[[], bool] | None,
-    minutes: float,
-    last: float,
-) -> tuple[bool, float]:
-    """Between chunks: if ``stop()``, checkpoint and return True (stop the run);
-    otherwise checkpoint when ``minutes`` of wall time have passed since ``last``.
-    Returns (stop, time of the last checkpoint)."""
-    now = time.perf_counter()
-    if stop is not None and stop():
-        if checkpoint is not None:
-            checkpoint(state, progress)
-        return True, last
-    if checkpoint is not None and now - last > 60 * minutes:
-        checkpoint(state, progress)
-        return False, now
-    return False, last

@@ -43,11 +43,14 @@ from cdjax import __version__
 from cdjax import config as cfgmod
 from cdjax._pytree import replace
 from cdjax.batch import share_buffers, stack, unstack
-from cdjax.compaction import CompactionConfig, Progress, RestMonitor, Series, build, measurements
+from cdjax.batch import take as batch_take
+from cdjax.compaction import CompactionConfig, build, measurements, state_stress
+from cdjax.driver import Progress, Series
 from cdjax.fit import FitConfig, FitResult
-from cdjax.measure import branch_vectors, contact_forces, stress
+from cdjax.measure import branch_vectors, contact_forces
 from cdjax.model import ContactSet, Model, State
 from cdjax.params import InputError
+from cdjax.rest import RestMonitor, Verdict
 from cdjax.simulate import allocate_neighbors
 from cdjax.sweep import GRID_FIELDS, SweepConfig, SweepProgress, build_sweep, merge, new_progress, points
 from cdjax.sweep import results as sweep_results
@@ -138,6 +141,11 @@ def _restore_state(g: h5py.Group, fresh: State) -> State:
     dtype = fresh.position.dtype
     arrays = {k: np.asarray(g[k]) for k in _STATE_ARRAYS}
     contacts = {k: np.asarray(v) for k, v in g["contacts"].items()}
+    if "travel" not in contacts:
+        raise InputError(
+            f"{g.file.filename} was written by an earlier cdjax (no contact travel, which the "
+            "blocked-state criterion needs): it cannot be resumed; start the run again."
+        )
     cast = {k: jax.numpy.asarray(v, np.int32 if k == "step" else dtype) for k, v in arrays.items()}
     return replace(
         fresh,
@@ -153,10 +161,34 @@ def _write_checkpoint(f: h5py.File, state: State, progress: Progress) -> None:
     _write_state(g, state)
     g.attrs["steps"] = progress.steps
     g.attrs["wall_time"] = progress.wall_time
-    m = progress.monitor
-    g.attrs["quiet_since"] = np.nan if m is None or m.quiet_since is None else m.quiet_since
-    g.attrs["height_at_quiet"] = np.nan if m is None or m.height_at_quiet is None else m.height_at_quiet
+    g.attrs["blocked"] = progress.blocked
+    g.attrs["finished"] = progress.finished
+    _write_monitor(g, progress)
     _write_series(g.create_group("series"), progress.series)
+
+
+def _write_monitor(g: h5py.Group, progress: Progress) -> None:
+    """The rest monitor's memory (``monitor/``) and its last verdict (``verdict`` attributes)."""
+    if progress.monitor is not None:
+        m = g.create_group("monitor")
+        for k, v in progress.monitor.to_arrays().items():
+            m.create_dataset(k, data=v)
+    if progress.verdict is not None:
+        v = g.create_group("verdict")
+        v.attrs.update(dataclasses.asdict(progress.verdict))
+
+
+def _read_monitor(g: h5py.Group, progress: Progress, model: Model, config: CompactionConfig) -> None:
+    """Restore what :func:`_write_monitor` stored into ``progress``."""
+    progress.monitor = RestMonitor.for_model(config.rest, model)
+    if "monitor" in g:
+        progress.monitor.restore({k: np.asarray(v) for k, v in g["monitor"].items()})
+    if "verdict" in g:
+        progress.verdict = Verdict(**{k: _scalar(v) for k, v in g["verdict"].attrs.items()})
+
+
+def _scalar(v: Any) -> Any:
+    return v.item() if isinstance(v, np.generic) else v
 
 
 def write_run(
@@ -174,7 +206,7 @@ def write_run(
     else:
         status = "interrupted" if progress.steps else "running"
     p = config.piston.pressure
-    results = measurements(model, state, p)
+    results = measurements(model, state, p, progress)
     with atomic_h5(path) as f:
         _write_header(f, config, config_text, status)
         f.create_dataset("initial/positions", data=initial)
@@ -192,7 +224,7 @@ def write_run(
         cg.create_dataset("branch", data=np.asarray(branch_vectors(model, state, forces))[valid])
         _write_series(f.create_group("series"), progress.series)
         r = f.create_group("results")
-        s = stress(model, state)
+        s = state_stress(model, state, progress)
         for name, tensor in (("sigma", s.total), ("sigma_plus", s.plus), ("sigma_minus", s.minus)):
             r.create_dataset(name, data=np.asarray(tensor) / p)
         for k, v in results.items():
@@ -201,6 +233,8 @@ def write_run(
         r.attrs["finished"] = progress.finished
         r.attrs["steps"] = progress.steps
         r.attrs["wall_time_s"] = progress.wall_time
+        if progress.verdict is not None:
+            r.attrs["stop_reason"] = progress.verdict.summary(config.rest)
         _write_checkpoint(f, state, progress)
     return results
 
@@ -231,18 +265,15 @@ def load_checkpoint(path: str | Path) -> tuple[CompactionConfig, str, Model, np.
         config = _config_from_text(text)
         model, fresh = build(config, initial)
         state = _restore_state(g, fresh)
+        progress = Progress(steps=int(attrs["steps"]), wall_time=float(attrs["wall_time"]), series=series)
+        progress.blocked = bool(attrs.get("blocked", False))
+        progress.finished = bool(attrs.get("finished", False))
+        _read_monitor(g, progress, model, config)
     state = replace(
         state,
         neighbors=allocate_neighbors(
             model, state.position, state.piston_height, capacity=int(attrs["neighbor_capacity"])
         ),
-    )
-    monitor = RestMonitor(config.rest, model.n_spheres, float(model.dt), config.load)
-    if np.isfinite(attrs["quiet_since"]):
-        monitor.quiet_since = float(attrs["quiet_since"])
-        monitor.height_at_quiet = float(attrs["height_at_quiet"])
-    progress = Progress(
-        steps=int(attrs["steps"]), wall_time=float(attrs["wall_time"]), series=series, monitor=monitor
     )
     return config, text, model, initial, state, progress
 
@@ -294,17 +325,17 @@ def write_sweep(
             mu_t, mu_n, seed = labels[b]
             g = series.create_group(f"scene_{b:03d}")
             g.attrs.update({"mu_t": mu_t, "mu_n": mu_n, "seed": seed})
+            if p.verdict is not None:
+                g.attrs["stop_reason"] = p.verdict.summary(config.rest)
             _write_series(g, p.series)
         g = f.create_group("checkpoint")
         _write_state(g, states)
         g.attrs["wall_time"] = progress.wall_time
         g.create_dataset("indices", data=np.asarray(progress.indices, np.int64))
-        monitors = [p.monitor for p in progress.scenes]
         for name in ("steps", "blocked", "finished"):
             g.create_dataset(name, data=np.array([getattr(p, name) for p in progress.scenes]))
-        for name in ("quiet_since", "height_at_quiet"):
-            values = [np.nan if m is None or getattr(m, name) is None else getattr(m, name) for m in monitors]
-            g.create_dataset(name, data=np.asarray(values, float))
+        for b, p in zip(progress.indices, progress.scenes, strict=True):
+            _write_monitor(g.create_group(f"scene_{b:03d}"), p)
     return res
 
 
@@ -433,10 +464,7 @@ def load_sweep(path: str | Path) -> tuple[SweepConfig, str, Model, State, SweepP
             p.steps = int(g["steps"][b])
             p.blocked = bool(g["blocked"][b])
             p.finished = bool(g["finished"][b])
-            assert p.monitor is not None
-            if np.isfinite(g["quiet_since"][b]):
-                p.monitor.quiet_since = float(g["quiet_since"][b])
-                p.monitor.height_at_quiet = float(g["height_at_quiet"][b])
+            _read_monitor(g[f"scene_{indices[b]:03d}"], p, batch_take(models, b), config)
             s = f[f"series/scene_{indices[b]:03d}"]
             p.series = Series(**{k: np.asarray(v).tolist() for k, v in s.items()})
     shared = share_buffers(unstack(models), unstack(states), min_neighbor_capacity=capacity)

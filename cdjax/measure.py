@@ -100,9 +100,13 @@ def angular_momentum(model: Model, state: State) -> Array:
 
 def porosity(model: Model, state: State) -> Array:
     """Eq. (5): E = (V − V_grains)/V with V = Lx·Ly·(piston height)."""
-    volume = model.box[0] * model.box[1] * state.piston_height
+    return porosity_of_height(model, state.piston_height)
+
+
+def porosity_of_height(model: Model, height: Array) -> Array:
+    """Eq. (5) for piston heights ``height`` (any shape), in R."""
     grains = jnp.sum(4.0 / 3.0 * jnp.pi * model.radius**3)
-    return 1.0 - grains / volume
+    return 1.0 - grains / (model.box[0] * model.box[1] * height)
 
 
 @pytree_dataclass

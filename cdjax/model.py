@@ -115,6 +115,12 @@ class ContactSet:
       sliding: (C, 3) tangential impulse on j, world frame (or ``None``).
       torsion: (C,) torsion couple impulse on j about the normal (or ``None``).
       rolling: (C, 3) rolling couple impulse on j, world frame (or ``None``).
+      travel: (C, 8) relative motion accumulated at the contact since it entered the set
+        (gap < margin), in R: ``[0]`` the normal opening, ``[1:4]`` the sliding
+        displacement of j's contact point relative to i's (world frame), ``[4:7]`` and
+        ``[7]`` r_eff times the tangential (rolling) and normal (twist) relative rotation.
+        The blocked-state criterion (:mod:`cdjax.rest`) takes its net change over a
+        window: a jitter integrates to about zero, a slip or a roll to its length.
     """
 
     key: Array
@@ -125,6 +131,7 @@ class ContactSet:
     sliding: Array | None
     torsion: Array | None
     rolling: Array | None
+    travel: Array
 
     @property
     def capacity(self) -> int:
@@ -148,6 +155,7 @@ def empty_contact_set(capacity: int, rows: Rows, dtype: Any) -> ContactSet:
         sliding=vec if rows.sliding else None,
         torsion=zeros if rows.torsion else None,
         rolling=vec if rows.rolling else None,
+        travel=jnp.zeros((capacity, 8), dtype),
     )
 
 

@@ -104,6 +104,7 @@ def resize_contacts(contacts: ContactSet, capacity: int) -> ContactSet:
         sliding=grow(contacts.sliding, 0),
         torsion=grow(contacts.torsion, 0),
         rolling=grow(contacts.rolling, 0),
+        travel=grow(contacts.travel, 0),
     )
 
 

@@ -185,6 +185,18 @@ def body_velocities(problem: Problem, p: Impulses) -> Array:
     return problem.velocity6 + problem.inv_mass6 * total
 
 
+def relative_motion(frame: ContactFrame, v6: Array) -> tuple[Array, Array]:
+    """Relative velocity of j w.r.t. i per contact, world frame: (u, ω), each (C, 3).
+
+    u is the velocity of j's contact point relative to i's (R/τ), ω the relative
+    angular velocity (1/τ); the contact point is the midpoint of the gap.
+    """
+    f = frame
+    vi, vj = v6[f.i], v6[f.j]
+    spin = f.lever_j[:, None] * vj[:, 3:] + f.lever_i[:, None] * vi[:, 3:]
+    return vj[:, :3] - vi[:, :3] - jnp.cross(spin, f.normal), vj[:, 3:] - vi[:, 3:]
+
+
 def relative_velocities(problem: Problem, v6: Array) -> tuple[Array, Array, Array, Array]:
     """Relative velocity of j w.r.t. i per contact, local frame.
 
@@ -192,10 +204,7 @@ def relative_velocities(problem: Problem, v6: Array) -> tuple[Array, Array, Arra
     contact points, and normal and tangential relative angular velocity.
     """
     f = problem.frame
-    vi, vj = v6[f.i], v6[f.j]
-    spin = f.lever_j[:, None] * vj[:, 3:] + f.lever_i[:, None] * vi[:, 3:]
-    u = vj[:, :3] - vi[:, :3] - jnp.cross(spin, f.normal)
-    omega = vj[:, 3:] - vi[:, 3:]
+    u, omega = relative_motion(f, v6)
 
     def local(x: Array) -> tuple[Array, Array]:
         return jnp.sum(x * f.normal, -1), jnp.stack(

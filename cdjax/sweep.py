@@ -18,25 +18,21 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from collections.abc import Callable
 
 import jax
 import numpy as np
 
-from cdjax import batch
+from cdjax import batch, driver
 from cdjax.compaction import (
     CompactionConfig,
-    Progress,
-    RestMonitor,
     build,
-    checkpoint_or_stop,
     deposit,
     deposit_porosity,
     dtype_of,
     measurements,
-    record_chunk,
 )
+from cdjax.driver import Progress, RunProgress
 from cdjax.model import Model, State
 from cdjax.params import ContactLaw, InputError, Rows
 
@@ -113,29 +109,8 @@ def deposits(config: SweepConfig) -> dict[int, np.ndarray]:
     return {s: deposit(scene_config(config, 0.0, 0.0, s)) for s in seeds}
 
 
-@dataclasses.dataclass
-class SweepProgress:
-    """What a sweep has done: one :class:`Progress` per scene it holds, and the wall time.
-
-    ``indices`` are the held scenes' numbers in the whole sweep (all of them, unless the
-    sweep is split over processes, see :func:`owned`).
-    """
-
-    scenes: list[Progress]
-    indices: list[int]
-    wall_time: float = 0.0
-
-    @property
-    def finished(self) -> bool:
-        return all(p.finished for p in self.scenes)
-
-    @property
-    def n_blocked(self) -> int:
-        return sum(p.blocked for p in self.scenes)
-
-    @property
-    def n_finished(self) -> int:
-        return sum(p.finished for p in self.scenes)
+#: A sweep's progress: one :class:`cdjax.driver.Progress` per scene it holds.
+SweepProgress = RunProgress
 
 
 def owned(config: SweepConfig, process: int, n_processes: int) -> list[int]:
@@ -169,11 +144,7 @@ def build_sweep(
 def new_progress(config: SweepConfig, scenes: list[int] | None = None) -> SweepProgress:
     """A fresh progress for the sweep's scenes (all, or the numbers ``scenes``)."""
     indices = list(range(config.n_scenes)) if scenes is None else list(scenes)
-    dt = config.solver.dt
-    held = [
-        Progress(monitor=RestMonitor(config.rest, config.scene.n_particles, dt, config.load)) for _ in indices
-    ]
-    return SweepProgress(scenes=held, indices=indices)
+    return RunProgress(scenes=[Progress() for _ in indices], indices=indices)
 
 
 def run(
@@ -188,40 +159,23 @@ def run(
     stop: Callable[[], bool] | None = None,
 ) -> tuple[State, SweepProgress]:
     """Advance every unfinished scene by ``output.chunk`` steps at a time until all are
-    blocked or at ``rest.max_time``.
-
-    The callbacks are those of :func:`cdjax.compaction.run`, for the whole batch
-    (``on_chunk`` gets the rate in scene-steps per second).  Resuming is calling ``run``
-    again with the checkpointed states and progress.
+    blocked or at ``rest.max_time`` (:func:`cdjax.driver.run` on the batch; its
+    callbacks, for the whole batch).  Resuming is calling ``run`` again with the
+    checkpointed states and progress.
     """
     out = config.output
-    dt = config.solver.dt
-    grains = config.scene.n_particles * 4.0 / 3.0 * math.pi
-    area = config.scene.box[0] * config.scene.box[1]
-    max_steps = math.ceil(config.rest.max_time / dt - 1e-9)
-    last_checkpoint = time.perf_counter()
-    while not progress.finished:
-        budgets = np.array(
-            [0 if p.finished else min(out.chunk, max_steps - p.steps) for p in progress.scenes]
-        )
-        t0 = time.perf_counter()
-        states, infos = batch.advance(models, states, budgets, chunk=out.chunk, mesh=mesh)
-        jax.block_until_ready(states.position)
-        elapsed = time.perf_counter() - t0
-        progress.wall_time += elapsed
-        for p, n, info in zip(progress.scenes, budgets, infos, strict=True):
-            if n:
-                record_chunk(p, info, int(n), dt, out.series_every, grains, area, max_steps)
-        if on_chunk is not None:
-            on_chunk(states, progress, float(budgets.sum()) / max(elapsed, 1e-9))
-        if progress.finished:
-            break
-        halt, last_checkpoint = checkpoint_or_stop(
-            states, progress, checkpoint, stop, out.checkpoint_minutes, last_checkpoint
-        )
-        if halt:
-            break
-    return states, progress
+    return driver.run(
+        driver.Batch(models, mesh),
+        states,
+        progress,
+        config.rest,
+        chunk=out.chunk,
+        series_every=out.series_every,
+        checkpoint_minutes=out.checkpoint_minutes,
+        on_chunk=on_chunk,
+        checkpoint=checkpoint,
+        stop=stop,
+    )
 
 
 #: Result arrays of a sweep, each of shape (n_t, n_n, n_seeds); stresses in units of p.
@@ -249,8 +203,8 @@ def results(
     ``finished`` false, ``steps`` −1; :func:`merge` combines the parts.
     """
     per_scene = [
-        measurements(batch.take(models, k), batch.take(states, k), config.piston.pressure)
-        for k in range(len(progress.indices))
+        measurements(batch.take(models, k), batch.take(states, k), config.piston.pressure, p)
+        for k, p in enumerate(progress.scenes)
     ]
     values: dict[str, list] = {k: [r[k] for r in per_scene] for k in RESULT_FIELDS}
     values["blocked"] = [p.blocked for p in progress.scenes]

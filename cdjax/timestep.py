@@ -16,16 +16,15 @@ import jax.numpy as jnp
 from cdjax._pytree import pytree_dataclass, replace
 from cdjax.contacts import ContactFrame, detect, local_to_world, world_to_local
 from cdjax.laws import cohesion_switch
-from cdjax.measure import rotational_energy, translational_energy
+from cdjax.measure import kinetic_energy, stress
 from cdjax.model import EMPTY_KEY, ContactSet, Model, State
 from cdjax.neighbors import Neighbors
 from cdjax.solver import (
     Impulses,
     Problem,
     Residual,
-    contact_counts,
     local_blocks,
-    relative_velocities,
+    relative_motion,
     solve,
     split_counts,
 )
@@ -48,13 +47,13 @@ class StepInfo:
       max_displacement: largest distance a sphere moved in the step, in R.  Must stay
         below ``model.margin`` or approaching pairs may be missed (tunnelling).
       kinetic_energy: of spheres and piston at the end of the step, in F_coh·R.
-      translational_energy: its translational part (one rest criterion's), in F_coh·R.
-      contact_energy: kinetic energy of the relative motion at the contacts, twist
-        excluded, plus the translational energy of spheres without a contact, in F_coh·R
-        (the other rest criterion's, :func:`contact_motion_energy`).
       piston_height, piston_velocity: at the end of the step, in R and R/τ.
       piston_support: total upward contact force on the piston during the step, in F_coh
         (equals the load when the piston is in force balance).
+      stress: (3, 3, 3) the stress tensors σ, σ⁺, σ⁻ of Eq. (8) of the step's contact
+        forces, in F_coh/R² (zero without a piston: no volume).  A blocked state's stress
+        is their mean over the rest window (:mod:`cdjax.rest`): with a finite K the
+        forces of a single step jitter (float32, K = 20: the piston's support by ±35%).
     """
 
     overflow: Array
@@ -63,11 +62,10 @@ class StepInfo:
     max_overlap: Array
     max_displacement: Array
     kinetic_energy: Array
-    translational_energy: Array
-    contact_energy: Array
     piston_height: Array
     piston_velocity: Array
     piston_support: Array
+    stress: Array
 
 
 def body_arrays(model: Model, state: State) -> tuple[Array, Array]:
@@ -100,11 +98,17 @@ def body_arrays(model: Model, state: State) -> tuple[Array, Array]:
     return inv_mass6, velocity6
 
 
-def warm_start(previous: ContactSet, frame: ContactFrame) -> Impulses:
-    """Impulses of the previous step for contacts that persist, in the new local frames."""
+def persisting(previous: ContactSet, frame: ContactFrame) -> tuple[Array, Array]:
+    """For every slot of ``frame``: its slot in ``previous`` and 1.0 if the contact was
+    there (0.0 for a new contact or an empty slot)."""
     pos = jnp.clip(jnp.searchsorted(previous.key, frame.key), 0, previous.capacity - 1)
     found = frame.valid & (previous.key[pos] == frame.key)
-    keep = found.astype(frame.gap.dtype)
+    return pos, found.astype(frame.gap.dtype)
+
+
+def warm_start(previous: ContactSet, frame: ContactFrame) -> Impulses:
+    """Impulses of the previous step for contacts that persist, in the new local frames."""
+    pos, keep = persisting(previous, frame)
 
     def vector(world: Array | None) -> Array | None:
         return None if world is None else keep[:, None] * world_to_local(frame, world[pos])
@@ -120,7 +124,20 @@ def warm_start(previous: ContactSet, frame: ContactFrame) -> Impulses:
     )
 
 
-def record(frame: ContactFrame, p: Impulses, cohesion: Array | None) -> ContactSet:
+def travel_rate(frame: ContactFrame, v6: Array) -> Array:
+    """(C, 8) rate of :attr:`cdjax.model.ContactSet.travel` under the velocities ``v6``,
+    in R/τ: the contact points' relative normal velocity u_n, their tangential (sliding)
+    velocity (3, world frame), and r_eff times the relative angular velocity's tangential
+    (rolling, 3) and normal (twist, 1) parts."""
+    u, omega = relative_motion(frame, v6)
+    n = frame.normal
+    u_n = jnp.sum(u * n, -1, keepdims=True)
+    w_n = jnp.sum(omega * n, -1, keepdims=True)
+    r = frame.r_eff[:, None]
+    return jnp.concatenate([u_n, u - u_n * n, r * (omega - w_n * n), r * w_n], axis=-1)
+
+
+def record(frame: ContactFrame, p: Impulses, cohesion: Array | None, travel: Array) -> ContactSet:
     """Store a step's contacts and impulses in the world frame."""
 
     def vector(local: Array | None) -> Array | None:
@@ -135,6 +152,7 @@ def record(frame: ContactFrame, p: Impulses, cohesion: Array | None) -> ContactS
         sliding=vector(p.sliding),
         torsion=p.torsion,
         rolling=vector(p.rolling),
+        travel=travel,
     )
 
 
@@ -145,6 +163,7 @@ class Prepared:
     Attributes:
       problem: the solver's problem (:class:`cdjax.solver.Problem`).
       warm: impulses of the previous step for persisting contacts.
+      travel: the persisting contacts' accumulated relative motion (0 for new ones).
       neighbors: the neighbour list updated to the step's start positions.
       n_found: number of contacts found (may exceed the buffer).
       overflow: a buffer was too small (see :class:`StepInfo`).
@@ -152,6 +171,7 @@ class Prepared:
 
     problem: Problem
     warm: Impulses
+    travel: Array
     neighbors: Neighbors
     n_found: Array
     overflow: Array
@@ -187,33 +207,9 @@ def prepare(model: Model, state: State) -> Prepared:
         valid=valid,
         friction=None if model.wall_friction else jnp.where(wall, 0.0, 1.0).astype(valid.dtype),
     )
-    return Prepared(problem, warm_start(state.contacts, frame), neighbors, n_found, overflow)
-
-
-def contact_motion_energy(model: Model, problem: Problem, v6: Array) -> Array:
-    """Kinetic energy of the motion that can still change the packing, in F_coh·R.
-
-    Σ over contacts of ½ m_ij (u_n² + |u_t|²) + ½ I_ij |ω_t|² — the relative normal,
-    sliding and rolling velocities of the end-of-step velocities ``v6`` (B, 6), with the
-    reduced masses m_ij = 1/(1/m_i + 1/m_j) and inertias I_ij (a wall's inverse mass is
-    0) — plus the translational kinetic energy of the spheres without a contact.  The
-    relative twist ω_n is left out: at μ_n = 0 nothing resists it, and a sphere (or an
-    arm of spheres, carried rigidly) turning about the normal of its one contact keeps
-    its energy for thousands of τ without moving the packing (experiments/results/fig5,
-    "a dissipation-free mode").  The rest criterion that uses this (``rest.energy =
-    "contacts"``) ends such scenes; the translational one cannot.
-    """
-    f = problem.frame
-    u_n, u_t, _, w_t = relative_velocities(problem, v6)
-    inv = problem.inv_mass6
-    reduced_mass = 1.0 / (inv[f.i, 0] + inv[f.j, 0])  # (i is a sphere, also in empty slots)
-    reduced_inertia = 1.0 / (inv[f.i, 3] + inv[f.j, 3])
-    relative = 0.5 * (reduced_mass * (u_n**2 + jnp.sum(u_t**2, -1)) + reduced_inertia * jnp.sum(w_t**2, -1))
-    n = model.n_spheres
-    # (the same counts as the mass splitting's: one scatter after XLA's CSE)
-    free = contact_counts(f, model.n_bodies)[:n] == 0
-    free_energy = 0.5 * jnp.sum(jnp.where(free, jnp.sum(v6[:n, :3] ** 2, -1) / model.inv_mass, 0.0))
-    return jnp.sum(jnp.where(f.valid, relative, 0.0)) + free_energy
+    pos, keep = persisting(state.contacts, frame)
+    travel = keep[:, None] * state.contacts.travel[pos]
+    return Prepared(problem, warm_start(state.contacts, frame), travel, neighbors, n_found, overflow)
 
 
 def step(model: Model, state: State) -> tuple[State, StepInfo]:
@@ -230,6 +226,7 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
     velocity6, gap, cohesion = problem.velocity6, frame.gap, problem.cohesion
 
     velocity = v6[:n, :3]
+    travel = prep.travel + dt * problem.valid[:, None] * travel_rate(frame, v6)
     position = wrap_xy(state.position + dt * velocity, model.box)
     piston_velocity = v6[n + 1, 2] if model.piston else state.piston_velocity
     new_state = replace(
@@ -241,25 +238,31 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
         piston_velocity=piston_velocity,
         time=(state.step + 1).astype(dt.dtype) * dt,  # not accumulated: exact in float32
         step=state.step + 1,
-        contacts=record(frame, impulses, cohesion),
+        contacts=record(frame, impulses, cohesion, travel),
         neighbors=prep.neighbors,
     )
-    translational = translational_energy(model, new_state)  # (once: both fields use it)
     info = StepInfo(
         overflow=prep.overflow,
         n_contacts=prep.n_found.astype(jnp.int32),
         residual=res,
         max_overlap=jnp.max(jnp.where(frame.valid, -gap, 0.0), initial=0.0),
         max_displacement=dt * jnp.sqrt(jnp.max(jnp.sum(velocity**2, -1))),
-        kinetic_energy=translational + rotational_energy(model, new_state),
-        translational_energy=translational,
-        contact_energy=contact_motion_energy(model, problem, v6),
+        kinetic_energy=kinetic_energy(model, new_state),
         piston_height=new_state.piston_height,
         piston_velocity=new_state.piston_velocity,
         piston_support=(v6[n + 1, 2] - velocity6[n + 1, 2])
         / (dt * jnp.where(model.piston_inv_mass > 0, model.piston_inv_mass, 1.0)),
+        stress=step_stress(model, new_state),
     )
     return new_state, info
+
+
+def step_stress(model: Model, state: State) -> Array:
+    """(3, 3, 3): σ, σ⁺, σ⁻ of ``state``'s contact forces (:func:`cdjax.measure.stress`)."""
+    if not model.piston:
+        return jnp.zeros((3, 3, 3), state.position.dtype)
+    s = stress(model, state)
+    return jnp.stack([s.total, s.plus, s.minus])
 
 
 __all__ = [
@@ -267,9 +270,11 @@ __all__ = [
     "Prepared",
     "StepInfo",
     "body_arrays",
-    "contact_motion_energy",
+    "persisting",
     "prepare",
     "record",
     "step",
+    "step_stress",
+    "travel_rate",
     "warm_start",
 ]

@@ -5,7 +5,7 @@
 
 Runs one scene of the sweep (its grid point and deposit seed, the sweep's rows) on the
 single-run path to ``--time`` τ, then lists the spheres whose translational kinetic
-energy exceeds the rest bound, with their contacts (gap, normal) and the test of a
+energy exceeds 1e-6 F_coh·R, with their contacts (gap, normal) and the test of a
 rigid, torsion-only motion: for each moving sphere i held by a single contact to j,
 whether v_i = ω_j × (x_i − x_j) (i carried by j's spin) and whether the relative
 angular velocity ω_i − ω_j is along the contact normal (a pure torsion, free at
@@ -28,6 +28,8 @@ from cdjax import config as cfgmod
 from cdjax.measure import contact_forces
 
 ROOT = Path(__file__).resolve().parents[1]
+#: translational kinetic energy above which a sphere is listed (the former rest bound) [F_coh·R]
+KE_LISTED = 1e-6
 
 
 def unit(v: np.ndarray) -> np.ndarray:
@@ -78,7 +80,7 @@ def main() -> None:
             out.append({"other": other, "gap": float(gaps[c]), "normal": (sign * normals[c]).tolist()})
         return out
 
-    bound = single.rest.kinetic_energy
+    bound = KE_LISTED
     moving = [int(i) for i in np.argsort(ke)[::-1] if ke[i] > bound]
     report = {
         "point": {"mu_t": args.mu_t, "mu_n": args.mu_n, "seed": args.seed, "time": float(state.time)},

@@ -26,15 +26,15 @@ from cdjax import config as cfgmod
 
 ROOT = Path(__file__).resolve().parents[1]
 STRICT = [
-    "rest.piston_velocity=1e-5",
-    "rest.kinetic_energy=1e-8",
-    "rest.force_balance=0.002",
+    "rest.piston_drift=5e-7",
+    "rest.contact_drift=5e-6",
+    "rest.force_balance=0.01",
     "rest.window=200.0",
 ]
 LOOSE = [
-    "rest.piston_velocity=1e-3",
-    "rest.kinetic_energy=1e-4",
-    "rest.force_balance=0.05",
+    "rest.piston_drift=2e-4",
+    "rest.contact_drift=2e-3",
+    "rest.force_balance=0.1",
     "rest.window=50.0",
 ]
 TORQUES = {"00": ["law.mu_t=0.0", "law.mu_n=0.0"], "11": ["law.mu_t=1.0", "law.mu_n=1.0"]}

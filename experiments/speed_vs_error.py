@@ -89,24 +89,12 @@ def variants(scene: str) -> dict[str, dict]:
             "acceleration": acc,
             "rest": "loose",
         }
-    # the rest criterion on the contacts' relative motion (twist excluded) instead of the
-    # translational energy: ends the scenes caught in the μ_n = 0 twist mode; must leave
-    # the porosities as they are
-    for k, acc in ((50, "none"), (20, "nesterov")):
-        out[f"K{k}_dt0.1_float64_{acc}_rest_contacts"] = {
-            "dt": 0.1,
-            "K": k,
-            "dtype": "float64",
-            "acceleration": acc,
-            "rest": "contacts",
-        }
     return out
 
 
 #: Rest criteria besides the config's (rest.* keys).
 REST = {
-    "loose": {"window": 50.0, "piston_velocity": 1e-3, "kinetic_energy": 1e-5, "force_balance": 0.02},
-    "contacts": {"energy": '"contacts"'},
+    "loose": {"window": 50.0, "piston_drift": 2e-4, "contact_drift": 2e-3, "force_balance": 0.1},
 }
 
 

@@ -28,3 +28,23 @@ def random_tree(n: int, seed: int, centre: tuple[float, float, float], spread: f
 def column(n: int, x: float = 5.0, y: float = 5.0) -> np.ndarray:
     """``n`` unit spheres stacked on the floor, touching: z = 1, 3, 5, …"""
     return np.array([[x, y, 1.0 + 2.0 * k] for k in range(n)])
+
+
+def twist_arm(w: float) -> dict:
+    """``make_scene`` arguments (all but the law: μ_n = 0, the rest resisted, see
+    :data:`TWIST_ARM_LAW`) of an arm turning in the dissipation-free twist mode: a sphere
+    pressed on the floor (external force 1) spins at ``w`` about the floor's normal and
+    carries a second one, stuck to it at 45°, round on a circle of radius √2 R."""
+    s = np.sqrt(2.0)
+    return {
+        "positions": [[5.0, 5.0, 1.0], [5.0 + s, 5.0, 1.0 + s]],
+        "box": (10.0, 10.0),
+        "velocities": [[0.0, 0.0, 0.0], [0.0, w * s, 0.0]],
+        "angular_velocities": [[0.0, 0.0, w], [0.0, 0.0, w]],
+        "external_force": [[0.0, 0.0, -1.0], [0.0, 0.0, 0.0]],
+        "dt": 0.05,
+    }
+
+
+#: ``ContactLaw`` arguments of :func:`twist_arm`.
+TWIST_ARM_LAW = {"mu": 1.0, "mu_t": 1.0, "mu_n": 0.0, "f_coh": 1.0}

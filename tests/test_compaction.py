@@ -19,7 +19,7 @@ SMALL = {
     "scene": {"n_particles": 60, "box": [8.0, 8.0], "seed": 2},
     "law": {"mu_t": 0.3, "mu_n": 0.3},
     "solver": {"dtype": "float64"},
-    "rest": {"window": 20.0, "piston_velocity": 1e-4, "kinetic_energy": 1e-6, "max_time": 3000.0},
+    "rest": {"window": 20.0, "max_time": 3000.0},
     "output": {"chunk": 200, "series_every": 10, "checkpoint_minutes": 60.0},
 }
 
@@ -41,18 +41,25 @@ def blocked_run():
 
 
 def test_small_compaction_blocks_with_force_balance(blocked_run):
-    """In the blocked state the total σ_zz equals the piston pressure p within 5%."""
+    """In the blocked state the total σ_zz (mean over the rest window) equals the piston
+    pressure p within the criterion's force tolerance, and the verdict says why it stopped."""
     config, model, state, progress = blocked_run
     assert progress.blocked and progress.finished
-    r = compaction.measurements(model, state, config.piston.pressure)
-    assert abs(r["sigma_zz"] - 1.0) < 0.05
+    r = compaction.measurements(model, state, config.piston.pressure, progress)
+    v = progress.verdict
+    assert v.blocked and v.time == pytest.approx(progress.steps * float(model.dt))
+    assert abs(r["sigma_zz"] - 1.0) < config.rest.force_balance + 1e-3
     np.testing.assert_allclose(r["sigma_zz_plus"] + r["sigma_zz_minus"], r["sigma_zz"], rtol=1e-12)
+    # the window mean of σ_zz is the mean support over the area (momentum balance)
+    np.testing.assert_allclose(r["sigma_zz"], 1.0 + v.support_error, atol=2e-3)
     initial = compaction.deposit_porosity(compaction.deposit(config), config.scene.box)
     assert 0.3 < r["porosity"] < initial  # compacted, not collapsed to nothing
-    assert abs(float(state.piston_velocity)) < config.rest.piston_velocity
+    assert abs(v.piston_drift) < config.rest.piston_drift
+    assert v.contact_drift < config.rest.contact_drift and v.n_moving_contacts == 0
+    assert v.window_start <= v.time - config.rest.window + 1e-9
     series = progress.series.arrays()
     assert np.all(np.diff(series["time"]) > 0)
-    np.testing.assert_allclose(series["time"][-1], progress.steps * config.solver.dt)
+    np.testing.assert_allclose(series["time"][-1], progress.steps * float(model.dt))
 
 
 def test_not_blocked_is_reported_as_such():
@@ -61,55 +68,7 @@ def test_not_blocked_is_reported_as_such():
     _, progress = compaction.run(config, model, state, compaction.Progress())
     assert progress.finished and not progress.blocked
     assert progress.steps == 400
-
-
-def test_rest_monitor_requires_a_full_quiet_window():
-    rest = compaction.RestConfig(window=1.0, piston_velocity=1e-3, kinetic_energy=1.0, max_time=10.0)
-    mon = compaction.RestMonitor(rest, n_particles=1, dt=0.1, load=1.0)
-
-    def info(v, spin=0.0, moving=0.0, relative=0.0):
-        n = len(v)
-        return cdjax.StepInfo(
-            overflow=np.zeros(n, bool),
-            n_contacts=np.zeros(n, int),
-            residual=cdjax.solver.Residual(max=np.zeros(n), rms=np.zeros(n)),
-            max_overlap=np.zeros(n),
-            max_displacement=np.zeros(n),
-            kinetic_energy=np.full(n, spin + moving),
-            translational_energy=np.full(n, moving),
-            contact_energy=np.full(n, relative),
-            piston_height=np.zeros(n),
-            piston_velocity=np.asarray(v, float),
-            piston_support=np.ones(n),
-        )
-
-    assert not mon.update(0.5, info([1.0] * 5))
-    assert not mon.update(1.0, info([0.0] * 5))  # quiet for 0.5 τ only
-    assert mon.update(1.6, info([0.0] * 6))  # quiet from t = 0.6 to 1.6
-    mon2 = compaction.RestMonitor(rest, n_particles=1, dt=0.1, load=1.0)
-    assert not mon2.update(1.0, info([0.0] * 9 + [1.0]))  # a kick at the end resets
-    unsupported = info([0.0] * 20)
-    unsupported = dataclasses.replace(unsupported, piston_support=np.full(20, 0.9))
-    mon3 = compaction.RestMonitor(rest, n_particles=1, dt=0.1, load=1.0)
-    assert not mon3.update(2.0, unsupported)  # at rest but not carried: not blocked
-    # a sphere spinning forever about its contact axis (μ_n = 0) does not stop the rest;
-    # translational motion above the bound does
-    mon4 = compaction.RestMonitor(rest, n_particles=1, dt=0.1, load=1.0)
-    assert mon4.update(1.5, info([0.0] * 15, spin=10.0))
-    mon5 = compaction.RestMonitor(rest, n_particles=1, dt=0.1, load=1.0)
-    assert not mon5.update(1.5, info([0.0] * 15, moving=2.0))
-    # rest.energy = "contacts" bounds the contacts' relative motion instead: spheres
-    # carried by a twist (translating, no relative motion) do not stop the rest
-    by_contacts = dataclasses.replace(rest, energy="contacts")
-    mon6 = compaction.RestMonitor(by_contacts, n_particles=1, dt=0.1, load=1.0)
-    assert mon6.update(1.5, info([0.0] * 15, moving=2.0))
-    mon7 = compaction.RestMonitor(by_contacts, n_particles=1, dt=0.1, load=1.0)
-    assert not mon7.update(1.5, info([0.0] * 15, relative=2.0))
-
-
-def test_rest_energy_must_be_known():
-    with pytest.raises(cdjax.InputError, match=r"rest\.energy"):
-        compaction.RestConfig(energy="rotational").validate("rest")
+    assert progress.verdict is not None and progress.verdict.failed(config.rest)
 
 
 def test_interrupted_and_resumed_run_is_bitwise_identical(blocked_run, tmp_path: Path):

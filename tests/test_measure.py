@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scenes import INERTIA, MASS, column
+from scenes import TWIST_ARM_LAW, column, twist_arm
 
 import cdjax
 from cdjax.measure import contact_statistics, porosity, stress
@@ -79,47 +79,47 @@ def test_contact_statistics_of_a_sliding_sphere():
     assert float(st.sliding) == 1.0 and float(st.rolling) == 0.0
 
 
-def test_contact_motion_energy_of_a_pair_and_a_free_sphere():
-    """½ m_ij (u_n² + |u_t|²) + ½ I_ij |ω_t|² per contact, no twist, plus free spheres'
-    ½ m v²: a pair touching along x (sphere 0 approaching at a, rolling at b about y,
-    twisting at c about x) and a free sphere moving at d."""
-    a, b, c, d = 0.3, 0.2, 5.0, 0.1
+def test_travel_rate_of_a_pair():
+    """The rates of ContactSet.travel, in the frame n = +x from sphere 0 to sphere 1:
+    sphere 0 approaches at a, rolls at b about y and twists at c about x.  Contact point
+    velocity u = −v_0 − (ω_0 × n)·R = (−a, 0, b): normal −a, sliding (0, 0, b); relative
+    rotation ω_1 − ω_0 = (−c, −b, 0): rolling r_eff·(0, −b, 0), twist −r_eff·c (r_eff = R/2)."""
+    a, b, c = 0.3, 0.2, 5.0
     model, state = cdjax.make_scene(
-        [[4.0, 5.0, 5.0], [6.0, 5.0, 5.0], [5.0, 5.0, 9.0]],
+        [[4.0, 5.0, 5.0], [6.0, 5.0, 5.0]],
         box=(10.0, 10.0),
-        velocities=[[a, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, d]],
-        angular_velocities=[[c, b, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
+        velocities=[[a, 0.0, 0.0], [0.0, 0.0, 0.0]],
+        angular_velocities=[[c, b, 0.0], [0.0, 0.0, 0.0]],
         law=cdjax.ContactLaw(mu=0.3, mu_t=0.1, mu_n=0.1),
     )
     problem = cdjax.timestep.prepare(model, state).problem
-    assert int(np.sum(np.asarray(problem.valid))) == 1
-    energy = float(cdjax.timestep.contact_motion_energy(model, problem, problem.velocity6))
-    expected = 0.5 * (MASS / 2) * (a**2 + b**2) + 0.5 * (INERTIA / 2) * b**2 + 0.5 * MASS * d**2
-    np.testing.assert_allclose(energy, expected, rtol=1e-12)
+    valid = np.asarray(problem.valid) > 0
+    assert int(np.sum(valid)) == 1
+    rate = np.asarray(cdjax.timestep.travel_rate(problem.frame, problem.velocity6))[valid][0]
+    expected = [-a, 0.0, 0.0, b, 0.0, -0.5 * b, 0.0, -0.5 * c]
+    np.testing.assert_allclose(rate, expected, atol=1e-12)
 
 
-def test_arm_carried_by_a_free_twist_has_no_contact_motion():
+def test_arm_carried_by_a_free_twist_travels_only_in_twist():
     """The μ_n = 0 mode of experiments/results/fig5 ("a dissipation-free mode"): a sphere
     pressed on the floor spins about the floor's normal, and a second one, stuck to it by
     cohesion and friction, is carried round.  Nothing resists the twist, so the pair keeps
-    turning: its translational energy stays (≈ m ω² R², the rest criterion on it never
-    holds), while the relative motion at the contacts other than twist is nil."""
+    turning (the second sphere's centre moves on a circle): the floor contact's twist
+    travel grows as R·ω·t, while every other mode of both contacts stays at rest — what
+    the blocked-state criterion (cdjax.rest) sees of it."""
     w = 0.05
-    s = np.sqrt(2.0)
-    model, state = cdjax.make_scene(
-        [[5.0, 5.0, 1.0], [5.0 + s, 5.0, 1.0 + s]],
-        box=(10.0, 10.0),
-        velocities=[[0.0, 0.0, 0.0], [0.0, w * s, 0.0]],
-        angular_velocities=[[0.0, 0.0, w], [0.0, 0.0, w]],
-        external_force=[[0.0, 0.0, -1.0], [0.0, 0.0, 0.0]],
-        law=cdjax.ContactLaw(mu=1.0, mu_t=1.0, mu_n=0.0, f_coh=1.0),
-        dt=0.05,
-    )
-    _, info = cdjax.advance(model, state, 2000)  # 100 τ, 0.8 turns
-    translational = np.asarray(info.translational_energy)
-    relative = np.asarray(info.contact_energy)
+    model, state = cdjax.make_scene(**twist_arm(w), law=cdjax.ContactLaw(**TWIST_ARM_LAW))
+    state, info = cdjax.advance(model, state, 2000)  # 100 τ, 0.8 turns
     assert np.all(np.asarray(info.n_contacts) == 2)
-    np.testing.assert_allclose(translational, MASS * w**2, rtol=0.05)
-    bound = cdjax.compaction.RestConfig().kinetic_energy  # per sphere
-    assert np.min(translational) / 2 > 1000 * bound
-    assert np.max(relative[10:]) / 2 < 0.01 * bound  # (K = 50: ~2e-9 measured)
+    c = state.contacts
+    travel = np.asarray(c.travel)[np.asarray(c.valid)]
+    keys = np.asarray(c.key)[np.asarray(c.valid)]
+    floor = keys % (model.n_spheres + 2) == model.n_spheres
+    np.testing.assert_allclose(travel[floor, 7], w * 100.0, rtol=0.02)  # r_eff = R at a wall
+    # the rest: below the criterion's 1e-2 R per 100 τ (K = 50 leaves 6e-3 R of squeeze
+    # on the pair contact and 4e-3 R of relative twist, measured)
+    bound = cdjax.rest.RestConfig().contact_drift * 100.0
+    assert np.all(np.abs(travel[floor, :7]) < 0.1 * bound)
+    assert np.all(np.abs(travel[~floor]) < bound)
+    moved = np.linalg.norm(np.asarray(state.position)[1] - twist_arm(w)["positions"][1])
+    assert moved > 1.0  # the carried sphere itself went a long way
