@@ -106,9 +106,9 @@ def persisting(previous: ContactSet, frame: ContactFrame) -> tuple[Array, Array]
     return pos, found.astype(frame.gap.dtype)
 
 
-def warm_start(previous: ContactSet, frame: ContactFrame) -> Impulses:
-    """Impulses of the previous step for contacts that persist, in the new local frames."""
-    pos, keep = persisting(previous, frame)
+def warm_start(previous: ContactSet, frame: ContactFrame, pos: Array, keep: Array) -> Impulses:
+    """Impulses of the previous step for contacts that persist, in the new local frames
+    (``pos``, ``keep``: the match of :func:`persisting`)."""
 
     def vector(world: Array | None) -> Array | None:
         return None if world is None else keep[:, None] * world_to_local(frame, world[pos])
@@ -207,9 +207,10 @@ def prepare(model: Model, state: State) -> Prepared:
         valid=valid,
         friction=None if model.wall_friction else jnp.where(wall, 0.0, 1.0).astype(valid.dtype),
     )
-    pos, keep = persisting(state.contacts, frame)
+    pos, keep = persisting(state.contacts, frame)  # (one key match for both)
+    warm = warm_start(state.contacts, frame, pos, keep)
     travel = keep[:, None] * state.contacts.travel[pos]
-    return Prepared(problem, warm_start(state.contacts, frame), travel, neighbors, n_found, overflow)
+    return Prepared(problem, warm, travel, neighbors, n_found, overflow)
 
 
 def step(model: Model, state: State) -> tuple[State, StepInfo]:
