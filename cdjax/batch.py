@@ -13,12 +13,19 @@ Layout of the compiled chunk (:func:`run_chunk`):
 * ``shard_map`` splits the batch axis over the devices of a 1-D mesh (:func:`scene_mesh`;
   on a CPU host, ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` makes one device
   per core, and XLA runs each device's work on its own core);
-* inside each shard ``lax.map`` runs the single-scene chunk
-  (:func:`cdjax.simulate.steps_chunk`) scene after scene: one scene's K Jacobi
-  iterations run back to back on data that stays in cache, which measured faster on CPU
-  than ``vmap`` (every op touching all scenes);
-* every step runs under ``lax.cond``, so a scene that is frozen (blocked, or with its
-  step budget spent) costs nothing while the others go on.
+* inside each shard the scenes run in one of two :class:`Layout` s, chosen from the
+  backend (:func:`default_layout`):
+
+  - :attr:`Layout.MAP` (CPU): ``lax.map`` runs the single-scene chunk
+    (:func:`cdjax.simulate.steps_chunk`) scene after scene, so one scene's K Jacobi
+    iterations run back to back on data that stays in cache — measured faster on a CPU
+    than ``vmap`` (every op touching all scenes).  Every step runs under ``lax.cond``: a
+    frozen scene (blocked, or its step budget spent) costs nothing;
+  - :attr:`Layout.VMAP` (GPU, TPU): ``vmap`` over the shard's scenes, so every kernel
+    works on all of them at once (``lax.map`` would launch each scene's small kernels
+    one after another).  Under ``vmap`` the ``lax.cond`` becomes a select, so
+    :func:`advance` passes only the scenes that still have steps to take, padded to a
+    size bucket (:func:`bucket`) to bound the recompilations.
 
 :func:`advance` is the host-side driver: per-scene step budgets, round-robin balancing
 of the active scenes over the shards, and overflow handling as in
@@ -28,6 +35,7 @@ shared buffers grow and that scene redoes it; no contact is dropped).
 
 from __future__ import annotations
 
+import enum
 import functools
 import math
 from collections.abc import Callable, Sequence
@@ -55,6 +63,29 @@ T = TypeVar("T")
 
 #: Name of the batch axis of the device mesh.
 AXIS = "scene"
+
+
+class Layout(enum.Enum):
+    """How one device runs its shard of the batch (module docstring)."""
+
+    MAP = "map"
+    VMAP = "vmap"
+
+
+def default_layout(mesh: Mesh | None = None) -> Layout:
+    """:attr:`Layout.MAP` on CPU devices, :attr:`Layout.VMAP` on accelerators."""
+    platform = (jax.devices()[0] if mesh is None else mesh.devices.flat[0]).platform
+    return Layout.MAP if platform == "cpu" else Layout.VMAP
+
+
+def bucket(active: int, n_devices: int, size: int) -> int:
+    """Number of scenes a :attr:`Layout.VMAP` chunk runs for ``active`` scenes with steps
+    left: ``n_devices`` · 2^k ≥ ``active``, at most ``size`` (the padded batch).  At most
+    log₂(B) + 1 sizes, each compiled once."""
+    slots = n_devices
+    while slots < active:
+        slots *= 2
+    return min(slots, size)
 
 
 def stack(trees: Sequence[T]) -> T:
@@ -158,9 +189,14 @@ def on_mesh(tree: T, mesh: Mesh) -> T:
     return jax.device_put(tree, NamedSharding(mesh, PartitionSpec(AXIS)))
 
 
-@functools.partial(jax.jit, static_argnames=("length", "mesh"))
+@functools.partial(jax.jit, static_argnames=("length", "mesh", "layout"))
 def run_chunk(
-    model: Model, state: State, n_steps: jax.Array, length: int, mesh: Mesh
+    model: Model,
+    state: State,
+    n_steps: jax.Array,
+    length: int,
+    mesh: Mesh,
+    layout: Layout = Layout.MAP,
 ) -> tuple[State, StepInfo, jax.Array]:
     """Up to ``n_steps[b]`` steps of every scene b, in one compiled program.
 
@@ -170,6 +206,8 @@ def run_chunk(
     """
 
     def shard(m: Model, s: State, n: jax.Array) -> tuple[State, StepInfo, jax.Array]:
+        if layout is Layout.VMAP:
+            return jax.vmap(lambda a, b, c: steps_chunk(a, b, length, c))(m, s, n)
         return jax.lax.map(lambda a: steps_chunk(a[0], a[1], length, a[2]), (m, s, n))
 
     spec = PartitionSpec(AXIS)
@@ -227,6 +265,24 @@ def _grow(models: Model, states: State, infos: list[StepInfo]) -> State:
     return states
 
 
+def _put(tree: T, index: np.ndarray, values: T) -> T:
+    """``tree`` with its scenes ``index`` replaced by the scenes of ``values``."""
+    at = jnp.asarray(index)
+    return jax.tree_util.tree_map(lambda full, sub: full.at[at].set(sub), tree, values)
+
+
+def _selection(todo: np.ndarray, size: int, n_dev: int, layout: Layout) -> np.ndarray:
+    """Which scenes of the padded batch a chunk runs, in shard order (length a multiple
+    of ``n_dev``): all of them dealt round-robin (:attr:`Layout.MAP`), or the ones with
+    steps to take padded with frozen ones to a :func:`bucket` (:attr:`Layout.VMAP`)."""
+    active = todo > 0
+    if layout is Layout.MAP:
+        return balance(active, n_dev)
+    slots = bucket(int(active.sum()), n_dev, len(todo))
+    chosen = np.concatenate([np.flatnonzero(active), np.flatnonzero(~active)])[:slots]
+    return chosen[balance(todo[chosen] > 0, n_dev)]
+
+
 def advance(
     models: Model,
     states: State,
@@ -234,6 +290,7 @@ def advance(
     *,
     chunk: int = 500,
     mesh: Mesh | None = None,
+    layout: Layout | None = None,
     callback: Callable[[State, list[StepInfo]], None] | None = None,
 ) -> tuple[State, list[StepInfo]]:
     """Advance scene b of a stacked batch by exactly ``n_steps[b]`` valid steps.
@@ -244,6 +301,7 @@ def advance(
       chunk: steps per compiled chunk.
       mesh: device mesh of the batch axis (default :func:`scene_mesh`).  The batch is
         padded to a multiple of its size with frozen copies.
+      layout: how a device runs its scenes (default :func:`default_layout` of the mesh).
       callback: called after every chunk with the states and, per scene, that chunk's
         infos of applied steps.
 
@@ -255,6 +313,7 @@ def advance(
     if budget.shape != (size,) or np.any(budget < 0):
         raise ValueError(f"n_steps must be {size} non-negative step counts, got {budget!r}")
     mesh = scene_mesh() if mesh is None else mesh
+    layout = default_layout(mesh) if layout is None else Layout(layout)
     n_dev = mesh.devices.size
     padded = n_dev * math.ceil(size / n_dev)
     models_p = _pad(models, padded)
@@ -265,8 +324,7 @@ def advance(
     while np.any(done < budget):
         todo = np.zeros(padded, np.int64)
         todo[:size] = np.minimum(length, budget - done)
-        order = balance(todo > 0, n_dev)
-        inverse = np.argsort(order)
+        order = _selection(todo, size, n_dev, layout)
         new, info, applied = run_chunk(
             *on_mesh(
                 (
@@ -278,19 +336,26 @@ def advance(
             ),
             length,
             mesh,
+            layout,
         )
-        new, info, applied = (_permute(x, inverse[:size]) for x in (new, info, applied))
+        # slot of each real scene in the chunk (a scene left out took no step)
+        slot = np.full(size, -1, np.int64)
+        real = order < size
+        slot[order[real]] = np.flatnonzero(real)
+        ran = np.flatnonzero(slot >= 0)
+        states = _permute(new, slot) if len(ran) == size else _put(states, ran, _permute(new, slot[ran]))
         host_info = jax.tree_util.tree_map(np.asarray, info)
-        n_ok = np.asarray(applied).sum(axis=1)
+        n_ok = np.zeros(size, np.int64)
+        n_ok[ran] = np.asarray(applied)[slot[ran]].sum(axis=1)
         failed = []
         chunk_infos = []
         for b in range(size):
-            chunk_infos.append(jax.tree_util.tree_map(lambda a: a[b, : n_ok[b]], host_info))  # noqa: B023
+            k = max(slot[b], 0)
+            chunk_infos.append(jax.tree_util.tree_map(lambda a: a[k, : n_ok[b]], host_info))  # noqa: B023
             pieces[b].append(chunk_infos[-1])
             if n_ok[b] < todo[b]:
-                failed.append(jax.tree_util.tree_map(lambda a: a[b, n_ok[b]], host_info))  # noqa: B023
+                failed.append(jax.tree_util.tree_map(lambda a: a[k, n_ok[b]], host_info))  # noqa: B023
         done += n_ok
-        states = new
         if failed:
             states = _grow(models, states, failed)
         if callback is not None:

@@ -143,16 +143,18 @@ class SingleScene:
 
 @dataclasses.dataclass(frozen=True)
 class Batch:
-    """A stacked batch, stepped by :func:`cdjax.batch.advance` on ``mesh``."""
+    """A stacked batch, stepped by :func:`cdjax.batch.advance` on ``mesh`` in ``layout``
+    (default: the backend's, :func:`cdjax.batch.default_layout`)."""
 
     stacked: Model
     mesh: jax.sharding.Mesh | None = None
+    layout: batch.Layout | None = None
 
     def models(self) -> list[Model]:
         return batch.unstack(self.stacked)
 
     def advance(self, states: State, budgets: np.ndarray, chunk: int) -> tuple[State, list[StepInfo]]:
-        return batch.advance(self.stacked, states, budgets, chunk=chunk, mesh=self.mesh)
+        return batch.advance(self.stacked, states, budgets, chunk=chunk, mesh=self.mesh, layout=self.layout)
 
     def scene_states(self, states: State) -> list[Any]:
         # only what the monitor reads, one transfer for the whole batch

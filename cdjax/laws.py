@@ -55,13 +55,20 @@ def project_disk(trial: Array, radius: Array, smoothing: float = 0.0) -> Array:
     ``radius`` (...) ≥ 0 has the shape of ``trial`` without its last axis.  With
     ``smoothing`` > 0 the smoothed projection (module docstring).
     """
-    norm2 = jnp.sum(trial * trial, axis=-1)
+    return trial * disk_scale(jnp.sum(trial * trial, axis=-1), radius, smoothing)[..., None]
+
+
+def disk_scale(norm2: Array, radius: Array, smoothing: float = 0.0) -> Array:
+    """The factor by which :func:`project_disk` scales a trial of squared size ``norm2``
+    onto the disk of ``radius`` (1 inside; radius/|p| outside, or the smoothed factor).
+
+    The solver applies it to the two components of a trial held as separate arrays.
+    """
     if smoothing > 0:
-        return trial * soft_saturation(norm2, radius, smoothing)[..., None]
+        return soft_saturation(norm2, radius, smoothing)
     outside = norm2 > radius * radius
     safe_norm = jnp.sqrt(jnp.where(outside, norm2, 1.0))
-    scale = jnp.where(outside, radius / safe_norm, 1.0)
-    return trial * scale[..., None]
+    return jnp.where(outside, radius / safe_norm, 1.0)
 
 
 def normal_law(trial: Array) -> Array:

@@ -149,10 +149,14 @@ def stress(model: Model, state: State, volume: Array | float | None = None) -> S
         volume = model.box[0] * model.box[1] * state.piston_height
     forces = contact_forces(model, state)
     branch = branch_vectors(model, state, forces)
-    on_i = -forces.force
-    dyad = -on_i[:, :, None] * branch[:, None, :] / volume
-    plus = jnp.sum(jnp.where((forces.normal_force > 0)[:, None, None], dyad, 0.0), axis=0)
-    minus = jnp.sum(jnp.where((forces.normal_force < 0)[:, None, None], dyad, 0.0), axis=0)
+    # −F_on_i ⊗ l / V summed over each sign class: one contraction over the contacts
+    # each (a matrix product, not a (C, 3, 3) array)
+    force = forces.force / volume
+
+    def part(selected: Array) -> Array:
+        return jnp.einsum("ca,cb->ab", jnp.where(selected[:, None], force, 0.0), branch)
+
+    plus, minus = part(forces.normal_force > 0), part(forces.normal_force < 0)
     return Stress(total=plus + minus, plus=plus, minus=minus)
 
 

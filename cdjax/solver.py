@@ -155,34 +155,166 @@ def local_blocks(frame: ContactFrame, inv_mass6: Array, split: Array) -> LocalBl
     )
 
 
-def world_impulses(problem: Problem, p: Impulses) -> tuple[Array, Array]:
-    """Linear impulse P and couple M on body j of every contact, world frame (C, 3)."""
+@pytree_dataclass
+class Components:
+    """Impulses with one (C,) array per scalar component, the iteration's layout.
+
+    ``slide``, ``twist`` and ``roll`` are the sliding (t1, t2), torsion and rolling (t1,
+    t2) parts of :class:`Impulses` (``None``: row not built).  XLA on a CPU fuses the
+    arithmetic of separate 1-D arrays into vectorised loops; the same work on (C, 2)
+    and (C, 3) arrays stacked and sliced costs 1.1–1.6× more per iteration
+    (experiments/results/speed_vs_error/README.md, "Levers").
+    """
+
+    normal: Array
+    slide: tuple[Array, Array] | None
+    twist: Array | None
+    roll: tuple[Array, Array] | None
+
+    @classmethod
+    def of(cls, p: Impulses) -> Components:
+        def pair(x: Array | None) -> tuple[Array, Array] | None:
+            return None if x is None else (x[:, 0], x[:, 1])
+
+        return cls(normal=p.normal, slide=pair(p.sliding), twist=p.torsion, roll=pair(p.rolling))
+
+    def impulses(self) -> Impulses:
+        def stacked(x: tuple[Array, Array] | None) -> Array | None:
+            return None if x is None else jnp.stack(x, axis=-1)
+
+        return Impulses(
+            normal=self.normal, sliding=stacked(self.slide), torsion=self.twist, rolling=stacked(self.roll)
+        )
+
+
+#: A contact frame as columns: (n, t1, t2), each vector as three (C,) arrays.
+Axes = tuple[tuple[Array, Array, Array], tuple[Array, Array, Array], tuple[Array, Array, Array]]
+
+
+def _axes(frame: ContactFrame) -> Axes:
+    def columns(v: Array) -> tuple[Array, Array, Array]:
+        return v[:, 0], v[:, 1], v[:, 2]
+
+    return columns(frame.normal), columns(frame.tangent1), columns(frame.tangent2)
+
+
+@pytree_dataclass
+class _Iteration:
+    """What every Jacobi sweep of one step reads, computed once per step.
+
+    ``axes``: the frame vectors n, t1, t2, each as its three world components ((C,)
+    arrays); ``gain_*``: ω_r D⁻¹ per mode; ``*_limit``: the friction thresholds per unit Λ
+    (μ, μ_n r_eff, μ_t r_eff, zero at frictionless walls and empty slots).
+    """
+
+    axes: Axes
+    gain_normal: Array
+    gain_sliding: Array
+    gain_rotation: Array
+    slide_limit: Array
+    twist_limit: Array
+    roll_limit: Array
+
+
+def _iteration(model: Model, problem: Problem, relax: Array) -> _Iteration:
+    f, b = problem.frame, problem.blocks
+    law = model.law
+    thresholds = problem.valid if problem.friction is None else problem.valid * problem.friction
+    return _Iteration(
+        axes=_axes(f),
+        gain_normal=relax * b.inv_normal,
+        gain_sliding=relax * b.inv_sliding,
+        gain_rotation=relax * b.inv_rotation,
+        slide_limit=law.mu * thresholds,
+        twist_limit=law.mu_n * f.r_eff * thresholds,
+        roll_limit=law.mu_t * f.r_eff * thresholds,
+    )
+
+
+def _dot3(a: tuple[Array, ...], b: tuple[Array, ...]) -> Array:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _add(a: Array | None, b: Array | None) -> Array | None:
+    """a + b where ``None`` is zero (a row the model does not build)."""
+    return b if a is None else a if b is None else a + b
+
+
+def _world(axes: Axes, local: tuple[Array | None, ...], like: Array) -> list[Array]:
+    """World components of Σ_m local[m]·axes[m] (``None`` terms left out; zeros if all are)."""
+    out = []
+    for k in range(3):
+        terms = [axis[k] * c for axis, c in zip(axes, local, strict=True) if c is not None]
+        out.append(sum(terms[1:], terms[0]) if terms else jnp.zeros_like(like))
+    return out
+
+
+def _body_velocities(problem: Problem, axes: Axes, p: Components) -> Array:
+    """(B, 6) v_free + M⁻¹ Hᵀ p.
+
+    In the local frame the impulse on j is L = (Λ − P_coh, P_t1, P_t2) and its moment
+    about j's centre −l_j n × L = l_j (P_t2 t1 − P_t1 t2) (as n × t1 = t2, n × t2 = −t1);
+    i receives −L and −l_i n × L; the couples M are ±(M_n, M_t1, M_t2).
+    """
     f = problem.frame
     normal = p.normal if problem.cohesion is None else p.normal - problem.cohesion
-    linear = normal[:, None] * f.normal
-    couple = jnp.zeros_like(linear)
-    if p.sliding is not None:
-        linear = linear + p.sliding[:, 0:1] * f.tangent1 + p.sliding[:, 1:2] * f.tangent2
-    if p.torsion is not None:
-        couple = couple + p.torsion[:, None] * f.normal
-    if p.rolling is not None:
-        couple = couple + p.rolling[:, 0:1] * f.tangent1 + p.rolling[:, 1:2] * f.tangent2
-    return linear, couple
+    n, t1, t2 = axes
+    twist = p.twist
+    if p.slide is None:
+        force = [n[k] * normal for k in range(3)]
+        arm_j = arm_i = (None, None)
+    else:
+        s1, s2 = p.slide
+        force = [n[k] * normal + t1[k] * s1 + t2[k] * s2 for k in range(3)]
+        arm_j = (f.lever_j * s2, -f.lever_j * s1)
+        arm_i = (f.lever_i * s2, -f.lever_i * s1)
+    roll = (None, None) if p.roll is None else p.roll
+    neg = (None, None) if p.roll is None else (-roll[0], -roll[1])
+    # couple components (n, t1, t2) on j and on i: the moment of the force plus ±M
+    on_j_local = (twist, _add(arm_j[0], roll[0]), _add(arm_j[1], roll[1]))
+    on_i_local = (None if twist is None else -twist, _add(arm_i[0], neg[0]), _add(arm_i[1], neg[1]))
+    on_j = [*force, *_world(axes, on_j_local, normal)]
+    on_i = [*(-x for x in force), *_world(axes, on_i_local, normal)]
+    total = jax.ops.segment_sum(
+        jnp.concatenate([jnp.stack(on_j, -1), jnp.stack(on_i, -1)]),
+        jnp.concatenate([f.j, f.i]),
+        problem.velocity6.shape[0],
+    )
+    return problem.velocity6 + problem.inv_mass6 * total
+
+
+def _sweep(model: Model, problem: Problem, it: _Iteration, p: Components, v6: Array) -> Components:
+    """p ← proj_law(p − ω_r D⁻¹ (H v − target)) for every contact (Eqs. 1–4)."""
+    f = problem.frame
+    keep = problem.valid
+    vi, vj = v6[f.i], v6[f.j]
+    dv = tuple(vj[:, k] - vi[:, k] for k in range(3))
+    n, t1, t2 = it.axes
+    lam = keep * laws.normal_law(p.normal - it.gain_normal * (_dot3(n, dv) - problem.target))
+    slide = twist = roll = None
+    if p.slide is not None or p.roll is not None or p.twist is not None:
+        # j's contact point relative to i's: Δv − s × n with s = l_j ω_j + l_i ω_i
+        s = tuple(f.lever_j * vj[:, 3 + k] + f.lever_i * vi[:, 3 + k] for k in range(3))
+        dw = tuple(vj[:, 3 + k] - vi[:, 3 + k] for k in range(3))
+    if p.slide is not None:
+        a = p.slide[0] - it.gain_sliding * (_dot3(t1, dv) - _dot3(t2, s))
+        b = p.slide[1] - it.gain_sliding * (_dot3(t2, dv) + _dot3(t1, s))
+        scale = keep * laws.disk_scale(a * a + b * b, it.slide_limit * lam, model.smoothing)
+        slide = (a * scale, b * scale)
+    if p.twist is not None:
+        trial = p.twist - it.gain_rotation * _dot3(n, dw)
+        twist = keep * laws.torsion_law(trial, lam, it.twist_limit, 1.0, model.smoothing)
+    if p.roll is not None:
+        a = p.roll[0] - it.gain_rotation * _dot3(t1, dw)
+        b = p.roll[1] - it.gain_rotation * _dot3(t2, dw)
+        scale = keep * laws.disk_scale(a * a + b * b, it.roll_limit * lam, model.smoothing)
+        roll = (a * scale, b * scale)
+    return Components(normal=lam, slide=slide, twist=twist, roll=roll)
 
 
 def body_velocities(problem: Problem, p: Impulses) -> Array:
     """(B, 6) end-of-step body velocities for impulses ``p``: v_free + M⁻¹ Hᵀ p."""
-    f = problem.frame
-    linear, couple = world_impulses(problem, p)
-    moment = jnp.cross(f.normal, linear)
-    on_i = jnp.concatenate([-linear, -f.lever_i[:, None] * moment - couple], axis=1)
-    on_j = jnp.concatenate([linear, -f.lever_j[:, None] * moment + couple], axis=1)
-    total = jax.ops.segment_sum(
-        jnp.concatenate([on_i, on_j]),
-        jnp.concatenate([f.i, f.j]),
-        problem.velocity6.shape[0],
-    )
-    return problem.velocity6 + problem.inv_mass6 * total
+    return _body_velocities(problem, _axes(problem.frame), Components.of(p))
 
 
 def relative_motion(frame: ContactFrame, v6: Array) -> tuple[Array, Array]:
@@ -197,79 +329,46 @@ def relative_motion(frame: ContactFrame, v6: Array) -> tuple[Array, Array]:
     return vj[:, :3] - vi[:, :3] - jnp.cross(spin, f.normal), vj[:, 3:] - vi[:, 3:]
 
 
-def relative_velocities(problem: Problem, v6: Array) -> tuple[Array, Array, Array, Array]:
-    """Relative velocity of j w.r.t. i per contact, local frame.
-
-    Returns (u_n, u_t (C,2), ω_n, ω_t (C,2)): normal and tangential velocity of the
-    contact points, and normal and tangential relative angular velocity.
-    """
-    f = problem.frame
-    u, omega = relative_motion(f, v6)
-
-    def local(x: Array) -> tuple[Array, Array]:
-        return jnp.sum(x * f.normal, -1), jnp.stack(
-            [jnp.sum(x * f.tangent1, -1), jnp.sum(x * f.tangent2, -1)], axis=-1
-        )
-
-    u_n, u_t = local(u)
-    w_n, w_t = local(omega)
-    return u_n, u_t, w_n, w_t
-
-
 def project(model: Model, problem: Problem, p: Impulses, v6: Array, relax: Array) -> Impulses:
     """One local update of every contact: p ← proj_law(p − ω_r D⁻¹ (H v − target))."""
-    law = model.law
-    b = problem.blocks
-    keep = problem.valid
-    r_eff = problem.frame.r_eff
-    u_n, u_t, w_n, w_t = relative_velocities(problem, v6)
-    lam = keep * laws.normal_law(p.normal - relax * (u_n - problem.target) * b.inv_normal)
-    lam_f = lam if problem.friction is None else lam * problem.friction  # friction thresholds
-    sliding = torsion = rolling = None
-    if p.sliding is not None:
-        trial = p.sliding - relax * u_t * b.inv_sliding[:, None]
-        sliding = keep[:, None] * laws.sliding_law(trial, lam_f, law.mu, model.smoothing)
-    if p.torsion is not None:
-        trial = p.torsion - relax * w_n * b.inv_rotation
-        torsion = keep * laws.torsion_law(trial, lam_f, law.mu_n, r_eff, model.smoothing)
-    if p.rolling is not None:
-        trial = p.rolling - relax * w_t * b.inv_rotation[:, None]
-        rolling = keep[:, None] * laws.rolling_law(trial, lam_f, law.mu_t, r_eff, model.smoothing)
-    return Impulses(normal=lam, sliding=sliding, torsion=torsion, rolling=rolling)
+    it = _iteration(model, problem, relax)
+    return _sweep(model, problem, it, Components.of(p), v6).impulses()
+
+
+def _per_contact(problem: Problem, a: Components, b: Components) -> Array:
+    """(C,) Σ over modes of D·a·b per contact (the local blocks as metric; energy units)."""
+    blocks = problem.blocks
+    total = blocks.normal * a.normal * b.normal
+    if a.slide is not None:
+        total = total + blocks.sliding * (a.slide[0] * b.slide[0] + a.slide[1] * b.slide[1])
+    if a.twist is not None:
+        total = total + blocks.rotation * a.twist * b.twist
+    if a.roll is not None:
+        total = total + blocks.rotation * (a.roll[0] * b.roll[0] + a.roll[1] * b.roll[1])
+    return total
 
 
 def residual(model: Model, problem: Problem, p: Impulses, v6: Array) -> Residual:
     """Fixed-point residual of ``p`` with end-of-step velocities ``v6`` (see Residual)."""
-    nxt = project(model, problem, p, v6, jnp.asarray(1.0, v6.dtype))
-    b = problem.blocks
+    c = Components.of(p)
+    it = _iteration(model, problem, jnp.asarray(1.0, v6.dtype))
+    change = jax.tree_util.tree_map(jnp.subtract, c, _sweep(model, problem, it, c, v6))
+    blocks = problem.blocks
     r_eff = problem.frame.r_eff
-    sq = (b.normal * (p.normal - nxt.normal)) ** 2
-    if p.sliding is not None:
-        sq = sq + jnp.sum((b.sliding[:, None] * (p.sliding - nxt.sliding)) ** 2, -1)
-    if p.torsion is not None:
-        sq = sq + (r_eff * b.rotation * (p.torsion - nxt.torsion)) ** 2
-    if p.rolling is not None:
-        sq = sq + jnp.sum(((r_eff * b.rotation)[:, None] * (p.rolling - nxt.rolling)) ** 2, -1)
-    sq = sq * problem.valid
+    # D·change per mode, rotational modes at the contact's edge (× r_eff)
+    weighted = Components(
+        normal=blocks.normal * change.normal,
+        slide=None if c.slide is None else tuple(blocks.sliding * x for x in change.slide),
+        twist=None if c.twist is None else r_eff * blocks.rotation * change.twist,
+        roll=None if c.roll is None else tuple(r_eff * blocks.rotation * x for x in change.roll),
+    )
+    sq = problem.valid * sum(x * x for x in jax.tree_util.tree_leaves(weighted))
     count = jnp.maximum(jnp.sum(problem.valid), 1.0)
     return Residual(max=jnp.sqrt(jnp.max(sq)), rms=jnp.sqrt(jnp.sum(sq) / count))
 
 
 #: The solver variants (``Model.acceleration``).
 ACCELERATIONS = ("none", "nesterov")
-
-
-def _metric_dot(problem: Problem, a: Impulses, b: Impulses) -> Array:
-    """Σ D·a·b over contacts and modes (the local blocks as metric; units of energy)."""
-    blocks = problem.blocks
-    total = jnp.sum(blocks.normal * a.normal * b.normal)
-    if a.sliding is not None:
-        total = total + jnp.sum(blocks.sliding[:, None] * a.sliding * b.sliding)
-    if a.torsion is not None:
-        total = total + jnp.sum(blocks.rotation * a.torsion * b.torsion)
-    if a.rolling is not None:
-        total = total + jnp.sum(blocks.rotation[:, None] * a.rolling * b.rolling)
-    return total
 
 
 def solve(model: Model, problem: Problem, warm: Impulses) -> tuple[Impulses, Array, Residual]:
@@ -294,23 +393,28 @@ def solve(model: Model, problem: Problem, warm: Impulses) -> tuple[Impulses, Arr
     Returns the impulses, the end-of-step body velocities (B, 6) and the residual.
     """
 
-    def sweep(p: Impulses) -> Impulses:
-        return project(model, problem, p, body_velocities(problem, p), model.relaxation)
+    it = _iteration(model, problem, model.relaxation)
 
+    def sweep(p: Components) -> Components:
+        return _sweep(model, problem, it, p, _body_velocities(problem, it.axes, p))
+
+    tree_map = jax.tree_util.tree_map
+    start = Components.of(warm)
     if model.acceleration == "none":
-        p = jax.lax.fori_loop(0, model.iterations, lambda _, q: sweep(q), warm)
+        p = jax.lax.fori_loop(0, model.iterations, lambda _, q: sweep(q), start)
     elif model.acceleration == "nesterov":
-        tree_map = jax.tree_util.tree_map
-
-        Carry = tuple[Impulses, Impulses, Array, Array]
+        Carry = tuple[Components, Components, Array, Array]
 
         def accelerated(_: int, carry: Carry) -> Carry:
             p, y, theta, last = carry
             new = sweep(y)
             step_ = tree_map(jnp.subtract, new, p)
             moved = tree_map(jnp.subtract, new, y)  # the sweep's correction at y
-            size = _metric_dot(problem, moved, moved)
-            restart = (_metric_dot(problem, moved, step_) < 0) | (size > last)
+            # both metric products in one reduction (a reduction is a pass of its own)
+            size, along = jnp.sum(
+                jnp.stack([_per_contact(problem, moved, moved), _per_contact(problem, moved, step_)]), axis=1
+            )
+            restart = (along < 0) | (size > last)
             theta_next = 0.5 * (1.0 + jnp.sqrt(1.0 + 4.0 * theta**2))
             beta = jnp.where(restart, 0.0, (theta - 1.0) / theta_next)
             theta_next = jnp.where(restart, 1.0, theta_next)
@@ -318,9 +422,11 @@ def solve(model: Model, problem: Problem, warm: Impulses) -> tuple[Impulses, Arr
             return new, y_next, theta_next, size
 
         one = jnp.ones((), problem.valid.dtype)
-        start = (warm, warm, one, jnp.asarray(jnp.inf, one.dtype))
-        p, _, _, _ = jax.lax.fori_loop(0, model.iterations, accelerated, start)
+        p, _, _, _ = jax.lax.fori_loop(
+            0, model.iterations, accelerated, (start, start, one, jnp.asarray(jnp.inf, one.dtype))
+        )
     else:
         raise ValueError(f"unknown acceleration {model.acceleration!r}; choose from {ACCELERATIONS}")
-    v6 = body_velocities(problem, p)
-    return p, v6, residual(model, problem, p, v6)
+    v6 = _body_velocities(problem, it.axes, p)
+    impulses = p.impulses()
+    return impulses, v6, residual(model, problem, impulses, v6)

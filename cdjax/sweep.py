@@ -154,6 +154,7 @@ def run(
     progress: SweepProgress,
     *,
     mesh: jax.sharding.Mesh | None = None,
+    layout: batch.Layout | None = None,
     on_chunk: Callable[[State, SweepProgress, float], None] | None = None,
     checkpoint: Callable[[State, SweepProgress], None] | None = None,
     stop: Callable[[], bool] | None = None,
@@ -161,11 +162,12 @@ def run(
     """Advance every unfinished scene by ``output.chunk`` steps at a time until all are
     blocked or at ``rest.max_time`` (:func:`cdjax.driver.run` on the batch; its
     callbacks, for the whole batch).  Resuming is calling ``run`` again with the
-    checkpointed states and progress.
+    checkpointed states and progress.  ``layout``: how each device runs its scenes
+    (default: the backend's, :func:`cdjax.batch.default_layout`).
     """
     out = config.output
     return driver.run(
-        driver.Batch(models, mesh),
+        driver.Batch(models, mesh, layout),
         states,
         progress,
         config.rest,

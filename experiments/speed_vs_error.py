@@ -53,6 +53,14 @@ SCENES = {
         "mu": (0.0, 0.0),
         "seeds": 4,
     },
+    # the same scene with 16 deposits: enough to resolve a seed-mean bias of 0.005 (the
+    # paired scatter of one deposit's porosity is ≈ 0.01)
+    "small16": {
+        "config": "configs/fig5.toml",
+        "set": ["scene.n_particles=300", "scene.box=[12.0, 12.0]", "piston.mass=230.4"],
+        "mu": (0.0, 0.0),
+        "seeds": 16,
+    },
     "paper00": {"config": "configs/fig5.toml", "set": [], "mu": (0.0, 0.0), "seeds": 1},
     "paper11": {"config": "configs/fig5.toml", "set": [], "mu": (1.0, 1.0), "seeds": 1},
 }
@@ -68,6 +76,18 @@ def variants(scene: str) -> dict[str, dict]:
     smaller cut."""
     out = {"reference": dict(REFERENCE)}
     accs = ("none", "nesterov")
+    if scene == "small16":
+        # the Pareto that sets the defaults: K and dt around the old default, both
+        # solvers and both precisions; the reference at K = 100 (its K = 200 twin on the
+        # 4-seed scene differed by −0.0011 ± 0.0052 in E, within the chaotic floor)
+        out = {"reference": dict(REFERENCE, K=100)}
+        grid = [(k, dt, "float64", "nesterov") for k in (10, 20, 40) for dt in (0.1, 0.2)]
+        grid += [(20, dt, "float32", "nesterov") for dt in (0.1, 0.2)]
+        grid += [(k, dt, "float64", "none") for k, dt in ((20, 0.1), (40, 0.1), (40, 0.2))]
+        grid += [(10, 0.2, "float32", "nesterov")]
+        for k, dt, dtype, acc in grid:
+            out[f"K{k}_dt{dt}_{dtype}_{acc}"] = {"dt": dt, "K": k, "dtype": dtype, "acceleration": acc}
+        return out
     if scene == "small":
         grid = [(k, 0.1, "float64", a) for k in (5, 10, 20, 50, 100, 200) for a in accs]
         grid += [(50, dt, "float64", a) for dt in (0.05, 0.2) for a in accs]
@@ -259,8 +279,14 @@ def errors(rows: list[dict]) -> list[dict]:
                 "mean_steps": float(np.mean(r["steps"])),
             }
             for key in ("porosity", "sigma_zz_plus", "sigma_zz_minus"):
-                d = np.abs(np.asarray(r[key]) - np.asarray(ref[key]))
-                row[f"err_{key}"] = float(np.mean(d))
+                d = np.asarray(r[key]) - np.asarray(ref[key])
+                row[f"err_{key}"] = float(np.mean(np.abs(d)))
+                # the seed-mean bias (paired: the same deposits) and its standard error
+                row[f"bias_{key}"] = float(np.mean(d))
+                row[f"bias_{key}_sem"] = (
+                    float(np.std(d, ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan")
+                )
+            row["n_seeds"] = len(r["porosity"])
             row["porosity"] = float(np.mean(r["porosity"]))
             row["max_overlap"] = float(np.max(r["max_overlap"]))
             row["mean_residual"] = float(np.mean(r["mean_residual"]))
@@ -332,6 +358,53 @@ def pareto(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def pareto_bias(rows: list[dict], scene: str, path: Path) -> None:
+    """The seed-mean porosity bias (± SEM) and σ⁺ bias against the wall time of the
+    batch (all seeds, both cores, the machine otherwise idle), one point per variant;
+    the band is the ±0.005 that the defaults must meet."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    mine = [r for r in rows if r["scene"] == scene and r["name"] != "reference"]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, key, label in (
+        (axes[0], "porosity", "E − E_ref (seed mean ± SEM)"),
+        (axes[1], "sigma_zz_plus", "(σ⁺_zz − σ⁺_ref)/p (seed mean ± SEM)"),
+    ):
+        for r in mine:
+            color = "C1" if r["acceleration"] == "nesterov" else "C0"
+            face = color if r["dtype"] == "float64" else "none"
+            marker = "s" if r["dt"] >= 0.2 else "o"
+            ax.errorbar(
+                r["wall_time_s"],
+                r[f"bias_{key}"],
+                yerr=r[f"bias_{key}_sem"],
+                fmt=marker,
+                mec=color,
+                mfc=face,
+                ecolor=color,
+                capsize=2,
+            )
+            ax.annotate(
+                f"K{r['K']},dt{r['dt']}" + ("" if r["dtype"] == "float64" else ",f32"),
+                (r["wall_time_s"], r[f"bias_{key}"]),
+                fontsize=6,
+            )
+        if key == "porosity":
+            ax.axhspan(-0.005, 0.005, color="0.9", zorder=0, label="|bias| ≤ 0.005")
+            ax.legend(fontsize=7, loc="best")
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_xscale("log")
+        ax.set_xlabel(f"wall time of the {mine[0]['n_seeds']}-seed batch to blocked [s] (2 cores, idle)")
+        ax.set_ylabel(label)
+    axes[0].set_title(f"{scene}: orange Nesterov, blue plain; squares dt = 0.2; hollow float32", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -382,8 +455,12 @@ def main(argv: list[str] | None = None) -> int:
             w = csv.DictWriter(f, fieldnames=list(table[0]))
             w.writeheader()
             w.writerows(table)
-        pareto(table, OUT / "pareto.png")
-        print(f"wrote {OUT / 'table.csv'} and {OUT / 'pareto.png'}")
+        old = [r for r in table if r["scene"] != "small16"]
+        if old:
+            pareto(old, OUT / "pareto_small4.png")
+        if any(r["scene"] == "small16" for r in table):
+            pareto_bias(table, "small16", OUT / "pareto.png")
+        print(f"wrote {OUT / 'table.csv'} and the Pareto plots")
     return 0
 
 

@@ -20,19 +20,29 @@ from cdjax._pytree import replace
 PARAMS = [(0.0, 0.0, 0), (0.3, 0.1, 1), (1.0, 1.0, 2)]
 
 
+def test_default_layout_and_buckets():
+    """lax.map on CPU devices; a vmap chunk's size is devices · 2^k, capped at the batch."""
+    assert batch.default_layout() is batch.Layout.MAP  # the test machine is a CPU
+    assert [batch.bucket(a, 2, 36) for a in (0, 1, 2, 3, 5, 17, 33, 36)] == [2, 2, 2, 4, 8, 32, 36, 36]
+    assert batch.bucket(3, 1, 3) == 3
+
+
 def same_size_scenes():
     """Scenes of equal N (a batch needs equal shapes), different laws and deposits."""
     return [scene(mu_t, mu_n, n=10, tree_seed=20 + seed) for mu_t, mu_n, seed in PARAMS]
 
 
-def test_batch_equals_separate_runs_with_per_scene_budgets():
+@pytest.mark.parametrize("layout", list(batch.Layout), ids=lambda x: x.value)
+def test_batch_equals_separate_runs_with_per_scene_budgets(layout: batch.Layout):
     """Scenes differing in law and deposit, with different step budgets (one frozen),
-    advanced as one batch, equal the same scenes advanced one by one."""
+    advanced as one batch, equal the same scenes advanced one by one — in both layouts
+    (the GPU's vmap, tested here on the CPU: it runs only the scenes with steps left,
+    in buckets of 2, then 1)."""
     scenes = same_size_scenes()
     models = [m for m, _ in scenes]
     states = batch.share_buffers(models, [s for _, s in scenes])
     budgets = [60, 0, 35]
-    out, infos = batch.advance(batch.stack(models), batch.stack(states), budgets, chunk=25)
+    out, infos = batch.advance(batch.stack(models), batch.stack(states), budgets, chunk=25, layout=layout)
     for k, ((m, _), s0) in enumerate(zip(scenes, states, strict=True)):
         single, single_info = cdjax.advance(m, s0, budgets[k], chunk=25)
         got = batch.take(out, k)
