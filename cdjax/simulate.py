@@ -27,13 +27,15 @@ from cdjax.timestep import StepInfo, step
 #: Growth factor of a neighbour list that overflowed.
 GROWTH = 1.5
 #: Head room of a contact buffer: it is allocated, and re-allocated when it overflows,
-#: with this many slots per contact found (and at least this factor more than it had).
-#: The solver's cost is per slot, not per contact in use (every Jacobi iteration
-#: scatters all slots), so the buffer follows the contacts: a compaction from a loose
-#: deposit (≈ 1 contact per sphere) to a dense packing (≈ 2.4) re-allocates about
-#: three times, one recompile each (seconds), instead of carrying 3 slots per sphere
-#: from the start (experiments/results/speed_vs_error/README.md, "The step's cost").
+#: with this many slots per contact found.  The solver's cost is per slot, not per
+#: contact in use (every Jacobi iteration scatters all slots), so the buffer follows the
+#: contacts (experiments/results/speed_vs_error/README.md, "The step's cost").
 CONTACT_HEADROOM = 1.25
+#: Growth of a contact buffer that overflowed: at least this factor more slots.  Every
+#: new size recompiles the step (in a 36-scene sweep ≈ 70 s a growth, as long as six
+#: chunks' work): a compaction from a loose deposit (≈ 1 contact per sphere) to a dense
+#: packing (≈ 2.4) grows twice at 1.5×, against four times at 1.25×.
+CONTACT_GROWTH = 1.5
 #: Extra contact slots on top of the head room (small scenes).
 CONTACT_SLACK = 8
 
@@ -43,12 +45,12 @@ def contact_slots(needed: int, n_spheres: int, current: int = 0) -> int:
 
     ``⌈CONTACT_HEADROOM · needed⌉ + CONTACT_SLACK``, at least one slot per sphere (a
     settled deposit has about one contact per sphere) and, when a buffer of ``current``
-    slots overflowed, at least ``⌈CONTACT_HEADROOM · current⌉`` (geometric growth: a
+    slots overflowed, at least ``⌈CONTACT_GROWTH · current⌉`` (geometric growth: a
     contact count that creeps up re-allocates O(log) times, not once per contact).
     """
     return max(
         math.ceil(CONTACT_HEADROOM * needed) + CONTACT_SLACK,
-        math.ceil(CONTACT_HEADROOM * current),
+        math.ceil(CONTACT_GROWTH * current),
         n_spheres,
     )
 

@@ -368,6 +368,8 @@ def pareto_bias(rows: list[dict], scene: str, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     mine = [r for r in rows if r["scene"] == scene and r["name"] != "reference"]
+    idle = all(np.isfinite(r["scene_time_s"]) for r in mine)  # idle step timings (--time)?
+    key_t = "scene_time_s" if idle else "wall_time_s"
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for ax, key, label in (
         (axes[0], "porosity", "E − E_ref (seed mean ± SEM)"),
@@ -378,7 +380,7 @@ def pareto_bias(rows: list[dict], scene: str, path: Path) -> None:
             face = color if r["dtype"] == "float64" else "none"
             marker = "s" if r["dt"] >= 0.2 else "o"
             ax.errorbar(
-                r["wall_time_s"],
+                r[key_t],
                 r[f"bias_{key}"],
                 yerr=r[f"bias_{key}_sem"],
                 fmt=marker,
@@ -389,7 +391,7 @@ def pareto_bias(rows: list[dict], scene: str, path: Path) -> None:
             )
             ax.annotate(
                 f"K{r['K']},dt{r['dt']}" + ("" if r["dtype"] == "float64" else ",f32"),
-                (r["wall_time_s"], r[f"bias_{key}"]),
+                (r[key_t], r[f"bias_{key}"]),
                 fontsize=6,
             )
         if key == "porosity":
@@ -397,7 +399,11 @@ def pareto_bias(rows: list[dict], scene: str, path: Path) -> None:
             ax.legend(fontsize=7, loc="best")
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_xscale("log")
-        ax.set_xlabel(f"wall time of the {mine[0]['n_seeds']}-seed batch to blocked [s] (2 cores, idle)")
+        ax.set_xlabel(
+            "machine time per scene to blocked [s] (idle step timing × steps)"
+            if idle
+            else f"wall time of the {mine[0]['n_seeds']}-seed batch to blocked [s] (2 cores, idle)"
+        )
         ax.set_ylabel(label)
     axes[0].set_title(f"{scene}: orange Nesterov, blue plain; squares dt = 0.2; hollow float32", fontsize=8)
     fig.tight_layout()
@@ -436,7 +442,7 @@ def main(argv: list[str] | None = None) -> int:
             benchlib.write_json(runs_json, rows)
     if args.time:
         for r in rows:
-            if args.only and r["name"] not in args.only:
+            if (args.only and r["name"] not in args.only) or (args.scene and r["scene"] != args.scene):
                 continue
             seeds = len(r["porosity"])
             r["scene_step_s"] = step_seconds(

@@ -157,6 +157,7 @@ def _config(seed: int = 0) -> compaction.CompactionConfig:
             "scene.n_particles=40",
             "scene.box=[6.0, 6.0]",
             "solver.iterations=20",
+            "solver.dt=0.1",
             "piston.mass=57.6",
             f"scene.seed={seed}",
         ],

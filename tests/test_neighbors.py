@@ -14,7 +14,7 @@ from conftest import SPHERE_MASS
 import cdjax
 from cdjax._pytree import replace
 from cdjax.model import empty_contact_set
-from cdjax.simulate import CONTACT_HEADROOM, allocate_neighbors, contact_slots
+from cdjax.simulate import CONTACT_GROWTH, CONTACT_HEADROOM, allocate_neighbors, contact_slots
 
 BOX = (30.0, 30.0)
 DT = 0.1
@@ -255,8 +255,9 @@ def test_contact_slots_follow_the_contacts() -> None:
     for needed in range(n, int(2.45 * n)):
         if needed > cap:
             new = contact_slots(needed, n, cap)
-            assert new >= CONTACT_HEADROOM * cap and new >= needed
+            assert new >= CONTACT_GROWTH * cap and new >= needed
             cap, grown = new, grown + 1
-    # log(2.45) / log(1.25) ≈ 4 re-allocations, each with at most 25% (+8) idle slots
-    assert grown <= 5
-    assert cap <= CONTACT_HEADROOM**2 * 2.45 * n + 8
+    # log(2.45 / 1.25) / log(1.5) ≈ 2 re-allocations (each a recompile), and the last
+    # buffer at most 1.5× the largest contact count
+    assert grown <= 2
+    assert cap <= CONTACT_GROWTH * 2.45 * n
