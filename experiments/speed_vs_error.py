@@ -359,9 +359,9 @@ def pareto(rows: list[dict], path: Path) -> None:
 
 
 def pareto_bias(rows: list[dict], scene: str, path: Path) -> None:
-    """The seed-mean porosity bias (± SEM) and σ⁺ bias against the wall time of the
-    batch (all seeds, both cores, the machine otherwise idle), one point per variant;
-    the band is the ±0.005 that the defaults must meet."""
+    """The seed-mean porosity bias (± SEM) and σ⁺ bias against the machine time per
+    scene to blocking (idle step timing × steps, ``--time``; without it the wall time of
+    the batch), one point per variant; the band is the ±0.005 that the defaults must meet."""
     import matplotlib
 
     matplotlib.use("Agg")
