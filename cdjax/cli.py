@@ -6,6 +6,9 @@
   sweep; ``cdjax sweep --resume FILE.h5`` continues one.
 * ``cdjax report FILE.h5 [PART.h5 ...] --out DIR`` — Fig. 5, Table 1, additivity and summary of a sweep.
 * ``cdjax render FILE.h5 --out DIR`` — pictures and extended-XYZ files of a run.
+
+A bad input (a missing or invalid config, an unknown key, a file of the wrong kind, an
+unwritable output path) ends in one line ``cdjax: error: …`` and exit status 2.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import sys
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
-from cdjax.params import InputError
+from cdjax.errors import InputError
 
 
 @contextlib.contextmanager
@@ -49,8 +52,9 @@ def _compact(args: argparse.Namespace) -> int:
     if args.resume:
         if args.config or args.set:
             raise InputError("--resume continues a run with its stored config: give no CONFIG or --set.")
-        config, text, model, initial, state, progress = io.load_checkpoint(args.resume)
         out = args.out or args.resume
+        io.check_writable(out)
+        config, text, model, initial, state, progress = compaction.resume(args.resume)
         print(
             f"resuming {args.resume} at step {progress.steps} (t = {progress.steps * float(model.dt):.1f} τ)"
         )
@@ -59,6 +63,7 @@ def _compact(args: argparse.Namespace) -> int:
             raise InputError("give a CONFIG and --out FILE.h5 (or --resume FILE.h5).")
         config, text = cfgmod.load(compaction.CompactionConfig, args.config, args.set)
         out = args.out
+        io.check_writable(out)
         compaction.dtype_of(config)
         initial = compaction.deposit(config)
         model, state = compaction.build(config, initial)
@@ -74,7 +79,7 @@ def _compact(args: argparse.Namespace) -> int:
     )
 
     def checkpoint(st: object, pr: compaction.Progress) -> None:
-        io.write_run(out, config, text, model, initial, st, pr)
+        compaction.save(out, config, text, model, initial, st, pr)
 
     def show(st: object, pr: compaction.Progress, rate: float) -> None:
         h = pr.series.piston_height[-1]
@@ -90,7 +95,7 @@ def _compact(args: argparse.Namespace) -> int:
         state, progress = compaction.run(
             config, model, state, progress, on_chunk=show, checkpoint=checkpoint, stop=interrupted
         )
-    results = io.write_run(out, config, text, model, initial, state, progress)
+    results = compaction.save(out, config, text, model, initial, state, progress)
     if not progress.finished:
         t_now = progress.steps * float(model.dt)
         print(f"interrupted at t = {t_now:.1f} τ; resume with: cdjax compact --resume {out}")
@@ -162,13 +167,15 @@ def _sweep(args: argparse.Namespace) -> int:
     if args.resume:
         if args.config or args.set:
             raise InputError("--resume continues a sweep with its stored config: give no CONFIG or --set.")
-        config, text, models, states, progress, initial = io.load_sweep(out)
+        io.check_writable(out)
+        config, text, models, states, progress, initial = sweep.resume(out)
         print(f"resuming {out}: {progress.n_finished}/{len(progress.scenes)} scenes finished")
     else:
         if not args.config:
             raise InputError("give a CONFIG and --out FILE.h5 (or --resume FILE.h5).")
         config, text = cfgmod.load(sweep.SweepConfig, args.config, args.set)
         scenes = sweep.owned(config, proc, n_proc)
+        io.check_writable(out)
         models, states, initial = sweep.build_sweep(config, scenes=scenes)
         progress = sweep.new_progress(config, scenes)
     c, g = config, config.sweep
@@ -185,7 +192,7 @@ def _sweep(args: argparse.Namespace) -> int:
     labels = sweep.points(config)
 
     def checkpoint(st: object, pr: sweep.SweepProgress) -> None:
-        io.write_sweep(out, config, text, models, st, pr, initial)
+        sweep.save(out, config, text, models, st, pr, initial)
 
     def show(st: object, pr: sweep.SweepProgress, rate: float) -> None:
         running = [b for b, p in enumerate(pr.scenes) if not p.finished]
@@ -217,7 +224,7 @@ def _sweep(args: argparse.Namespace) -> int:
             checkpoint=checkpoint,
             stop=interrupted,
         )
-    res = io.write_sweep(out, config, text, models, states, progress, initial)
+    res = sweep.save(out, config, text, models, states, progress, initial)
     if n_proc > 1 and not together:
         part = f"--num-processes {n_proc} --process-id {proc}"
         if not progress.finished:
@@ -253,16 +260,19 @@ def _sweep(args: argparse.Namespace) -> int:
 def _merge(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from cdjax import io
+    from cdjax import io, sweep
 
     n = args.num_processes
+    if n < 2:
+        raise InputError(f"--num-processes {n}: merging needs the part files of a sweep split in 2 or more.")
     parts = [_part_path(args.file, p, n) for p in range(n)]
     if args.parts_dir:
         parts = [str(Path(args.parts_dir) / Path(q).name) for q in parts]
     missing = [q for q in parts if not Path(q).exists()]
     if missing:
         raise InputError(f"missing part files: {', '.join(missing)}")
-    res = io.merge_sweep_parts(args.file, parts)
+    io.check_writable(args.file)
+    res = sweep.merge_files(args.file, parts)
     print(
         f"merged {n} parts -> {args.file}: {int(np.sum(res['blocked']))}/{res['blocked'].size} blocked, "
         f"{int(np.sum(res['finished']))} finished"
@@ -288,6 +298,7 @@ def _fit(args: argparse.Namespace) -> int:
     groups = fit.parse_free(args.free)
     targets = fit.Targets(porosity=args.target_porosity, sigma_zz_plus=args.target_sigma_plus)
     targets.validate()
+    io.check_writable(args.out)
     compaction.dtype_of(config)
     f = config.fit
     print(
@@ -299,7 +310,7 @@ def _fit(args: argparse.Namespace) -> int:
     )
 
     def on_step(result: fit.FitResult) -> None:
-        io.write_fit(args.out, config, text, result)
+        fit.save(args.out, config, text, result)
         st = result.steps[-1]
         values = ", ".join(f"{','.join(g)} = {v:.4f}" for g, v in zip(result.groups, st.values, strict=True))
         grads = ", ".join(f"{v:+.3g}" for v in st.gradient_porosity)
@@ -327,7 +338,7 @@ def _report(args: argparse.Namespace) -> int:
 def _render(args: argparse.Namespace) -> int:
     from cdjax.render import render
 
-    for path in render(args.file, args.out):
+    for path in render(args.file, args.out, dpi=args.dpi):
         print(path)
     return 0
 
@@ -398,18 +409,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     rep_.add_argument("--out", required=True, help="output folder")
     rep_.set_defaults(func=_report)
-    rend = sub.add_parser("render", help="draw the initial and final configurations of a run")
+    rend = sub.add_parser(
+        "render", help="draw the initial and final configurations and the final contact forces of a run"
+    )
     rend.add_argument("file", help="compaction result file (HDF5)")
     rend.add_argument("--out", required=True, help="output folder")
+    rend.add_argument("--dpi", type=int, default=130, help="resolution of the PNG pictures [dots per inch]")
     rend.set_defaults(func=_render)
     args = parser.parse_args(argv)
     if args.command == "sweep":
         _use_cpu_devices(args.cpu_devices or os.cpu_count() or 1)
     try:
         return args.func(args)
-    except InputError as err:
-        print(f"cdjax: error: {err}", file=sys.stderr)
-        return 2
+    except InputError as err:  # FileFormatError included
+        return _error(str(err))
+    except OSError as err:  # a path that cannot be read or written
+        return _error(f"{err.filename}: {err.strerror or err}" if err.filename else str(err))
+
+
+def _error(message: str) -> int:
+    """Report a user error as one line on stderr; the exit status 2."""
+    line = " ".join(part.strip() for part in message.splitlines() if part.strip())
+    print(f"cdjax: error: {line}", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":

@@ -2,28 +2,32 @@
 
 Configuration (:class:`CompactionConfig`, TOML, strict), the scene built from a deposit,
 and the measurements of a blocked state.  The blocked-state criterion is
-:mod:`cdjax.rest`, the chunked run (progress, checkpoints, the stop) :mod:`cdjax.driver`;
-I/O (HDF5) is in :mod:`cdjax.io`.
+:mod:`cdjax.rest`, the chunked run (progress, checkpoints, the stop) :mod:`cdjax.driver`.
+Saving a run and rebuilding one from its file (:func:`save`, :func:`resume`) are at the
+end; the file format (HDF5) is :mod:`cdjax.io`'s.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cdjax import driver
+from cdjax import driver, io
+from cdjax._pytree import replace
 from cdjax.deposit import ballistic_deposit
-from cdjax.driver import Progress
-from cdjax.measure import Stress, contact_statistics, porosity, stress
-from cdjax.model import Model, State
+from cdjax.driver import Progress, Series
+from cdjax.measure import Stress, branch_vectors, contact_forces, contact_statistics, porosity, stress
+from cdjax.model import ContactSet, Model, State
 from cdjax.params import ContactLaw, InputError, Rows
-from cdjax.rest import RestConfig
+from cdjax.rest import RestConfig, RestMonitor, Verdict
 from cdjax.scene import Piston, make_scene
+from cdjax.simulate import allocate_neighbors
 
 
 def _positive(prefix: str, **values: float) -> None:
@@ -267,3 +271,114 @@ def run(
         stop=stop,
     )
     return state, progress
+
+
+# --- saving a run, and rebuilding one from its file -------------------------------------
+
+#: The final contacts a compaction file holds (``final/contacts/``), besides ``branch``.
+CONTACT_FIELDS = ("i", "j", "normal", "gap", "normal_force", "force", "torsion", "rolling")
+
+
+def save(
+    path: str | Path,
+    config: CompactionConfig,
+    config_text: str,
+    model: Model,
+    initial: np.ndarray,
+    state: State,
+    progress: Progress,
+) -> dict[str, float]:
+    """Write the run to the compaction file ``path`` (atomic; layout in :mod:`cdjax.io`):
+    its final results if finished, else what it has so far, and the checkpoint that
+    :func:`resume` continues.  Returns the :func:`measurements` (stresses in units of p).
+
+    ``initial``: the deposit (N, 3) [R]; ``config_text``: the config as given (TOML,
+    stored as ``config_source``).  Raises :class:`~cdjax.errors.InputError` if ``path``'s
+    folder does not exist, ``OSError`` if it cannot be written.
+    """
+    p = config.piston.pressure
+    results = measurements(model, state, p, progress)
+    forces = contact_forces(model, state)
+    valid = np.asarray(forces.valid)
+    contacts = {name: np.asarray(getattr(forces, name))[valid] for name in CONTACT_FIELDS}
+    contacts["branch"] = np.asarray(branch_vectors(model, state, forces))[valid]
+    s = state_stress(model, state, progress)
+    sigma = {"sigma": s.total, "sigma_plus": s.plus, "sigma_minus": s.minus}
+    io.write_run(
+        path,
+        config,
+        config_text,
+        initial,
+        state,
+        progress,
+        measurements=results,
+        stress={k: np.asarray(v) / p for k, v in sigma.items()},
+        contacts=contacts,
+    )
+    return results
+
+
+def read_config(path: str | Path) -> tuple[CompactionConfig, str]:
+    """The config stored in the compaction file ``path`` and its TOML text
+    (:func:`cdjax.io.open_file`'s errors)."""
+    return io.read_config(path, "compaction", CompactionConfig)
+
+
+def restore_state(stored: io.StoredState, fresh: State) -> State:
+    """``fresh`` (the same model's state, any buffers; one scene or a stacked batch) with
+    the arrays of ``stored``, in ``fresh``'s dtype.
+
+    The neighbour list is left as in ``fresh``: the caller re-allocates it with at least
+    ``stored.neighbor_capacity`` pairs.
+    """
+    dtype = fresh.position.dtype
+    cast = {k: jnp.asarray(v, np.int32 if k == "step" else dtype) for k, v in stored.arrays.items()}
+    contacts = stored.contacts
+    return replace(
+        fresh,
+        **cast,
+        contacts=ContactSet(
+            **{
+                fld.name: jnp.asarray(contacts[fld.name]) if fld.name in contacts else None
+                for fld in dataclasses.fields(ContactSet)
+            }
+        ),
+    )
+
+
+def restore_progress(stored: io.StoredProgress, model: Model, rest: RestConfig) -> Progress:
+    """A scene's :class:`cdjax.driver.Progress` from its stored form: counters, series,
+    and a rest monitor for ``model`` with the stored memory and last verdict."""
+    progress = Progress(steps=stored.steps, wall_time=stored.wall_time, series=Series(**stored.series))
+    progress.blocked = stored.blocked
+    progress.finished = stored.finished
+    progress.monitor = RestMonitor.for_model(rest, model)
+    if stored.monitor is not None:
+        progress.monitor.restore(stored.monitor)
+    if stored.verdict is not None:
+        progress.verdict = Verdict(**stored.verdict)
+    return progress
+
+
+def resume(path: str | Path) -> tuple[CompactionConfig, str, Model, np.ndarray, State, Progress]:
+    """Everything needed to continue the run stored in the compaction file ``path``:
+    its config and TOML text, the model, the deposit (N, 3) [R], the state and the
+    progress; :func:`run` on them gives bitwise the uninterrupted run's result.
+
+    The model is rebuilt from the stored config (the deposit is deterministic in the
+    seed); the state, buffers and the rest monitor are restored exactly.  Raises
+    :class:`~cdjax.errors.FileFormatError` if ``path`` is missing, not HDF5, not a
+    compaction file, or holds no usable checkpoint.
+    """
+    stored = io.read_run_checkpoint(path, "`cdjax compact --resume`")
+    config = io.config_from_text(stored.config_text, CompactionConfig, path)
+    model, fresh = build(config, stored.initial)
+    state = restore_state(stored.state, fresh)
+    progress = restore_progress(stored.scenes[0], model, config.rest)
+    state = replace(
+        state,
+        neighbors=allocate_neighbors(
+            model, state.position, state.piston_height, capacity=stored.state.neighbor_capacity
+        ),
+    )
+    return config, stored.config_text, model, stored.initial, state, progress

@@ -14,7 +14,7 @@ import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
-from cdjax.params import InputError
+from cdjax.errors import InputError
 
 C = TypeVar("C")
 
@@ -123,17 +123,37 @@ def load(cls: type[C], path: str | Path, overrides: typing.Sequence[str] = ()) -
     """Read TOML ``path`` into ``cls`` with ``--set`` style overrides.
 
     Returns the config and the TOML text it came from (with overrides as comments).
+    Raises :class:`InputError` naming ``path`` if it is missing, unreadable, not text or
+    not valid TOML, and naming the key (and ``path``) if a key or value is invalid.
     """
-    text = Path(path).read_text()
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such config file (a TOML file, e.g. configs/paper.toml).") from None
+    except IsADirectoryError:
+        raise InputError(f"{path} is a folder, not a TOML config file.") from None
+    except UnicodeDecodeError:
+        raise InputError(
+            f"{path} is not a TOML config file (it is not text; a result file? A config is "
+            "TOML text such as configs/paper.toml; a run continues with --resume FILE)."
+        ) from None
+    except OSError as err:
+        raise InputError(f"{path}: cannot read the config file ({err.strerror or err}).") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise InputError(f"{path}: invalid TOML: {err}") from err
     for assignment in overrides:
         set_key(data, assignment)
+    try:
+        config = from_dict(cls, data)
+    except InputError as err:
+        given = " ".join(f"--set {o}" for o in overrides)
+        raise InputError(f"{path}{' with ' + given if given else ''}: {err}") from None
     if overrides:
         text += "\n# overrides: " + " ".join(overrides) + "\n"
-    return from_dict(cls, data), text
+    return config, text
 
 
 def dumps(config: Any) -> str:

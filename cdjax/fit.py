@@ -31,13 +31,14 @@ import functools
 import math
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
-from cdjax import batch, derivatives, sweep
+from cdjax import batch, derivatives, io, sweep
 from cdjax.compaction import CompactionConfig, _positive, build, deposit, dtype_of
 from cdjax.model import Model, State
 from cdjax.params import InputError, Rows
@@ -488,6 +489,43 @@ def verify(config: FitConfig, fitted: dict[str, float], seeds: int, first_seed: 
     return {k: v.reshape(-1) for k, v in sweep.results(c, models, states, progress, initial).items()}
 
 
+def save(path: str | Path, config: FitConfig, config_text: str, result: FitResult) -> None:
+    """Write the fit's trajectory so far to the fit file ``path`` (atomic; layout in
+    :func:`cdjax.io.write_fit`): one row per step, per-seed values (S columns), the
+    gradients per unit of each free value (G columns).  Raises
+    :class:`~cdjax.errors.InputError` if ``path``'s folder does not exist."""
+    steps = result.steps
+    g = len(result.groups)
+    s = config.fit.seeds
+
+    def rows(get: Callable[[Step], object], width: int | None) -> np.ndarray:
+        shape = (0,) if width is None else (0, width)
+        return np.array([get(st) for st in steps]) if steps else np.zeros(shape)
+
+    sigma = result.targets.sigma_zz_plus
+    attrs = {
+        "message": result.message,
+        "free": [",".join(group) for group in result.groups],
+        "target_porosity": result.targets.porosity,
+        "target_sigma_zz_plus": np.nan if sigma is None else sigma,
+        "simulations": result.simulations,
+    }
+    datasets = {
+        "seeds": config.scene.seed + np.arange(config.fit.seeds),
+        "values": rows(lambda st: st.values, g),
+        "porosity": rows(lambda st: st.porosity, s),
+        "sigma_zz_plus": rows(lambda st: st.sigma_zz_plus, s),
+        "gradient_porosity": rows(lambda st: st.gradient_porosity, g),
+        "gradient_sigma_zz_plus": rows(lambda st: st.gradient_sigma, g),
+        "step_kind": np.array([st.kind for st in steps], dtype=str),
+        "porosity_mean": rows(lambda st: st.mean, None),
+        "porosity_sem": rows(lambda st: st.sem, None),
+        "loss": rows(lambda st: st.loss, None),
+        "wall_s": rows(lambda st: st.wall_s, None),
+    }
+    io.write_fit(path, config, config_text, result.status, attrs, datasets)
+
+
 __all__ = [
     "OPTIMIZERS",
     "FitConfig",
@@ -500,5 +538,6 @@ __all__ = [
     "parse_free",
     "prepared",
     "safeguarded_newton",
+    "save",
     "verify",
 ]

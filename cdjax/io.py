@@ -1,4 +1,17 @@
-"""HDF5 files of compaction runs: results, time series, checkpoints (atomic writes).
+"""HDF5 files of cdjax runs: their layouts, reading and writing them (atomic writes).
+
+This module only serialises: file formats, HDF5 groups, attributes and datasets, state
+arrays ↔ file.  It computes nothing and builds nothing: the run modules compute what is
+written (:func:`cdjax.compaction.save`, :func:`cdjax.sweep.save`, :func:`cdjax.fit.save`)
+and rebuild a run from what is read (:func:`cdjax.compaction.resume`,
+:func:`cdjax.sweep.resume`).  It imports only :mod:`cdjax.config` (TOML text ↔ config
+dataclass) and :mod:`cdjax.errors`.
+
+Every reader opens its file with :func:`open_file`, which raises
+:class:`~cdjax.errors.FileFormatError` (an :class:`~cdjax.errors.InputError`) naming the
+file, what it is and what was expected when the file is missing, is a folder, is not
+HDF5, or is not a cdjax file of the kind wanted (``format`` attribute, see
+:data:`KINDS`).
 
 Layout of a compaction file (the names are part of the public interface; see README):
 
@@ -19,7 +32,12 @@ Layout of a compaction file (the names are part of the public interface; see REA
   ``sigma_zz_minus`` (units of p), ``coordination``, contact counts and threshold
   fractions, ``blocked``, ``sim_time``, ``steps``, ``wall_time_s``; datasets ``sigma``,
   ``sigma_plus``, ``sigma_minus`` (3, 3), in units of p;
-* ``checkpoint/``: what :func:`load_checkpoint` needs to resume.
+* ``checkpoint/``: what a resume needs (:func:`read_run_checkpoint`): the state's arrays
+  (``position`` … ``step``, ``contacts/``; attribute ``neighbor_capacity``), attributes
+  ``steps``, ``wall_time``, ``blocked``, ``finished``, the rest monitor's memory
+  (``monitor/``) and last verdict (``verdict`` attributes), ``series/``.
+
+The layouts of sweep and fit files are in :func:`write_sweep` and :func:`write_fit`.
 
 Every write goes to ``FILE.tmp`` first and is then renamed over ``FILE``: a crash or a
 Ctrl-C never leaves a half-written file.
@@ -31,37 +49,135 @@ import contextlib
 import dataclasses
 import os
 import tomllib
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import h5py
-import jax
 import numpy as np
 
 from cdjax import __version__
 from cdjax import config as cfgmod
-from cdjax._pytree import replace
-from cdjax.batch import share_buffers, stack, unstack
-from cdjax.batch import take as batch_take
-from cdjax.compaction import CompactionConfig, build, measurements, state_stress
-from cdjax.driver import Progress, Series
-from cdjax.fit import FitConfig, FitResult
-from cdjax.measure import branch_vectors, contact_forces
-from cdjax.model import ContactSet, Model, State
-from cdjax.params import InputError
-from cdjax.rest import RestMonitor, Verdict
-from cdjax.simulate import allocate_neighbors
-from cdjax.sweep import GRID_FIELDS, SweepConfig, SweepProgress, build_sweep, merge, new_progress, points
-from cdjax.sweep import results as sweep_results
+from cdjax.errors import FileFormatError, InputError
 
-FORMAT = "cdjax.compaction"
+if TYPE_CHECKING:  # annotations only: io imports no run module
+    from cdjax.driver import Progress, RunProgress, Series
+    from cdjax.model import State
+
+C = TypeVar("C")
+
+#: The kinds of cdjax file: their ``format`` attribute and the command that writes them.
+KINDS: dict[str, tuple[str, str]] = {
+    "compaction": ("cdjax.compaction", "cdjax compact"),
+    "sweep": ("cdjax.sweep", "cdjax sweep"),
+    "fit": ("cdjax.fit", "cdjax fit"),
+}
+FORMAT = KINDS["compaction"][0]
+SWEEP_FORMAT = KINDS["sweep"][0]
+FIT_FORMAT = KINDS["fit"][0]
+
+
+# --- opening, checking, writing -------------------------------------------------------
+
+
+def _wanted(kind: str, reader: str | None) -> str:
+    writer = KINDS[kind][1]
+    if reader:
+        return f"{reader} reads {kind} files (written by `{writer}`)"
+    return f"expected a cdjax {kind} file (written by `{writer}`)"
+
+
+def _text(value: Any) -> Any:
+    return value.decode(errors="replace") if isinstance(value, bytes) else value
+
+
+@contextlib.contextmanager
+def open_file(path: str | Path, kind: str, reader: str | None = None) -> Iterator[h5py.File]:
+    """Open the cdjax file ``path`` of kind ``kind`` (a key of :data:`KINDS`) for reading.
+
+    ``reader``: who reads it, for the messages (e.g. "`cdjax report`").  Raises
+    :class:`~cdjax.errors.FileFormatError` naming ``path``, what it is and what was
+    expected if it is missing, a folder, unreadable, not HDF5, or not a cdjax ``kind``
+    file (another kind, or a ``format`` this cdjax does not know).
+    """
+    fmt = KINDS[kind][0]
+    wanted = _wanted(kind, reader)
+    p = Path(path)
+    if not p.exists():
+        raise FileFormatError(f"{path} does not exist: {wanted}.")
+    if p.is_dir():
+        raise FileFormatError(f"{path} is a folder, not a file: {wanted}.")
+    try:
+        f = h5py.File(p, "r")
+    except OSError as err:
+        if not os.access(p, os.R_OK):
+            raise FileFormatError(f"{path} cannot be read (permission denied).") from None
+        if not h5py.is_hdf5(p):
+            raise FileFormatError(f"{path} is not an HDF5 file: {wanted}.") from None
+        reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise FileFormatError(
+            f"{path} cannot be opened ({reason}): is another process writing it, or was it cut short?"
+        ) from None
+    with f:
+        found = _text(f.attrs.get("format"))
+        if found != fmt:
+            other = [k for k, (form, _) in KINDS.items() if form == found]
+            if other:
+                what = f"is a cdjax {other[0]} file, not a {kind} file"
+            elif found is None:
+                what = "is an HDF5 file but not a cdjax file (no 'format' attribute)"
+            else:
+                what = f"has format {found!r}, which cdjax {__version__} does not read"
+            raise FileFormatError(f"{path} {what}: {wanted}.")
+        yield f
+
+
+def require(f: h5py.File, name: str, kind: str) -> Any:
+    """``f[name]`` of the cdjax ``kind`` file ``f``, or
+    :class:`~cdjax.errors.FileFormatError` naming the file if it lacks it."""
+    if name not in f:
+        raise FileFormatError(
+            f"{f.filename} has no '{name}': not a complete cdjax {kind} file (cut short, or "
+            "written by another cdjax)."
+        )
+    return f[name]
+
+
+def _stored_config(f: h5py.File, kind: str) -> str:
+    """The effective config (TOML text) a cdjax file holds in attribute ``config``."""
+    if "config" not in f.attrs:
+        raise FileFormatError(
+            f"{f.filename} has no 'config' attribute: not a complete cdjax {kind} file (cut short, or "
+            "written by another program)."
+        )
+    return str(_text(f.attrs["config"]))
+
+
+def check_writable(path: str | Path) -> None:
+    """Raise :class:`~cdjax.errors.InputError` unless a file can be written at ``path``:
+    its folder exists and is writable, and ``path`` is not a folder.  (Cheap: call it
+    before a run starts, not after.)"""
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{path} is a folder: give a file name for the output, e.g. {p / 'out.h5'}.")
+    parent = p.parent
+    if not parent.is_dir():
+        raise InputError(f"{path}: the folder {parent} does not exist (create it, or write elsewhere).")
+    if not os.access(parent, os.W_OK):
+        raise InputError(f"{path}: the folder {parent} is not writable.")
 
 
 @contextlib.contextmanager
 def atomic_h5(path: str | Path) -> Iterator[h5py.File]:
-    """Open ``path.tmp`` for writing; on success rename it over ``path``."""
+    """Open ``path.tmp`` for writing; on success rename it over ``path``.
+
+    A failure (an exception in the ``with`` body, a crash) leaves ``path`` as it was and
+    no ``path.tmp``.  Raises :class:`~cdjax.errors.InputError` if ``path``'s folder does
+    not exist or ``path`` is a folder (:func:`check_writable`); ``OSError`` if the file
+    cannot be written otherwise.
+    """
     path = Path(path)
+    check_writable(path)
     tmp = path.with_name(path.name + ".tmp")
     try:
         with h5py.File(tmp, "w") as f:
@@ -87,7 +203,9 @@ def _flat_config(config: Any) -> dict[str, Any]:
     return out
 
 
-def _write_header(f: h5py.File, config: CompactionConfig, text: str, status: str, fmt: str = FORMAT) -> None:
+def _write_header(f: h5py.File, config: Any, text: str, status: str, fmt: str = FORMAT) -> None:
+    import jax  # (lazily: reading files needs no JAX)
+
     f.attrs["format"] = fmt
     f.attrs["cdjax_version"] = __version__
     f.attrs["jax_version"] = jax.__version__
@@ -104,10 +222,36 @@ def _write_header(f: h5py.File, config: CompactionConfig, text: str, status: str
         g.attrs[k] = v
 
 
-def _write_series(g: h5py.Group, series: Series) -> None:
-    for k, v in series.arrays().items():
-        g.create_dataset(k, data=v)
+# --- configs --------------------------------------------------------------------------
 
+
+def config_from_text(text: str, cls: type[C], source: str | Path) -> C:
+    """The config dataclass ``cls`` of the TOML ``text`` stored in file ``source``.
+
+    Raises :class:`~cdjax.errors.FileFormatError` naming ``source`` if the stored config
+    is not one of ``cls`` (e.g. written by a cdjax with other config keys)."""
+    try:
+        return cfgmod.from_dict(cls, tomllib.loads(text))
+    except (InputError, tomllib.TOMLDecodeError) as err:
+        what = f"its stored config does not fit cdjax {__version__}"
+        raise FileFormatError(f"{source}: {what}: {err}") from None
+
+
+def read_config_text(path: str | Path, kind: str, reader: str | None = None) -> str:
+    """The effective config (TOML text, attribute ``config``) of the cdjax ``kind`` file
+    ``path`` (:func:`open_file`'s errors)."""
+    with open_file(path, kind, reader) as f:
+        return _stored_config(f, kind)
+
+
+def read_config(path: str | Path, kind: str, cls: type[C], reader: str | None = None) -> tuple[C, str]:
+    """The config stored in the cdjax ``kind`` file ``path``, as ``cls`` (e.g.
+    ``read_config(path, "sweep", SweepConfig)``), and its TOML text."""
+    text = read_config_text(path, kind, reader)
+    return config_from_text(text, cls, path), text
+
+
+# --- states and progress --------------------------------------------------------------
 
 _STATE_ARRAYS = (
     "position",
@@ -120,51 +264,90 @@ _STATE_ARRAYS = (
 )
 
 
+@dataclasses.dataclass
+class StoredState:
+    """A state's arrays as a file holds them (NumPy; one scene, or a stacked batch with a
+    leading axis).  :func:`cdjax.compaction.restore_state` puts them into a fresh state.
+
+    ``arrays``: ``position``, ``velocity``, ``angular_velocity`` (…, N, 3) [R, R/τ, 1/τ],
+    ``piston_height`` [R], ``piston_velocity`` [R/τ], ``time`` [τ], ``step``;
+    ``contacts``: the stored fields of the :class:`cdjax.ContactSet`;
+    ``neighbor_capacity``: the neighbour-list capacity the run had (pairs).
+    """
+
+    arrays: dict[str, np.ndarray]
+    contacts: dict[str, np.ndarray]
+    neighbor_capacity: int
+
+
+@dataclasses.dataclass
+class StoredProgress:
+    """One scene's progress as a file holds it (see :class:`cdjax.driver.Progress`;
+    :func:`cdjax.compaction.restore_progress` rebuilds it).
+
+    ``series``: the time series' lists by name; ``monitor``: the rest monitor's memory
+    (:meth:`cdjax.rest.RestMonitor.to_arrays`) or None; ``verdict``: the fields of its last
+    :class:`cdjax.rest.Verdict` or None; ``wall_time`` in s (0 for a scene of a sweep).
+    """
+
+    steps: int
+    blocked: bool
+    finished: bool
+    series: dict[str, list]
+    wall_time: float = 0.0
+    monitor: dict[str, np.ndarray] | None = None
+    verdict: dict[str, Any] | None = None
+
+
+@dataclasses.dataclass
+class Checkpoint:
+    """What a file holds to resume its run: the config's TOML text, the deposits
+    (N, 3) for a compaction or (B, N, 3) for a sweep [R], the state, one progress per
+    scene, the scenes' numbers (None: a sweep file from before split sweeps, holding
+    every scene) and the run's wall time [s]."""
+
+    config_text: str
+    initial: np.ndarray
+    state: StoredState
+    scenes: list[StoredProgress]
+    indices: list[int] | None
+    wall_time: float
+
+
+def _write_series(g: h5py.Group, series: Series) -> None:
+    for k, v in series.arrays().items():
+        g.create_dataset(k, data=v)
+
+
+def _read_series(g: h5py.Group) -> dict[str, list]:
+    return {k: np.asarray(v).tolist() for k, v in g.items()}
+
+
 def _write_state(g: h5py.Group, state: State) -> None:
     """The arrays of a state (one scene, or a stacked batch with a leading axis)."""
     for name in _STATE_ARRAYS:
         g.create_dataset(name, data=np.asarray(getattr(state, name)))
     c = g.create_group("contacts")
-    for field in dataclasses.fields(ContactSet):
+    for field in dataclasses.fields(state.contacts):
         value = getattr(state.contacts, field.name)
         if value is not None:
             c.create_dataset(field.name, data=np.asarray(value))
     g.attrs["neighbor_capacity"] = state.neighbors.spec.capacity
 
 
-def _restore_state(g: h5py.Group, fresh: State) -> State:
-    """``fresh`` (same model, any buffers) with the arrays stored by :func:`_write_state`.
-
-    The neighbour list is left as in ``fresh``: the caller re-allocates it with at least
-    ``g.attrs["neighbor_capacity"]`` pairs.
-    """
-    dtype = fresh.position.dtype
-    arrays = {k: np.asarray(g[k]) for k in _STATE_ARRAYS}
+def _read_state(g: h5py.Group) -> StoredState:
+    """What :func:`_write_state` stored."""
     contacts = {k: np.asarray(v) for k, v in g["contacts"].items()}
     if "travel" not in contacts:
-        raise InputError(
+        raise FileFormatError(
             f"{g.file.filename} was written by an earlier cdjax (no contact travel, which the "
             "blocked-state criterion needs): it cannot be resumed; start the run again."
         )
-    cast = {k: jax.numpy.asarray(v, np.int32 if k == "step" else dtype) for k, v in arrays.items()}
-    return replace(
-        fresh,
-        **cast,
-        contacts=ContactSet(
-            **{fld.name: _maybe(contacts, fld.name) for fld in dataclasses.fields(ContactSet)}
-        ),
+    return StoredState(
+        arrays={k: np.asarray(g[k]) for k in _STATE_ARRAYS},
+        contacts=contacts,
+        neighbor_capacity=int(g.attrs["neighbor_capacity"]),
     )
-
-
-def _write_checkpoint(f: h5py.File, state: State, progress: Progress) -> None:
-    g = f.create_group("checkpoint")
-    _write_state(g, state)
-    g.attrs["steps"] = progress.steps
-    g.attrs["wall_time"] = progress.wall_time
-    g.attrs["blocked"] = progress.blocked
-    g.attrs["finished"] = progress.finished
-    _write_monitor(g, progress)
-    _write_series(g.create_group("series"), progress.series)
 
 
 def _write_monitor(g: h5py.Group, progress: Progress) -> None:
@@ -178,35 +361,44 @@ def _write_monitor(g: h5py.Group, progress: Progress) -> None:
         v.attrs.update(dataclasses.asdict(progress.verdict))
 
 
-def _read_monitor(g: h5py.Group, progress: Progress, model: Model, config: CompactionConfig) -> None:
-    """Restore what :func:`_write_monitor` stored into ``progress``."""
-    progress.monitor = RestMonitor.for_model(config.rest, model)
-    if "monitor" in g:
-        progress.monitor.restore({k: np.asarray(v) for k, v in g["monitor"].items()})
-    if "verdict" in g:
-        progress.verdict = Verdict(**{k: _scalar(v) for k, v in g["verdict"].attrs.items()})
+def _read_monitor(g: h5py.Group) -> tuple[dict[str, np.ndarray] | None, dict[str, Any] | None]:
+    """What :func:`_write_monitor` stored: the monitor's arrays and the verdict's fields."""
+    monitor = {k: np.asarray(v) for k, v in g["monitor"].items()} if "monitor" in g else None
+    verdict = {k: _scalar(v) for k, v in g["verdict"].attrs.items()} if "verdict" in g else None
+    return monitor, verdict
 
 
 def _scalar(v: Any) -> Any:
     return v.item() if isinstance(v, np.generic) else v
 
 
+# --- compaction files -----------------------------------------------------------------
+
+
 def write_run(
     path: str | Path,
-    config: CompactionConfig,
+    config: Any,
     config_text: str,
-    model: Model,
     initial: np.ndarray,
     state: State,
     progress: Progress,
-) -> dict[str, float]:
-    """Write a run file (final results if finished, else a checkpoint); atomic."""
+    *,
+    measurements: dict[str, float],
+    stress: dict[str, np.ndarray],
+    contacts: dict[str, np.ndarray],
+) -> None:
+    """Write a compaction file (layout: module docstring); atomic.
+
+    ``config``: the :class:`cdjax.compaction.CompactionConfig`; ``initial``: the deposit
+    (N, 3) [R]; ``state``, ``progress``: the run's; ``measurements``: the ``results/``
+    attributes (stresses in units of p); ``stress``: ``sigma``, ``sigma_plus``,
+    ``sigma_minus`` (3, 3) in units of p; ``contacts``: the ``final/contacts/`` datasets
+    (the valid contacts only).  :func:`cdjax.compaction.save` computes them.
+    """
     if progress.finished:
         status = "blocked" if progress.blocked else "not blocked"
     else:
         status = "interrupted" if progress.steps else "running"
-    p = config.piston.pressure
-    results = measurements(model, state, p, progress)
     with atomic_h5(path) as f:
         _write_header(f, config, config_text, status)
         f.create_dataset("initial/positions", data=initial)
@@ -216,18 +408,14 @@ def write_run(
         fin.create_dataset("angular_velocities", data=np.asarray(state.angular_velocity))
         for name in ("piston_height", "piston_velocity", "time", "step"):
             fin.attrs[name] = np.asarray(getattr(state, name))
-        forces = contact_forces(model, state)
-        valid = np.asarray(forces.valid)
         cg = fin.create_group("contacts")
-        for name in ("i", "j", "normal", "gap", "normal_force", "force", "torsion", "rolling"):
-            cg.create_dataset(name, data=np.asarray(getattr(forces, name))[valid])
-        cg.create_dataset("branch", data=np.asarray(branch_vectors(model, state, forces))[valid])
+        for name, values in contacts.items():
+            cg.create_dataset(name, data=values)
         _write_series(f.create_group("series"), progress.series)
         r = f.create_group("results")
-        s = state_stress(model, state, progress)
-        for name, tensor in (("sigma", s.total), ("sigma_plus", s.plus), ("sigma_minus", s.minus)):
-            r.create_dataset(name, data=np.asarray(tensor) / p)
-        for k, v in results.items():
+        for name, tensor in stress.items():
+            r.create_dataset(name, data=tensor)
+        for k, v in measurements.items():
             r.attrs[k] = v
         r.attrs["blocked"] = progress.blocked
         r.attrs["finished"] = progress.finished
@@ -235,71 +423,57 @@ def write_run(
         r.attrs["wall_time_s"] = progress.wall_time
         if progress.verdict is not None:
             r.attrs["stop_reason"] = progress.verdict.summary(config.rest)
-        _write_checkpoint(f, state, progress)
-    return results
+        g = f.create_group("checkpoint")
+        _write_state(g, state)
+        g.attrs["steps"] = progress.steps
+        g.attrs["wall_time"] = progress.wall_time
+        g.attrs["blocked"] = progress.blocked
+        g.attrs["finished"] = progress.finished
+        _write_monitor(g, progress)
+        _write_series(g.create_group("series"), progress.series)
 
 
-def read_config(path: str | Path) -> tuple[CompactionConfig, str]:
-    """The config stored in a run file."""
-    with h5py.File(path, "r") as f:
-        if f.attrs.get("format") != FORMAT:
-            raise ValueError(f"{path} is not a cdjax compaction file (format {f.attrs.get('format')!r}).")
-        text = str(f.attrs["config"])
-    return _config_from_text(text), text
-
-
-def load_checkpoint(path: str | Path) -> tuple[CompactionConfig, str, Model, np.ndarray, State, Progress]:
-    """Everything needed to continue the run stored in ``path``.
-
-    The model is rebuilt from the stored config (the deposit is deterministic in the
-    seed); the state, buffers and the rest monitor are restored exactly.
-    """
-    with h5py.File(path, "r") as f:
-        if f.attrs.get("format") != FORMAT:
-            raise ValueError(f"{path} is not a cdjax compaction file.")
-        text = str(f.attrs["config"])
-        g = f["checkpoint"]
-        series = Series(**{k: np.asarray(v).tolist() for k, v in g["series"].items()})
+def read_run_checkpoint(path: str | Path, reader: str | None = None) -> Checkpoint:
+    """The ``checkpoint/`` of the compaction file ``path`` (:func:`open_file`'s errors;
+    :class:`~cdjax.errors.FileFormatError` if it is incomplete or from a cdjax without
+    contact travel).  :func:`cdjax.compaction.resume` rebuilds the run from it."""
+    with open_file(path, "compaction", reader) as f:
+        text = _stored_config(f, "compaction")
+        initial = np.asarray(require(f, "initial/positions", "compaction"))
+        g = require(f, "checkpoint", "compaction")
         attrs = dict(g.attrs)
-        initial = np.asarray(f["initial/positions"])
-        config = _config_from_text(text)
-        model, fresh = build(config, initial)
-        state = _restore_state(g, fresh)
-        progress = Progress(steps=int(attrs["steps"]), wall_time=float(attrs["wall_time"]), series=series)
-        progress.blocked = bool(attrs.get("blocked", False))
-        progress.finished = bool(attrs.get("finished", False))
-        _read_monitor(g, progress, model, config)
-    state = replace(
-        state,
-        neighbors=allocate_neighbors(
-            model, state.position, state.piston_height, capacity=int(attrs["neighbor_capacity"])
-        ),
-    )
-    return config, text, model, initial, state, progress
+        monitor, verdict = _read_monitor(g)
+        scene = StoredProgress(
+            steps=int(attrs["steps"]),
+            wall_time=float(attrs["wall_time"]),
+            blocked=bool(attrs.get("blocked", False)),
+            finished=bool(attrs.get("finished", False)),
+            series=_read_series(g["series"]),
+            monitor=monitor,
+            verdict=verdict,
+        )
+        return Checkpoint(text, initial, _read_state(g), [scene], None, scene.wall_time)
 
 
-def _maybe(arrays: dict[str, np.ndarray], name: str) -> Any:
-    return jax.numpy.asarray(arrays[name]) if name in arrays else None
-
-
-def _config_from_text(text: str) -> CompactionConfig:
-    data = tomllib.loads(text)
-    return cfgmod.from_dict(CompactionConfig, data)
-
-
-SWEEP_FORMAT = "cdjax.sweep"
+# --- sweep files ----------------------------------------------------------------------
 
 
 def write_sweep(
     path: str | Path,
-    config: SweepConfig,
+    config: Any,
     config_text: str,
-    models: Model,
     states: State,
-    progress: SweepProgress,
+    progress: RunProgress,
     initial: list[np.ndarray],
-) -> dict[str, np.ndarray]:
+    results: dict[str, np.ndarray],
+    labels: Sequence[tuple[float, float, int]],
+) -> None:
     """Write a sweep file (results so far, series, checkpoint); atomic.
+
+    ``config``: the :class:`cdjax.sweep.SweepConfig`; ``states``: the stacked states of
+    the scenes ``progress`` holds; ``initial``: their deposits (N, 3) [R]; ``results``:
+    the result arrays (n_t, n_n, n_seeds); ``labels``: (μ_t, μ_n, seed) of every scene
+    of the sweep.  :func:`cdjax.sweep.save` computes them.
 
     Layout (public; see README): attributes as a compaction file (``format``
     "cdjax.sweep") plus ``wall_time_s`` and ``n_scenes``; datasets ``mu_t`` (n_t),
@@ -307,20 +481,20 @@ def write_sweep(
     ``porosity``, ``sigma_zz``, ``sigma_zz_plus``, ``sigma_zz_minus`` (units of p),
     ``blocked``, ``finished``, ``steps``, ``sim_time`` (τ), ``initial_porosity``,
     ``coordination``, ``piston_height`` (R); ``series/scene_BBB/`` per scene (attributes
-    ``mu_t``, ``mu_n``, ``seed``); ``initial/positions`` (B, N, 3); ``checkpoint/``.
+    ``mu_t``, ``mu_n``, ``seed``); ``initial/positions`` (B, N, 3); ``checkpoint/``
+    (the stacked state's arrays, ``indices`` (B,), ``steps``, ``blocked``, ``finished``
+    (B,), attribute ``wall_time``, ``scene_BBB/`` each scene's rest monitor).
     Values of unfinished scenes are those of their current state.
     """
     if progress.finished:
         status = "finished"
     else:
         status = "interrupted" if any(p.steps for p in progress.scenes) else "running"
-    res = sweep_results(config, models, states, progress, initial)
     with atomic_h5(path) as f:
-        _write_sweep_results(f, config, config_text, status, res, progress.wall_time)
+        _write_sweep_results(f, config, config_text, status, results, progress.wall_time)
         f.attrs["scenes_held"] = len(progress.indices)
         f.create_dataset("initial/positions", data=np.stack(initial))
         series = f.create_group("series")
-        labels = points(config)
         for b, p in zip(progress.indices, progress.scenes, strict=True):
             mu_t, mu_n, seed = labels[b]
             g = series.create_group(f"scene_{b:03d}")
@@ -336,12 +510,11 @@ def write_sweep(
             g.create_dataset(name, data=np.array([getattr(p, name) for p in progress.scenes]))
         for b, p in zip(progress.indices, progress.scenes, strict=True):
             _write_monitor(g.create_group(f"scene_{b:03d}"), p)
-    return res
 
 
 def _write_sweep_results(
     f: h5py.File,
-    config: SweepConfig,
+    config: Any,
     config_text: str,
     status: str,
     res: dict[str, np.ndarray],
@@ -360,7 +533,7 @@ def _write_sweep_results(
 
 def write_merged_sweep(
     path: str | Path,
-    config: SweepConfig,
+    config: Any,
     config_text: str,
     res: dict[str, np.ndarray],
     wall_time: float,
@@ -369,7 +542,7 @@ def write_merged_sweep(
 ) -> None:
     """The combined result file of a sweep split over processes (results only; the
     series and checkpoints stay in the part files named in attribute ``parts``);
-    ``attrs``: further file attributes."""
+    ``wall_time`` in s; ``attrs``: further file attributes.  Atomic."""
     status = "finished" if bool(np.all(res["finished"])) else "interrupted"
     with atomic_h5(path) as f:
         _write_sweep_results(f, config, config_text, status, res, wall_time)
@@ -377,105 +550,99 @@ def write_merged_sweep(
         f.attrs.update(attrs or {})
 
 
-def merge_sweep_parts(path: str | Path, parts: list[str | Path]) -> dict[str, np.ndarray]:
-    """Combine the part files of a split sweep (``cdjax sweep --num-processes N``, with or
-    without a coordinator) into the combined file ``path``: results only, the series and
-    checkpoints stay in the parts.  Part p must hold the scenes b ≡ p (mod N), in the order
-    given; all parts must hold the same config (its values; the TOML text, comments
-    included, is part 0's).  ``wall_time_s`` of the combined file is
-    the sum of the parts' (the compute spent, whether they ran one after another or side
-    by side); attribute ``parts_wall_time_s`` lists them.  Unfinished parts are merged
-    too (status "interrupted").  Returns the merged result arrays."""
-    n = len(parts)
-    if n < 2:
-        raise InputError(f"merging needs at least 2 part files, got {n}.")
-    configs, texts, results, walls = [], [], [], []
-    for p, part in enumerate(parts):
-        config, text = read_sweep_config(part)
-        texts.append(text)
-        with h5py.File(part, "r") as f:
-            indices = np.asarray(f["checkpoint/indices"])
-            expected = np.arange(p, config.n_scenes, n)
-            if not np.array_equal(indices, expected):
-                raise InputError(
-                    f"{part} holds scenes {indices.tolist()[:4]}…, not part {p} of {n} "
-                    f"(scenes {expected.tolist()[:4]}…): give the parts in order 0 … {n - 1}."
+@dataclasses.dataclass
+class SweepResults:
+    """The results of a sweep file (or of one part of a split sweep): the effective
+    config's TOML text, the scenes the file holds, the result arrays (n_t, n_n, n_seeds)
+    by name, and ``wall_time_s`` [s]."""
+
+    config_text: str
+    indices: np.ndarray
+    arrays: dict[str, np.ndarray]
+    wall_time: float
+
+
+def read_sweep_results(path: str | Path, fields: Sequence[str], reader: str | None = None) -> SweepResults:
+    """The result arrays ``fields`` of the sweep file ``path`` and the scenes it holds
+    (``checkpoint/indices``; a results-only copy keeps them).  :func:`open_file`'s
+    errors, and :class:`~cdjax.errors.FileFormatError` if a field is missing."""
+    with open_file(path, "sweep", reader) as f:
+        indices = np.asarray(require(f, "checkpoint/indices", "sweep"))
+        arrays = {k: np.asarray(require(f, k, "sweep")) for k in fields}
+        wall = float(f.attrs.get("wall_time_s", np.nan))
+        return SweepResults(_stored_config(f, "sweep"), indices, arrays, wall)
+
+
+def read_sweep_checkpoint(path: str | Path, reader: str | None = None) -> Checkpoint:
+    """The ``checkpoint/`` of the sweep file ``path`` (every scene it holds).
+
+    :func:`open_file`'s errors, and :class:`~cdjax.errors.FileFormatError` if the file is a
+    results-only copy (:func:`results_only`) or incomplete.  :func:`cdjax.sweep.resume`
+    rebuilds the sweep from it."""
+    with open_file(path, "sweep", reader) as f:
+        if f.attrs.get("results_only", False):
+            raise FileFormatError(
+                f"{path} is a results-only copy (`cdjax slim`, no checkpoint): it cannot be resumed."
+            )
+        text = _stored_config(f, "sweep")
+        initial = np.asarray(require(f, "initial/positions", "sweep"))
+        g = require(f, "checkpoint", "sweep")
+        # files written before sweeps could be split over processes hold every scene
+        indices = [int(b) for b in g["indices"]] if "indices" in g else None
+        numbers = range(len(g["steps"])) if indices is None else indices
+        scenes = []
+        for k, b in enumerate(numbers):
+            monitor, verdict = _read_monitor(g[f"scene_{b:03d}"])
+            scenes.append(
+                StoredProgress(
+                    steps=int(g["steps"][k]),
+                    blocked=bool(g["blocked"][k]),
+                    finished=bool(g["finished"][k]),
+                    series=_read_series(f[f"series/scene_{b:03d}"]),
+                    monitor=monitor,
+                    verdict=verdict,
                 )
-            results.append({k: np.asarray(f[k]) for k in GRID_FIELDS})
-            walls.append(float(f.attrs["wall_time_s"]))
-        configs.append(config)
-    if any(c != configs[0] for c in configs):  # values, not text: comments may differ
-        raise InputError("the part files hold different configs: they are not parts of one sweep.")
-    res = merge(results, n)
-    names = [Path(q).name for q in parts]
-    write_merged_sweep(path, configs[0], texts[0], res, sum(walls), names, {"parts_wall_time_s": walls})
-    return res
+            )
+        return Checkpoint(text, initial, _read_state(g), scenes, indices, float(g.attrs["wall_time"]))
 
 
 def results_only(src: str | Path, dst: str | Path) -> None:
     """Write a copy of the sweep file ``src`` without its checkpoint state and deposits:
     the result arrays, the series (gzip) and the scene indices, enough for ``cdjax merge``
     and ``cdjax report`` (a few MB instead of ~15 MB for 36 paper scenes), not for a
-    resume.  Atomic."""
-    with h5py.File(src, "r") as f, atomic_h5(dst) as g:
-        if f.attrs.get("format") != SWEEP_FORMAT:
-            raise InputError(f"{src} is not a cdjax sweep file (format {f.attrs.get('format')!r}).")
-        g.attrs.update(dict(f.attrs))
-        g.attrs["results_only"] = True
-        for name, item in f.items():
-            if isinstance(item, h5py.Dataset):
-                g.create_dataset(name, data=item[()])
-        if "series" in f:
-            for scene, group in f["series"].items():
-                out = g.create_group(f"series/{scene}")
-                out.attrs.update(dict(group.attrs))
-                for k, v in group.items():
-                    out.create_dataset(k, data=v[()], compression="gzip", shuffle=True)
-        g.create_dataset("checkpoint/indices", data=f["checkpoint/indices"][()])
+    resume.  Atomic.  :func:`open_file`'s errors for ``src``; ``dst`` as
+    :func:`atomic_h5`."""
+    with open_file(src, "sweep", "`cdjax slim`") as f:
+        indices = require(f, "checkpoint/indices", "sweep")[()]
+        with atomic_h5(dst) as g:
+            g.attrs.update(dict(f.attrs))
+            g.attrs["results_only"] = True
+            for name, item in f.items():
+                if isinstance(item, h5py.Dataset):
+                    g.create_dataset(name, data=item[()])
+            if "series" in f:
+                for scene, group in f["series"].items():
+                    out = g.create_group(f"series/{scene}")
+                    out.attrs.update(dict(group.attrs))
+                    for k, v in group.items():
+                        out.create_dataset(k, data=v[()], compression="gzip", shuffle=True)
+            g.create_dataset("checkpoint/indices", data=indices)
 
 
-def read_sweep_config(path: str | Path) -> tuple[SweepConfig, str]:
-    """The config stored in a sweep file."""
-    with h5py.File(path, "r") as f:
-        if f.attrs.get("format") != SWEEP_FORMAT:
-            raise ValueError(f"{path} is not a cdjax sweep file (format {f.attrs.get('format')!r}).")
-        text = str(f.attrs["config"])
-    return cfgmod.from_dict(SweepConfig, tomllib.loads(text)), text
+# --- fit files ------------------------------------------------------------------------
 
 
-def load_sweep(path: str | Path) -> tuple[SweepConfig, str, Model, State, SweepProgress, list[np.ndarray]]:
-    """Everything needed to continue the sweep stored in ``path`` (bitwise resume)."""
-    config, text = read_sweep_config(path)
-    with h5py.File(path, "r") as f:
-        if f.attrs.get("results_only", False):
-            raise InputError(f"{path} is a results-only copy (no checkpoint): it cannot be resumed.")
-        initial = list(np.asarray(f["initial/positions"]))
-        g = f["checkpoint"]
-        # files written before sweeps could be split over processes hold every scene
-        indices = [int(b) for b in g["indices"]] if "indices" in g else list(range(config.n_scenes))
-        labels = points(config)
-        deposits = {labels[b][2]: x for b, x in zip(indices, initial, strict=True)}
-        models, fresh, _ = build_sweep(config, deposits, indices)
-        states = _restore_state(g, fresh)
-        capacity = int(g.attrs["neighbor_capacity"])
-        progress = new_progress(config, indices)
-        progress.wall_time = float(g.attrs["wall_time"])
-        for b, p in enumerate(progress.scenes):
-            p.steps = int(g["steps"][b])
-            p.blocked = bool(g["blocked"][b])
-            p.finished = bool(g["finished"][b])
-            _read_monitor(g[f"scene_{indices[b]:03d}"], p, batch_take(models, b), config)
-            s = f[f"series/scene_{indices[b]:03d}"]
-            p.series = Series(**{k: np.asarray(v).tolist() for k, v in s.items()})
-    shared = share_buffers(unstack(models), unstack(states), min_neighbor_capacity=capacity)
-    return config, text, models, stack(shared), progress, initial
-
-
-FIT_FORMAT = "cdjax.fit"
-
-
-def write_fit(path: str | Path, config: FitConfig, config_text: str, result: FitResult) -> None:
-    """A fit's whole trajectory (atomic).  Layout (public; see the README):
+def write_fit(
+    path: str | Path,
+    config: Any,
+    config_text: str,
+    status: str,
+    attrs: dict[str, Any],
+    datasets: dict[str, np.ndarray],
+) -> None:
+    """A fit's whole trajectory (atomic); :func:`cdjax.fit.save` gathers ``attrs`` and
+    ``datasets`` (arrays of strings are stored as HDF5 strings).  Layout (public; see the
+    README):
 
     file attributes as for a compaction file plus ``status`` ("running", "converged",
     "unreachable", "not converged"), ``message``, ``free`` (the groups, e.g.
@@ -487,39 +654,21 @@ def write_fit(path: str | Path, config: FitConfig, config_text: str, result: Fit
     of each free value), ``step_kind`` (n,) (the step taken from that row: adam,
     newton, secant, bisection, capped, gauss-newton; empty on the last); ``seeds`` (S,).
     """
-    steps = result.steps
     with atomic_h5(path) as f:
-        _write_header(f, config, config_text, result.status, FIT_FORMAT)
-        f.attrs["message"] = result.message
-        f.attrs["free"] = [",".join(g) for g in result.groups]
-        f.attrs["target_porosity"] = result.targets.porosity
-        sigma = result.targets.sigma_zz_plus
-        f.attrs["target_sigma_zz_plus"] = np.nan if sigma is None else sigma
-        f.attrs["simulations"] = result.simulations
-        f.create_dataset("seeds", data=config.scene.seed + np.arange(config.fit.seeds))
-        g = len(result.groups)
-        s = config.fit.seeds
-
-        def rows(get: Any, width: int | None) -> np.ndarray:
-            shape = (0,) if width is None else (0, width)
-            return np.array([get(st) for st in steps]) if steps else np.zeros(shape)
-
-        f.create_dataset("values", data=rows(lambda st: st.values, g))
-        f.create_dataset("porosity", data=rows(lambda st: st.porosity, s))
-        f.create_dataset("sigma_zz_plus", data=rows(lambda st: st.sigma_zz_plus, s))
-        f.create_dataset("gradient_porosity", data=rows(lambda st: st.gradient_porosity, g))
-        f.create_dataset("gradient_sigma_zz_plus", data=rows(lambda st: st.gradient_sigma, g))
-        f.create_dataset("step_kind", data=np.array([st.kind for st in steps], dtype=h5py.string_dtype()))
-        for name in ("mean", "sem", "loss", "wall_s"):
-            key = {"mean": "porosity_mean", "sem": "porosity_sem"}.get(name, name)
-            f.create_dataset(key, data=rows(lambda st, n=name: getattr(st, n), None))
+        _write_header(f, config, config_text, status, FIT_FORMAT)
+        f.attrs.update(attrs)
+        for name, data in datasets.items():
+            data = np.asarray(data)
+            if data.dtype.kind == "U":
+                f.create_dataset(name, data=data.astype(object), dtype=h5py.string_dtype())
+            else:
+                f.create_dataset(name, data=data)
 
 
 def read_fit(path: str | Path) -> dict[str, Any]:
-    """The datasets and attributes of a fit file, as NumPy arrays and Python values."""
-    with h5py.File(path, "r") as f:
-        if f.attrs.get("format") != FIT_FORMAT:
-            raise ValueError(f"{path} is not a cdjax fit file (format {f.attrs.get('format')!r}).")
+    """The datasets and attributes of a fit file, as NumPy arrays and Python values
+    (:func:`open_file`'s errors)."""
+    with open_file(path, "fit") as f:
         out: dict[str, Any] = {k: np.asarray(v) for k, v in f.items() if isinstance(v, h5py.Dataset)}
         out.update({k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in f.attrs.items()})
     return out

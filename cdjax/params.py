@@ -13,10 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cdjax._pytree import pytree_dataclass
-
-
-class InputError(ValueError):
-    """Invalid user input.  The message names the offending field and the fix."""
+from cdjax.errors import InputError  # (also importable from here, as before)
 
 
 @pytree_dataclass

@@ -12,12 +12,16 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import h5py
 import numpy as np
+
+from cdjax import io
+from cdjax.errors import FileFormatError, InputError
 
 #: The paper's Table 1: (μ_t, μ_n) → (σ_zz, σ⁺_zz, σ⁻_zz) in units of p.
 PAPER_TABLE1: dict[tuple[float, float], tuple[float, float, float]] = {
@@ -57,13 +61,11 @@ class SweepData:
 
 
 def _load_one(path: str | Path) -> SweepData:
-    with h5py.File(path, "r") as f:
-        if f.attrs.get("format") != "cdjax.sweep":
-            raise ValueError(f"{path} is not a cdjax sweep file (format {f.attrs.get('format')!r}).")
+    with io.open_file(path, "sweep", "`cdjax report`") as f:
         names = [k for k in f if isinstance(f[k], h5py.Dataset) and f[k].ndim == 3]
         return SweepData(
-            mu_t=np.asarray(f["mu_t"]),
-            mu_n=np.asarray(f["mu_n"]),
+            mu_t=np.asarray(io.require(f, "mu_t", "sweep")),
+            mu_n=np.asarray(io.require(f, "mu_n", "sweep")),
             fields={k: np.asarray(f[k]) for k in names},
             attrs={k: _plain(v) for k, v in f.attrs.items()},
         )
@@ -84,29 +86,36 @@ def load(*paths: str | Path) -> SweepData:
     files of one sweep (same config; e.g. the parts finished so far): each seed is taken
     from the file that holds it at every grid point.  ``wall_time_s`` is then the sum of
     the files' and attribute ``files`` names them.
+
+    Raises :class:`~cdjax.errors.FileFormatError` if a path is not a sweep file
+    (:func:`cdjax.io.open_file`), :class:`~cdjax.errors.InputError` if the files are not
+    parts of one sweep, hold a seed twice, or no seed at every grid point.
     """
     if not paths:
-        raise ValueError("load needs at least one sweep file.")
+        raise InputError("load needs at least one sweep file.")
     parts = [_load_one(p) for p in paths]
     first = parts[0]
     if len(parts) > 1:
-        from cdjax.io import read_sweep_config  # (values, not text: comments may differ)
-
-        config = read_sweep_config(paths[0])[0]
-        for path in paths[1:]:
-            if read_sweep_config(path)[0] != config:
-                raise ValueError(f"{path} holds another config than {paths[0]}: not parts of one sweep.")
+        # the stored effective configs, compared as values (the TOML the files were given
+        # with, comments included, may differ)
+        config = tomllib.loads(str(first.attrs["config"]))
+        for path, d in zip(paths[1:], parts[1:], strict=True):
+            if tomllib.loads(str(d.attrs["config"])) != config:
+                raise InputError(f"{path} holds another config than {paths[0]}: not parts of one sweep.")
+    for path, d in zip(paths, parts, strict=True):
+        if "steps" not in d.fields:
+            raise FileFormatError(f"{path} has no 'steps': not a complete cdjax sweep file.")
     # a part of a split sweep holds only some seeds (the others: steps −1)
     held = [np.all(d.fields["steps"] >= 0, axis=(0, 1)) for d in parts]
     if any(np.any(a & b) for k, a in enumerate(held) for b in held[k + 1 :]):
-        raise ValueError(f"the files {[str(p) for p in paths]} hold the same seed twice.")
+        raise InputError(f"the files {[str(p) for p in paths]} hold the same seed twice.")
     owner = np.full(held[0].shape, -1)
     for k, h in enumerate(held):
         owner[h] = k
     keep = np.flatnonzero(owner >= 0)
     if not len(keep):
         names = ", ".join(map(str, paths))
-        raise ValueError(f"{names}: no seed is held at every grid point: nothing to report.")
+        raise InputError(f"{names}: no seed is held at every grid point: nothing to report.")
     fields = {
         name: np.stack([parts[owner[s]].fields[name][..., s] for s in keep], axis=-1) for name in first.fields
     }

@@ -19,11 +19,12 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
+from pathlib import Path
 
 import jax
 import numpy as np
 
-from cdjax import batch, driver
+from cdjax import batch, driver, io
 from cdjax.compaction import (
     CompactionConfig,
     build,
@@ -31,6 +32,8 @@ from cdjax.compaction import (
     deposit_porosity,
     dtype_of,
     measurements,
+    restore_progress,
+    restore_state,
 )
 from cdjax.driver import Progress, RunProgress
 from cdjax.model import Model, State
@@ -241,3 +244,97 @@ def merge(parts: list[dict[str, np.ndarray]], n_processes: int) -> dict[str, np.
     return {
         name: np.take_along_axis(np.stack([p[name] for p in parts]), owner, axis=0)[0] for name in parts[0]
     }
+
+
+# --- saving a sweep, rebuilding one from its file, merging part files -------------------
+
+
+def save(
+    path: str | Path,
+    config: SweepConfig,
+    config_text: str,
+    models: Model,
+    states: State,
+    progress: SweepProgress,
+    initial: list[np.ndarray],
+) -> dict[str, np.ndarray]:
+    """Write the sweep to the sweep file ``path`` (atomic; layout in
+    :func:`cdjax.io.write_sweep`): the :func:`results` so far, the series and the
+    checkpoint that :func:`resume` continues.  Returns the results (arrays of shape
+    (n_t, n_n, n_seeds), stresses in units of p).  Raises
+    :class:`~cdjax.errors.InputError` if ``path``'s folder does not exist."""
+    res = results(config, models, states, progress, initial)
+    io.write_sweep(path, config, config_text, states, progress, initial, res, points(config))
+    return res
+
+
+def read_config(path: str | Path) -> tuple[SweepConfig, str]:
+    """The config stored in the sweep file ``path`` and its TOML text
+    (:func:`cdjax.io.open_file`'s errors)."""
+    return io.read_config(path, "sweep", SweepConfig)
+
+
+def resume(path: str | Path) -> tuple[SweepConfig, str, Model, State, SweepProgress, list[np.ndarray]]:
+    """Everything needed to continue the sweep stored in ``path`` (a whole sweep or one
+    part of a split one): config and TOML text, stacked models and states, progress and
+    deposits (N, 3) [R]; :func:`run` on them gives bitwise the uninterrupted sweep.
+
+    Raises :class:`~cdjax.errors.FileFormatError` if ``path`` is missing, not HDF5, not a
+    sweep file, a results-only copy, or incomplete.
+    """
+    stored = io.read_sweep_checkpoint(path, "`cdjax sweep --resume`")
+    config = io.config_from_text(stored.config_text, SweepConfig, path)
+    initial = list(stored.initial)
+    indices = list(range(config.n_scenes)) if stored.indices is None else stored.indices
+    labels = points(config)
+    seeds = {labels[b][2]: x for b, x in zip(indices, initial, strict=True)}
+    models, fresh, _ = build_sweep(config, seeds, indices)
+    states = restore_state(stored.state, fresh)
+    progress = new_progress(config, indices)
+    progress.wall_time = stored.wall_time
+    progress.scenes = [
+        restore_progress(p, batch.take(models, b), config.rest) for b, p in enumerate(stored.scenes)
+    ]
+    shared = batch.share_buffers(
+        batch.unstack(models), batch.unstack(states), min_neighbor_capacity=stored.state.neighbor_capacity
+    )
+    return config, stored.config_text, models, batch.stack(shared), progress, initial
+
+
+def merge_files(path: str | Path, parts: list[str | Path]) -> dict[str, np.ndarray]:
+    """Combine the part files of a split sweep (``cdjax sweep --num-processes N``, with or
+    without a coordinator) into the combined file ``path``: results only, the series and
+    checkpoints stay in the parts.  Part p must hold the scenes b ≡ p (mod N), in the order
+    given; all parts must hold the same config (its values; the TOML text, comments
+    included, is part 0's).  ``wall_time_s`` of the combined file is
+    the sum of the parts' (the compute spent, whether they ran one after another or side
+    by side); attribute ``parts_wall_time_s`` lists them.  Unfinished parts are merged
+    too (status "interrupted").  Returns the merged result arrays.
+
+    Raises :class:`~cdjax.errors.InputError` for fewer than 2 parts, parts out of order
+    or of different sweeps, :class:`~cdjax.errors.FileFormatError` for a part that is
+    not a sweep file.
+    """
+    n = len(parts)
+    if n < 2:
+        raise InputError(f"merging needs at least 2 part files, got {n}.")
+    configs, texts, results_, walls = [], [], [], []
+    for p, part in enumerate(parts):
+        stored = io.read_sweep_results(part, GRID_FIELDS, "`cdjax merge`")
+        config = io.config_from_text(stored.config_text, SweepConfig, part)
+        expected = np.arange(p, config.n_scenes, n)
+        if not np.array_equal(stored.indices, expected):
+            raise InputError(
+                f"{part} holds scenes {stored.indices.tolist()[:4]}…, not part {p} of {n} "
+                f"(scenes {expected.tolist()[:4]}…): give the parts in order 0 … {n - 1}."
+            )
+        configs.append(config)
+        texts.append(stored.config_text)
+        results_.append(stored.arrays)
+        walls.append(stored.wall_time)
+    if any(c != configs[0] for c in configs):  # values, not text: comments may differ
+        raise InputError("the part files hold different configs: they are not parts of one sweep.")
+    res = merge(results_, n)
+    names = [Path(q).name for q in parts]
+    io.write_merged_sweep(path, configs[0], texts[0], res, sum(walls), names, {"parts_wall_time_s": walls})
+    return res

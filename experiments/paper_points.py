@@ -21,7 +21,7 @@ from pathlib import Path
 import h5py
 import jax
 
-from cdjax import compaction, io
+from cdjax import compaction
 from cdjax import config as cfgmod
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,7 +61,7 @@ def run_variant(name: str, overrides: list[str], runs: Path) -> dict:
         if status in ("blocked", "not blocked"):
             with h5py.File(path) as f:
                 return {"status": status, **{k: _py(v) for k, v in f["results"].attrs.items()}}
-        config, text, model, initial, state, progress = io.load_checkpoint(path)
+        config, text, model, initial, state, progress = compaction.resume(path)
         print(f"[{name}] resuming at step {progress.steps}", flush=True)
     else:
         config, text = cfgmod.load(compaction.CompactionConfig, ROOT / "configs" / "paper.toml", overrides)
@@ -80,10 +80,10 @@ def run_variant(name: str, overrides: list[str], runs: Path) -> dict:
             )
 
     def checkpoint(st, pr):
-        io.write_run(path, config, text, model, initial, st, pr)
+        compaction.save(path, config, text, model, initial, st, pr)
 
     state, progress = compaction.run(config, model, state, progress, on_chunk=show, checkpoint=checkpoint)
-    results = io.write_run(path, config, text, model, initial, state, progress)
+    results = compaction.save(path, config, text, model, initial, state, progress)
     status = "blocked" if progress.blocked else "not blocked"
     out = {
         "status": status,

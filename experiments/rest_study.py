@@ -39,7 +39,7 @@ import benchlib  # (first: XLA CPU devices)
 import jax
 import numpy as np
 
-from cdjax import batch, compaction, driver, io, sweep
+from cdjax import batch, compaction, driver, sweep
 from cdjax import config as cfgmod
 from cdjax.measure import porosity_of_height
 
@@ -123,7 +123,7 @@ def stage_runs(summary: dict) -> None:
             ),
         )
         wall = time.perf_counter() - t0
-        res = io.write_run(path, config, text, model, initial, state, progress)
+        res = compaction.save(path, config, text, model, initial, state, progress)
         series = progress.series.arrays()
         t_stop = progress.steps * float(model.dt)
         freeze = freeze_time(series, res["porosity"])
@@ -168,7 +168,7 @@ def scene_record(config, p, label, e_stop: float) -> dict:
 def stage_sweep(summary: dict) -> None:
     if not SWEEP.exists():
         raise SystemExit(f"{SWEEP} missing: run the sweep first (module docstring).")
-    config, _, models, _, progress, _ = io.load_sweep(SWEEP)
+    config, _, models, _, progress, _ = sweep.resume(SWEEP)
     if not progress.finished:
         raise SystemExit(f"{SWEEP} is not finished: cdjax sweep --resume {SWEEP}")
     labels = sweep.points(config)
@@ -193,7 +193,7 @@ def stage_sweep(summary: dict) -> None:
 
 def stage_cut(summary: dict) -> None:
     """The formerly cut scenes, as a batch with the grid's rows (like the sweep)."""
-    sweep_config, _ = io.read_sweep_config(SWEEP)
+    sweep_config, _ = sweep.read_config(SWEEP)
     rows = sweep.rows_of(sweep_config)
     configs = [sweep.scene_config(sweep_config, t, n, s) for t, n, s in CUT]
     built = [compaction.build(c, rows=rows) for c in configs]
@@ -226,7 +226,7 @@ _CACHE: dict[str, tuple] = {}
 
 
 def stage_continuation(summary: dict) -> None:
-    config, _, models, states, progress, _ = io.load_sweep(SWEEP)
+    config, _, models, states, progress, _ = sweep.resume(SWEEP)
     labels = sweep.points(config)
     wanted = [(t, 0.0) for t in config.sweep.mu_t] + list(MORE)
     picks = [k for k, b in enumerate(progress.indices) if labels[b][:2] in wanted]

@@ -37,7 +37,7 @@ import jax
 import numpy as np
 
 import cdjax
-from cdjax import batch, compaction, io, sweep
+from cdjax import batch, compaction, sweep
 from cdjax import config as cfgmod
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -147,7 +147,7 @@ def run_variant(scene: str, name: str, v: dict, seeds: int) -> dict:
         done = False
     if not done:
         if path.exists():
-            config, text, models, states, progress, initial = io.load_sweep(path)
+            config, text, models, states, progress, initial = sweep.resume(path)
         else:
             config, text = cfgmod.load(
                 sweep.SweepConfig, ROOT / SCENES[scene]["config"], overrides(scene, v, seeds)
@@ -156,11 +156,11 @@ def run_variant(scene: str, name: str, v: dict, seeds: int) -> dict:
             progress = sweep.new_progress(config)
 
         def checkpoint(st, pr) -> None:
-            io.write_sweep(path, config, text, models, st, pr, initial)
+            sweep.save(path, config, text, models, st, pr, initial)
 
         t0 = time.perf_counter()
         states, progress = sweep.run(config, models, states, progress, checkpoint=checkpoint)
-        io.write_sweep(path, config, text, models, states, progress, initial)
+        sweep.save(path, config, text, models, states, progress, initial)
         print(f"{scene} {name}: {time.perf_counter() - t0:.0f} s", flush=True)
     with h5py.File(path) as f:
         res = {k: np.asarray(f[k]).ravel().tolist() for k in sweep.GRID_FIELDS}
@@ -180,14 +180,14 @@ def cut_variant(scene: str, name: str) -> None:
     been at rest but whose rest criterion cannot fire (the μ_n = 0 twist mode, README),
     when waiting for its cut at ``rest.max_time`` is not affordable."""
     path = RUNS / f"{scene}_{name}.h5"
-    config, text, models, states, progress, initial = io.load_sweep(path)
+    config, text, models, states, progress, initial = sweep.resume(path)
     if progress.finished:
         raise SystemExit(f"{path} is finished already")
     for p in progress.scenes:
         p.finished = True
     t = float(np.max(np.asarray(states.time)))
     text += f"\n# cut by hand at t = {t:g} τ (experiments/speed_vs_error.py --cut)\n"
-    io.write_sweep(path, config, text, models, states, progress, initial)
+    sweep.save(path, config, text, models, states, progress, initial)
     print(f"{path}: cut at t = {t:g} τ")
 
 
@@ -223,7 +223,7 @@ def gs_check(scene: str, ks: tuple[int, ...] = (20, 50, 200, 1000), mid_steps: i
     sys.path.insert(0, str(ROOT / "tests"))
     from gs_compare import jacobi_errors, reference_of
 
-    config, _, models, states, _, initial = io.load_sweep(RUNS / f"{scene}_reference.h5")
+    config, _, models, states, _, initial = sweep.resume(RUNS / f"{scene}_reference.h5")
     final_model, final = batch.take(models, 0), batch.take(states, 0)
     single = sweep.scene_config(config, *sweep.points(config)[0])
     model, state = compaction.build(single, initial[0], rows=sweep.rows_of(config))

@@ -84,7 +84,7 @@ def test_interrupted_and_resumed_run_is_bitwise_identical(blocked_run, tmp_path:
         return chunks["n"] == 3
 
     def checkpoint(st, pr):
-        io.write_run(path, config, text, model, initial, st, pr)
+        compaction.save(path, config, text, model, initial, st, pr)
 
     state, progress = compaction.run(
         config, model, state, compaction.Progress(), checkpoint=checkpoint, stop=stop
@@ -93,7 +93,7 @@ def test_interrupted_and_resumed_run_is_bitwise_identical(blocked_run, tmp_path:
     with h5py.File(path) as f:
         assert f.attrs["status"] == "interrupted"
     # a fresh process would do exactly this:
-    config2, _, model2, initial2, state2, progress2 = io.load_checkpoint(path)
+    config2, _, model2, initial2, state2, progress2 = compaction.resume(path)
     assert config2 == config and np.array_equal(initial2, initial)
     state2, progress2 = compaction.run(config2, model2, state2, progress2)
     assert progress2.blocked and progress2.steps == ref_progress.steps
@@ -106,7 +106,7 @@ def test_result_file_layout_and_atomic_write(blocked_run, tmp_path: Path):
     config, model, state, progress = blocked_run
     path = tmp_path / "out.h5"
     initial = compaction.deposit(config)
-    results = io.write_run(path, config, cfgmod.dumps(config), model, initial, state, progress)
+    results = compaction.save(path, config, cfgmod.dumps(config), model, initial, state, progress)
     assert not (tmp_path / "out.h5.tmp").exists()
     with h5py.File(path) as f:
         assert f.attrs["format"] == "cdjax.compaction" and f.attrs["status"] == "blocked"
@@ -121,7 +121,7 @@ def test_result_file_layout_and_atomic_write(blocked_run, tmp_path: Path):
             assert name in f["results"].attrs
         assert f["results"].attrs["sigma_zz"] == pytest.approx(results["sigma_zz"])
         np.testing.assert_allclose(f["results/sigma"][2, 2], results["sigma_zz"])
-    assert io.read_config(path)[0] == config
+    assert compaction.read_config(path)[0] == config
     # a write that fails half-way leaves the previous file untouched
     before = path.read_bytes()
     with pytest.raises(RuntimeError), io.atomic_h5(path) as f:

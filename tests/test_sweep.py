@@ -6,7 +6,7 @@ import h5py
 import numpy as np
 import pytest
 
-from cdjax import batch, compaction, io, sweep
+from cdjax import batch, compaction, sweep
 from cdjax import config as cfgmod
 from cdjax.params import InputError
 
@@ -94,20 +94,20 @@ def test_resume_is_bitwise_and_file_layout(tmp_path):
         states,
         sweep.new_progress(config),
         stop=stop,
-        checkpoint=lambda s, p: io.write_sweep(path, config, text, models, s, p, initial),
+        checkpoint=lambda s, p: sweep.save(path, config, text, models, s, p, initial),
     )
     assert calls["n"] == 1 and not cut.finished
     with h5py.File(path) as f:
         assert f.attrs["format"] == "cdjax.sweep" and f.attrs["status"] == "interrupted"
         assert f["porosity"].shape == (2, 1, 2)
-    config2, _, models2, states2, progress2, _ = io.load_sweep(path)
+    config2, _, models2, states2, progress2, _ = sweep.resume(path)
     assert config2 == config
     states2, progress2 = sweep.run(config2, models2, states2, progress2)
     np.testing.assert_array_equal(np.asarray(states2.position), np.asarray(ref_states.position))
     assert [p.steps for p in progress2.scenes] == [p.steps for p in ref.scenes]
     assert [p.series.porosity for p in progress2.scenes] == [p.series.porosity for p in ref.scenes]
 
-    res = io.write_sweep(path, config, text, models2, states2, progress2, initial)
+    res = sweep.save(path, config, text, models2, states2, progress2, initial)
     with h5py.File(path) as f:
         for name in (
             "porosity",
@@ -199,7 +199,7 @@ def test_parts_without_coordinator_merge_to_the_one_program_result(tmp_path, cap
         for name in ("porosity", "sigma_zz_plus", "steps", "blocked", "initial_porosity"):
             np.testing.assert_allclose(f[name][:], one[name], atol=1e-10, err_msg=name)
     # a part file loads for a resume (its series are named by global scene number)
-    _, _, _, _, progress1, _ = io.load_sweep(tmp_path / "split.part1of2.h5")
+    _, _, _, _, progress1, _ = sweep.resume(tmp_path / "split.part1of2.h5")
     assert progress1.indices == [1, 3] and progress1.finished
     assert progress1.scenes[1].steps == int(one["steps"].ravel()[3])
     # a part alone reports the seeds it holds (here: part p = the deposit seed p)
@@ -219,7 +219,7 @@ def test_parts_without_coordinator_merge_to_the_one_program_result(tmp_path, cap
     assert merged.attrs["parts"] == ["split.part0of2.h5", "split.part1of2.h5"]
     parts = [tmp_path / "split.part1of2.h5", tmp_path / "split.part0of2.h5"]
     with pytest.raises(InputError, match="not part 0 of 2"):
-        io.merge_sweep_parts(tmp_path / "bad.h5", parts)
+        sweep.merge_files(tmp_path / "bad.h5", parts)
     # results-only copies of the parts (archived without checkpoints) merge the same
     slim = tmp_path / "slim"
     slim.mkdir()
@@ -227,7 +227,7 @@ def test_parts_without_coordinator_merge_to_the_one_program_result(tmp_path, cap
         name = f"split.part{p}of2.h5"
         assert cli.main(["slim", str(tmp_path / name), "--out", str(slim / name)]) == 0
     with pytest.raises(InputError, match="cannot be resumed"):
-        io.load_sweep(slim / "split.part0of2.h5")
+        sweep.resume(slim / "split.part0of2.h5")
     again = tmp_path / "again.h5"
     for p in (0, 1):
         (slim / f"split.part{p}of2.h5").rename(slim / f"again.part{p}of2.h5")
