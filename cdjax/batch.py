@@ -6,7 +6,7 @@ differ in their contact-law parameters, deposits, piston loads — anything that
 array — but share one structure: the same constraint rows (pick the union of what the
 scenes need: :meth:`cdjax.params.Rows.needed_by` of a law holding the whole grid's
 values), the same neighbour-list and contact
-buffer sizes (:func:`share_buffers`).
+buffer sizes (:func:`cdjax.buffers.share`).
 
 Layout of the compiled chunk (:func:`run_chunk`):
 
@@ -46,17 +46,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from cdjax._pytree import replace
+from cdjax import buffers
 from cdjax.model import Model, State
-from cdjax.simulate import (
-    GROWTH,
-    allocate_neighbors,
-    contact_slots,
-    count_contacts,
-    empty_info,
-    resize_contacts,
-    steps_chunk,
-)
+from cdjax.simulate import empty_info, steps_chunk
 from cdjax.timestep import StepInfo
 
 T = TypeVar("T")
@@ -93,7 +85,7 @@ def stack(trees: Sequence[T]) -> T:
 
     Raises ``ValueError`` naming the first difference if the structures differ (e.g.
     different constraint rows or buffer sizes: build the scenes with common ``rows``
-    and call :func:`share_buffers` first).
+    and call :func:`cdjax.buffers.share` first).
     """
     if not trees:
         raise ValueError("cannot stack an empty batch")
@@ -103,7 +95,7 @@ def stack(trees: Sequence[T]) -> T:
         if other != first:
             raise ValueError(
                 f"scene {k} differs in structure from scene 0 (static fields, rows or buffer "
-                f"sizes); build all scenes with the same rows and call share_buffers first.\n"
+                f"sizes); build all scenes with the same rows and call cdjax.buffers.share first.\n"
                 f"scene 0: {first}\nscene {k}: {other}"
             )
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
@@ -128,49 +120,6 @@ def batch_size(tree: object) -> int:
 def _permute(tree: T, order: np.ndarray) -> T:
     index = jnp.asarray(order)
     return jax.tree_util.tree_map(lambda a: a[index], tree)
-
-
-def share_buffers(
-    models: Sequence[Model],
-    states: Sequence[State],
-    *,
-    min_neighbor_capacity: int = 0,
-    min_contact_capacity: int = 0,
-) -> list[State]:
-    """Give every scene the same neighbour-list spec and contact capacity (host side).
-
-    Each scene's list is allocated at its own positions; the batch takes the largest
-    pair capacity, cell capacity and grid height, and every scene is re-allocated with
-    those.  The contact buffer holds the most contacts any scene has, with head room,
-    sized by :func:`cdjax.simulate.contact_slots` (as for a single run).  The
-    contact set is kept (sorted by key), so warm starts survive.
-    """
-    fresh = [allocate_neighbors(m, s.position, s.piston_height) for m, s in zip(models, states, strict=True)]
-    capacity = max(min_neighbor_capacity, *(nb.spec.capacity for nb in fresh))
-    cells = [nb.spec.cell_capacity for nb in fresh if nb.spec.cell_capacity is not None]
-    cell_capacity = max(cells) if cells else None
-    z_extent = max(nb.spec.z_extent for nb in fresh)
-    shared = [
-        replace(
-            s,
-            neighbors=allocate_neighbors(
-                m,
-                s.position,
-                s.piston_height,
-                capacity=capacity,
-                z_extent=z_extent,
-                cell_capacity=cell_capacity,
-            ),
-        )
-        for m, s in zip(models, states, strict=True)
-    ]
-    needed = max(count_contacts(m, s) for m, s in zip(models, states, strict=True))
-    slots = max(
-        min_contact_capacity,
-        contact_slots(needed, models[0].n_spheres),
-        *(s.contacts.capacity for s in states),
-    )
-    return [replace(s, contacts=resize_contacts(s.contacts, slots)) for s in shared]
 
 
 def scene_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
@@ -243,28 +192,6 @@ def _pad(tree: T, size: int) -> T:
     )
 
 
-def _grow(models: Model, states: State, infos: list[StepInfo]) -> State:
-    """Shared buffers large enough for the failed steps ``infos`` (host side).
-
-    :func:`cdjax.simulate.reallocate` for a batch, its two parts independent: the
-    neighbour lists are re-allocated (every scene's, shared, :func:`share_buffers`) only
-    when one overflowed, and the contact sets are padded when the contacts outgrew them —
-    the common case in a compaction, which then costs no neighbour-list work.
-    """
-    scenes = unstack(states)
-    if any(bool(s.neighbors.update(s.position).did_buffer_overflow) for s in scenes) or any(
-        int(i.n_contacts) <= states.contacts.capacity for i in infos
-    ):
-        grown = math.ceil(GROWTH * scenes[0].neighbors.spec.capacity)
-        states = stack(share_buffers(unstack(models), scenes, min_neighbor_capacity=grown))
-    needed = max(int(i.n_contacts) for i in infos)
-    capacity = states.contacts.capacity
-    if needed > capacity:
-        padded = contact_slots(needed, models.n_spheres, capacity)
-        states = replace(states, contacts=jax.vmap(lambda c: resize_contacts(c, padded))(states.contacts))
-    return states
-
-
 def _put(tree: T, index: np.ndarray, values: T) -> T:
     """``tree`` with its scenes ``index`` replaced by the scenes of ``values``."""
     at = jnp.asarray(index)
@@ -296,7 +223,7 @@ def advance(
     """Advance scene b of a stacked batch by exactly ``n_steps[b]`` valid steps.
 
     Args:
-      models, states: stacked batch (:func:`stack`, after :func:`share_buffers`).
+      models, states: stacked batch (:func:`stack`, after :func:`cdjax.buffers.share`).
       n_steps: (B,) step budgets; 0 freezes a scene.
       chunk: steps per compiled chunk.
       mesh: device mesh of the batch axis (default :func:`scene_mesh`).  The batch is
@@ -357,7 +284,7 @@ def advance(
                 failed.append(jax.tree_util.tree_map(lambda a: a[k, n_ok[b]], host_info))  # noqa: B023
         done += n_ok
         if failed:
-            states = _grow(models, states, failed)
+            states = stack(buffers.grow_shared(unstack(models), unstack(states), failed))
         if callback is not None:
             callback(states, chunk_infos)
     return states, [_concat(p) for p in pieces]

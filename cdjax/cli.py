@@ -18,7 +18,8 @@ import sys
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
-from cdjax.params import InputError
+from cdjax.errors import InputError
+from cdjax.params import use_precision
 
 
 @contextlib.contextmanager
@@ -49,17 +50,19 @@ def _compact(args: argparse.Namespace) -> int:
     if args.resume:
         if args.config or args.set:
             raise InputError("--resume continues a run with its stored config: give no CONFIG or --set.")
+        use_precision(io.read_config(args.resume)[0].solver.dtype)
         config, text, model, initial, state, progress = io.load_checkpoint(args.resume)
         out = args.out or args.resume
         print(
-            f"resuming {args.resume} at step {progress.steps} (t = {progress.steps * float(model.dt):.1f} τ)"
+            f"resuming {args.resume} at step {progress.steps} "
+            f"(t = {progress.steps * float(model.solver.dt):.1f} τ)"
         )
     else:
         if not args.config or not args.out:
             raise InputError("give a CONFIG and --out FILE.h5 (or --resume FILE.h5).")
         config, text = cfgmod.load(compaction.CompactionConfig, args.config, args.set)
         out = args.out
-        compaction.dtype_of(config)
+        use_precision(config.solver.dtype)
         initial = compaction.deposit(config)
         model, state = compaction.build(config, initial)
         progress = compaction.Progress()
@@ -92,7 +95,7 @@ def _compact(args: argparse.Namespace) -> int:
         )
     results = io.write_run(out, config, text, model, initial, state, progress)
     if not progress.finished:
-        t_now = progress.steps * float(model.dt)
+        t_now = progress.steps * float(model.solver.dt)
         print(f"interrupted at t = {t_now:.1f} τ; resume with: cdjax compact --resume {out}")
         return 130
     status = "blocked" if progress.blocked else "NOT BLOCKED (max_time reached; not a result)"
@@ -162,12 +165,14 @@ def _sweep(args: argparse.Namespace) -> int:
     if args.resume:
         if args.config or args.set:
             raise InputError("--resume continues a sweep with its stored config: give no CONFIG or --set.")
+        use_precision(io.read_sweep_config(out)[0].solver.dtype)
         config, text, models, states, progress, initial = io.load_sweep(out)
         print(f"resuming {out}: {progress.n_finished}/{len(progress.scenes)} scenes finished")
     else:
         if not args.config:
             raise InputError("give a CONFIG and --out FILE.h5 (or --resume FILE.h5).")
         config, text = cfgmod.load(sweep.SweepConfig, args.config, args.set)
+        use_precision(config.solver.dtype)
         scenes = sweep.owned(config, proc, n_proc)
         models, states, initial = sweep.build_sweep(config, scenes=scenes)
         progress = sweep.new_progress(config, scenes)
@@ -281,14 +286,14 @@ def _slim(args: argparse.Namespace) -> int:
 def _fit(args: argparse.Namespace) -> int:
     import jax
 
-    from cdjax import compaction, fit, io
     from cdjax import config as cfgmod
+    from cdjax import fit, io
 
     config, text = cfgmod.load(fit.FitConfig, args.config, args.set)
     groups = fit.parse_free(args.free)
     targets = fit.Targets(porosity=args.target_porosity, sigma_zz_plus=args.target_sigma_plus)
     targets.validate()
-    compaction.dtype_of(config)
+    use_precision(config.solver.dtype)
     f = config.fit
     print(
         f"cdjax fit: free {[','.join(g) for g in groups]} -> porosity {targets.porosity}"

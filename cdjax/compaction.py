@@ -10,117 +10,81 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from cdjax import driver
 from cdjax.deposit import ballistic_deposit
 from cdjax.driver import Progress
+from cdjax.errors import InputError
 from cdjax.measure import Stress, contact_statistics, porosity, stress
 from cdjax.model import Model, State
-from cdjax.params import ContactLaw, InputError, Rows
+from cdjax.params import (
+    AT_LEAST_ONE,
+    NON_NEGATIVE,
+    PISTON_MASS,
+    POSITIVE,
+    ContactLaw,
+    Interval,
+    Param,
+    Piston,
+    Rows,
+    SolverOptions,
+    check_detection,
+)
 from cdjax.rest import RestConfig
-from cdjax.scene import Piston, make_scene
-
-
-def _positive(prefix: str, **values: float) -> None:
-    for name, v in values.items():
-        if not v > 0:
-            raise InputError(f"{prefix}.{name} must be > 0, got {v}.")
+from cdjax.scene import make_scene
 
 
 @dataclasses.dataclass(frozen=True)
 class SceneConfig:
-    n_particles: int = 1015  # number of spheres N [-]
-    box: tuple[float, float] = (25.0, 25.0)  # periodic box Lx, Ly [R]
-    seed: int = 0  # PRNG seed of the deposit [-]
-
-    def validate(self, prefix: str) -> None:
-        if self.n_particles < 1:
-            raise InputError(f"{prefix}.n_particles must be >= 1, got {self.n_particles}.")
-        _positive(prefix, box_x=self.box[0], box_y=self.box[1])
+    n_particles: int = Param(1015, "-", "number of spheres N", kind=int, interval=AT_LEAST_ONE).field()
+    box: tuple[float, float] = Param(
+        (25.0, 25.0), "R", "periodic box lengths Lx, Ly", interval=POSITIVE, length=2
+    ).field()
+    seed: int = Param(0, "-", "PRNG seed of the deposit", kind=int, interval=NON_NEGATIVE).field()
 
 
 @dataclasses.dataclass(frozen=True)
 class DepositConfig:
-    capture_radius: float = 3.0  # centre-to-centre capture distance r_capt [R]
-
-    def validate(self, prefix: str) -> None:
-        if not self.capture_radius >= 2.0:
-            raise InputError(f"{prefix}.capture_radius must be >= 2 R (contact), got {self.capture_radius}.")
-
-
-@dataclasses.dataclass(frozen=True)
-class LawConfig:
-    mu: float = 0.3  # sliding friction μ, Eq. (2) [-]
-    mu_t: float = 0.0  # rolling friction μ_t, Eq. (4) [-]
-    mu_n: float = 0.0  # torsion friction μ_n, Eq. (3) [-]
-    f_coh: float = 1.0  # cohesion force F_coh [F_coh]
-    d_coh: float = 0.05  # cohesion range [R]
-    wall_friction: bool = True  # floor and piston have the friction laws too [-]
-    wall_cohesion: bool = True  # floor and piston are cohesive too [-]
-
-    def validate(self, prefix: str) -> None:
-        for name in ("mu", "mu_t", "mu_n", "f_coh", "d_coh"):
-            if getattr(self, name) < 0:
-                raise InputError(f"{prefix}.{name} must be >= 0, got {getattr(self, name)}.")
-
-    def law(self) -> ContactLaw:
-        return ContactLaw(mu=self.mu, mu_t=self.mu_t, mu_n=self.mu_n, f_coh=self.f_coh, d_coh=self.d_coh)
+    capture_radius: float = Param(
+        3.0,
+        "R",
+        "centre-to-centre capture distance r_capt of the ballistic deposit (>= 2 R: contact)",
+        interval=Interval(2.0),
+    ).field()
 
 
 @dataclasses.dataclass(frozen=True)
 class PistonConfig:
-    mass: float = 1000.0  # piston mass [ρR³]
-    pressure: float = 0.0025  # p = F/(Lx·Ly); paper F_coh/(400 R²) [F_coh/R²]
-    start_gap: float = 0.2  # initial gap above the deposit's highest sphere [R]
-
-    def validate(self, prefix: str) -> None:
-        _positive(prefix, mass=self.mass, pressure=self.pressure)
-        if self.start_gap < 0:
-            raise InputError(f"{prefix}.start_gap must be >= 0, got {self.start_gap}.")
-
-
-@dataclasses.dataclass(frozen=True)
-class SolverConfig:
-    dt: float = 0.1  # time step [τ]
-    iterations: int = 50  # projected Jacobi iterations per step K [-]
-    relaxation: float = 1.0  # Jacobi relaxation ω_r in (0, 2) [-]
-    acceleration: str = "none"  # "none" or "nesterov" (momentum with restarts) [-]
-    overlap_correction: float = 0.0  # β: fraction of an overlap removed per step [-]
-    margin: float = 0.1  # contact detection gap [R]
-    skin: float = 0.5  # neighbour-list skin [R]
-    dtype: str = "float64"  # "float32" or "float64"
-
-    def validate(self, prefix: str) -> None:
-        _positive(prefix, dt=self.dt, margin=self.margin)
-        if self.iterations < 1:
-            raise InputError(f"{prefix}.iterations must be >= 1, got {self.iterations}.")
-        if self.acceleration not in ("none", "nesterov"):
-            raise InputError(
-                f"{prefix}.acceleration must be 'none' or 'nesterov', got {self.acceleration!r}."
-            )
-        if self.dtype not in ("float32", "float64"):
-            raise InputError(f"{prefix}.dtype must be 'float32' or 'float64', got {self.dtype!r}.")
+    mass: float = PISTON_MASS.field()
+    pressure: float = Param(
+        0.0025, "F_coh/R²", "pressure p = F/(Lx·Ly) on the piston; paper F_coh/(400 R²)", interval=POSITIVE
+    ).field()
+    start_gap: float = Param(
+        0.2, "R", "initial gap between the piston and the deposit's highest sphere", interval=NON_NEGATIVE
+    ).field()
 
 
 @dataclasses.dataclass(frozen=True)
 class OutputConfig:
-    series_every: int = 10  # steps between time-series samples [-]
-    # steps per compiled chunk; progress, checkpoints and the rest criterion's decision
-    # come between chunks, so a run stops at most one chunk after its window passes [-]
-    chunk: int = 250
-    checkpoint_minutes: float = 5.0  # wall time between checkpoints [min]
+    series_every: int = Param(
+        10, "steps", "steps between time-series samples", kind=int, interval=AT_LEAST_ONE
+    ).field()
+    chunk: int = Param(
+        250,
+        "steps",
+        "steps per compiled chunk; progress, checkpoints and the rest criterion's "
+        "decision come between chunks, so a run stops at most one chunk after its window passes",
+        kind=int,
+        interval=AT_LEAST_ONE,
+    ).field()
+    checkpoint_minutes: float = Param(5.0, "min", "wall time between checkpoints", interval=POSITIVE).field()
 
     def validate(self, prefix: str) -> None:
-        if self.series_every < 1 or self.chunk < 1:
-            raise InputError(f"{prefix}.series_every and {prefix}.chunk must be >= 1.")
         if self.chunk % self.series_every:
             raise InputError(f"{prefix}.chunk must be a multiple of {prefix}.series_every.")
-        _positive(prefix, checkpoint_minutes=self.checkpoint_minutes)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,28 +93,19 @@ class CompactionConfig:
 
     scene: SceneConfig = SceneConfig()
     deposit: DepositConfig = DepositConfig()
-    law: LawConfig = LawConfig()
+    law: ContactLaw = ContactLaw()
     piston: PistonConfig = PistonConfig()
-    solver: SolverConfig = SolverConfig()
+    solver: SolverOptions = SolverOptions()
     rest: RestConfig = RestConfig()
     output: OutputConfig = OutputConfig()
 
     def validate(self, prefix: str) -> None:
-        if self.law.d_coh >= self.solver.margin:
-            raise InputError(
-                f"solver.margin ({self.solver.margin}) must exceed law.d_coh ({self.law.d_coh})."
-            )
+        check_detection(self.law, self.solver)
 
     @property
     def load(self) -> float:
         """Piston force F = p·Lx·Ly, in F_coh."""
         return self.piston.pressure * self.scene.box[0] * self.scene.box[1]
-
-
-def dtype_of(config: CompactionConfig) -> Any:
-    if config.solver.dtype == "float64" and not jax.config.jax_enable_x64:
-        jax.config.update("jax_enable_x64", True)
-    return jnp.dtype(config.solver.dtype)
 
 
 def deposit(config: CompactionConfig) -> np.ndarray:
@@ -174,9 +129,7 @@ def build(
     ``rows``: the constraint rows to build (default: those the law needs; a batch gives
     the rows its whole grid needs).
     """
-    dtype = dtype_of(config)
     x = deposit(config) if positions is None else positions
-    s = config.solver
     piston = Piston(
         height=float(np.max(x[:, 2])) + 1.0 + config.piston.start_gap,
         mass=config.piston.mass,
@@ -186,18 +139,9 @@ def build(
         x,
         box=config.scene.box,
         piston=piston,
-        law=config.law.law(),
+        law=config.law,
+        solver=config.solver,
         rows=rows,
-        dt=s.dt,
-        iterations=s.iterations,
-        relaxation=s.relaxation,
-        acceleration=s.acceleration,
-        overlap_correction=s.overlap_correction,
-        margin=s.margin,
-        skin=s.skin,
-        wall_friction=config.law.wall_friction,
-        wall_cohesion=config.law.wall_cohesion,
-        dtype=dtype,
     )
 
 

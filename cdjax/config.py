@@ -1,70 +1,33 @@
 """Strict TOML configuration: nested dataclasses, unknown keys and bad values rejected.
 
-A config class is a (frozen) dataclass whose fields are scalars, tuples of scalars or
-nested config dataclasses.  :func:`from_dict` checks every key and type and names the
-offending key (``section.key``) in its error.
+A config class is a (frozen) dataclass whose fields are parameters declared with
+:meth:`cdjax.params.Param.field` (each checked by its own declaration) or nested config
+dataclasses (TOML tables).  :func:`from_dict` rejects unknown keys and names the
+offending key (``section.key``) in every error.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import enum
 import tomllib
-import types
 import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
-from cdjax.params import InputError
+from cdjax.errors import InputError
 
 C = TypeVar("C")
 
 
-def _check_value(where: str, tp: Any, value: Any) -> Any:
-    origin = typing.get_origin(tp)
+def _check_value(where: str, field: dataclasses.Field, tp: Any, value: Any) -> Any:
+    if "param" in field.metadata:
+        return field.metadata["param"].check(where, value)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise InputError(f"{where} must be a table [{where}], got {value!r}.")
         return from_dict(tp, value, prefix=where)
-    if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(tp)
-        if value is None and type(None) in args:
-            return None
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _check_value(where, arg, value)
-            except InputError:
-                continue
-        raise InputError(f"{where}: {value!r} is not a valid {tp}.")
-    if origin is tuple:
-        args = typing.get_args(tp)
-        if not isinstance(value, list | tuple):
-            raise InputError(f"{where} must be a list, got {value!r}.")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_check_value(f"{where}[{k}]", args[0], v) for k, v in enumerate(value))
-        if len(value) != len(args):
-            raise InputError(f"{where} must have {len(args)} entries, got {len(value)}.")
-        return tuple(
-            _check_value(f"{where}[{k}]", a, v) for k, (a, v) in enumerate(zip(args, value, strict=True))
-        )
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise InputError(f"{where} must be a number, got {value!r}.")
-        return float(value)
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise InputError(f"{where} must be an integer, got {value!r}.")
-        return value
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise InputError(f"{where} must be true or false, got {value!r}.")
-        return value
-    if tp is str:
-        if not isinstance(value, str):
-            raise InputError(f"{where} must be a string, got {value!r}.")
-        return value
-    raise TypeError(f"unsupported config field type {tp} at {where}")
+    raise TypeError(f"config field {where} is neither a cdjax.params.Param nor a section")
 
 
 def from_dict(cls: type[C], data: dict[str, Any], prefix: str = "") -> C:
@@ -80,7 +43,7 @@ def from_dict(cls: type[C], data: dict[str, Any], prefix: str = "") -> C:
     for name in fields:
         where = f"{prefix}.{name}" if prefix else name
         if name in data:
-            values[name] = _check_value(where, hints[name], data[name])
+            values[name] = _check_value(where, fields[name], hints[name], data[name])
     instance = cls(**values)
     check = getattr(instance, "validate", None)
     if check is not None:
@@ -96,6 +59,8 @@ def to_dict(config: Any) -> dict[str, Any]:
             return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
         if isinstance(v, tuple):
             return [conv(x) for x in v]
+        if isinstance(v, enum.Enum):
+            return v.value
         return v
 
     return conv(config)

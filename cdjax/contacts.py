@@ -1,7 +1,7 @@
 """Contact detection and the contact frame.
 
 Candidates are sphere pairs from the jax-md neighbour list plus every sphere against
-the floor and the piston.  Those with a surface gap below ``model.margin`` become
+the floor and the piston.  Those with a surface gap below ``model.solver.margin`` become
 contacts, stored in a fixed-capacity array sorted by ``key = i·(N+2) + j`` (so a
 sphere's contacts are contiguous, and warm starting is a sorted search).
 """
@@ -86,15 +86,15 @@ def candidate_keys(model: Model, position: Array, piston_height: Array, neighbor
     ci, cj = jnp.minimum(pi, n - 1), jnp.minimum(pj, n - 1)
     d = displacement(position[cj], position[ci])
     gap = jnp.sqrt(jnp.sum(d * d, axis=-1)) - radius[ci] - radius[cj]
-    keys = [jnp.where(listed & (gap < model.margin), ci * stride + cj, EMPTY_KEY)]
+    keys = [jnp.where(listed & (gap < model.solver.margin), ci * stride + cj, EMPTY_KEY)]
 
     sphere = jnp.arange(n, dtype=jnp.int32)
     if model.floor:
         gap_floor = position[:, 2] - radius
-        keys.append(jnp.where(gap_floor < model.margin, sphere * stride + n, EMPTY_KEY))
+        keys.append(jnp.where(gap_floor < model.solver.margin, sphere * stride + n, EMPTY_KEY))
     if model.piston:
         gap_piston = piston_height - position[:, 2] - radius
-        keys.append(jnp.where(gap_piston < model.margin, sphere * stride + n + 1, EMPTY_KEY))
+        keys.append(jnp.where(gap_piston < model.solver.margin, sphere * stride + n + 1, EMPTY_KEY))
     return jnp.concatenate(keys).astype(jnp.int32)
 
 

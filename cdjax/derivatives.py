@@ -19,9 +19,10 @@ Two modes, both with bounded memory:
   recomputes the rest (about 3 forward runs in all).
 
 Buffers (neighbour list, contact slots) must be large enough for the whole run, since
-nothing can be re-allocated inside a differentiated program: :func:`sized_buffers`
-makes room, and a run that overflowed reports it (``overflow``) — its derivative is
-invalid and :func:`derivatives` raises, naming the fix.
+nothing can be re-allocated inside a differentiated program:
+:func:`cdjax.buffers.sized_for_compaction` makes room, and a run that overflowed reports
+it (``overflow``) — its derivative is invalid and :func:`derivatives` raises, naming
+the fix.
 
 Pathwise derivatives of a long, non-smooth, chaotic compaction are noisy and grow with
 the horizon (``experiments/gradient_quality.py`` measures how); a model with
@@ -39,15 +40,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from cdjax._pytree import pytree_dataclass, replace
+from cdjax.errors import InputError
 from cdjax.measure import porosity, stress
-from cdjax.model import Model, State
-from cdjax.params import InputError
+from cdjax.model import Model, State, with_solver
+from cdjax.params import LAW_PARAMETERS, SMOOTHING, law_parameter
 from cdjax.timestep import step
 
 Array = jnp.ndarray
 
 #: Contact parameters the outcome can be differentiated by (fields of ContactLaw).
-PARAMETERS = ("mu", "mu_t", "mu_n", "f_coh", "d_coh")
+PARAMETERS = LAW_PARAMETERS
 #: Derivative modes of :func:`derivatives`.
 MODES = ("forward", "reverse")
 
@@ -97,22 +99,20 @@ def with_parameters(model: Model, names: Sequence[str], values: Array) -> Model:
     was zero when the scene was built has no rows: build it with ``rows=Rows()``).
     """
     names = check_names(names)
-    row = {"mu": "sliding", "mu_t": "rolling", "mu_n": "torsion", "f_coh": "cohesion", "d_coh": "cohesion"}
-    missing = [n for n in names if not getattr(model.rows, row[n])]
+    missing = [n for n in names if not model.rows.has_row_of(n)]
     if missing:
         raise InputError(
-            f"the model has no {[row[n] for n in missing]} rows, so {missing} cannot vary: build "
+            f"the model has no {[law_parameter(n).row for n in missing]} rows, so {missing} cannot "
+            "vary: build "
             "the scene with rows=cdjax.Rows() (compaction.build(config, rows=Rows()))."
         )
-    law = replace(model.law, **{n: values[k].astype(model.dt.dtype) for k, n in enumerate(names)})
+    law = replace(model.law, **{n: values[k].astype(model.solver.dt.dtype) for k, n in enumerate(names)})
     return replace(model, law=law)
 
 
 def smoothed(model: Model, smoothing: float) -> Model:
     """``model`` with the smoothed laws of temperature ``smoothing`` in [0, 1/2] (0: exact)."""
-    if not (math.isfinite(smoothing) and 0 <= smoothing <= 0.5):
-        raise InputError(f"smoothing must lie in [0, 0.5] (0: the exact laws), got {smoothing}.")
-    return replace(model, smoothing=float(smoothing))
+    return with_solver(model, smoothing=SMOOTHING.check("smoothing", smoothing))
 
 
 def rollout(
@@ -230,39 +230,6 @@ def _divisor_near_sqrt(n: int) -> int:
     return best
 
 
-def sized_buffers(
-    model: Model, state: State, neighbor_factor: float = 3.0, contacts_per_sphere: int = 4
-) -> State:
-    """``state`` with buffers large enough for a compaction (host side).
-
-    The neighbour list gets ``neighbor_factor`` times the capacity the deposit needs
-    (a compaction raises the density from the deposit's towards a dense packing's: ~3×
-    from a loose deposit) and at least ``contacts_per_sphere``·N contact slots.  Too
-    small shows as ``overflow``; :func:`derivatives` raises then.
-    """
-    return sized_batch([model], [state], neighbor_factor, contacts_per_sphere)[0]
-
-
-def sized_batch(
-    models: Sequence[Model],
-    states: Sequence[State],
-    neighbor_factor: float = 3.0,
-    contacts_per_sphere: int = 4,
-) -> list[State]:
-    """:func:`sized_buffers` for a batch: every scene gets the same (largest) buffers,
-    ready for :func:`cdjax.batch.stack`."""
-    from cdjax.batch import share_buffers
-
-    shared = share_buffers(models, states)
-    capacity = math.ceil(neighbor_factor * shared[0].neighbors.idx.shape[1])
-    return share_buffers(
-        models,
-        shared,
-        min_neighbor_capacity=capacity,
-        min_contact_capacity=contacts_per_sphere * models[0].n_spheres,
-    )
-
-
 def derivatives(
     model: Model,
     state: State,
@@ -277,11 +244,11 @@ def derivatives(
 
     Args:
       model, state: the scene (rows for every free parameter, buffers from
-        :func:`sized_buffers`); ``state`` may be a batch (leading axis) of deposits,
+        :func:`cdjax.buffers.sized_for_compaction`); ``state`` may be a batch (leading axis) of deposits,
         which are run one after another with ``lax.map``.
       parameters: name → value at which to differentiate (names from
         :data:`PARAMETERS`).
-      n_steps: the horizon, in steps of ``model.dt``.
+      n_steps: the horizon, in steps of ``model.solver.dt``.
       pressure: piston pressure p (F_coh/R²), the unit of the stresses.
       mode: ``"forward"`` or ``"reverse"``.
       checkpoint_every: reverse mode's segment length (default ≈ √n_steps).
@@ -293,10 +260,10 @@ def derivatives(
 
     Raises:
       InputError: if a buffer overflowed during the run (the derivative would be of
-        another simulation); enlarge them with :func:`sized_buffers`.
+        another simulation); enlarge them with :func:`cdjax.buffers.sized_for_compaction`.
     """
     names = check_names(list(parameters))
-    values = jnp.asarray([parameters[n] for n in names], model.dt.dtype)
+    values = jnp.asarray([parameters[n] for n in names], model.solver.dt.dtype)
     g = jacobian_function(model, names, n_steps, pressure, mode, checkpoint_every, every)
     batched = state.position.ndim == 3
     if batched:
@@ -306,7 +273,8 @@ def derivatives(
     if bool(np.any(np.asarray(overflow))):
         raise InputError(
             "a neighbour-list or contact buffer overflowed during the differentiated run; "
-            "give the state larger buffers: derivatives.sized_buffers(model, state, neighbor_factor=...)"
+            "give the state larger buffers: "
+            "cdjax.buffers.sized_for_compaction([model], [state], neighbor_factor=...)"
         )
     per_name = {n: jax.tree_util.tree_map(lambda a, k=k: a[..., k], d) for k, n in enumerate(names)}
     return out, per_name
@@ -322,8 +290,6 @@ __all__ = [
     "outcome",
     "outcome_function",
     "rollout",
-    "sized_batch",
-    "sized_buffers",
     "smoothed",
     "with_parameters",
 ]

@@ -11,7 +11,7 @@ result is bitwise that of an uninterrupted run.
 What differs between one scene and a batch is only how the steps are taken: a
 :class:`Runner` (:class:`SingleScene`: :func:`cdjax.simulate.advance`;
 :class:`Batch`: :func:`cdjax.batch.advance`, sharded).  Time is the step count times
-the scene's own ``model.dt`` (the value the step uses, in its dtype), porosity comes from
+the scene's own ``model.solver.dt`` (the value the step uses, in its dtype), porosity comes from
 :func:`cdjax.measure.porosity_of_height`.
 """
 
@@ -53,7 +53,7 @@ class Series:
         step_no = first_step + np.arange(n)
         pick = np.flatnonzero(step_no % every == 0)
         h = np.asarray(info.piston_height)[pick]
-        self.time += (step_no[pick] * float(model.dt)).tolist()
+        self.time += (step_no[pick] * float(model.solver.dt)).tolist()
         self.piston_height += h.tolist()
         self.piston_velocity += np.asarray(info.piston_velocity)[pick].tolist()
         self.porosity += np.asarray(porosity_of_height(model, h)).tolist()
@@ -170,8 +170,8 @@ class Batch:
 
 
 def max_steps(model: Model, rest: RestConfig) -> int:
-    """Steps of ``model.dt`` in ``rest.max_time``."""
-    return math.ceil(rest.max_time / float(model.dt) - 1e-9)
+    """Steps of ``model.solver.dt`` in ``rest.max_time``."""
+    return math.ceil(rest.max_time / float(model.solver.dt) - 1e-9)
 
 
 def run(
@@ -201,7 +201,7 @@ def run(
         if p.monitor is None:
             p.monitor = RestMonitor.for_model(rest, model)
         if not p.monitor.snapshots:
-            p.monitor.start(ContactSnapshot.of(model, s, p.steps * float(model.dt)))
+            p.monitor.start(ContactSnapshot.of(model, s, p.steps * float(model.solver.dt)))
     last_checkpoint = time.perf_counter()
     while not progress.finished:
         budgets = np.array(
@@ -238,7 +238,7 @@ def run(
 def _record(p: Progress, model: Model, info: StepInfo, state: State, n: int, every: int, limit: int) -> None:
     """Feed a chunk of ``n`` applied steps to a scene's series and rest monitor."""
     assert p.monitor is not None
-    dt = float(model.dt)
+    dt = float(model.solver.dt)
     p.series.extend(model, info, p.steps + 1, every)
     times = (p.steps + 1 + np.arange(n)) * dt
     p.steps += n

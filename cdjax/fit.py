@@ -27,6 +27,7 @@ porosity at the bound), or after ``fit.max_iterations`` ("not converged").
 from __future__ import annotations
 
 import dataclasses
+import enum
 import functools
 import math
 import time
@@ -37,49 +38,54 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from cdjax import batch, derivatives, sweep
-from cdjax.compaction import CompactionConfig, _positive, build, deposit, dtype_of
+from cdjax import batch, buffers, derivatives, sweep
+from cdjax.compaction import CompactionConfig, build, deposit
+from cdjax.errors import InputError
 from cdjax.model import Model, State
-from cdjax.params import InputError, Rows
+from cdjax.params import AT_LEAST_ONE, POSITIVE, SEEDS, SMOOTHING, Param, Rows
 
-OPTIMIZERS = ("adam", "gauss-newton")
+
+class Optimizer(enum.StrEnum):
+    """The step of a fit iteration."""
+
+    ADAM = "adam"  #: optax's adam
+    GAUSS_NEWTON = "gauss-newton"  #: Gauss–Newton from the same Jacobian, capped at fit.max_step
+
+
+class SeedAverage(enum.StrEnum):
+    """How the seeds' pathwise derivatives are combined."""
+
+    MEDIAN = "median"
+    MEAN = "mean"
 
 
 @dataclasses.dataclass(frozen=True)
 class FitSettings:
-    seeds: int = 4  # deposits per evaluation, seeds scene.seed, scene.seed + 1, … [-]
-    horizon: float = 800.0  # fixed simulated time of every run, long enough to block [τ]
-    smoothing: float = 0.0  # temperature of the smoothed laws in the fit runs (0: exact) [-]
-    optimizer: str = "adam"  # "adam" (optax) or "gauss-newton" [-]
-    learning_rate: float = 0.1  # adam's step size, in units of the free parameters [-]
-    max_step: float = 0.3  # largest Gauss–Newton step of a parameter [-]
-    max_iterations: int = 20  # optimizer steps at most [-]
-    tolerance: float = 0.01  # |mean porosity − target| that counts as met [-]
-    sigma_tolerance: float = 0.1  # |mean σ⁺_zz − target| that counts as met [p]
-    upper: float = 2.0  # free parameters are kept in [0, upper] [-]
-    neighbor_factor: float = 3.0  # neighbour-list head room for the compaction [-]
-    seed_average: str = "median"  # how the seeds' derivatives are combined: "median" or "mean" [-]
-
-    def validate(self, prefix: str) -> None:
-        if self.seeds < 1 or self.max_iterations < 1:
-            raise InputError(f"{prefix}.seeds and {prefix}.max_iterations must be >= 1.")
-        _positive(
-            prefix,
-            horizon=self.horizon,
-            learning_rate=self.learning_rate,
-            max_step=self.max_step,
-            tolerance=self.tolerance,
-            sigma_tolerance=self.sigma_tolerance,
-            upper=self.upper,
-        )
-        if not 0 <= self.smoothing <= 0.5:
-            raise InputError(f"{prefix}.smoothing must lie in [0, 0.5], got {self.smoothing}.")
-        if self.optimizer not in OPTIMIZERS:
-            raise InputError(f"{prefix}.optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}.")
-        if self.seed_average not in ("median", "mean"):
-            raise InputError(f"{prefix}.seed_average must be 'median' or 'mean', got {self.seed_average!r}.")
-        if self.neighbor_factor < 1:
-            raise InputError(f"{prefix}.neighbor_factor must be >= 1, got {self.neighbor_factor}.")
+    seeds: int = SEEDS.field(doc="deposits per evaluation, seeds scene.seed, scene.seed + 1, …")
+    horizon: float = Param(
+        800.0, "τ", "fixed simulated time of every run, long enough to block", interval=POSITIVE
+    ).field()
+    smoothing: float = SMOOTHING.field(doc="temperature of the smoothed laws in the fit runs (0: exact)")
+    # (Param.field returns a dataclasses.field: an enum default is immutable)
+    optimizer: Optimizer = Param(Optimizer.ADAM, "-", "the step", kind=Optimizer).field()  # noqa: RUF009
+    learning_rate: float = Param(
+        0.1, "-", "adam's step size, in units of the free parameters", interval=POSITIVE
+    ).field()
+    max_step: float = Param(0.3, "-", "largest Gauss–Newton step of a parameter", interval=POSITIVE).field()
+    max_iterations: int = Param(20, "-", "optimizer steps at most", kind=int, interval=AT_LEAST_ONE).field()
+    tolerance: float = Param(
+        0.01, "-", "|mean porosity − target| that counts as met", interval=POSITIVE
+    ).field()
+    sigma_tolerance: float = Param(
+        0.1, "p", "|mean σ⁺_zz − target| that counts as met", interval=POSITIVE
+    ).field()
+    upper: float = Param(2.0, "-", "free parameters are kept in [0, upper]", interval=POSITIVE).field()
+    neighbor_factor: float = Param(
+        3.0, "-", "neighbour-list head room for the compaction", interval=AT_LEAST_ONE
+    ).field()
+    seed_average: SeedAverage = Param(  # noqa: RUF009
+        SeedAverage.MEDIAN, "-", "how the seeds' derivatives are combined", kind=SeedAverage
+    ).field()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,7 +162,6 @@ class FitResult:
 
 def build_batch(config: FitConfig) -> tuple[Model, State]:
     """The model (smoothed, every row) and the stacked deposits of the fit's seeds."""
-    dtype_of(config)
     models, states = [], []
     for k in range(config.fit.seeds):
         scene = dataclasses.replace(config.scene, seed=config.scene.seed + k)
@@ -164,7 +169,7 @@ def build_batch(config: FitConfig) -> tuple[Model, State]:
         m, s = build(c, deposit(c), rows=Rows())
         models.append(m)
         states.append(s)
-    states = derivatives.sized_batch(models, states, config.fit.neighbor_factor)
+    states = buffers.sized_for_compaction(models, states, config.fit.neighbor_factor)
     return derivatives.smoothed(models[0], config.fit.smoothing), batch.stack(states)
 
 
@@ -189,7 +194,7 @@ def evaluator(
         return jax.lax.map(one, states)
 
     def evaluate(values: np.ndarray, states: State) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        e, s, de, ds, overflow = run(jnp.asarray(values, model.dt.dtype), states)
+        e, s, de, ds, overflow = run(jnp.asarray(values, model.solver.dt.dtype), states)
         if bool(np.any(np.asarray(overflow))):
             raise InputError(
                 "a buffer overflowed in a fit run: raise fit.neighbor_factor (now "
@@ -489,10 +494,11 @@ def verify(config: FitConfig, fitted: dict[str, float], seeds: int, first_seed: 
 
 
 __all__ = [
-    "OPTIMIZERS",
     "FitConfig",
     "FitResult",
     "FitSettings",
+    "Optimizer",
+    "SeedAverage",
     "Step",
     "Targets",
     "bisection",

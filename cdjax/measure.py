@@ -43,7 +43,7 @@ def contact_forces(model: Model, state: State) -> ContactForces:
     """The contact forces and torques of the step that produced ``state``."""
     c = state.contacts
     n = model.n_spheres
-    dt = model.dt
+    dt = model.solver.dt
     valid = c.key != EMPTY_KEY
     zeros = jnp.zeros_like(c.excluded)
     vec0 = jnp.zeros_like(c.normal)
@@ -188,7 +188,7 @@ def contact_statistics(model: Model, state: State, rel_tol: float = 1e-3) -> Con
     forces = contact_forces(model, state)
     c = state.contacts
     n = model.n_spheres
-    dt = model.dt
+    dt = model.solver.dt
     law = model.law
     i = jnp.clip(forces.i, 0, n - 1)
     j = jnp.clip(forces.j, 0, n - 1)

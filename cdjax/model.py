@@ -1,8 +1,9 @@
 """The model (parameters, fixed during a run) and the state (what a time step changes).
 
 Both are pytrees.  Array leaves can be batched with ``vmap`` and differentiated; the
-static fields (box, which walls exist, which constraint rows exist, iteration count,
-contact margin) are part of the tree structure and trigger recompilation when changed.
+static fields (box, which walls exist, which constraint rows exist, and the static
+solver options: iteration count, acceleration, contact margin, …) are part of the tree
+structure and trigger recompilation when changed.
 
 Body indexing used throughout: spheres are bodies ``0 .. N-1``; body ``N`` is the floor
 (plane z = 0, fixed) and body ``N + 1`` is the piston (a horizontal plane with one
@@ -15,9 +16,9 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from cdjax._pytree import pytree_dataclass, static_field
+from cdjax._pytree import pytree_dataclass, replace, static_field
 from cdjax.neighbors import Neighbors
-from cdjax.params import ContactLaw, Rows
+from cdjax.params import ContactLaw, Rows, SolverOptions
 
 Array = jnp.ndarray
 
@@ -39,29 +40,11 @@ class Model:
       piston_inv_mass: inverse piston mass, 1/(ρR³) (paper: mass 1000 ρR³).
       piston_load: downward force F on the piston, in F_coh (paper: p·Lx·Ly with
         p = F_coh/(400 R²)).
-      dt: time step, in τ.
-      relaxation: Jacobi relaxation factor ω_r in (0, 2) (1 = none).
-      overlap_correction: fraction β in [0, 1] of an existing overlap removed per step
-        (the normal law targets an end-of-step gap g + dt·u_n ≥ (1 − β)·min(g, 0)).
+      solver: the numerical options (time step, iterations, …; MJX's ``Model.opt``).
       box: (Lx, Ly), periodic lengths in R (static).
       floor: whether the floor z = 0 exists (static).
       piston: whether the piston exists (static).
       rows: which optional constraint rows exist (static).
-      iterations: number K of projected Jacobi iterations per step (static).
-      mass_splitting: divide each body's mass among its contacts in the local blocks
-        (static; the default stabilisation, see :mod:`cdjax.solver`).  ``False`` gives
-        plain Jacobi, which diverges on dense packings — kept for comparison.
-      margin: contact detection distance: pairs with gap < margin enter the solver, in R
-        (static; must exceed d_coh and the largest relative motion per step).
-      skin: neighbour-list skin, in R (static).
-      wall_friction: whether the floor and piston contacts have sliding, rolling and
-        torsion friction (the paper is silent; default yes, same laws as sphere pairs).
-      wall_cohesion: whether the floor and piston are cohesive (default yes).
-      acceleration: ``"none"`` (plain projected Jacobi) or ``"nesterov"`` (momentum on
-        the Jacobi sweep with adaptive restart, see :func:`cdjax.solver.solve`) (static).
-      smoothing: temperature s ≥ 0 of the smoothed friction projections and cohesion
-        switch (:mod:`cdjax.laws`), for informative derivatives (static; 0 = the exact
-        laws of the paper, the default for every simulation).
     """
 
     radius: Array
@@ -72,21 +55,11 @@ class Model:
     law: ContactLaw
     piston_inv_mass: Array
     piston_load: Array
-    dt: Array
-    relaxation: Array
-    overlap_correction: Array
+    solver: SolverOptions
     box: tuple[float, float] = static_field()
     floor: bool = static_field()
     piston: bool = static_field()
     rows: Rows = static_field()
-    iterations: int = static_field()
-    mass_splitting: bool = static_field()
-    margin: float = static_field()
-    skin: float = static_field()
-    wall_friction: bool = static_field(default=True)
-    wall_cohesion: bool = static_field(default=True)
-    acceleration: str = static_field(default="none")
-    smoothing: float = static_field(default=0.0)
 
     @property
     def n_spheres(self) -> int:
@@ -184,3 +157,9 @@ class State:
     step: Array
     contacts: ContactSet
     neighbors: Neighbors
+
+
+def with_solver(model: Model, **changes: Any) -> Model:
+    """``model`` with some solver options changed, e.g. ``with_solver(model, iterations=20)``
+    (a static option recompiles)."""
+    return replace(model, solver=replace(model.solver, **changes))

@@ -1,45 +1,287 @@
-"""Contact-law parameters and the static choice of which constraint rows exist.
+"""Every parameter of a scene, defined once: its default, unit, meaning and check.
 
-Units (see ``shared/design/model.md``): radius R = 1, density ρ = 1, cohesion force
-F_coh = 1, time τ = sqrt(ρ R⁴ / F_coh) = 1.  All lengths are in R, forces in F_coh.
+A parameter is a :class:`Param`: the value type it takes in a TOML file, its default,
+its unit, what it means (with the paper's equation) and the condition its values must
+meet.  The classes below declare their fields with :meth:`Param.field`; the TOML
+sections (:mod:`cdjax.config`), :func:`cdjax.make_scene`, the sweep grids and the
+derivative parameters are all built from these declarations, and :func:`checked` is
+the one place a value is checked — a bad value is rejected naming its key
+(``law.mu_t``, ``solver.dt``) from the CLI and the API alike.
+
+Physics apart from numerics, as in MuJoCo MJX (``Model`` and ``Model.opt``):
+
+* :class:`ContactLaw` — the four contact laws of Bartels et al. (2005), Eqs. (1)–(4),
+  and whether the walls have them (TOML section ``[law]``);
+* :class:`Piston` — the upper wall of a scene (mass, load);
+* :class:`SolverOptions` — how the equations are solved: time step, iteration count,
+  acceleration, relaxation, precision, detection margins (TOML section ``[solver]``).
+
+Units (``shared/design/model.md``): radius R = 1, density ρ = 1, cohesion force
+F_coh = 1, time τ = sqrt(ρ R⁴ / F_coh) = 1.  Lengths in R, forces in F_coh.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+import enum
+import math
+from collections.abc import Iterator
+from typing import Any, TypeVar
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from cdjax._pytree import pytree_dataclass
+from cdjax.errors import InputError
+
+T = TypeVar("T")
+
+#: :attr:`Param.length` of a list parameter of any length ≥ 1 (e.g. a sweep grid).
+ANY_LENGTH = -1
 
 
-class InputError(ValueError):
-    """Invalid user input.  The message names the offending field and the fix."""
+@dataclasses.dataclass(frozen=True)
+class Interval:
+    """The values a number may take: ``low`` < x (or ≤ if ``closed_low``), likewise ``high``."""
+
+    low: float = -math.inf
+    high: float = math.inf
+    closed_low: bool = True
+    closed_high: bool = True
+
+    def contains(self, x: np.ndarray) -> bool:
+        above = x >= self.low if self.closed_low else x > self.low
+        below = x <= self.high if self.closed_high else x < self.high
+        return bool(np.all(above & below))
+
+    def __str__(self) -> str:
+        if self.high == math.inf:
+            return (">= " if self.closed_low else "> ") + f"{self.low:g}"
+        if self.low == -math.inf:
+            return ("<= " if self.closed_high else "< ") + f"{self.high:g}"
+        lo, hi = "[" if self.closed_low else "(", "]" if self.closed_high else ")"
+        return f"in {lo}{self.low:g}, {self.high:g}{hi}"
+
+
+#: Common intervals.
+POSITIVE = Interval(0.0, closed_low=False)
+NON_NEGATIVE = Interval(0.0)
+AT_LEAST_ONE = Interval(1.0)
+UNIT = Interval(0.0, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Param:
+    """One parameter.
+
+    Attributes:
+      default: its default value (``dataclasses.MISSING``: the value must be given).
+      unit: in the project's units (R, τ, F_coh, ρR³, …; ``-`` if dimensionless).
+      doc: what it is, with the paper's equation where it has one.
+      kind: the type of one value: ``float``, ``int``, ``bool``, ``str`` or an
+        :class:`enum.Enum` subclass (given in TOML as the member's value).
+      interval: the values a number may take (``None``: any finite number).
+      length: ``None`` for a scalar, ``n`` for a list of exactly n values, or
+        :data:`ANY_LENGTH`.
+      static: pytree metadata (part of the compiled program's structure; changing it
+        recompiles) instead of an array leaf.
+      row: the constraint row of :class:`Rows` the parameter acts in (law parameters).
+      needs_row: a nonzero value needs that row to be built (the row's own threshold).
+    """
+
+    default: Any
+    unit: str
+    doc: str
+    kind: type = float
+    interval: Interval | None = None
+    length: int | None = None
+    static: bool = False
+    row: str | None = None
+    needs_row: bool = False
+
+    def field(self, **overrides: Any) -> Any:
+        """A dataclass field declared by this parameter (``overrides``: e.g. another
+        default of the same parameter in another context)."""
+        p = dataclasses.replace(self, **overrides) if overrides else self
+        metadata = {"param": p, "static": p.static}
+        if p.default is dataclasses.MISSING:
+            return dataclasses.field(metadata=metadata)
+        return dataclasses.field(default=p.default, metadata=metadata)
+
+    def listing(self, default: tuple[Any, ...], doc: str) -> Param:
+        """The same parameter as a list of values (a grid): same unit and check."""
+        return dataclasses.replace(self, default=default, doc=doc, length=ANY_LENGTH, static=False)
+
+    def check(self, where: str, value: Any) -> Any:
+        """``value`` checked (and normalised: lists to tuples, strings to enum members).
+
+        Raises :class:`InputError` naming ``where`` (e.g. ``"law.mu_t"``) if the value
+        is not valid.  Numbers may be arrays (batched scenes): every element is checked.
+        """
+        if self.length is not None:
+            if isinstance(value, str) or not isinstance(value, list | tuple):
+                raise InputError(f"{where} must be a list, got {value!r}.")
+            if self.length == ANY_LENGTH and not value:
+                raise InputError(f"{where} must list at least one value.")
+            if self.length not in (ANY_LENGTH, len(value)):
+                raise InputError(f"{where} must have {self.length} entries, got {len(value)}.")
+            one = dataclasses.replace(self, length=None)
+            return tuple(one.check(f"{where}[{k}]", v) for k, v in enumerate(value))
+        return self._check_one(where, value)
+
+    def _check_one(self, where: str, value: Any) -> Any:
+        kind = self.kind
+        if isinstance(kind, type) and issubclass(kind, enum.Enum):
+            try:
+                return kind(value)
+            except ValueError:
+                choices = ", ".join(repr(m.value) for m in kind)
+                raise InputError(f"{where} must be one of {choices}, got {value!r}.") from None
+        if kind is bool:
+            if not isinstance(value, bool | np.bool_):
+                raise InputError(f"{where} must be true or false, got {value!r}.")
+            return bool(value)
+        if kind is str:
+            if not isinstance(value, str):
+                raise InputError(f"{where} must be a string, got {value!r}.")
+            return value
+        if isinstance(value, bool | str) or value is None:
+            raise InputError(f"{where} must be a number, got {value!r}.")
+        try:
+            arr = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError(f"{where} must be a number, got {value!r}.") from None
+        if not np.all(np.isfinite(arr)):
+            raise InputError(f"{where} must be finite, got {value!r}.")
+        if kind is int and not np.all(arr == np.round(arr)):
+            raise InputError(f"{where} must be an integer, got {value!r}.")
+        if self.interval is not None and not self.interval.contains(arr):
+            shown = value if arr.ndim == 0 else arr.tolist()
+            raise InputError(f"{where} must be {self.interval}, got {shown}.")
+        if kind is int:
+            return int(arr) if arr.ndim == 0 else value
+        return float(arr) if isinstance(value, int | float | np.number) else value
+
+
+def params_of(cls_or_obj: Any) -> Iterator[tuple[str, Param]]:
+    """The (name, :class:`Param`) of every parameter field of a dataclass."""
+    for f in dataclasses.fields(cls_or_obj):
+        if "param" in f.metadata:
+            yield f.name, f.metadata["param"]
+
+
+def checked(obj: T, prefix: str) -> T:
+    """``obj`` (a dataclass of :class:`Param` fields) with every field checked and
+    normalised (:meth:`Param.check`); errors name ``prefix.field``."""
+    values = {name: p.check(f"{prefix}.{name}", getattr(obj, name)) for name, p in params_of(obj)}
+    return dataclasses.replace(obj, **values)  # type: ignore[type-var]
+
+
+# --- physics ---------------------------------------------------------------------------
 
 
 @pytree_dataclass
 class ContactLaw:
-    """Parameters of the four contact laws of Bartels et al. (2005).
+    """Parameters of the four contact laws of Bartels et al. (2005) (TOML ``[law]``).
 
-    Every field is an array leaf (scalar, or batched under ``vmap``), so the laws can be
-    differentiated with respect to them.
-
-    Attributes:
-      mu: sliding friction coefficient μ of Eq. (2), |F_t| ≤ μ (F_n + F_coh).  Dimensionless.
-      mu_t: rolling coefficient μ_t of Eq. (4), |T_t| ≤ μ_t (F_n + F_coh) r_eff.  Dimensionless.
-      mu_n: torsion coefficient μ_n of Eq. (3), |T_n| ≤ μ_n (F_n + F_coh) r_eff.  Dimensionless.
-      f_coh: constant cohesion force F_coh of Eq. (1), in units of F_coh (default 1).
-      d_coh: cohesion range d_coh: a contact attracts with F_coh while its gap is below
-        d_coh (the cohesion energy is F_coh·d_coh).  In units of R.  Not given in the paper.
+    The five coefficients are array leaves (scalars, or batched under ``vmap``), so the
+    laws can be differentiated with respect to them; the wall switches are static.
+    ``cdjax.derivatives`` differentiates by the names in :data:`LAW_PARAMETERS`.
     """
 
-    mu: Any = 0.3
-    mu_t: Any = 0.0
-    mu_n: Any = 0.0
-    f_coh: Any = 1.0
-    d_coh: Any = 0.05
+    mu: Any = Param(
+        0.3,
+        "-",
+        "sliding friction μ of Eq. (2), |F_t| ≤ μ (F_n + F_coh)",
+        interval=NON_NEGATIVE,
+        row="sliding",
+        needs_row=True,
+    ).field()
+    mu_t: Any = Param(
+        0.0,
+        "-",
+        "rolling friction μ_t of Eq. (4), |T_t| ≤ μ_t (F_n + F_coh) r_eff",
+        interval=NON_NEGATIVE,
+        row="rolling",
+        needs_row=True,
+    ).field()
+    mu_n: Any = Param(
+        0.0,
+        "-",
+        "torsion friction μ_n of Eq. (3), |T_n| ≤ μ_n (F_n + F_coh) r_eff",
+        interval=NON_NEGATIVE,
+        row="torsion",
+        needs_row=True,
+    ).field()
+    f_coh: Any = Param(
+        1.0,
+        "F_coh",
+        "cohesion force F_coh of Eq. (1)",
+        interval=NON_NEGATIVE,
+        row="cohesion",
+        needs_row=True,
+    ).field()
+    d_coh: Any = Param(
+        0.05,
+        "R",
+        "cohesion range: a contact attracts with F_coh while its gap is below d_coh "
+        "(cohesion energy F_coh·d_coh; not given in the paper)",
+        interval=NON_NEGATIVE,
+        row="cohesion",
+    ).field()
+    wall_friction: bool = Param(
+        True,
+        "-",
+        "the floor and piston contacts have the friction laws too (the paper is silent)",
+        kind=bool,
+        static=True,
+    ).field()
+    wall_cohesion: bool = Param(
+        True, "-", "the floor and piston are cohesive too", kind=bool, static=True
+    ).field()
+
+
+#: The law parameters a model can be differentiated or swept by (array fields of
+#: :class:`ContactLaw`).
+LAW_PARAMETERS = tuple(name for name, p in params_of(ContactLaw) if not p.static)
+
+
+def law_parameter(name: str) -> Param:
+    """The :class:`Param` of law parameter ``name`` (one of :data:`LAW_PARAMETERS`)."""
+    found = dict(params_of(ContactLaw))
+    if name not in LAW_PARAMETERS:
+        raise InputError(f"{name!r} is not a law parameter: choose from {list(LAW_PARAMETERS)}.")
+    return found[name]
+
+
+def law_as_arrays(law: ContactLaw, dtype: Any) -> ContactLaw:
+    """``law`` with every coefficient a JAX array of ``dtype``."""
+    return dataclasses.replace(law, **{k: jnp.asarray(getattr(law, k), dtype) for k in LAW_PARAMETERS})
+
+
+#: Deposits (PRNG seeds scene.seed, scene.seed + 1, …) per grid point or fit evaluation.
+SEEDS = Param(
+    4, "-", "deposits per grid point: seeds scene.seed, scene.seed + 1, …", kind=int, interval=AT_LEAST_ONE
+)
+
+#: The piston's mass, a parameter of :class:`Piston` and of the compaction's TOML.
+PISTON_MASS = Param(1000.0, "ρR³", "piston mass (paper: 1000 ρR³)", interval=POSITIVE)
+
+
+@dataclasses.dataclass(frozen=True)
+class Piston:
+    """The piston: a horizontal plane with one degree of freedom (its height)."""
+
+    height: float = Param(dataclasses.MISSING, "R", "initial height of the plane").field()
+    mass: float = PISTON_MASS.field()
+    load: float = Param(
+        0.0,
+        "F_coh",
+        "constant downward force F on the piston (paper: p·Lx·Ly, p = F_coh/(400 R²))",
+        interval=NON_NEGATIVE,
+    ).field()
+    velocity: float = Param(0.0, "R/τ", "initial velocity (positive up)").field()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,33 +303,133 @@ class Rows:
     def needed_by(cls, law: ContactLaw) -> Rows:
         """Rows needed by ``law`` (a mode is kept if its coefficient is nonzero anywhere,
         e.g. in any scene of a batch).  ``law`` must hold concrete values."""
-
-        def nonzero(a: Any) -> bool:
-            return bool(np.any(np.asarray(a) != 0))
-
         return cls(
-            sliding=nonzero(law.mu),
-            rolling=nonzero(law.mu_t),
-            torsion=nonzero(law.mu_n),
-            cohesion=nonzero(law.f_coh),
+            **{
+                p.row: bool(np.any(np.asarray(getattr(law, name)) != 0))
+                for name, p in params_of(law)
+                if p.needs_row
+            }
+        )
+
+    def has_row_of(self, name: str) -> bool:
+        """Whether the row that law parameter ``name`` acts in is built."""
+        return bool(getattr(self, law_parameter(name).row))
+
+
+# --- numerics --------------------------------------------------------------------------
+
+
+class Acceleration(enum.StrEnum):
+    """How the projected Jacobi sweep is iterated (:func:`cdjax.solver.solve`)."""
+
+    NONE = "none"  #: plain projected Jacobi
+    NESTEROV = "nesterov"  #: momentum on the sweep, with adaptive restart
+
+
+#: The smoothing temperature, a solver option and a fit setting.
+SMOOTHING = Param(
+    0.0,
+    "-",
+    "temperature s of the smoothed friction projections and cohesion switch (cdjax.laws), "
+    "for informative derivatives; 0 = the paper's exact laws",
+    interval=Interval(0.0, 0.5),
+    static=True,
+)
+
+
+class Precision(enum.StrEnum):
+    """The floating-point type of a scene's arrays."""
+
+    FLOAT32 = "float32"
+    FLOAT64 = "float64"
+
+    @classmethod
+    def _missing_(cls, value: object) -> Precision | None:
+        try:  # a dtype (jnp.float32, np.dtype("float64")) names its member
+            name = np.dtype(value).name  # type: ignore[call-overload]
+        except TypeError:
+            return None
+        return cls.__members__.get(name.upper())
+
+    @property
+    def dtype(self) -> jnp.dtype:
+        return jnp.dtype(self.value)
+
+
+@pytree_dataclass
+class SolverOptions:
+    """How a scene's equations are solved (TOML ``[solver]``; MJX's ``Model.opt``).
+
+    ``dt``, ``relaxation`` and ``overlap_correction`` are array leaves (they may differ
+    between the scenes of a batch); the rest is static (changing it recompiles).
+    """
+
+    dt: Any = Param(0.1, "τ", "time step Δt", interval=POSITIVE).field()
+    iterations: int = Param(
+        50, "-", "projected Jacobi iterations per step K", kind=int, interval=AT_LEAST_ONE, static=True
+    ).field()
+    relaxation: Any = Param(
+        1.0,
+        "-",
+        "Jacobi relaxation factor ω_r (1 = none)",
+        interval=Interval(0.0, 2.0, closed_low=False, closed_high=False),
+    ).field()
+    acceleration: Acceleration = Param(
+        Acceleration.NONE,
+        "-",
+        "the iteration: plain projected Jacobi or Nesterov momentum",
+        kind=Acceleration,
+        static=True,
+    ).field()
+    overlap_correction: Any = Param(
+        0.0,
+        "-",
+        "fraction β of an existing overlap removed per step through the velocity (the "
+        "normal law targets an end-of-step gap g + dt·u_n ≥ (1 − β)·min(g, 0)); any β > 0 pumps "
+        "energy into a column under the heavy piston at finite K, see the README",
+        interval=UNIT,
+    ).field()
+    mass_splitting: bool = Param(
+        True,
+        "-",
+        "divide each body's mass among its contacts in the local blocks (the solver's "
+        "stabilisation; false gives plain Jacobi, which diverges on dense packings)",
+        kind=bool,
+        static=True,
+    ).field()
+    margin: float = Param(
+        0.1,
+        "R",
+        "contact detection gap: pairs closer than this enter the solver (must exceed "
+        "law.d_coh and the largest relative motion per step)",
+        interval=POSITIVE,
+        static=True,
+    ).field()
+    skin: float = Param(0.5, "R", "neighbour-list skin", interval=NON_NEGATIVE, static=True).field()
+    smoothing: float = SMOOTHING.field()
+    dtype: Precision = Param(
+        Precision.FLOAT64, "-", "floating-point type of the arrays", kind=Precision, static=True
+    ).field()
+
+
+def check_detection(law: ContactLaw, solver: SolverOptions) -> None:
+    """The margin must exceed the cohesion range, or cohesive contacts go undetected."""
+    d_coh = float(np.max(np.asarray(law.d_coh)))
+    if not solver.margin > d_coh:
+        raise InputError(
+            f"solver.margin ({solver.margin}) must exceed law.d_coh ({d_coh}) so that every "
+            "cohesive contact is detected."
         )
 
 
-def validate_law(law: ContactLaw) -> None:
-    """Raise :class:`InputError` naming the field if a law parameter is invalid."""
-    for name in ("mu", "mu_t", "mu_n", "f_coh", "d_coh"):
-        value = np.asarray(getattr(law, name), dtype=float)
-        if not np.all(np.isfinite(value)):
-            raise InputError(f"law.{name} must be finite, got {value}.")
-        if np.any(value < 0):
-            raise InputError(
-                f"law.{name} must be >= 0, got {value}: friction coefficients, the "
-                "cohesion force and its range are non-negative by definition."
-            )
+def use_precision(precision: Precision | str) -> jnp.dtype:
+    """Switch JAX to 64-bit if ``precision`` is float64; return its dtype.
 
-
-def law_as_arrays(law: ContactLaw, dtype: Any) -> ContactLaw:
-    """Cast every field of ``law`` to a JAX array of ``dtype``."""
-    return ContactLaw(
-        **{k: jnp.asarray(getattr(law, k), dtype) for k in ("mu", "mu_t", "mu_n", "f_coh", "d_coh")}
-    )
+    A process-wide switch (``jax_enable_x64``): call it once, before any array is built.
+    An application (the ``cdjax`` CLI, a study script) decides it; the library never
+    flips it on its own.
+    """
+    precision = Precision(precision)
+    if precision is Precision.FLOAT64 and not jax.config.jax_enable_x64:
+        jax.config.update("jax_enable_x64", True)
+    return precision.dtype

@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from cdjax.model import EMPTY_KEY, Model, State
-from cdjax.params import InputError
+from cdjax.params import POSITIVE, Param
 
 #: Columns of :attr:`cdjax.model.ContactSet.travel`.
 NORMAL, SLIDING, ROLLING, TWIST = slice(0, 1), slice(1, 4), slice(4, 7), slice(7, 8)
@@ -60,17 +60,22 @@ NORMAL, SLIDING, ROLLING, TWIST = slice(0, 1), slice(1, 4), slice(4, 7), slice(7
 class RestConfig:
     """Thresholds of the blocked-state criterion (module docstring)."""
 
-    window: float = 100.0  # window W the criterion must hold over [τ]
-    piston_drift: float = 1e-5  # max net piston displacement over the window / W [R/τ]
-    force_balance: float = 0.05  # max |time-averaged piston support − F|/F over the window [-]
-    contact_drift: float = 1e-4  # max net relative motion of a closed contact over the window / W [R/τ]
-    max_time: float = 20000.0  # give up (reported "not blocked") after this time [τ]
-
-    def validate(self, prefix: str) -> None:
-        for name in ("window", "piston_drift", "force_balance", "contact_drift", "max_time"):
-            value = getattr(self, name)
-            if not value > 0:
-                raise InputError(f"{prefix}.{name} must be > 0, got {value}.")
+    window: float = Param(100.0, "τ", "window W the criterion must hold over", interval=POSITIVE).field()
+    piston_drift: float = Param(
+        1e-5, "R/τ", "largest net piston displacement over the window, divided by W", interval=POSITIVE
+    ).field()
+    force_balance: float = Param(
+        0.05, "-", "largest |time-averaged piston support − F|/F over the window", interval=POSITIVE
+    ).field()
+    contact_drift: float = Param(
+        1e-4,
+        "R/τ",
+        "largest net relative motion of a closed contact over the window, divided by W",
+        interval=POSITIVE,
+    ).field()
+    max_time: float = Param(
+        20000.0, "τ", 'give up (reported "not blocked") after this simulated time', interval=POSITIVE
+    ).field()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,7 +102,7 @@ class FreeModes:
             sliding=zero(law.mu),
             rolling=zero(law.mu_t),
             twist=zero(law.mu_n),
-            walls=not model.wall_friction,
+            walls=not model.law.wall_friction,
         )
 
 

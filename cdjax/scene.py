@@ -7,7 +7,7 @@ This is the entry point for a user's own scene::
         positions, radius=1.0, box=(10.0, 10.0), floor=True,
         piston=cdjax.Piston(height=8.0, mass=1000.0, load=0.25),
         law=cdjax.ContactLaw(mu=0.3, mu_t=0.1, mu_n=0.1, f_coh=1.0, d_coh=0.05),
-        dt=0.1, iterations=50)
+        solver=cdjax.SolverOptions(dt=0.1, iterations=50))
     state, info = cdjax.advance(model, state, 1000)
     forces = cdjax.contact_forces(model, state)
 
@@ -23,27 +23,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cdjax.model import Model, State, empty_contact_set
-from cdjax.params import ContactLaw, InputError, Rows, law_as_arrays, validate_law
-from cdjax.simulate import allocate_neighbors, initial_buffers
-from cdjax.solver import ACCELERATIONS
-
-
-@dataclasses.dataclass(frozen=True)
-class Piston:
-    """The piston: a horizontal plane with one degree of freedom (its height).
-
-    Attributes:
-      height: initial height of the plane, in R.
-      mass: in ρR³ (paper: 1000).
-      load: constant downward force F on it, in F_coh (paper: p·Lx·Ly, p = 1/400).
-      velocity: initial velocity (positive up), in R/τ.
-    """
-
-    height: float
-    mass: float = 1000.0
-    load: float = 0.0
-    velocity: float = 0.0
+from cdjax import buffers
+from cdjax.errors import InputError
+from cdjax.model import Model, State
+from cdjax.params import (
+    ContactLaw,
+    Piston,
+    Rows,
+    SolverOptions,
+    check_detection,
+    checked,
+    law_as_arrays,
+)
 
 
 def _array(name: str, value: Any, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
@@ -75,6 +66,57 @@ def _min_gaps(x: np.ndarray, radius: np.ndarray, box: tuple[float, float]) -> tu
     return best, bi, bj
 
 
+def _check_dtype(dtype: jnp.dtype) -> None:
+    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
+        raise InputError(
+            "solver.dtype float64 needs 64-bit JAX: call cdjax.params.use_precision('float64') "
+            "(or jax.config.update('jax_enable_x64', True)) before building the scene, or use "
+            "SolverOptions(dtype='float32')."
+        )
+
+
+def _check_positions(positions: Any) -> np.ndarray:
+    x = np.array(positions, dtype=np.float64)  # a copy: x, y are wrapped later
+    if x.ndim != 2 or x.shape[1] != 3 or x.shape[0] < 1:
+        raise InputError(f"positions must have shape (N, 3) with N >= 1, got {x.shape}.")
+    if not np.all(np.isfinite(x)):
+        raise InputError("positions must be finite (no NaN or inf).")
+    if x.shape[0] * (x.shape[0] + 2) >= np.iinfo(np.int32).max:
+        raise InputError(f"positions: N = {x.shape[0]} spheres is too many for int32 contact keys.")
+    return x
+
+
+def _check_box(box: tuple[float, float], r_max: float, margin: float) -> tuple[float, float]:
+    box = (float(box[0]), float(box[1]))
+    contact_range = 2.0 * r_max + margin
+    if min(box) < 2.0 * contact_range:
+        raise InputError(
+            f"box {box} is smaller than twice the contact range 2·(2 R_max + margin) = "
+            f"{2 * contact_range:g} in x or y (about two sphere diameters): the minimum-image "
+            "convention would miss contacts with a second image. Use a larger box."
+        )
+    return box
+
+
+def _check_no_overlap(
+    x: np.ndarray, r: np.ndarray, box: tuple[float, float], floor: bool, piston: Piston | None, tol: float
+) -> None:
+    """Reject a start in which spheres overlap each other or the walls by more than ``tol``."""
+    if len(x) > 1:
+        gap, a, b = _min_gaps(x, r, box)
+        if gap < -tol:
+            raise InputError(
+                f"positions: spheres {a} and {b} overlap by {-gap:.3g} R at the start "
+                f"(overlap_tolerance = {tol})."
+            )
+    if floor and np.min(x[:, 2] - r) < -tol:
+        k = int(np.argmin(x[:, 2] - r))
+        raise InputError(f"positions: sphere {k} penetrates the floor by {-(x[k, 2] - r[k]):.3g} R.")
+    if piston is not None and np.min(piston.height - x[:, 2] - r) < -tol:
+        k = int(np.argmin(piston.height - x[:, 2] - r))
+        raise InputError(f"positions: sphere {k} penetrates the piston (piston.height = {piston.height}).")
+
+
 def make_scene(
     positions: Any,
     *,
@@ -89,19 +131,9 @@ def make_scene(
     floor: bool = True,
     piston: Piston | None = None,
     law: ContactLaw | None = None,
+    solver: SolverOptions | None = None,
     rows: Rows | None = None,
-    dt: float = 0.1,
-    iterations: int = 50,
-    relaxation: float = 1.0,
-    mass_splitting: bool = True,
-    acceleration: str = "none",
-    overlap_correction: float = 0.0,
-    margin: float = 0.1,
-    skin: float = 0.5,
-    wall_friction: bool = True,
-    wall_cohesion: bool = True,
     overlap_tolerance: float = 1e-3,
-    dtype: Any = jnp.float64,
 ) -> tuple[Model, State]:
     """Build and validate a scene of N spheres.
 
@@ -116,146 +148,77 @@ def make_scene(
       external_force, external_torque: (N, 3) constant per-sphere force (F_coh) and
         torque (F_coh·R); e.g. gravity would be ``mass[:, None] * g``.
       floor: whether the plane z = 0 bounds the scene from below.
-      piston: the piston, or ``None`` for no upper wall.
-      law: contact-law parameters, default ``ContactLaw()``.  The same laws act at the
-        floor and the piston, with r_eff = R of the sphere.
+      piston: the piston (:class:`cdjax.params.Piston`), or ``None`` for no upper wall.
+      law: contact-law parameters (:class:`cdjax.params.ContactLaw`, Eqs. 1–4), default
+        ``ContactLaw()``.  The same laws act at the floor and the piston, with r_eff = R
+        of the sphere, unless ``law.wall_friction`` / ``law.wall_cohesion`` are off.
+      solver: numerical options (:class:`cdjax.params.SolverOptions`: time step,
+        iterations, acceleration, dtype, margins), default ``SolverOptions()``.
       rows: which optional rows to build; default: those ``law`` needs (a mode whose
         coefficient is zero is left out).  Pass ``Rows()`` to build all of them.
-      dt: time step, in τ (> 0).
-      iterations: Jacobi iterations per step K (>= 1).
-      relaxation: Jacobi relaxation ω_r in (0, 2).
-      mass_splitting: the solver's stabilisation (see :mod:`cdjax.solver`); ``False``
-        gives plain Jacobi, for comparison only.
-      acceleration: ``"none"`` or ``"nesterov"`` (see :func:`cdjax.solver.solve`).
-      overlap_correction: β in [0, 1], fraction of an existing overlap removed per step
-        through the velocity.  Default 0: with a finite K, any β > 0 pumps energy into
-        a column under the heavy piston (measured: the piston is launched, see the
-        README), while β = 0 comes to rest with overlaps bounded by the solver error.
-      margin: contact detection distance, in R; must exceed d_coh.
-      skin: neighbour-list skin, in R.
-      wall_friction: friction laws (sliding, rolling, torsion) at the floor and piston.
-      wall_cohesion: cohesion at the floor and piston.
       overlap_tolerance: largest initial overlap accepted, in R.
-      dtype: ``jnp.float32`` or ``jnp.float64`` (the latter needs
-        ``jax.config.update("jax_enable_x64", True)``).
 
     Returns:
       ``(model, state)``; advance them with :func:`cdjax.advance`.
 
     Raises:
-      InputError: naming the invalid field.
+      InputError: naming the invalid field (``law.mu_t``, ``solver.dt``, ``positions``…).
     """
-    dtype = jnp.dtype(dtype)
-    law = ContactLaw() if law is None else law
-    if dtype not in (jnp.float32, jnp.float64):
-        raise InputError(f"dtype must be float32 or float64, got {dtype}.")
-    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
-        raise InputError(
-            "dtype float64 needs 64-bit JAX: call jax.config.update('jax_enable_x64', True) "
-            "before building the scene, or pass dtype=jnp.float32."
-        )
-    x = np.array(positions, dtype=np.float64)  # a copy: x, y are wrapped below
-    if x.ndim != 2 or x.shape[1] != 3 or x.shape[0] < 1:
-        raise InputError(f"positions must have shape (N, 3) with N >= 1, got {x.shape}.")
-    if not np.all(np.isfinite(x)):
-        raise InputError("positions must be finite (no NaN or inf).")
+    law = checked(ContactLaw() if law is None else law, "law")
+    solver = checked(SolverOptions() if solver is None else solver, "solver")
+    check_detection(law, solver)
+    dtype = solver.dtype.dtype
+    _check_dtype(dtype)
+    x = _check_positions(positions)
     n = x.shape[0]
-    if n * (n + 2) >= np.iinfo(np.int32).max:
-        raise InputError(f"positions: N = {n} spheres is too many for int32 contact keys.")
     r = _array("radius", radius, (n,), np.float64)
     if np.any(r <= 0):
         raise InputError(f"radius must be > 0, got min {r.min()}.")
-    box = (float(box[0]), float(box[1]))
-    if not margin > 0:
-        raise InputError(f"margin must be > 0, got {margin}.")
-    contact_range = 2.0 * r.max() + margin
-    if min(box) < 2.0 * contact_range:
-        raise InputError(
-            f"box {box} is smaller than twice the contact range 2·(2 R_max + margin) = "
-            f"{2 * contact_range:g} in x or y (about two sphere diameters): the minimum-image "
-            "convention would miss contacts with a second image. Use a larger box."
-        )
+    box = _check_box(box, float(r.max()), solver.margin)
     m = density * 4.0 / 3.0 * np.pi * r**3 if mass is None else _array("mass", mass, (n,), np.float64)
     if np.any(m <= 0):
         raise InputError(f"mass must be > 0, got min {np.min(m)}.")
-    if not dt > 0:
-        raise InputError(f"dt must be > 0, got {dt}.")
-    if int(iterations) != iterations or iterations < 1:
-        raise InputError(f"iterations must be an integer >= 1, got {iterations}.")
-    if not 0 < relaxation < 2:
-        raise InputError(f"relaxation must lie in (0, 2), got {relaxation}.")
-    if acceleration not in ACCELERATIONS:
-        raise InputError(f"acceleration must be one of {ACCELERATIONS}, got {acceleration!r}.")
-    if not 0 <= overlap_correction <= 1:
-        raise InputError(f"overlap_correction must lie in [0, 1], got {overlap_correction}.")
-    validate_law(law)
-    d_coh = float(np.max(np.asarray(law.d_coh)))
-    if not margin > d_coh:
-        raise InputError(
-            f"margin ({margin}) must exceed law.d_coh ({d_coh}) so that every cohesive contact is detected."
-        )
-    if not skin >= 0:
-        raise InputError(f"skin must be >= 0, got {skin}.")
     if piston is not None:
-        if not piston.mass > 0:
-            raise InputError(f"piston.mass must be > 0, got {piston.mass}.")
-        if not piston.load >= 0:
-            raise InputError(f"piston.load must be >= 0 (it pushes down), got {piston.load}.")
+        piston = checked(piston, "piston")
+    x[:, :2] = np.mod(x[:, :2], np.array(box))
+    _check_no_overlap(x, r, box, floor, piston, overlap_tolerance)
 
-    period = np.array(box)
-    x[:, :2] = np.mod(x[:, :2], period)
-    if n > 1:
-        gap, a, b = _min_gaps(x, r, box)
-        if gap < -overlap_tolerance:
-            raise InputError(
-                f"positions: spheres {a} and {b} overlap by {-gap:.3g} R at the start "
-                f"(overlap_tolerance = {overlap_tolerance})."
-            )
-    if floor and np.min(x[:, 2] - r) < -overlap_tolerance:
-        k = int(np.argmin(x[:, 2] - r))
-        raise InputError(f"positions: sphere {k} penetrates the floor by {-(x[k, 2] - r[k]):.3g} R.")
-    if piston is not None and np.min(piston.height - x[:, 2] - r) < -overlap_tolerance:
-        k = int(np.argmin(piston.height - x[:, 2] - r))
-        raise InputError(f"positions: sphere {k} penetrates the piston (piston.height = {piston.height}).")
+    def array(name: str, value: Any, shape: tuple[int, ...]) -> jnp.ndarray:
+        return jnp.asarray(_array(name, value, shape, np.float64), dtype)
 
     inertia = 0.4 * m * r**2
     model = Model(
         radius=jnp.asarray(r, dtype),
         inv_mass=jnp.asarray(1.0 / m, dtype),
         inv_inertia=jnp.asarray(1.0 / inertia, dtype),
-        external_force=jnp.asarray(_array("external_force", external_force, (n, 3), np.float64), dtype),
-        external_torque=jnp.asarray(_array("external_torque", external_torque, (n, 3), np.float64), dtype),
+        external_force=array("external_force", external_force, (n, 3)),
+        external_torque=array("external_torque", external_torque, (n, 3)),
         law=law_as_arrays(law, dtype),
         piston_inv_mass=jnp.asarray(0.0 if piston is None else 1.0 / piston.mass, dtype),
         piston_load=jnp.asarray(0.0 if piston is None else piston.load, dtype),
-        dt=jnp.asarray(dt, dtype),
-        relaxation=jnp.asarray(relaxation, dtype),
-        overlap_correction=jnp.asarray(overlap_correction, dtype),
+        solver=dataclasses.replace(
+            solver,
+            dt=jnp.asarray(solver.dt, dtype),
+            relaxation=jnp.asarray(solver.relaxation, dtype),
+            overlap_correction=jnp.asarray(solver.overlap_correction, dtype),
+        ),
         box=box,
         floor=bool(floor),
         piston=piston is not None,
         rows=Rows.needed_by(law) if rows is None else rows,
-        iterations=int(iterations),
-        mass_splitting=bool(mass_splitting),
-        margin=float(margin),
-        skin=float(skin),
-        wall_friction=bool(wall_friction),
-        wall_cohesion=bool(wall_cohesion),
-        acceleration=acceleration,
     )
     pos = jnp.asarray(x, dtype)
     height = jnp.asarray(0.0 if piston is None else piston.height, dtype)
+    nbrs, contacts = buffers.allocate(model, pos, height)
     state = State(
         position=pos,
-        velocity=jnp.asarray(_array("velocities", velocities, (n, 3), np.float64), dtype),
-        angular_velocity=jnp.asarray(
-            _array("angular_velocities", angular_velocities, (n, 3), np.float64), dtype
-        ),
+        velocity=array("velocities", velocities, (n, 3)),
+        angular_velocity=array("angular_velocities", angular_velocities, (n, 3)),
         piston_height=height,
         piston_velocity=jnp.asarray(0.0 if piston is None else piston.velocity, dtype),
         time=jnp.asarray(0.0, dtype),
         step=jnp.asarray(0, jnp.int32),
-        contacts=empty_contact_set(1, model.rows, dtype),
-        neighbors=allocate_neighbors(model, pos, height),
+        contacts=contacts,
+        neighbors=nbrs,
     )
-    return model, initial_buffers(model, state)
+    return model, state

@@ -38,6 +38,7 @@ from cdjax import laws
 from cdjax._pytree import pytree_dataclass
 from cdjax.contacts import ContactFrame
 from cdjax.model import Model
+from cdjax.params import Acceleration
 
 Array = jnp.ndarray
 
@@ -299,15 +300,15 @@ def _sweep(model: Model, problem: Problem, it: _Iteration, p: Components, v6: Ar
     if p.slide is not None:
         a = p.slide[0] - it.gain_sliding * (_dot3(t1, dv) - _dot3(t2, s))
         b = p.slide[1] - it.gain_sliding * (_dot3(t2, dv) + _dot3(t1, s))
-        scale = keep * laws.disk_scale(a * a + b * b, it.slide_limit * lam, model.smoothing)
+        scale = keep * laws.disk_scale(a * a + b * b, it.slide_limit * lam, model.solver.smoothing)
         slide = (a * scale, b * scale)
     if p.twist is not None:
         trial = p.twist - it.gain_rotation * _dot3(n, dw)
-        twist = keep * laws.torsion_law(trial, lam, it.twist_limit, 1.0, model.smoothing)
+        twist = keep * laws.torsion_law(trial, lam, it.twist_limit, 1.0, model.solver.smoothing)
     if p.roll is not None:
         a = p.roll[0] - it.gain_rotation * _dot3(t1, dw)
         b = p.roll[1] - it.gain_rotation * _dot3(t2, dw)
-        scale = keep * laws.disk_scale(a * a + b * b, it.roll_limit * lam, model.smoothing)
+        scale = keep * laws.disk_scale(a * a + b * b, it.roll_limit * lam, model.solver.smoothing)
         roll = (a * scale, b * scale)
     return Components(normal=lam, slide=slide, twist=twist, roll=roll)
 
@@ -367,17 +368,13 @@ def residual(model: Model, problem: Problem, p: Impulses, v6: Array) -> Residual
     return Residual(max=jnp.sqrt(jnp.max(sq)), rms=jnp.sqrt(jnp.sum(sq) / count))
 
 
-#: The solver variants (``Model.acceleration``).
-ACCELERATIONS = ("none", "nesterov")
-
-
 def solve(model: Model, problem: Problem, warm: Impulses) -> tuple[Impulses, Array, Residual]:
-    """K = ``model.iterations`` projected Jacobi iterations from the warm start.
+    """K = ``model.solver.iterations`` projected Jacobi iterations from the warm start.
 
-    ``model.acceleration``:
+    ``model.solver.acceleration`` (:class:`cdjax.params.Acceleration`):
 
-    * ``"none"``: p ← proj(p − ω_r D⁻¹(H v(p) − target)), every contact at once;
-    * ``"nesterov"``: the same sweep taken at an extrapolated point,
+    * ``NONE``: p ← proj(p − ω_r D⁻¹(H v(p) − target)), every contact at once;
+    * ``NESTEROV``: the same sweep taken at an extrapolated point,
       p_{k+1} = sweep(y_k), y_{k+1} = p_{k+1} + β_k (p_{k+1} − p_k) with Nesterov's
       β_k = (θ_k − 1)/θ_{k+1}, θ_{k+1} = (1 + √(1 + 4θ_k²))/2, and the gradient restart of
       O'Donoghue & Candès (2015) — θ ← 1 (no momentum) whenever
@@ -393,16 +390,16 @@ def solve(model: Model, problem: Problem, warm: Impulses) -> tuple[Impulses, Arr
     Returns the impulses, the end-of-step body velocities (B, 6) and the residual.
     """
 
-    it = _iteration(model, problem, model.relaxation)
+    it = _iteration(model, problem, model.solver.relaxation)
 
     def sweep(p: Components) -> Components:
         return _sweep(model, problem, it, p, _body_velocities(problem, it.axes, p))
 
     tree_map = jax.tree_util.tree_map
     start = Components.of(warm)
-    if model.acceleration == "none":
-        p = jax.lax.fori_loop(0, model.iterations, lambda _, q: sweep(q), start)
-    elif model.acceleration == "nesterov":
+    if model.solver.acceleration == Acceleration.NONE:
+        p = jax.lax.fori_loop(0, model.solver.iterations, lambda _, q: sweep(q), start)
+    elif model.solver.acceleration == Acceleration.NESTEROV:
         Carry = tuple[Components, Components, Array, Array]
 
         def accelerated(_: int, carry: Carry) -> Carry:
@@ -423,10 +420,13 @@ def solve(model: Model, problem: Problem, warm: Impulses) -> tuple[Impulses, Arr
 
         one = jnp.ones((), problem.valid.dtype)
         p, _, _, _ = jax.lax.fori_loop(
-            0, model.iterations, accelerated, (start, start, one, jnp.asarray(jnp.inf, one.dtype))
+            0, model.solver.iterations, accelerated, (start, start, one, jnp.asarray(jnp.inf, one.dtype))
         )
     else:
-        raise ValueError(f"unknown acceleration {model.acceleration!r}; choose from {ACCELERATIONS}")
+        raise ValueError(
+            f"unknown acceleration {model.solver.acceleration!r}: build models with make_scene, which "
+            "checks it (cdjax.params.Acceleration)"
+        )
     v6 = _body_velocities(problem, it.axes, p)
     impulses = p.impulses()
     return impulses, v6, residual(model, problem, impulses, v6)

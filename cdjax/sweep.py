@@ -23,18 +23,18 @@ from collections.abc import Callable
 import jax
 import numpy as np
 
-from cdjax import batch, driver
+from cdjax import batch, buffers, driver
 from cdjax.compaction import (
     CompactionConfig,
     build,
     deposit,
     deposit_porosity,
-    dtype_of,
     measurements,
 )
 from cdjax.driver import Progress, RunProgress
+from cdjax.errors import InputError
 from cdjax.model import Model, State
-from cdjax.params import ContactLaw, InputError, Rows
+from cdjax.params import SEEDS, Rows, law_parameter
 
 #: The paper's Fig. 5 grid of μ_t and μ_n (includes all of Table 1's points).
 FIG5_VALUES = (0.0, 0.1, 0.2, 0.3, 0.5, 1.0)
@@ -42,21 +42,15 @@ FIG5_VALUES = (0.0, 0.1, 0.2, 0.3, 0.5, 1.0)
 
 @dataclasses.dataclass(frozen=True)
 class GridConfig:
-    mu_t: tuple[float, ...] = FIG5_VALUES  # rolling friction values μ_t [-]
-    mu_n: tuple[float, ...] = FIG5_VALUES  # torsion friction values μ_n [-]
-    seeds: int = 4  # deposits per grid point: seeds scene.seed, scene.seed + 1, … [-]
+    mu_t: tuple[float, ...] = law_parameter("mu_t").listing(FIG5_VALUES, "rolling friction values").field()
+    mu_n: tuple[float, ...] = law_parameter("mu_n").listing(FIG5_VALUES, "torsion friction values").field()
+    seeds: int = SEEDS.field()
 
     def validate(self, prefix: str) -> None:
         for name in ("mu_t", "mu_n"):
             values = getattr(self, name)
-            if not values:
-                raise InputError(f"{prefix}.{name} must list at least one value.")
-            if any(v < 0 for v in values):
-                raise InputError(f"{prefix}.{name} must be >= 0, got {values}.")
             if len(set(values)) != len(values):
                 raise InputError(f"{prefix}.{name} lists a value twice: {values}.")
-        if self.seeds < 1:
-            raise InputError(f"{prefix}.seeds must be >= 1, got {self.seeds}.")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,15 +85,9 @@ def scene_config(config: SweepConfig, mu_t: float, mu_n: float, seed: int) -> Co
 
 def rows_of(config: SweepConfig) -> Rows:
     """The constraint rows the whole grid needs (shared by every scene of the batch)."""
-    law = config.law
+    grid = config.sweep
     return Rows.needed_by(
-        ContactLaw(
-            mu=law.mu,
-            mu_t=np.asarray(config.sweep.mu_t),
-            mu_n=np.asarray(config.sweep.mu_n),
-            f_coh=law.f_coh,
-            d_coh=law.d_coh,
-        )
+        dataclasses.replace(config.law, mu_t=np.asarray(grid.mu_t), mu_n=np.asarray(grid.mu_n))
     )
 
 
@@ -127,7 +115,6 @@ def build_sweep(
 ) -> tuple[Model, State, list[np.ndarray]]:
     """Stacked models and states of the sweep's scenes (all, or the numbers ``scenes``),
     buffers shared, and their deposits."""
-    dtype_of(config)
     initial = deposits(config) if initial is None else initial
     rows = rows_of(config)
     models, states, positions = [], [], []
@@ -137,7 +124,7 @@ def build_sweep(
         models.append(model)
         states.append(state)
         positions.append(initial[seed])
-    states = batch.share_buffers(models, states)
+    states = buffers.share(models, states)
     return batch.stack(models), batch.stack(states), positions
 
 

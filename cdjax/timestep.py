@@ -38,14 +38,16 @@ class StepInfo:
     """Diagnostics of one step.
 
     Attributes:
-      overflow: a neighbour-list or contact buffer was too small; the step's result is
-        invalid and must be redone with larger buffers (:func:`cdjax.simulate.advance`
+      neighbor_overflow: the neighbour list was too small (pairs or cells).
+      contact_overflow: the contact set was too small (``n_contacts`` > its slots).
+        After either (:attr:`overflow`) the step's result is invalid and must be redone
+        with larger buffers (:func:`cdjax.buffers.grow`; :func:`cdjax.simulate.advance`
         does this).
       n_contacts: number of contacts found (may exceed the contact capacity).
       residual: solver residual of the end-of-step velocities (R/τ).
       max_overlap: largest overlap −g at the start of the step, in R (0 if none).
       max_displacement: largest distance a sphere moved in the step, in R.  Must stay
-        below ``model.margin`` or approaching pairs may be missed (tunnelling).
+        below ``model.solver.margin`` or approaching pairs may be missed (tunnelling).
       kinetic_energy: of spheres and piston at the end of the step, in F_coh·R.
       piston_height, piston_velocity: at the end of the step, in R and R/τ.
       piston_support: total upward contact force on the piston during the step, in F_coh
@@ -56,7 +58,8 @@ class StepInfo:
         forces of a single step jitter (float32, K = 20: the piston's support by ±35%).
     """
 
-    overflow: Array
+    neighbor_overflow: Array
+    contact_overflow: Array
     n_contacts: Array
     residual: Residual
     max_overlap: Array
@@ -66,6 +69,11 @@ class StepInfo:
     piston_velocity: Array
     piston_support: Array
     stress: Array
+
+    @property
+    def overflow(self) -> Array:
+        """A buffer was too small: the step must be redone (see the attributes)."""
+        return self.neighbor_overflow | self.contact_overflow
 
 
 def body_arrays(model: Model, state: State) -> tuple[Array, Array]:
@@ -87,7 +95,7 @@ def body_arrays(model: Model, state: State) -> tuple[Array, Array]:
             piston_row[None],
         ]
     )
-    dt = model.dt
+    dt = model.solver.dt
     v = state.velocity + dt * model.external_force * model.inv_mass[:, None]
     w = state.angular_velocity + dt * model.external_torque * model.inv_inertia[:, None]
     vp = state.piston_velocity - dt * model.piston_load * piston_inv
@@ -166,7 +174,7 @@ class Prepared:
       travel: the persisting contacts' accumulated relative motion (0 for new ones).
       neighbors: the neighbour list updated to the step's start positions.
       n_found: number of contacts found (may exceed the buffer).
-      overflow: a buffer was too small (see :class:`StepInfo`).
+      neighbor_overflow, contact_overflow: a buffer was too small (see :class:`StepInfo`).
     """
 
     problem: Problem
@@ -174,27 +182,28 @@ class Prepared:
     travel: Array
     neighbors: Neighbors
     n_found: Array
-    overflow: Array
+    neighbor_overflow: Array
+    contact_overflow: Array
 
 
 def prepare(model: Model, state: State) -> Prepared:
     """Neighbour list, contact detection and frames, targets, local blocks (pure)."""
-    dt = model.dt
+    dt = model.solver.dt
     n = model.n_spheres
     neighbors = state.neighbors.update(state.position)
     frame, n_found = detect(model, state.position, state.piston_height, neighbors, state.contacts.capacity)
-    overflow = neighbors.did_buffer_overflow | (n_found > state.contacts.capacity)
+    contact_overflow = n_found > state.contacts.capacity
     valid = frame.valid.astype(state.position.dtype)
 
     inv_mass6, velocity6 = body_arrays(model, state)
     gap = frame.gap
-    beta = model.overlap_correction
+    beta = model.solver.overlap_correction
     target = -(jnp.maximum(gap, 0.0) + beta * jnp.minimum(gap, 0.0)) / dt
     wall = frame.j >= n
     cohesion = None
     if model.rows.cohesion:
-        cohesive = cohesion_switch(gap, model.law.d_coh, model.smoothing)
-        if not model.wall_cohesion:
+        cohesive = cohesion_switch(gap, model.law.d_coh, model.solver.smoothing)
+        if not model.law.wall_cohesion:
             cohesive = jnp.where(wall, 0.0, cohesive)
         cohesion = valid * cohesive * (model.law.f_coh * dt)
     problem = Problem(
@@ -203,14 +212,18 @@ def prepare(model: Model, state: State) -> Prepared:
         velocity6=velocity6,
         target=target,
         cohesion=cohesion,
-        blocks=local_blocks(frame, inv_mass6, split_counts(frame, model.n_bodies, model.mass_splitting)),
+        blocks=local_blocks(
+            frame, inv_mass6, split_counts(frame, model.n_bodies, model.solver.mass_splitting)
+        ),
         valid=valid,
-        friction=None if model.wall_friction else jnp.where(wall, 0.0, 1.0).astype(valid.dtype),
+        friction=None if model.law.wall_friction else jnp.where(wall, 0.0, 1.0).astype(valid.dtype),
     )
     pos, keep = persisting(state.contacts, frame)  # (one key match for both)
     warm = warm_start(state.contacts, frame, pos, keep)
     travel = keep[:, None] * state.contacts.travel[pos]
-    return Prepared(problem, warm, travel, neighbors, n_found, overflow)
+    return Prepared(
+        problem, warm, travel, neighbors, n_found, neighbors.did_buffer_overflow, contact_overflow
+    )
 
 
 def step(model: Model, state: State) -> tuple[State, StepInfo]:
@@ -219,7 +232,7 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
     Check ``info.overflow``: when set, the returned state must be discarded and the step
     redone with larger buffers (see :func:`cdjax.simulate.advance`).
     """
-    dt = model.dt
+    dt = model.solver.dt
     n = model.n_spheres
     prep = prepare(model, state)
     problem, frame = prep.problem, prep.problem.frame
@@ -243,7 +256,8 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
         neighbors=prep.neighbors,
     )
     info = StepInfo(
-        overflow=prep.overflow,
+        neighbor_overflow=prep.neighbor_overflow,
+        contact_overflow=prep.contact_overflow,
         n_contacts=prep.n_found.astype(jnp.int32),
         residual=res,
         max_overlap=jnp.max(jnp.where(frame.valid, -gap, 0.0), initial=0.0),

@@ -65,9 +65,7 @@ def full_sweep(config: sweep.SweepConfig, max_wall: float) -> dict:
 
     def report(st, pr, steps_per_s) -> None:
         done = sum(p.finished for p in pr.scenes)
-        print(
-            f"  {time.perf_counter() - t0:7.1f} s  {done}/{len(pr.scenes)} done, {steps_per_s:.0f} steps/s"
-        )
+        print(f"  {time.perf_counter() - t0:7.1f} s  {done}/{len(pr.scenes)} done, {steps_per_s:.0f} steps/s")
 
     states, progress = sweep.run(
         config, models, states, progress, on_chunk=report, stop=lambda: time.perf_counter() - t0 > max_wall

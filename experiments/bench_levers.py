@@ -36,7 +36,7 @@ from benchlib import machine, write_json
 
 from cdjax import compaction, simulate, solver, sweep
 from cdjax import config as cfgmod
-from cdjax._pytree import replace
+from cdjax.model import with_solver
 from cdjax.params import Rows
 from cdjax.timestep import prepare
 
@@ -71,7 +71,6 @@ def scene(steps: int, full_rows: bool, dtype: str):
     config, _ = cfgmod.load(sweep.SweepConfig, ROOT / "configs" / "fig5.toml", [f'solver.dtype="{dtype}"'])
     single = sweep.scene_config(config, 0.0, 0.0, 0)
     model, state = compaction.build(single, rows=Rows() if full_rows else None)
-    state = simulate.initial_buffers(model, state)
     state, _ = simulate.advance(model, state, steps)
     return model, state
 
@@ -111,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
             for acc in ("none", "nesterov"):
                 for impl in ("baseline", "components"):
                     for k in (1, 41):
-                        m = replace(model, iterations=k, acceleration=acc)
+                        m = with_solver(model, iterations=k, acceleration=acc)
                         if impl == "baseline":
                             fn = jax.jit(lambda pr, m=m: old.solve(m, *as_module(old, pr))[1])
                         else:

@@ -40,9 +40,10 @@ import jax
 import numpy as np
 from benchlib import machine, median_time, profile_step, scenes, write_json
 
-from cdjax import batch, compaction, simulate, sweep
+from cdjax import batch, buffers, compaction, sweep
 from cdjax import config as cfgmod
 from cdjax import measure as cdjax_measure
+from cdjax.params import use_precision
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -51,7 +52,7 @@ def batched_rate(config: sweep.SweepConfig, size: int, steps: int, repeats: int)
     """Scene-steps per second of the batched program at batch size ``size``."""
     sc = scenes(config, size)
     models = [m for m, _ in sc]
-    states = batch.share_buffers(models, [s for _, s in sc])
+    states = buffers.share(models, [s for _, s in sc])
     stacked_m, stacked_s = batch.stack(models), batch.stack(states)
     stacked_s, _ = batch.advance(stacked_m, stacked_s, [300] * size, chunk=300)  # into compaction
 
@@ -105,7 +106,7 @@ def buffer_model(parts: list[str], prof: dict, n_devices: int) -> dict:
     scales the part's measured wall time.  An estimate: the overhead is taken as
     independent of the slots (detection and frames are not), which understates the gain.
     """
-    from cdjax.simulate import contact_slots
+    from cdjax.buffers import contact_slots
 
     per_slot = prof["jacobi_iteration_s"] / prof["contact_slots"]
     out = []
@@ -201,9 +202,9 @@ def main(argv: list[str] | None = None) -> int:
         write_json(Path(args.out), {**old, **measured_sweep36(args.sweep36_from)}, indent=2)
         return 0
     if args.buffer_policy == "old":  # both modules look the policy up at call time
-        simulate.contact_slots = batch.contact_slots = old_slots
+        buffers.contact_slots = old_slots
     config, _ = cfgmod.load(sweep.SweepConfig, args.config, args.set)
-    compaction.dtype_of(config)
+    use_precision(config.solver.dtype)
     K = config.solver.iterations
     prof = profile_step(config, args.repeats)
     if K == 50:

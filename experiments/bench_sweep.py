@@ -30,8 +30,9 @@ from pathlib import Path
 import jax
 from benchlib import machine, median_time, profile_step, scenes, write_json
 
-from cdjax import batch, compaction, simulate, sweep
+from cdjax import batch, buffers, simulate, sweep
 from cdjax import config as cfgmod
+from cdjax.params import use_precision
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def bench_batch(config, size: int, steps: int, repeats: int) -> dict:
     sc = scenes(config, size)
     models = [m for m, _ in sc]
-    states = batch.share_buffers(models, [s for _, s in sc])
+    states = buffers.share(models, [s for _, s in sc])
     stacked_m, stacked_s = batch.stack(models), batch.stack(states)
     budget = [steps] * size
     mesh = batch.scene_mesh()
@@ -91,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--profile-only", action="store_true", help="only the step profile (printed)")
     args = parser.parse_args(argv)
     config, _ = cfgmod.load(sweep.SweepConfig, args.config)
-    compaction.dtype_of(config)
+    use_precision(config.solver.dtype)
     result = {
         "machine": machine(),
         "jax_version": jax.__version__,

@@ -25,6 +25,7 @@ import numpy as np
 from cdjax import compaction, simulate, sweep
 from cdjax._pytree import replace
 from cdjax.contacts import detect
+from cdjax.model import with_solver
 from cdjax.solver import body_velocities, project
 from cdjax.timestep import prepare, step
 
@@ -74,7 +75,7 @@ def scenes(config: sweep.SweepConfig, size: int):
         mu_t, mu_n, seed = pts[b % len(pts)]
         single = sweep.scene_config(config, mu_t, mu_n, seed)
         model, state = compaction.build(single, deposits[seed], rows=rows)
-        out.append((model, simulate.initial_buffers(model, state)))
+        out.append((model, state))
     return out
 
 
@@ -82,7 +83,7 @@ def profile_step(config, repeats: int) -> dict:
     """Split one step of the paper scene (after 300 steps of compaction) into its parts."""
     (model, state), *_ = scenes(config, 1)
     state, _ = simulate.advance(model, state, 300)
-    K = model.iterations
+    K = model.solver.iterations
 
     def timed(fn, *args) -> float:
         jitted = jax.jit(fn)
@@ -90,7 +91,7 @@ def profile_step(config, repeats: int) -> dict:
         return median_time(lambda: jax.block_until_ready(jitted(*args)), max(repeats, 5))
 
     t_step = timed(lambda m, s: step(m, s)[0].position, model, state)
-    t_step1 = timed(lambda m, s: step(replace(m, iterations=1), s)[0].position, model, state)
+    t_step1 = timed(lambda m, s: step(with_solver(m, iterations=1), s)[0].position, model, state)
     nbrs = state.neighbors
     t_nbr = timed(lambda s: s.neighbors.update(s.position).idx, state)
     t_detect = timed(
@@ -110,7 +111,7 @@ def profile_step(config, repeats: int) -> dict:
 
     def gather_loop(pr, p):
         def body(_, v6):
-            q = project(model, pr, p, v6, model.relaxation)
+            q = project(model, pr, p, v6, model.solver.relaxation)
             return v6 * (1.0 + 1e-30 * jnp.sum(q.normal))
 
         return jax.lax.fori_loop(0, K, body, body_velocities(pr, p))

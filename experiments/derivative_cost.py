@@ -30,12 +30,12 @@ def measure(mode: str, steps: int, params: list[str]) -> dict:
     """One measurement in this process: mode "forward", "reverse" or "none"."""
     import jax
 
-    from cdjax import Rows, compaction, derivatives
+    from cdjax import Rows, buffers, compaction, derivatives
     from cdjax import config as cfgmod
 
     config, _ = cfgmod.load(compaction.CompactionConfig, str(ROOT / "configs" / "paper.toml"), [])
     model, state = compaction.build(config, rows=Rows())
-    state = derivatives.sized_buffers(model, state)
+    state = buffers.sized_for_compaction([model], [state])[0]
     p = config.piston.pressure
     values = {name: float(getattr(config.law, name)) for name in params}
 

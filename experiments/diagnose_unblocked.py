@@ -48,7 +48,6 @@ def main() -> None:
     config, _ = cfgmod.load(sweep.SweepConfig, args.config)
     single = sweep.scene_config(config, args.mu_t, args.mu_n, args.seed)
     model, state = compaction.build(single, rows=sweep.rows_of(config))
-    state = simulate.initial_buffers(model, state)
     steps = round(args.time / single.solver.dt)
     t0 = time.perf_counter()
     mass = 1.0 / np.asarray(model.inv_mass)

@@ -23,6 +23,7 @@ import jax
 
 from cdjax import compaction, io
 from cdjax import config as cfgmod
+from cdjax.params import use_precision
 
 ROOT = Path(__file__).resolve().parents[1]
 STRICT = [
@@ -65,7 +66,7 @@ def run_variant(name: str, overrides: list[str], runs: Path) -> dict:
         print(f"[{name}] resuming at step {progress.steps}", flush=True)
     else:
         config, text = cfgmod.load(compaction.CompactionConfig, ROOT / "configs" / "paper.toml", overrides)
-        compaction.dtype_of(config)
+        use_precision(config.solver.dtype)
         initial = compaction.deposit(config)
         model, state = compaction.build(config, initial)
         progress = compaction.Progress()

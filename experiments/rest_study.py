@@ -39,9 +39,10 @@ import benchlib  # (first: XLA CPU devices)
 import jax
 import numpy as np
 
-from cdjax import batch, compaction, driver, io, sweep
+from cdjax import batch, buffers, compaction, driver, io, sweep
 from cdjax import config as cfgmod
 from cdjax.measure import porosity_of_height
+from cdjax.params import use_precision
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "experiments" / "results" / "rest"
@@ -90,7 +91,7 @@ def continue_batch(models, states, n_steps: int, chunk: int = 500):
 
 def moves(model, series, t_stop: float, window: float, heights: np.ndarray) -> dict[str, float]:
     """|ΔE| and |Δh| of a continuation (module docstring)."""
-    dt = float(model.dt)
+    dt = float(model.solver.dt)
     h_stop = window_mean_height(series, t_stop, window)
     last = heights[-round(window / dt) :]
     h_end = float(np.mean(last))
@@ -108,7 +109,7 @@ def stage_runs(summary: dict) -> None:
         if name in summary.get("runs", {}):
             continue
         config, text = cfgmod.load(compaction.CompactionConfig, ROOT / "configs" / cfg, overrides)
-        compaction.dtype_of(config)
+        use_precision(config.solver.dtype)
         initial = compaction.deposit(config)
         model, state = compaction.build(config, initial)
         path = RUNS / f"{name}.h5"
@@ -125,10 +126,11 @@ def stage_runs(summary: dict) -> None:
         wall = time.perf_counter() - t0
         res = io.write_run(path, config, text, model, initial, state, progress)
         series = progress.series.arrays()
-        t_stop = progress.steps * float(model.dt)
+        t_stop = progress.steps * float(model.solver.dt)
         freeze = freeze_time(series, res["porosity"])
         stacked = batch.stack([model])
-        _, heights, _ = continue_batch(stacked, batch.stack([state]), round(AFTER_RUN / float(model.dt)))
+        after = round(AFTER_RUN / float(model.solver.dt))
+        _, heights, _ = continue_batch(stacked, batch.stack([state]), after)
         summary.setdefault("runs", {})[name] = {
             "config": cfg,
             "overrides": overrides,
@@ -198,7 +200,7 @@ def stage_cut(summary: dict) -> None:
     configs = [sweep.scene_config(sweep_config, t, n, s) for t, n, s in CUT]
     built = [compaction.build(c, rows=rows) for c in configs]
     models = [m for m, _ in built]
-    states = batch.share_buffers(models, [s for _, s in built])
+    states = buffers.share(models, [s for _, s in built])
     stacked, states = batch.stack(models), batch.stack(states)
     progress = driver.scenes_of([driver.Progress() for _ in CUT])
     out = sweep_config.output
@@ -242,7 +244,7 @@ def stage_continuation(summary: dict) -> None:
     stops = [progress.scenes[k].steps * config.solver.dt for k in picks] + [
         p.steps * config.solver.dt for p in cut_progress.scenes
     ]
-    shared = batch.share_buffers(all_models, all_states)
+    shared = buffers.share(all_models, all_states)
     stacked = batch.stack(all_models)
     n_steps = round(AFTER / config.solver.dt)
     print(f"continuing {len(names)} scenes by {AFTER:.0f} τ", flush=True)

@@ -195,7 +195,7 @@ def step_seconds(scene: str, v: dict, seeds: int, steps: int = 50, repeats: int 
     """Seconds per scene-step of the variant's batched program (all seeds, every device),
     timed on the deposits after a warm-up: run it on an idle machine.  The cost of a
     step is set by the contact *slots*, not by the contacts in use, and the buffer grows
-    with the contacts during a compaction (:func:`cdjax.simulate.contact_slots`): this ×
+    with the contacts during a compaction (:func:`cdjax.buffers.contact_slots`): this ×
     the steps to blocking is a lower bound of the run's machine time (up to ~2× low for
     a compaction to a dense packing)."""
     config, _ = cfgmod.load(sweep.SweepConfig, ROOT / SCENES[scene]["config"], overrides(scene, v, seeds))

@@ -6,13 +6,13 @@ Used by tests/test_solver.py and experiments/speed_vs_error.py (``--gs-check``).
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
 import numpy as np
 from reference_gs import gauss_seidel_step
 
 import cdjax
+from cdjax.model import with_solver
 
 
 def reference_of(
@@ -46,9 +46,9 @@ def reference_of(
         mu_n=float(law.mu_n),
         f_coh=float(law.f_coh),
         d_coh=float(law.d_coh),
-        dt=float(model.dt),
-        beta=float(model.overlap_correction),
-        margin=model.margin,
+        dt=float(model.solver.dt),
+        beta=float(model.solver.overlap_correction),
+        margin=model.solver.margin,
         tol=tol,
         max_sweeps=max_sweeps,
     )
@@ -67,7 +67,7 @@ def jacobi_errors(
     scale = np.max(np.abs(ref["force"]))
     out = []
     for k in ks:
-        new, _ = cdjax.advance(dataclasses.replace(model, iterations=k), state, 1)
+        new, _ = cdjax.advance(with_solver(model, iterations=k), state, 1)
         f = cdjax.contact_forces(model, new)
         if velocities is not None:
             velocities.append(np.asarray(new.velocity))

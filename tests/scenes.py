@@ -31,10 +31,11 @@ def column(n: int, x: float = 5.0, y: float = 5.0) -> np.ndarray:
 
 
 def twist_arm(w: float) -> dict:
-    """``make_scene`` arguments (all but the law: μ_n = 0, the rest resisted, see
-    :data:`TWIST_ARM_LAW`) of an arm turning in the dissipation-free twist mode: a sphere
-    pressed on the floor (external force 1) spins at ``w`` about the floor's normal and
-    carries a second one, stuck to it at 45°, round on a circle of radius √2 R."""
+    """``make_scene`` arguments (all but the law — μ_n = 0, the rest resisted, see
+    :data:`TWIST_ARM_LAW` — and the time step :data:`TWIST_ARM_DT`) of an arm turning in
+    the dissipation-free twist mode: a sphere pressed on the floor (external force 1)
+    spins at ``w`` about the floor's normal and carries a second one, stuck to it at 45°,
+    round on a circle of radius √2 R."""
     s = np.sqrt(2.0)
     return {
         "positions": [[5.0, 5.0, 1.0], [5.0 + s, 5.0, 1.0 + s]],
@@ -42,8 +43,11 @@ def twist_arm(w: float) -> dict:
         "velocities": [[0.0, 0.0, 0.0], [0.0, w * s, 0.0]],
         "angular_velocities": [[0.0, 0.0, w], [0.0, 0.0, w]],
         "external_force": [[0.0, 0.0, -1.0], [0.0, 0.0, 0.0]],
-        "dt": 0.05,
     }
+
+
+#: Time step of :func:`twist_arm` [τ].
+TWIST_ARM_DT = 0.05
 
 
 #: ``ContactLaw`` arguments of :func:`twist_arm`.

@@ -14,7 +14,7 @@ import pytest
 from test_vmap import scene
 
 import cdjax
-from cdjax import batch
+from cdjax import batch, buffers
 from cdjax._pytree import replace
 
 PARAMS = [(0.0, 0.0, 0), (0.3, 0.1, 1), (1.0, 1.0, 2)]
@@ -40,7 +40,7 @@ def test_batch_equals_separate_runs_with_per_scene_budgets(layout: batch.Layout)
     in buckets of 2, then 1)."""
     scenes = same_size_scenes()
     models = [m for m, _ in scenes]
-    states = batch.share_buffers(models, [s for _, s in scenes])
+    states = buffers.share(models, [s for _, s in scenes])
     budgets = [60, 0, 35]
     out, infos = batch.advance(batch.stack(models), batch.stack(states), budgets, chunk=25, layout=layout)
     for k, ((m, _), s0) in enumerate(zip(scenes, states, strict=True)):
@@ -68,11 +68,11 @@ def test_batch_overflow_is_recovered_without_losing_contacts(
     overflow, the neighbour lists are kept as they are."""
     scenes = same_size_scenes()
     models = [m for m, _ in scenes]
-    ample = batch.share_buffers(models, [s for _, s in scenes])
+    ample = buffers.share(models, [s for _, s in scenes])
     tiny = []
     for m, s in zip(models, ample, strict=True):
         spec = s.neighbors.spec
-        nb = cdjax.simulate.allocate_neighbors(
+        nb = cdjax.buffers.allocate_neighbors(
             m,
             s.position,
             s.piston_height,
@@ -94,7 +94,7 @@ def test_batch_overflow_is_recovered_without_losing_contacts(
         def no_reallocation(*args, **kwargs):
             raise AssertionError("neighbour lists re-allocated for a contact-buffer overflow")
 
-        monkeypatch.setattr(batch, "share_buffers", no_reallocation)
+        monkeypatch.setattr(buffers, "share", no_reallocation)
     got, infos = batch.advance(stacked_models, batch.stack(tiny), [40, 40, 40], chunk=20)
     assert got.contacts.capacity > 4 and got.neighbors.spec.capacity > 4
     np.testing.assert_allclose(np.asarray(got.position), np.asarray(ref.position), atol=1e-12)
@@ -126,7 +126,7 @@ SHARDED = textwrap.dedent(
     from cdjax import batch
     scenes = same_size_scenes()
     models = [m for m, _ in scenes]
-    states = batch.stack(batch.share_buffers(models, [s for _, s in scenes]))
+    states = batch.stack(buffers.share(models, [s for _, s in scenes]))
     models = batch.stack(models)
     budgets = [50, 20, 50]
     two, _ = batch.advance(models, states, budgets, chunk=25, mesh=batch.scene_mesh())
@@ -166,7 +166,7 @@ def test_jit_cache_is_shared_by_equal_batches():
     later chunks of a run (their inputs are the first chunk's mesh-sharded outputs)."""
     scenes = same_size_scenes()
     models = [m for m, _ in scenes]
-    states = batch.stack(batch.share_buffers(models, [s for _, s in scenes]))
+    states = batch.stack(buffers.share(models, [s for _, s in scenes]))
     models = batch.stack(models)
     batch.advance(models, states, [5, 5, 5], chunk=5)
     before = batch.run_chunk._cache_size()

@@ -47,7 +47,7 @@ def test_small_compaction_blocks_with_force_balance(blocked_run):
     assert progress.blocked and progress.finished
     r = compaction.measurements(model, state, config.piston.pressure, progress)
     v = progress.verdict
-    assert v.blocked and v.time == pytest.approx(progress.steps * float(model.dt))
+    assert v.blocked and v.time == pytest.approx(progress.steps * float(model.solver.dt))
     assert abs(r["sigma_zz"] - 1.0) < config.rest.force_balance + 1e-3
     np.testing.assert_allclose(r["sigma_zz_plus"] + r["sigma_zz_minus"], r["sigma_zz"], rtol=1e-12)
     # the window mean of σ_zz is the mean support over the area (momentum balance)
@@ -59,7 +59,7 @@ def test_small_compaction_blocks_with_force_balance(blocked_run):
     assert v.window_start <= v.time - config.rest.window + 1e-9
     series = progress.series.arrays()
     assert np.all(np.diff(series["time"]) > 0)
-    np.testing.assert_allclose(series["time"][-1], progress.steps * float(model.dt))
+    np.testing.assert_allclose(series["time"][-1], progress.steps * float(model.solver.dt))
 
 
 def test_not_blocked_is_reported_as_such():

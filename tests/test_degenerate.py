@@ -17,6 +17,7 @@ from conftest import SPHERE_MASS
 
 import cdjax
 from cdjax._pytree import replace
+from cdjax.model import with_solver
 from cdjax.params import law_as_arrays
 
 D_COH = 0.0625  # exactly representable, so "gap exactly d_coh" is exact
@@ -61,10 +62,8 @@ def _scene(dtype: Any) -> tuple[cdjax.Model, cdjax.State]:
         angular_velocities=SPIN,
         law=LAWS["default"],
         rows=cdjax.Rows(),  # all rows, even where a coefficient is zero
-        dt=DT,
-        overlap_correction=1.0,
-        overlap_tolerance=10.0,  # lets the coincident pair in
-        dtype=dtype,
+        solver=cdjax.SolverOptions(dt=DT, overlap_correction=1.0, dtype=dtype),
+        overlap_tolerance=10.0,
     )
 
 
@@ -77,8 +76,9 @@ def _run(model: cdjax.Model, state: cdjax.State) -> list[cdjax.State]:
 
 
 def _variant(model: cdjax.Model, law: str, beta: float = 1.0) -> cdjax.Model:
-    dtype = model.dt.dtype
-    return replace(model, law=law_as_arrays(LAWS[law], dtype), overlap_correction=jnp.asarray(beta, dtype))
+    dtype = model.solver.dt.dtype
+    model = replace(model, law=law_as_arrays(LAWS[law], dtype))
+    return with_solver(model, overlap_correction=jnp.asarray(beta, dtype))
 
 
 @pytest.fixture(scope="module")

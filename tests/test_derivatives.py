@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scenes import MASS, column
 
-from cdjax import ContactLaw, InputError, Rows, compaction, derivatives, make_scene
+from cdjax import ContactLaw, InputError, Rows, SolverOptions, buffers, compaction, derivatives, make_scene
 from cdjax import config as cfgmod
 from cdjax._pytree import replace
 from cdjax.model import empty_contact_set
@@ -26,8 +26,7 @@ def _sphere_on_floor(velocity: list[float], spin: list[float], law: ContactLaw):
         angular_velocities=[spin],
         law=law,
         rows=Rows(),
-        dt=DT,
-        iterations=50,
+        solver=SolverOptions(dt=DT, iterations=50),
     )
 
 
@@ -94,7 +93,7 @@ def _separating_pair(speed: float):
         velocities=[[-speed, 0.0, 0.0], [speed, 0.0, 0.0]],
         law=ContactLaw(mu=0.3, mu_t=0.1, mu_n=0.1, f_coh=1.0, d_coh=0.05),
         rows=Rows(),
-        dt=DT,
+        solver=SolverOptions(dt=DT),
     )
 
 
@@ -135,7 +134,7 @@ def test_no_nan_in_derivatives_at_kinks() -> None:
         law=ContactLaw(mu=0.3, mu_t=0.0, mu_n=0.0, f_coh=1.0, d_coh=0.05),
         rows=Rows(),
         piston=Piston(height=6.0, mass=10.0, load=0.5),
-        dt=DT,
+        solver=SolverOptions(dt=DT),
     )
     values = jnp.array([0.3, 0.0, 0.0, 1.0, 0.05])
     for smoothing, modes in ((0.0, ("forward", "reverse")), (0.1, ("reverse",))):
@@ -168,7 +167,7 @@ def _config(seed: int = 0) -> compaction.CompactionConfig:
 def _small_deposit(seed: int = 0):
     config = _config(seed)
     model, state = compaction.build(config, rows=Rows())
-    return config, model, derivatives.sized_buffers(model, state)
+    return config, model, buffers.sized_for_compaction([model], [state])[0]
 
 
 def test_forward_and_reverse_mode_agree_with_finite_differences_on_a_deposit() -> None:
@@ -199,7 +198,7 @@ def test_batched_derivatives_equal_single_runs() -> None:
 
     built = [compaction.build(_config(seed), rows=Rows()) for seed in (0, 1)]
     model = built[0][0]
-    states = derivatives.sized_batch([m for m, _ in built], [s for _, s in built])
+    states = buffers.sized_for_compaction([m for m, _ in built], [s for _, s in built])
     params = {"mu_t": 0.2}
     # batched, and at every horizon (25, 50 steps) in one run
     out, d = derivatives.derivatives(model, batch.stack(states), params, 50, 0.0025, every=25)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scenes import TWIST_ARM_LAW, column, twist_arm
+from scenes import TWIST_ARM_DT, TWIST_ARM_LAW, column, twist_arm
 
 import cdjax
 from cdjax.measure import contact_statistics, porosity, stress
@@ -13,7 +13,9 @@ from cdjax.measure import contact_statistics, porosity, stress
 def loaded_column(k: int, load: float = 1.5, box=(10.0, 10.0), x=5.0):
     law = cdjax.ContactLaw(mu=0.3, f_coh=1.0, d_coh=0.05)
     piston = cdjax.Piston(height=2.0 * k, mass=1000.0, load=load)
-    model, state = cdjax.make_scene(column(k, x=x), box=box, piston=piston, law=law, dt=0.1, iterations=100)
+    model, state = cdjax.make_scene(
+        column(k, x=x), box=box, piston=piston, law=law, solver=cdjax.SolverOptions(dt=0.1, iterations=100)
+    )
     state, _ = cdjax.advance(model, state, 1500)
     return model, state
 
@@ -49,7 +51,12 @@ def test_column_across_the_periodic_boundary_and_tension():
         f = np.vstack([-0.4 * d, 0.4 * d])  # pull apart along the line of centres
         law = cdjax.ContactLaw(mu=0.3, f_coh=1.0, d_coh=0.05)
         model, state = cdjax.make_scene(
-            x, box=(10.0, 10.0), floor=False, law=law, external_force=f, dt=0.1, iterations=50
+            x,
+            box=(10.0, 10.0),
+            floor=False,
+            law=law,
+            external_force=f,
+            solver=cdjax.SolverOptions(dt=0.1, iterations=50),
         )
         state, _ = cdjax.advance(model, state, 20)
         return model, state
@@ -71,7 +78,11 @@ def test_column_across_the_periodic_boundary_and_tension():
 def test_contact_statistics_of_a_sliding_sphere():
     law = cdjax.ContactLaw(mu=0.3, mu_t=10.0, mu_n=0.0, f_coh=1.0, d_coh=0.05)
     model, state = cdjax.make_scene(
-        [[5.0, 5.0, 1.0]], box=(10.0, 10.0), external_force=[[2.0, 0.0, -1.0]], law=law, dt=0.1
+        [[5.0, 5.0, 1.0]],
+        box=(10.0, 10.0),
+        external_force=[[2.0, 0.0, -1.0]],
+        law=law,
+        solver=cdjax.SolverOptions(dt=0.1),
     )
     state, _ = cdjax.advance(model, state, 10)
     st = contact_statistics(model, state)
@@ -108,7 +119,9 @@ def test_arm_carried_by_a_free_twist_travels_only_in_twist():
     travel grows as R·ω·t, while every other mode of both contacts stays at rest — what
     the blocked-state criterion (cdjax.rest) sees of it."""
     w = 0.05
-    model, state = cdjax.make_scene(**twist_arm(w), law=cdjax.ContactLaw(**TWIST_ARM_LAW))
+    model, state = cdjax.make_scene(
+        **twist_arm(w), law=cdjax.ContactLaw(**TWIST_ARM_LAW), solver=cdjax.SolverOptions(dt=TWIST_ARM_DT)
+    )
     state, info = cdjax.advance(model, state, 2000)  # 100 τ, 0.8 turns
     assert np.all(np.asarray(info.n_contacts) == 2)
     c = state.contacts

@@ -13,8 +13,8 @@ from conftest import SPHERE_MASS
 
 import cdjax
 from cdjax._pytree import replace
+from cdjax.buffers import CONTACT_GROWTH, CONTACT_HEADROOM, allocate_neighbors, contact_slots
 from cdjax.model import empty_contact_set
-from cdjax.simulate import CONTACT_GROWTH, CONTACT_HEADROOM, allocate_neighbors, contact_slots
 
 BOX = (30.0, 30.0)
 DT = 0.1
@@ -70,7 +70,7 @@ def _overflow_scene() -> tuple[cdjax.Model, cdjax.State]:
         floor=True,
         piston=None,
         law=cdjax.ContactLaw(mu=0.0, f_coh=1.0, d_coh=0.05),  # frictionless, cohesive
-        dt=DT,
+        solver=cdjax.SolverOptions(dt=DT),
     )
 
 
@@ -193,7 +193,7 @@ def periodic() -> tuple[cdjax.Model, cdjax.State]:
         external_force=np.tile(LOADS, (len(SHIFTS), 1)),
         floor=False,
         law=cdjax.ContactLaw(mu=0.3, f_coh=1.0, d_coh=0.05),
-        dt=DT,
+        solver=cdjax.SolverOptions(dt=DT),
     )
     final, _ = cdjax.advance(model, state, 5)
     return model, final

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -33,9 +35,7 @@ def on_floor(
         external_torque=[torque],
         angular_velocities=[[0.0, 0.0, spin]],
         law=law,
-        dt=dt,
-        iterations=iterations,
-        dtype=dtype,
+        solver=cdjax.SolverOptions(dt=dt, iterations=iterations, dtype=dtype),
     )
 
 
@@ -61,7 +61,14 @@ def separating_pair(pull: float, *, d_coh: float, dt: float):
     x = np.array([[10.0, 10.0, 10.0], [12.0, 10.0, 10.0]])
     f = np.array([[-pull, 0.0, 0.0], [pull, 0.0, 0.0]])
     law = cdjax.ContactLaw(mu=MU, f_coh=F_COH, d_coh=d_coh)
-    return cdjax.make_scene(x, box=(20.0, 20.0), floor=False, external_force=f, law=law, dt=dt, iterations=20)
+    return cdjax.make_scene(
+        x,
+        box=(20.0, 20.0),
+        floor=False,
+        external_force=f,
+        law=law,
+        solver=cdjax.SolverOptions(dt=dt, iterations=20),
+    )
 
 
 def pair_gap(state) -> float:
@@ -118,7 +125,7 @@ def test_sliding_threshold_and_analytic_acceleration(ratio):
     n = 100
     state, _ = cdjax.advance(model, state, n)
     vx = float(state.velocity[0, 0])
-    expected = max(f - limit, 0.0) / MASS * n * float(model.dt)
+    expected = max(f - limit, 0.0) / MASS * n * float(model.solver.dt)
     np.testing.assert_allclose(vx, expected, atol=1e-9)
     np.testing.assert_allclose(np.asarray(state.angular_velocity), 0.0, atol=1e-9)
     np.testing.assert_allclose(np.asarray(state.velocity[0, 1:]), 0.0, atol=1e-12)
@@ -137,7 +144,7 @@ def test_rolling_threshold_and_angular_acceleration(ratio, mu):
     model, state = on_floor(load, torque=(0.0, tau, 0.0), law=law)
     n = 100
     state, _ = cdjax.advance(model, state, n)
-    t = n * float(model.dt)
+    t = n * float(model.solver.dt)
     inertia = INERTIA + (MASS if mu > 0 else 0.0)
     alpha = max(tau - limit, 0.0) / inertia
     np.testing.assert_allclose(float(state.angular_velocity[0, 1]), alpha * t, atol=1e-8)
@@ -155,7 +162,9 @@ def test_torsion_threshold_and_angular_acceleration(ratio):
     n = 100
     state, _ = cdjax.advance(model, state, n)
     alpha = max(tau - limit, 0.0) / INERTIA
-    np.testing.assert_allclose(float(state.angular_velocity[0, 2]), alpha * n * float(model.dt), atol=1e-9)
+    np.testing.assert_allclose(
+        float(state.angular_velocity[0, 2]), alpha * n * float(model.solver.dt), atol=1e-9
+    )
     np.testing.assert_allclose(np.asarray(state.angular_velocity[0, :2]), 0.0, atol=1e-12)
 
 
@@ -164,7 +173,7 @@ def test_spin_about_normal_decays_at_analytic_rate():
     rate = mu_n * (load + F_COH) * 1.0 / INERTIA  # dω/dt, r_eff = R on a wall
     law = cdjax.ContactLaw(mu=MU, mu_t=0.0, mu_n=mu_n, f_coh=F_COH)
     model, state = on_floor(load, law=law, spin=spin)
-    dt = float(model.dt)
+    dt = float(model.solver.dt)
     for n in (10, 20):
         state, _ = cdjax.advance(model, state, 10)
         np.testing.assert_allclose(float(state.angular_velocity[0, 2]), spin - rate * n * dt, atol=1e-9)
@@ -184,9 +193,8 @@ def test_wall_options_switch_off_cohesion_and_friction_at_walls_only():
             [[5.0, 5.0, 1.0]],
             box=(10.0, 10.0),
             external_force=[[0, 0, 0.5]],
-            law=law,
-            dt=dt,
-            wall_cohesion=wall_cohesion,
+            law=dataclasses.replace(law, wall_cohesion=wall_cohesion),
+            solver=cdjax.SolverOptions(dt=dt),
         )
         state, _ = cdjax.advance(model, state, n)
         np.testing.assert_allclose(float(state.velocity[0, 2]), expected_vz, atol=1e-10)
@@ -195,9 +203,8 @@ def test_wall_options_switch_off_cohesion_and_friction_at_walls_only():
             [[5.0, 5.0, 1.0]],
             box=(10.0, 10.0),
             external_force=[[0.2, 0, -1.0]],
-            law=law,
-            dt=dt,
-            wall_friction=wall_friction,
+            law=dataclasses.replace(law, wall_friction=wall_friction),
+            solver=cdjax.SolverOptions(dt=dt),
         )
         state, _ = cdjax.advance(model, state, n)
         np.testing.assert_allclose(float(state.velocity[0, 0]), expected_vx, atol=1e-10)

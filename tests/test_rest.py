@@ -8,7 +8,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from scenes import INERTIA, MASS, TWIST_ARM_LAW, twist_arm
+from scenes import INERTIA, MASS, TWIST_ARM_DT, TWIST_ARM_LAW, twist_arm
 
 import cdjax
 from cdjax import compaction, driver
@@ -181,8 +181,7 @@ def test_a_slow_steady_slip_is_never_blocked():
         velocities=[[v0, 0.0, 0.0]],
         external_force=[[0.6, 0.0, -1.0]],
         law=cdjax.ContactLaw(mu=0.3, mu_t=1.0, mu_n=1.0, f_coh=1.0),
-        dt=0.1,
-        iterations=50,
+        solver=cdjax.SolverOptions(dt=0.1, iterations=50),
     )
     p = _run(model, state, dataclasses.replace(REST, max_time=500.0))
     assert p.finished and not p.blocked
@@ -196,7 +195,9 @@ def test_a_free_twist_is_blocked_and_reported():
     the carried sphere's centre moving at 0.07 R/τ — and the packing is blocked (nothing
     but the free twist moves), with the spinning spheres and their energy reported."""
     w = 0.05
-    model, state = cdjax.make_scene(**twist_arm(w), law=cdjax.ContactLaw(**TWIST_ARM_LAW))
+    model, state = cdjax.make_scene(
+        **twist_arm(w), law=cdjax.ContactLaw(**TWIST_ARM_LAW), solver=cdjax.SolverOptions(dt=TWIST_ARM_DT)
+    )
     p = _run(model, state, dataclasses.replace(REST, window=50.0, max_time=500.0), chunk=500)
     assert p.blocked and p.verdict.time == pytest.approx(50.0)
     assert p.verdict.n_free_spheres == 1  # the one with the twisting contact
@@ -219,7 +220,7 @@ def test_a_float32_jittering_packing_blocks_soon_after_its_porosity_froze():
     model, state = compaction.build(config)
     state, p = compaction.run(config, model, state, compaction.Progress())
     assert p.blocked
-    state, info = cdjax.advance(model, state, round(300.0 / float(model.dt)))  # no monitor
+    state, info = cdjax.advance(model, state, round(300.0 / float(model.solver.dt)))  # no monitor
     assert np.std(np.asarray(info.piston_support)) / config.load > 1e-3  # it does jitter
     e_final = float(porosity_of_height(model, np.asarray(info.piston_height)[-1]))
     series = p.series.arrays()

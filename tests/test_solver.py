@@ -10,6 +10,8 @@ from gs_compare import jacobi_errors, reference_of
 from scenes import INERTIA, MASS, column, random_tree
 
 import cdjax
+from cdjax.model import with_solver
+from cdjax.params import Acceleration
 
 LAW = cdjax.ContactLaw(mu=0.3, mu_t=0.2, mu_n=0.1, f_coh=1.0, d_coh=0.05)
 
@@ -21,7 +23,7 @@ def perturbed_scene(x: np.ndarray, seed: int, force_bias: np.ndarray | float = 0
     return cdjax.make_scene(
         x,
         law=LAW,
-        dt=0.1,
+        solver=cdjax.SolverOptions(dt=0.1),
         velocities=0.05 * rng.normal(size=(n, 3)),
         angular_velocities=0.05 * rng.normal(size=(n, 3)),
         external_force=0.3 * rng.normal(size=(n, 3)) + force_bias,
@@ -76,7 +78,7 @@ def test_jacobi_converges_to_gauss_seidel_reference(case):
     assert errors[-1] < tol
 
 
-def free_cluster(n: int, seed: int, law: cdjax.ContactLaw, **kw):
+def free_cluster(n: int, seed: int, law: cdjax.ContactLaw, iterations: int = 50, **kw):
     rng = np.random.default_rng(seed)
     x = random_tree(n, seed=seed, centre=(20.0, 20.0, 20.0))
     # spheres move towards the cluster centre: collisions, sliding, rolling, twisting
@@ -86,7 +88,7 @@ def free_cluster(n: int, seed: int, law: cdjax.ContactLaw, **kw):
         box=(40.0, 40.0),
         floor=False,
         law=law,
-        dt=0.05,
+        solver=cdjax.SolverOptions(dt=0.05, iterations=iterations),
         velocities=v,
         angular_velocities=0.2 * rng.normal(size=x.shape),
         **kw,
@@ -153,7 +155,7 @@ def test_unused_inertia_constant():
     assert INERTIA == pytest.approx(0.4 * MASS)
 
 
-def fcc_cluster(**kw):
+def fcc_cluster(mass_splitting: bool = True):
     """A sphere with its 12 FCC neighbours (36 contacts), pushed together."""
     import itertools
 
@@ -168,7 +170,12 @@ def fcc_cluster(**kw):
     x = np.vstack([[0.0, 0.0, 0.0], shell]) + 10.0
     f = np.vstack([[0.0, 0.0, 0.0], -0.25 * shell])
     return cdjax.make_scene(
-        x, box=(20.0, 20.0), floor=False, law=LAW, external_force=f, dt=0.1, iterations=50, **kw
+        x,
+        box=(20.0, 20.0),
+        floor=False,
+        law=LAW,
+        external_force=f,
+        solver=cdjax.SolverOptions(dt=0.1, iterations=50, mass_splitting=mass_splitting),
     )
 
 
@@ -191,7 +198,9 @@ def test_mass_splitting_stabilises_a_body_with_many_contacts():
 def heavy_column(piston_mass: float, load: float = 2.0):
     piston = cdjax.Piston(height=10.05, mass=piston_mass, load=load)
     law = cdjax.ContactLaw(mu=0.3, mu_t=0.0, mu_n=0.0, f_coh=1.0, d_coh=0.05)
-    return cdjax.make_scene(column(5), box=(10.0, 10.0), piston=piston, law=law, dt=0.1, iterations=50)
+    return cdjax.make_scene(
+        column(5), box=(10.0, 10.0), piston=piston, law=law, solver=cdjax.SolverOptions(dt=0.1, iterations=50)
+    )
 
 
 def test_paper_piston_on_column_comes_to_rest_and_balances():
@@ -237,7 +246,7 @@ def test_nesterov_jacobi_converges_to_the_reference_in_fewer_iterations(case):
     build, ks, tol = NESTEROV[case]
     model, state = build()
     ref = reference_of(model, state)
-    fast = jacobi_errors(dataclasses.replace(model, acceleration="nesterov"), state, ref, ks)
+    fast = jacobi_errors(with_solver(model, acceleration=Acceleration.NESTEROV), state, ref, ks)
     assert fast[-1] < tol
     if case != "chain3_heavy":
         plain = jacobi_errors(model, state, ref, ks)

@@ -71,10 +71,7 @@ def column_under_piston(n: int, piston_mass: float, dtype, iterations: int = 50)
         box=(10.0, 10.0),
         piston=piston,
         law=law,
-        dt=0.1,
-        iterations=iterations,
-        acceleration="nesterov",
-        dtype=dtype,
+        solver=cdjax.SolverOptions(dt=0.1, iterations=iterations, acceleration="nesterov", dtype=dtype),
     )
 
 
@@ -124,7 +121,11 @@ def deposit_scene(dtype, law: cdjax.ContactLaw, n: int = 60, box: float = 8.0, s
     load = 0.0025 * box * box
     piston = cdjax.Piston(height=float(x[:, 2].max()) + 1.2, mass=50.0, load=load)
     return cdjax.make_scene(
-        x, box=(box, box), piston=piston, law=law, dt=0.1, iterations=50, acceleration="nesterov", dtype=dtype
+        x,
+        box=(box, box),
+        piston=piston,
+        law=law,
+        solver=cdjax.SolverOptions(dt=0.1, iterations=50, acceleration="nesterov", dtype=dtype),
     )
 
 
@@ -198,10 +199,7 @@ def test_fast_sphere_does_not_tunnel_at_the_largest_safe_speed(dtype):
         floor=False,
         velocities=np.array([[0.0, 0, 0], [-v, 0, 0]]),
         law=cdjax.ContactLaw(mu=0.3, f_coh=0.0),
-        dt=dt,
-        margin=margin,
-        iterations=50,
-        dtype=dtype,
+        solver=cdjax.SolverOptions(dt=dt, margin=margin, iterations=50, dtype=dtype),
     )
     state, info = cdjax.advance(model, state, 20)
     assert float(np.max(info.max_displacement)) < margin
@@ -226,10 +224,7 @@ def test_pile_across_the_periodic_boundaries_equals_one_inside(dtype):
             box=(10.0, 10.0),
             piston=piston,
             law=cdjax.ContactLaw(mu=0.3, mu_t=0.1, mu_n=0.1, f_coh=1.0, d_coh=0.05),
-            dt=0.1,
-            iterations=50,
-            acceleration="nesterov",
-            dtype=dtype,
+            solver=cdjax.SolverOptions(dt=0.1, iterations=50, acceleration="nesterov", dtype=dtype),
         )
         state, _ = cdjax.advance(model, state, 300)
         assert finite(state)

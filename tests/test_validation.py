@@ -2,21 +2,32 @@
 
 from __future__ import annotations
 
+import dataclasses
+import enum
+import math
 from typing import Any
 
 import numpy as np
 import pytest
 
 import cdjax
+from cdjax import compaction, fit, sweep
+from cdjax import config as cfgmod
+from cdjax.params import Param, params_of
 
 BOX = (10.0, 10.0)
 TWO = [[2.0, 5.0, 1.0], [5.0, 5.0, 1.0]]  # two unit spheres, gap 1, resting on the floor
 
 
+SOLVER_FIELDS = {f.name for f in dataclasses.fields(cdjax.SolverOptions)}
+
+
 def _scene(**kw: Any) -> None:
+    """make_scene of two spheres; keywords that are solver options go to ``solver``."""
     args: dict[str, Any] = {"positions": TWO, "box": BOX}
-    args.update(kw)
-    cdjax.make_scene(args.pop("positions"), **args)
+    args.update({k: v for k, v in kw.items() if k not in SOLVER_FIELDS})
+    solver = cdjax.SolverOptions(**{k: v for k, v in kw.items() if k in SOLVER_FIELDS})
+    cdjax.make_scene(args.pop("positions"), solver=solver, **args)
 
 
 def test_input_error_is_value_error() -> None:
@@ -44,7 +55,7 @@ def test_non_finite_law_parameter(field: str) -> None:
 
 @pytest.mark.parametrize("dt", [0.0, -0.1, float("nan")])
 def test_bad_dt(dt: float) -> None:
-    with pytest.raises(cdjax.InputError, match=r"\bdt\b"):
+    with pytest.raises(cdjax.InputError, match=r"solver\.dt\b"):
         _scene(dt=dt)
 
 
@@ -165,15 +176,70 @@ def test_bad_per_sphere_arrays(field: str, value: Any) -> None:
     ],
 )
 def test_bad_solver_settings(field: str, value: float | str) -> None:
-    with pytest.raises(cdjax.InputError, match=field):
+    with pytest.raises(cdjax.InputError, match=rf"solver\.{field}\b"):
         _scene(**{field: value})
 
 
 def test_bad_dtype() -> None:
-    with pytest.raises(cdjax.InputError, match=r"dtype"):
+    with pytest.raises(cdjax.InputError, match=r"solver\.dtype"):
         _scene(dtype=np.int32)
 
 
 @pytest.mark.skip(reason="needs a process with jax_enable_x64 off; conftest enables it at import")
 def test_float64_without_x64() -> None:  # pragma: no cover
     raise AssertionError
+
+
+def _invalid(p: Param) -> Any:
+    """A value that parameter ``p``'s declaration rejects."""
+    if p.kind is bool:
+        return "yes"
+    if isinstance(p.kind, type) and issubclass(p.kind, enum.Enum):
+        return "no-such-choice"
+    if p.interval is not None and p.interval.low > -math.inf:
+        return p.interval.low - 1.0
+    if p.interval is not None and p.interval.high < math.inf:
+        return p.interval.high + 1.0
+    return float("nan")
+
+
+SCHEMA = [("law", cdjax.ContactLaw, n, p) for n, p in params_of(cdjax.ContactLaw)] + [
+    ("solver", cdjax.SolverOptions, n, p) for n, p in params_of(cdjax.SolverOptions)
+]
+
+
+@pytest.mark.parametrize(
+    ("section", "cls", "name", "param"), SCHEMA, ids=[f"{s}.{n}" for s, _, n, _ in SCHEMA]
+)
+def test_every_parameter_is_rejected_under_its_key_from_toml_and_api(
+    section: str, cls: type, name: str, param: Param
+) -> None:
+    """One declaration per parameter: a bad value is rejected naming ``section.name``
+    whether it comes from a TOML config or from ``make_scene``."""
+    bad = _invalid(param)
+    key = rf"\b{section}\.{name}\b"
+    with pytest.raises(cdjax.InputError, match=key):
+        cfgmod.from_dict(compaction.CompactionConfig, {section: {name: bad}})
+    with pytest.raises(cdjax.InputError, match=key):
+        if section == "law":
+            _scene(law=cls(**{name: bad}))
+        else:
+            _scene(**{name: bad})
+
+
+@pytest.mark.parametrize("config_class", [compaction.CompactionConfig, sweep.SweepConfig, fit.FitConfig])
+def test_every_config_key_is_a_declared_parameter(config_class: type) -> None:
+    """Each TOML key is a :class:`cdjax.params.Param` (unit, meaning, check) or a table."""
+
+    def walk(obj: Any, where: str) -> None:
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if dataclasses.is_dataclass(value):
+                walk(value, f"{where}{f.name}.")
+            else:
+                assert "param" in f.metadata, f"{where}{f.name} is not declared with a Param"
+                p = f.metadata["param"]
+                assert p.unit and p.doc, f"{where}{f.name} has no unit or meaning"
+                assert p.check(f"{where}{f.name}", value) == value  # the default is valid
+
+    walk(config_class(), "")

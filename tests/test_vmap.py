@@ -17,7 +17,12 @@ def scene(mu_t: float, mu_n: float, n: int = 8, tree_seed: int = 11):
     law = cdjax.ContactLaw(mu=0.3, mu_t=mu_t, mu_n=mu_n, f_coh=1.0, d_coh=0.05)
     piston = cdjax.Piston(height=float(x[:, 2].max()) + 1.05, mass=1000.0, load=2.0)
     return cdjax.make_scene(
-        x, box=(20.0, 20.0), piston=piston, law=law, dt=0.1, iterations=30, rows=cdjax.Rows()
+        x,
+        box=(20.0, 20.0),
+        piston=piston,
+        law=law,
+        solver=cdjax.SolverOptions(dt=0.1, iterations=30),
+        rows=cdjax.Rows(),
     )
 
 

@@ -1,0 +1,237 @@
+"""The static-size buffers of a scene: the neighbour list and the contact set.
+
+JAX compiles for fixed shapes, so a scene's neighbour list (jax-md: pair capacity,
+cell capacity, grid height) and its contact set (slots) have fixed sizes.  This module
+owns them for single runs, batches and differentiated runs: how many slots to allocate
+(:func:`contact_slots`), the first allocation (:func:`allocate`), growth after a step
+that overflowed one (:func:`grow`, :func:`grow_shared`), one size for every scene of a
+batch (:func:`share`) and room for a whole compaction when nothing can be re-allocated
+(:func:`sized_for_compaction`).  Every function here runs on the host.
+
+A step that overflows a buffer says which (:attr:`cdjax.timestep.StepInfo.neighbor_overflow`,
+:attr:`~cdjax.timestep.StepInfo.contact_overflow`), is not applied, and is redone after
+:func:`grow`: no contact is ever dropped silently.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cdjax import neighbors
+from cdjax._pytree import replace
+from cdjax.contacts import candidate_keys
+from cdjax.model import EMPTY_KEY, ContactSet, Model, State, empty_contact_set
+from cdjax.neighbors import Neighbors, z_extent_of
+from cdjax.timestep import StepInfo
+
+#: Growth factor of a neighbour list that overflowed.
+NEIGHBOR_GROWTH = 1.5
+#: Head room of a contact buffer: it is allocated, and re-allocated when it overflows,
+#: with this many slots per contact found.  The solver's cost is per slot, not per
+#: contact in use (every Jacobi iteration scatters all slots), so the buffer follows the
+#: contacts (experiments/results/speed_vs_error/README.md, "The step's cost").
+CONTACT_HEADROOM = 1.25
+#: Growth of a contact buffer that overflowed: at least this factor more slots.  Every
+#: new size recompiles the step (in a 36-scene sweep ≈ 70 s a growth, as long as six
+#: chunks' work): a compaction from a loose deposit (≈ 1 contact per sphere) to a dense
+#: packing (≈ 2.4) grows twice at 1.5×, four times at 1.25×.
+CONTACT_GROWTH = 1.5
+#: Extra contact slots on top of the head room (small scenes).
+CONTACT_SLACK = 8
+
+
+def contact_slots(needed: int, n_spheres: int, current: int = 0) -> int:
+    """Slots for a contact buffer that must hold ``needed`` contacts.
+
+    ``⌈CONTACT_HEADROOM · needed⌉ + CONTACT_SLACK``, at least one slot per sphere (a
+    settled deposit has about one contact per sphere) and, when a buffer of ``current``
+    slots overflowed, at least ``⌈CONTACT_GROWTH · current⌉`` (geometric growth: a
+    contact count that creeps up re-allocates O(log) times, not once per contact).
+    """
+    return max(
+        math.ceil(CONTACT_HEADROOM * needed) + CONTACT_SLACK,
+        math.ceil(CONTACT_GROWTH * current),
+        n_spheres,
+    )
+
+
+def allocate_neighbors(
+    model: Model,
+    position: jax.Array,
+    piston_height: jax.Array,
+    min_capacity: int = 0,
+    capacity: int | None = None,
+    *,
+    z_extent: float | None = None,
+    cell_capacity: int | None = None,
+) -> Neighbors:
+    """A fresh neighbour list for ``position`` (see :func:`cdjax.neighbors.allocate`).
+
+    The cell grid covers the spheres and the piston, or at least ``z_extent`` (R); the
+    cutoff is the contact range 2 R_max + ``solver.margin``.
+    """
+    r_max = float(np.max(np.asarray(model.radius)))
+    extent = z_extent_of(np.asarray(position), r_max, float(piston_height) if model.piston else None)
+    if z_extent is not None:
+        extent = max(extent, z_extent)
+    cutoff = 2.0 * r_max + model.solver.margin
+    return neighbors.allocate(
+        position, model.box, extent, cutoff, model.solver.skin, min_capacity, capacity, cell_capacity
+    )
+
+
+def count_contacts(model: Model, position: jax.Array, piston_height: jax.Array, nbrs: Neighbors) -> int:
+    """Number of contacts (gap < margin) of a configuration."""
+    return int(jnp.sum(candidate_keys(model, position, piston_height, nbrs) != EMPTY_KEY))
+
+
+def resize_contacts(contacts: ContactSet, capacity: int) -> ContactSet:
+    """Copy ``contacts`` into a buffer of ``capacity`` slots (keeps the sorted order)."""
+    old = contacts.capacity
+    if capacity < old:
+        raise ValueError(f"cannot shrink a contact buffer from {old} to {capacity} slots")
+
+    def grow(a: jax.Array | None, fill: float | int) -> jax.Array | None:
+        if a is None:
+            return None
+        pad = jnp.full((capacity - old, *a.shape[1:]), fill, a.dtype)
+        return jnp.concatenate([a, pad])
+
+    return ContactSet(
+        key=grow(contacts.key, EMPTY_KEY),
+        normal=grow(contacts.normal, 0),
+        gap=grow(contacts.gap, 0),
+        excluded=grow(contacts.excluded, 0),
+        cohesion=grow(contacts.cohesion, 0),
+        sliding=grow(contacts.sliding, 0),
+        torsion=grow(contacts.torsion, 0),
+        rolling=grow(contacts.rolling, 0),
+        travel=grow(contacts.travel, 0),
+    )
+
+
+def allocate(model: Model, position: jax.Array, piston_height: jax.Array) -> tuple[Neighbors, ContactSet]:
+    """The first buffers of a scene: its neighbour list and an empty contact set sized
+    for the contacts of ``position``."""
+    nbrs = allocate_neighbors(model, position, piston_height)
+    slots = contact_slots(count_contacts(model, position, piston_height, nbrs), model.n_spheres)
+    return nbrs, empty_contact_set(slots, model.rows, position.dtype)
+
+
+def grow(model: Model, state: State, info: StepInfo | None = None) -> State:
+    """``state`` with the buffers grown that the step of ``info`` overflowed.
+
+    ``info`` is the failed step's info; without it, both buffers are checked against
+    ``state``'s configuration.  The neighbour list is rebuilt at ``state``'s positions
+    with ``NEIGHBOR_GROWTH`` times its capacity, and the contact set grows to hold the
+    contacts found (:func:`contact_slots`).
+    """
+    nbr_overflow = (
+        bool(state.neighbors.update(state.position).did_buffer_overflow)
+        if info is None
+        else bool(info.neighbor_overflow)
+    )
+    if nbr_overflow:
+        nbrs = allocate_neighbors(
+            model,
+            state.position,
+            state.piston_height,
+            min_capacity=math.ceil(NEIGHBOR_GROWTH * state.neighbors.idx.shape[1]),
+        )
+        state = replace(state, neighbors=nbrs)
+    needed = count_contacts(model, state.position, state.piston_height, state.neighbors)
+    if info is not None:
+        needed = max(needed, int(info.n_contacts))
+    if needed > state.contacts.capacity:
+        capacity = contact_slots(needed, model.n_spheres, state.contacts.capacity)
+        state = replace(state, contacts=resize_contacts(state.contacts, capacity))
+    return state
+
+
+def share(
+    models: Sequence[Model],
+    states: Sequence[State],
+    *,
+    min_neighbor_capacity: int = 0,
+    min_contact_capacity: int = 0,
+) -> list[State]:
+    """Give every scene of a batch the same neighbour-list spec and contact capacity.
+
+    Each scene's list is allocated at its own positions; the batch takes the largest
+    pair capacity, cell capacity and grid height, and every scene is re-allocated with
+    those.  The contact buffer holds the most contacts any scene has, with head room
+    (:func:`contact_slots`, as for a single run).  The contact sets are kept (sorted by
+    key), so warm starts survive.
+    """
+    pairs = list(zip(models, states, strict=True))
+    fresh = [allocate_neighbors(m, s.position, s.piston_height) for m, s in pairs]
+    capacity = max(min_neighbor_capacity, *(nb.spec.capacity for nb in fresh))
+    cells = [nb.spec.cell_capacity for nb in fresh if nb.spec.cell_capacity is not None]
+    cell_capacity = max(cells) if cells else None
+    z_extent = max(nb.spec.z_extent for nb in fresh)
+    shared = [
+        allocate_neighbors(
+            m, s.position, s.piston_height, capacity=capacity, z_extent=z_extent, cell_capacity=cell_capacity
+        )
+        for m, s in pairs
+    ]
+    needed = max(
+        count_contacts(m, s.position, s.piston_height, nb) for (m, s), nb in zip(pairs, fresh, strict=True)
+    )
+    slots = max(
+        min_contact_capacity,
+        contact_slots(needed, models[0].n_spheres),
+        *(s.contacts.capacity for s in states),
+    )
+    return [
+        replace(s, neighbors=nb, contacts=resize_contacts(s.contacts, slots))
+        for s, nb in zip(states, shared, strict=True)
+    ]
+
+
+def grow_shared(models: Sequence[Model], states: Sequence[State], infos: Sequence[StepInfo]) -> list[State]:
+    """:func:`grow` for a batch with shared buffers; ``infos``: the failed steps' infos.
+
+    The two buffers independently: the neighbour lists are re-allocated (every scene's,
+    :func:`share`) only when one overflowed, and the contact sets are padded when the
+    contacts outgrew them — the common case in a compaction, which then costs no
+    neighbour-list work.
+    """
+    states = list(states)
+    if any(bool(i.neighbor_overflow) for i in infos):
+        grown = math.ceil(NEIGHBOR_GROWTH * states[0].neighbors.spec.capacity)
+        states = share(models, states, min_neighbor_capacity=grown)
+    needed = max(int(i.n_contacts) for i in infos)
+    capacity = states[0].contacts.capacity
+    if needed > capacity:
+        slots = contact_slots(needed, models[0].n_spheres, capacity)
+        states = [replace(s, contacts=resize_contacts(s.contacts, slots)) for s in states]
+    return states
+
+
+def sized_for_compaction(
+    models: Sequence[Model],
+    states: Sequence[State],
+    neighbor_factor: float = 3.0,
+    contacts_per_sphere: int = 4,
+) -> list[State]:
+    """Shared buffers (:func:`share`) large enough for a whole compaction, for runs
+    that cannot re-allocate (differentiated ones, :mod:`cdjax.derivatives`).
+
+    The neighbour list gets ``neighbor_factor`` times the capacity the deposit needs
+    (a compaction raises the density from the deposit's towards a dense packing's: ~3×
+    from a loose deposit) and at least ``contacts_per_sphere``·N contact slots.  Too
+    small shows as an overflow, which the differentiated run reports.
+    """
+    shared = share(models, states)
+    return share(
+        models,
+        shared,
+        min_neighbor_capacity=math.ceil(neighbor_factor * shared[0].neighbors.idx.shape[1]),
+        min_contact_capacity=contacts_per_sphere * models[0].n_spheres,
+    )
