@@ -20,9 +20,16 @@ import signal
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from cdjax.errors import InputError
 from cdjax.params import use_precision
+
+if TYPE_CHECKING:  # the commands import JAX's modules lazily (XLA_FLAGS, jax.distributed)
+    import numpy as np
+
+    from cdjax.model import Model, State
+    from cdjax.sweep import SweepConfig, SweepProgress
 
 
 @contextlib.contextmanager
@@ -145,28 +152,32 @@ def _part_path(path: str, process: int, n_processes: int) -> str:
     return str(p.with_name(f"{p.stem}.part{process}of{n_processes}{p.suffix}"))
 
 
-def _sweep(args: argparse.Namespace) -> int:
+def _start_processes(args: argparse.Namespace) -> bool:
+    """Join ``jax.distributed`` when the parts run together (before anything starts JAX's
+    backend: importing jax-md does).  Returns whether they do."""
     import jax
-    import numpy as np
 
-    n_proc, proc = args.num_processes, args.process_id
     # with a coordinator, the parts gather their results at the end; without one, each
     # part runs alone (a batch-queue array job, or one part per session) and `cdjax merge`
     # combines the part files afterwards
-    together = n_proc > 1 and bool(args.coordinator)
-    if args.coordinator and n_proc == 1:
+    if args.coordinator and args.num_processes == 1:
         raise InputError("--coordinator needs --num-processes > 1.")
-    if together:  # before anything starts JAX's backend (importing jax-md does)
+    together = args.num_processes > 1 and bool(args.coordinator)
+    if together:
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
-        jax.distributed.initialize(args.coordinator, num_processes=n_proc, process_id=proc)
+        jax.distributed.initialize(
+            args.coordinator, num_processes=args.num_processes, process_id=args.process_id
+        )
+    return together
 
-    from cdjax import batch, io, sweep
+
+def _sweep_inputs(
+    args: argparse.Namespace, out: str
+) -> tuple[SweepConfig, str, Model, State, SweepProgress, list[np.ndarray]]:
+    """(config, text, models, states, progress, deposits) of a new or resumed sweep part."""
     from cdjax import config as cfgmod
+    from cdjax import io, sweep
 
-    combined = args.out or args.resume
-    if not combined:
-        raise InputError("give a CONFIG and --out FILE.h5 (or --resume FILE.h5).")
-    out = _part_path(combined, proc, n_proc)
     if args.resume:
         if args.config or args.set:
             raise InputError("--resume continues a sweep with its stored config: give no CONFIG or --set.")
@@ -174,32 +185,26 @@ def _sweep(args: argparse.Namespace) -> int:
         use_precision(sweep.read_config(out, "`cdjax sweep --resume`")[0].solver.dtype)
         config, text, models, states, progress, initial = sweep.resume(out)
         print(f"resuming {out}: {progress.n_finished}/{len(progress.scenes)} scenes finished")
-    else:
-        if not args.config:
-            raise InputError("give a CONFIG and --out FILE.h5 (or --resume FILE.h5).")
-        config, text = cfgmod.load(sweep.SweepConfig, args.config, args.set)
-        use_precision(config.solver.dtype)
-        scenes = sweep.owned(config, proc, n_proc)
-        io.check_writable(out)
-        models, states, initial = sweep.build_sweep(config, scenes=scenes)
-        progress = sweep.new_progress(config, scenes)
-    c, g = config, config.sweep
-    mesh = batch.scene_mesh(jax.local_devices())
-    if n_proc > 1:
-        print(f"process {proc} of {n_proc}: {len(progress.scenes)} scenes -> {out}")
-    print(
-        f"cdjax sweep: {c.n_scenes} scenes = {len(g.mu_t)} mu_t x {len(g.mu_n)} mu_n x {g.seeds} seeds, "
-        f"N = {c.scene.n_particles}, box {c.scene.box[0]}x{c.scene.box[1]} R, dt = {c.solver.dt} τ, "
-        f"K = {c.solver.iterations}, {c.solver.dtype}, {mesh.devices.size} device(s) "
-        f"{jax.devices()[0].device_kind}, contact slots {states.contacts.capacity}",
-        flush=True,
-    )
+        return config, text, models, states, progress, initial
+    if not args.config:
+        raise InputError("give a CONFIG and --out FILE.h5 (or --resume FILE.h5).")
+    config, text = cfgmod.load(sweep.SweepConfig, args.config, args.set)
+    use_precision(config.solver.dtype)
+    scenes = sweep.owned(config, args.process_id, args.num_processes)
+    io.check_writable(out)
+    models, states, initial = sweep.build_sweep(config, scenes=scenes)
+    return config, text, models, states, sweep.new_progress(config, scenes), initial
+
+
+def _sweep_monitor(config: SweepConfig) -> Callable[[State, SweepProgress, float], None]:
+    """The per-chunk progress line of a sweep: counts, rate and its slowest scene."""
+    import numpy as np
+
+    from cdjax import sweep
+
     labels = sweep.points(config)
 
-    def checkpoint(st: object, pr: sweep.SweepProgress) -> None:
-        sweep.save(out, config, text, models, st, pr, initial)
-
-    def show(st: object, pr: sweep.SweepProgress, rate: float) -> None:
+    def show(st: State, pr: SweepProgress, rate: float) -> None:
         running = [b for b, p in enumerate(pr.scenes) if not p.finished]
         line = (
             f"  wall {pr.wall_time:7.0f} s  blocked {pr.n_blocked:3d}/{len(pr.scenes)}  "
@@ -213,9 +218,68 @@ def _sweep(args: argparse.Namespace) -> int:
             line += (
                 f"  slowest (mu_t {mu_t}, mu_n {mu_n}, seed {seed}): t = {p.series.time[-1]:7.1f} τ "
                 f"h = {p.series.piston_height[-1]:7.3f} R E = {p.series.porosity[-1]:.4f} "
-                f"v_p = {p.series.piston_velocity[-1]:+.1e}  {_rest_state(p, c.rest)}"
+                f"v_p = {p.series.piston_velocity[-1]:+.1e}  {_rest_state(p, config.rest)}"
             )
         print(line, flush=True)
+
+    return show
+
+
+def _gather_parts(
+    config: SweepConfig,
+    text: str,
+    res: dict[str, np.ndarray],
+    wall_time: float,
+    combined: str,
+    n_proc: int,
+) -> dict[str, np.ndarray]:
+    """Process 0 writes the combined file of parts that ran together; every process
+    gets the merged results."""
+    import jax
+    import numpy as np
+    from jax.experimental import multihost_utils
+
+    from cdjax import io, sweep
+
+    gathered = {k: np.asarray(multihost_utils.process_allgather(v)) for k, v in res.items()}
+    res = sweep.merge([{k: v[p] for k, v in gathered.items()} for p in range(n_proc)], n_proc)
+    res = {k: v.astype(bool) if k in ("blocked", "finished") else v for k, v in res.items()}
+    wall = float(np.max(multihost_utils.process_allgather(np.asarray(wall_time))))
+    if jax.process_index() == 0:
+        parts = [Path(_part_path(combined, p, n_proc)).name for p in range(n_proc)]
+        io.write_merged_sweep(combined, config, text, res, wall, parts)
+    multihost_utils.sync_global_devices("cdjax sweep written")
+    return res
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    import jax
+    import numpy as np
+
+    n_proc, proc = args.num_processes, args.process_id
+    together = _start_processes(args)
+
+    from cdjax import batch, sweep
+
+    combined = args.out or args.resume
+    if not combined:
+        raise InputError("give a CONFIG and --out FILE.h5 (or --resume FILE.h5).")
+    out = _part_path(combined, proc, n_proc)
+    config, text, models, states, progress, initial = _sweep_inputs(args, out)
+    c, g = config, config.sweep
+    mesh = batch.scene_mesh(jax.local_devices())
+    if n_proc > 1:
+        print(f"process {proc} of {n_proc}: {len(progress.scenes)} scenes -> {out}")
+    print(
+        f"cdjax sweep: {c.n_scenes} scenes = {len(g.mu_t)} mu_t x {len(g.mu_n)} mu_n x {g.seeds} seeds, "
+        f"N = {c.scene.n_particles}, box {c.scene.box[0]}x{c.scene.box[1]} R, dt = {c.solver.dt} τ, "
+        f"K = {c.solver.iterations}, {c.solver.dtype}, {mesh.devices.size} device(s) "
+        f"{jax.devices()[0].device_kind}, contact slots {states.contacts.capacity}",
+        flush=True,
+    )
+
+    def checkpoint(st: object, pr: sweep.SweepProgress) -> None:
+        sweep.save(out, config, text, models, st, pr, initial)
 
     with _interruptible() as interrupted:
         checkpoint(states, progress)
@@ -225,7 +289,7 @@ def _sweep(args: argparse.Namespace) -> int:
             states,
             progress,
             mesh=mesh,
-            on_chunk=show,
+            on_chunk=_sweep_monitor(config),
             checkpoint=checkpoint,
             stop=interrupted,
         )
@@ -241,16 +305,7 @@ def _sweep(args: argparse.Namespace) -> int:
         )
         return 0
     if together:
-        from jax.experimental import multihost_utils
-
-        gathered = {k: np.asarray(multihost_utils.process_allgather(v)) for k, v in res.items()}
-        res = sweep.merge([{k: v[p] for k, v in gathered.items()} for p in range(n_proc)], n_proc)
-        res = {k: v.astype(bool) if k in ("blocked", "finished") else v for k, v in res.items()}
-        wall = float(np.max(multihost_utils.process_allgather(np.asarray(progress.wall_time))))
-        if proc == 0:
-            parts = [Path(_part_path(combined, p, n_proc)).name for p in range(n_proc)]
-            io.write_merged_sweep(combined, config, text, res, wall, parts)
-        multihost_utils.sync_global_devices("cdjax sweep written")
+        res = _gather_parts(config, text, res, progress.wall_time, combined, n_proc)
     if not progress.finished:
         print(f"interrupted; resume with: cdjax sweep --resume {combined}")
         return 130

@@ -216,7 +216,7 @@ def _write_header(f: h5py.File, config: Any, text: str, status: str, fmt: str = 
     devices = jax.devices()
     kind = str(devices[0].device_kind)
     f.attrs["device"] = kind if len(devices) == 1 else f"{len(devices)} x {kind}"
-    f.attrs["dtype"] = config.solver.dtype
+    f.attrs["dtype"] = str(config.solver.dtype)
     g = f.create_group("config")
     for k, v in _flat_config(config).items():
         g.attrs[k] = v

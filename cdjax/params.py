@@ -181,6 +181,11 @@ def checked(obj: T, prefix: str) -> T:
 # --- physics ---------------------------------------------------------------------------
 
 
+def _threshold(default: float, doc: str, row: str) -> Any:
+    """A friction coefficient (dimensionless, ≥ 0) whose nonzero value needs ``row``."""
+    return Param(default, "-", doc, interval=NON_NEGATIVE, row=row, needs_row=True).field()
+
+
 @pytree_dataclass
 class ContactLaw:
     """Parameters of the four contact laws of Bartels et al. (2005) (TOML ``[law]``).
@@ -190,30 +195,9 @@ class ContactLaw:
     ``cdjax.derivatives`` differentiates by the names in :data:`LAW_PARAMETERS`.
     """
 
-    mu: Any = Param(
-        0.3,
-        "-",
-        "sliding friction μ of Eq. (2), |F_t| ≤ μ (F_n + F_coh)",
-        interval=NON_NEGATIVE,
-        row="sliding",
-        needs_row=True,
-    ).field()
-    mu_t: Any = Param(
-        0.0,
-        "-",
-        "rolling friction μ_t of Eq. (4), |T_t| ≤ μ_t (F_n + F_coh) r_eff",
-        interval=NON_NEGATIVE,
-        row="rolling",
-        needs_row=True,
-    ).field()
-    mu_n: Any = Param(
-        0.0,
-        "-",
-        "torsion friction μ_n of Eq. (3), |T_n| ≤ μ_n (F_n + F_coh) r_eff",
-        interval=NON_NEGATIVE,
-        row="torsion",
-        needs_row=True,
-    ).field()
+    mu: Any = _threshold(0.3, "sliding friction μ of Eq. (2), |F_t| ≤ μ (F_n + F_coh)", "sliding")
+    mu_t: Any = _threshold(0.0, "rolling friction μ_t of Eq. (4), |T_t| ≤ μ_t (F_n + F_coh) r_eff", "rolling")
+    mu_n: Any = _threshold(0.0, "torsion friction μ_n of Eq. (3), |T_n| ≤ μ_n (F_n + F_coh) r_eff", "torsion")
     f_coh: Any = Param(
         1.0,
         "F_coh",

@@ -93,7 +93,9 @@ def advance(
       model, state: the scene (see :func:`cdjax.make_scene`).
       n_steps: number of time steps dt.
       chunk: steps per compiled chunk (the host looks in between: progress, overflow).
-        Runs shorter than ``chunk`` compile a chunk of their own length.
+        Every call runs the same compiled chunk whatever ``n_steps`` (a shorter run
+        stops inside it; the steps it skips cost nothing), so runs of any length on one
+        scene compile once.
       callback: called after every chunk with the state and that chunk's step infos.
 
     Returns:
@@ -101,7 +103,7 @@ def advance(
     """
     if n_steps < 0:
         raise ValueError(f"n_steps must be >= 0, got {n_steps}")
-    length = min(chunk, n_steps)
+    length = chunk
     infos: list[StepInfo] = []
     done = 0
     while done < n_steps:

@@ -32,7 +32,12 @@ def same_size_scenes():
     return [scene(mu_t, mu_n, n=10, tree_seed=20 + seed) for mu_t, mu_n, seed in PARAMS]
 
 
-@pytest.mark.parametrize("layout", list(batch.Layout), ids=lambda x: x.value)
+# the CPU's own layout in the default run, the accelerators' with the long checks
+@pytest.mark.parametrize(
+    "layout",
+    [pytest.param(x, marks=pytest.mark.slow) if x is batch.Layout.VMAP else x for x in batch.Layout],
+    ids=lambda x: x.value,
+)
 def test_batch_equals_separate_runs_with_per_scene_budgets(layout: batch.Layout):
     """Scenes differing in law and deposit, with different step budgets (one frozen),
     advanced as one batch, equal the same scenes advanced one by one — in both layouts
@@ -58,7 +63,11 @@ def test_batch_equals_separate_runs_with_per_scene_budgets(layout: batch.Layout)
     np.testing.assert_array_equal(np.asarray(frozen.position), np.asarray(states[1].position))
 
 
-@pytest.mark.parametrize("tiny_neighbors", [True, False], ids=["contacts_and_pairs", "contacts_only"])
+@pytest.mark.parametrize(
+    "tiny_neighbors",
+    [pytest.param(True, marks=pytest.mark.slow), False],
+    ids=["contacts_and_pairs", "contacts_only"],
+)
 def test_batch_overflow_is_recovered_without_losing_contacts(
     tiny_neighbors: bool, monkeypatch: pytest.MonkeyPatch
 ):
@@ -123,7 +132,7 @@ SHARDED = textwrap.dedent(
     sys.path.insert(0, {tests!r})
     import numpy as np
     from test_batch import same_size_scenes
-    from cdjax import batch
+    from cdjax import batch, buffers
     scenes = same_size_scenes()
     models = [m for m, _ in scenes]
     states = batch.stack(buffers.share(models, [s for _, s in scenes]))
@@ -141,6 +150,7 @@ SHARDED = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_sharded_over_two_cpu_devices_equals_one_device():
     """The batch axis sharded over 2 host devices (XLA_FLAGS) gives the one-device result."""
     tests = str(Path(__file__).parent)

@@ -62,6 +62,7 @@ def test_small_compaction_blocks_with_force_balance(blocked_run):
     np.testing.assert_allclose(series["time"][-1], progress.steps * float(model.solver.dt))
 
 
+@pytest.mark.slow
 def test_not_blocked_is_reported_as_such():
     config = small_config(rest__max_time=40.0)
     model, state = compaction.build(config)

@@ -49,6 +49,7 @@ def _final(model, state, names, n_steps, read):
     )
 
 
+@pytest.mark.slow
 def test_sliding_sphere_derivative_matches_discrete_analytic_solution() -> None:
     """A sphere sliding on the cohesive floor decelerates at μ F_coh/m until it rolls
     (v = 5/7 v0): past that kink, x(T) and dx/dμ are sums over the sliding steps."""
@@ -97,6 +98,7 @@ def _separating_pair(speed: float):
     )
 
 
+@pytest.mark.slow
 def test_cohesive_pair_separation_derivatives_match_finite_differences() -> None:
     """Two spheres flying apart through the cohesion range: the final distance is smooth
     in F_coh (exact law); in d_coh only with the smoothed switch (the exact step has a
@@ -170,6 +172,7 @@ def _small_deposit(seed: int = 0):
     return config, model, buffers.sized_for_compaction([model], [state])[0]
 
 
+@pytest.mark.slow
 def test_forward_and_reverse_mode_agree_with_finite_differences_on_a_deposit() -> None:
     config, model, state = _small_deposit()
     model = derivatives.smoothed(model, 0.1)

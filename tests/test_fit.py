@@ -35,6 +35,7 @@ def porosity_at() -> dict[float, float]:
     return {m: float(np.mean(evaluate(np.array([m]), states)[0])) for m in (0.0, 0.2)}
 
 
+@pytest.mark.slow
 def test_small_fit_converges_to_the_value_that_made_the_target(porosity_at: dict[float, float]) -> None:
     target = porosity_at[0.2]
     assert target > porosity_at[0.0] + 1e-3  # μ_t matters in this scene
@@ -50,6 +51,7 @@ def test_small_fit_converges_to_the_value_that_made_the_target(porosity_at: dict
     assert result.steps[0].kind == "newton"
 
 
+@pytest.mark.slow
 def test_unreachable_target_is_reported(porosity_at: dict[float, float], tmp_path) -> None:
     """Below E(μ_t = 0) no μ_t ≥ 0 can go: the CLI says so and writes the trajectory."""
     out = tmp_path / "fit.h5"

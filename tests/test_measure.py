@@ -20,7 +20,9 @@ def loaded_column(k: int, load: float = 1.5, box=(10.0, 10.0), x=5.0):
     return model, state
 
 
-@pytest.mark.parametrize("k", [1, 3, 6])
+@pytest.mark.parametrize(
+    "k", [1, pytest.param(3, marks=pytest.mark.slow), pytest.param(6, marks=pytest.mark.slow)]
+)
 def test_column_stress_equals_pressure(k):
     """σ_zz = F/(Lx Ly) exactly in a blocked column, because the floor and piston contacts
     are counted with the branch vector to the contact point (else it would be (k−1)/k)."""

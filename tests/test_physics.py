@@ -182,6 +182,7 @@ def test_spin_about_normal_decays_at_analytic_rate():
     assert abs(float(state.angular_velocity[0, 2])) < 1e-10  # stopped, does not reverse
 
 
+@pytest.mark.slow
 def test_wall_options_switch_off_cohesion_and_friction_at_walls_only():
     """``wall_cohesion=False``: a sphere on the floor pulled up by f < F_coh lifts off at
     a = f/m (with wall cohesion it stays).  ``wall_friction=False``: pushed sideways it

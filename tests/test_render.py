@@ -151,6 +151,7 @@ def small_run(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_render_cli_writes_pictures_and_xyz(small_run: Path, tmp_path: Path):
     """``cdjax render`` writes both pictures (small PNGs) and the two extended-XYZ files."""
     pics = tmp_path / "pics"
@@ -166,6 +167,7 @@ def test_render_cli_writes_pictures_and_xyz(small_run: Path, tmp_path: Path):
     assert len((pics / "initial.xyz").read_text().splitlines()) == 26
 
 
+@pytest.mark.slow
 def test_figures_of_a_run_draw_every_sphere_and_force(small_run: Path):
     """On the small run: the configuration panels draw every sphere (radius R in the
     projections, ≤ R in the sections) at one z scale; the force picture draws every contact
@@ -199,6 +201,7 @@ def test_figures_of_a_run_draw_every_sphere_and_force(small_run: Path):
     plt.close(fig)
 
 
+@pytest.mark.slow
 def test_file_without_stored_contacts_gives_the_same_forces(small_run: Path, tmp_path: Path):
     """A file without ``final/contacts`` (an older layout): the forces and branch vectors are
     recomputed from the checkpointed state (measure.contact_forces / branch_vectors) and equal

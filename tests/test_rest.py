@@ -14,6 +14,7 @@ import cdjax
 from cdjax import compaction, driver
 from cdjax import config as cfgmod
 from cdjax.measure import porosity_of_height
+from cdjax.params import checked
 from cdjax.rest import ContactSnapshot, FreeModes, RestConfig, RestMonitor
 
 N = 4  # spheres of the synthetic scenes; bodies 4 (floor) and 5 (piston)
@@ -154,7 +155,7 @@ def test_monitor_memory_round_trips():
 
 def test_bad_thresholds_are_rejected():
     with pytest.raises(cdjax.InputError, match=r"rest\.contact_drift"):
-        RestConfig(contact_drift=0.0).validate("rest")
+        checked(RestConfig(contact_drift=0.0), "rest")
 
 
 # -- the physical cases -------------------------------------------------------------------
@@ -206,6 +207,7 @@ def test_a_free_twist_is_blocked_and_reported():
     np.testing.assert_allclose(p.verdict.moving_energy, (MASS + INERTIA) * w**2, rtol=0.05)
 
 
+@pytest.mark.slow
 def test_a_float32_jittering_packing_blocks_soon_after_its_porosity_froze():
     """float32 at K = 20: the velocities never settle (the piston's support jitters from
     step to step), yet the compaction is blocked within W + 50 τ of the time its porosity

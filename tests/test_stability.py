@@ -23,8 +23,9 @@ DTYPES = [jnp.float32, jnp.float64]
 
 def float32_limit(reason: str) -> list:
     """DTYPES with float32 marked as a known failure (strict: it fails the suite if it
-    passes, so a change of this limit is noticed)."""
-    return [pytest.param(jnp.float32, marks=pytest.mark.xfail(strict=True, reason=reason)), jnp.float64]
+    passes, so a change of this limit is noticed), run with the long checks (-m slow)."""
+    known = [pytest.mark.xfail(strict=True, reason=reason), pytest.mark.slow]
+    return [pytest.param(jnp.float32, marks=known), jnp.float64]
 
 
 #: Relative force-balance tolerance per dtype where the solver converges.
@@ -75,6 +76,7 @@ def column_under_piston(n: int, piston_mass: float, dtype, iterations: int = 50)
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", DTYPES, ids=ids)
 def test_column_of_20_under_the_paper_piston(dtype):
     """float64 comes to rest: after 300 τ every contact carries F to 1e-6.  float32 does
@@ -139,6 +141,7 @@ def porosity(model, state) -> float:
     return float(cdjax.measure.porosity(model, state))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", DTYPES, ids=ids)
 def test_no_cohesion_no_friction_collapses_to_a_dense_packing(dtype):
     law = cdjax.ContactLaw(mu=0.0, mu_t=0.0, mu_n=0.0, f_coh=0.0, d_coh=0.05)
@@ -148,6 +151,7 @@ def test_no_cohesion_no_friction_collapses_to_a_dense_packing(dtype):
     np.testing.assert_allclose(support.mean(), float(model.piston_load), rtol=0.05)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", DTYPES, ids=ids)
 def test_cohesion_without_friction_collapses(dtype):
     law = cdjax.ContactLaw(mu=0.0, mu_t=0.0, mu_n=0.0, f_coh=1.0, d_coh=0.05)
@@ -161,6 +165,7 @@ F32_STICK = (
 )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", float32_limit(F32_STICK), ids=ids)
 def test_thresholds_far_beyond_the_physical_range(dtype):
     """μ = μ_t = μ_n = 100: everything sticks; the deposit carries the piston almost as
@@ -171,6 +176,7 @@ def test_thresholds_far_beyond_the_physical_range(dtype):
     assert float(np.asarray(info.kinetic_energy)[-1]) < 1e-3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", DTYPES, ids=ids)
 def test_dense_pile_at_rest_does_not_creep(dtype):
     """A compacted frictional pile left for 10⁴ more steps: over the last 5000 the piston
@@ -209,6 +215,7 @@ def test_fast_sphere_does_not_tunnel_at_the_largest_safe_speed(dtype):
     assert np.asarray(state.position)[1, 0] > np.asarray(state.position)[0, 0]  # not passed through
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", DTYPES, ids=ids)
 def test_pile_across_the_periodic_boundaries_equals_one_inside(dtype):
     """A pyramid of three spheres under the piston whose contacts cross the x and y

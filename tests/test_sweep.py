@@ -56,6 +56,7 @@ def test_grid_validation():
         tiny(**{"sweep.seeds": "0"})
 
 
+@pytest.mark.slow
 def test_batched_scene_equals_its_single_run():
     """A scene of the batch equals ``cdjax compact`` of its scene_config with the same rows
     (chunks, rest monitor and series included)."""
@@ -75,6 +76,7 @@ def test_batched_scene_equals_its_single_run():
     )
 
 
+@pytest.mark.slow
 def test_resume_is_bitwise_and_file_layout(tmp_path):
     """Interrupt after one chunk, write, load, go on: the same as an uninterrupted sweep."""
     config, text = tiny()

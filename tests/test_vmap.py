@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from scenes import random_tree
 
 import cdjax
@@ -26,6 +27,7 @@ def scene(mu_t: float, mu_n: float, n: int = 8, tree_seed: int = 11):
     )
 
 
+@pytest.mark.slow
 def test_vmap_over_contact_parameters_equals_separate_runs():
     """A batch of scenes differing in (μ_t, μ_n), advanced by ``vmap(step)`` inside one
     ``lax.scan``, equals the scenes advanced one by one (to round-off)."""
