@@ -57,6 +57,19 @@ def baseline_solver(commit: str):
     return module
 
 
+class FlatModel:
+    """A model as the baseline solver reads it: its solver options as attributes of the
+    model itself (``model.iterations``), as before ``cdjax.params.SolverOptions``."""
+
+    def __init__(self, model) -> None:
+        self._model = model
+
+    def __getattr__(self, name: str):
+        if hasattr(self._model.solver, name):
+            return getattr(self._model.solver, name)
+        return getattr(self._model.law if name.startswith("wall_") else self._model, name)
+
+
 def as_module(module, prep):
     """The prepared problem and warm start as ``module``'s own classes."""
     q = prep.problem
@@ -112,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
                     for k in (1, 41):
                         m = with_solver(model, iterations=k, acceleration=acc)
                         if impl == "baseline":
-                            fn = jax.jit(lambda pr, m=m: old.solve(m, *as_module(old, pr))[1])
+                            fn = jax.jit(lambda pr, m=m: old.solve(FlatModel(m), *as_module(old, pr))[1])
                         else:
                             fn = jax.jit(lambda pr, m=m: solver.solve(m, pr.problem, pr.warm)[1])
                         fns[(acc, impl, k)] = fn

@@ -63,11 +63,9 @@ def test_batch_equals_separate_runs_with_per_scene_budgets(layout: batch.Layout)
     np.testing.assert_array_equal(np.asarray(frozen.position), np.asarray(states[1].position))
 
 
-@pytest.mark.parametrize(
-    "tiny_neighbors",
-    [pytest.param(True, marks=pytest.mark.slow), False],
-    ids=["contacts_and_pairs", "contacts_only"],
-)
+# with the long checks (CI runs them); tests/test_neighbors.py recovers a single run's overflow
+@pytest.mark.slow
+@pytest.mark.parametrize("tiny_neighbors", [True, False], ids=["contacts_and_pairs", "contacts_only"])
 def test_batch_overflow_is_recovered_without_losing_contacts(
     tiny_neighbors: bool, monkeypatch: pytest.MonkeyPatch
 ):

@@ -69,6 +69,7 @@ def test_sliding_sphere_derivative_matches_discrete_analytic_solution() -> None:
     assert float(jr(values)[0]) == pytest.approx(dx, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_rolling_sphere_derivative_matches_analytic_deceleration() -> None:
     """A sphere rolling without slip against rolling friction μ_t: v(T) = v0 − μ_t F_coh
     T/(1.4 m), so dv/dμ_t = −T/(1.4 m) (solid sphere, I = 0.4 m R²)."""
@@ -215,6 +216,7 @@ def test_batched_derivatives_equal_single_runs() -> None:
             assert got == pytest.approx(want, rel=1e-9, abs=1e-15)
 
 
+@pytest.mark.slow
 def test_overflow_and_bad_parameters_raise_clear_errors() -> None:
     _, model, state = _small_deposit()
     with pytest.raises(InputError, match="distinct names"):
