@@ -284,7 +284,7 @@ def advance(
                 failed.append(jax.tree_util.tree_map(lambda a: a[k, n_ok[b]], host_info))  # noqa: B023
         done += n_ok
         if failed:
-            states = stack(buffers.grow_shared(unstack(models), unstack(states), failed))
+            states = buffers.grow_shared(unstack(models), states, failed)
         if callback is not None:
             callback(states, chunk_infos)
     return states, [_concat(p) for p in pieces]

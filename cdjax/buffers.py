@@ -194,23 +194,25 @@ def share(
     ]
 
 
-def grow_shared(models: Sequence[Model], states: Sequence[State], infos: Sequence[StepInfo]) -> list[State]:
-    """:func:`grow` for a batch with shared buffers; ``infos``: the failed steps' infos.
+def grow_shared(models: Sequence[Model], states: State, infos: Sequence[StepInfo]) -> State:
+    """:func:`grow` for a batch with shared buffers: ``states`` stacked (leading scene
+    axis), ``models`` its scenes' models, ``infos`` the failed steps' infos.
 
     The two buffers independently: the neighbour lists are re-allocated (every scene's,
-    :func:`share`) only when one overflowed, and the contact sets are padded when the
-    contacts outgrew them — the common case in a compaction, which then costs no
-    neighbour-list work.
+    :func:`share`) only when one overflowed, and the contact sets are padded in place
+    (on the stacked arrays) when the contacts outgrew them — the common case in a
+    compaction, which then costs no neighbour-list work and no unstacking.
     """
-    states = list(states)
     if any(bool(i.neighbor_overflow) for i in infos):
-        grown = math.ceil(NEIGHBOR_GROWTH * states[0].neighbors.spec.capacity)
-        states = share(models, states, min_neighbor_capacity=grown)
+        scenes = [jax.tree_util.tree_map(lambda a, k=k: a[k], states) for k in range(len(models))]
+        grown = math.ceil(NEIGHBOR_GROWTH * scenes[0].neighbors.spec.capacity)
+        shared = share(models, scenes, min_neighbor_capacity=grown)
+        states = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *shared)
     needed = max(int(i.n_contacts) for i in infos)
-    capacity = states[0].contacts.capacity
+    capacity = states.contacts.capacity
     if needed > capacity:
         slots = contact_slots(needed, models[0].n_spheres, capacity)
-        states = [replace(s, contacts=resize_contacts(s.contacts, slots)) for s in states]
+        states = replace(states, contacts=jax.vmap(lambda c: resize_contacts(c, slots))(states.contacts))
     return states
 
 
