@@ -26,9 +26,11 @@ from cdjax.measure import Stress, branch_vectors, contact_forces, contact_statis
 from cdjax.model import ContactSet, Model, State
 from cdjax.params import (
     AT_LEAST_ONE,
+    MAX_SPEED,
     NON_NEGATIVE,
     PISTON_MASS,
     POSITIVE,
+    RAMP_TIME,
     ContactLaw,
     Interval,
     Param,
@@ -69,6 +71,8 @@ class PistonConfig:
     start_gap: float = Param(
         0.2, "R", "initial gap between the piston and the deposit's highest sphere", interval=NON_NEGATIVE
     ).field()
+    ramp_time: float = RAMP_TIME.field()
+    max_speed: float = MAX_SPEED.field()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,6 +142,8 @@ def build(
         height=float(np.max(x[:, 2])) + 1.0 + config.piston.start_gap,
         mass=config.piston.mass,
         load=config.load,
+        ramp_time=config.piston.ramp_time,
+        max_speed=config.piston.max_speed,
     )
     return make_scene(
         x,

@@ -71,10 +71,12 @@ KINDS: dict[str, tuple[str, str]] = {
     "compaction": ("cdjax.compaction", "cdjax compact"),
     "sweep": ("cdjax.sweep", "cdjax sweep"),
     "fit": ("cdjax.fit", "cdjax fit"),
+    "batch": ("cdjax.batch", "a study script (cdjax.io.write_batch)"),
 }
 FORMAT = KINDS["compaction"][0]
 SWEEP_FORMAT = KINDS["sweep"][0]
 FIT_FORMAT = KINDS["fit"][0]
+BATCH_FORMAT = KINDS["batch"][0]
 
 
 # --- opening, checking, writing -------------------------------------------------------
@@ -502,14 +504,41 @@ def write_sweep(
             if p.verdict is not None:
                 g.attrs["stop_reason"] = p.verdict.summary(config.rest)
             _write_series(g, p.series)
-        g = f.create_group("checkpoint")
-        _write_state(g, states)
-        g.attrs["wall_time"] = progress.wall_time
-        g.create_dataset("indices", data=np.asarray(progress.indices, np.int64))
-        for name in ("steps", "blocked", "finished"):
-            g.create_dataset(name, data=np.array([getattr(p, name) for p in progress.scenes]))
-        for b, p in zip(progress.indices, progress.scenes, strict=True):
-            _write_monitor(g.create_group(f"scene_{b:03d}"), p)
+        _write_batch_checkpoint(f.create_group("checkpoint"), states, progress)
+
+
+def _write_batch_checkpoint(g: h5py.Group, states: State, progress: RunProgress) -> None:
+    """A stacked batch's state, its scenes' numbers, steps, flags and rest monitors."""
+    _write_state(g, states)
+    g.attrs["wall_time"] = progress.wall_time
+    g.create_dataset("indices", data=np.asarray(progress.indices, np.int64))
+    for name in ("steps", "blocked", "finished"):
+        g.create_dataset(name, data=np.array([getattr(p, name) for p in progress.scenes]))
+    for b, p in zip(progress.indices, progress.scenes, strict=True):
+        _write_monitor(g.create_group(f"scene_{b:03d}"), p)
+
+
+def _read_batch_checkpoint(
+    g: h5py.Group, series: h5py.Group
+) -> tuple[list[StoredProgress], list[int] | None]:
+    """The scenes' progress of what :func:`_write_batch_checkpoint` stored (their series
+    from ``series/scene_BBB``) and their numbers (None: a file from before split sweeps)."""
+    indices = [int(b) for b in g["indices"]] if "indices" in g else None
+    numbers = range(len(g["steps"])) if indices is None else indices
+    scenes = []
+    for k, b in enumerate(numbers):
+        monitor, verdict = _read_monitor(g[f"scene_{b:03d}"])
+        scenes.append(
+            StoredProgress(
+                steps=int(g["steps"][k]),
+                blocked=bool(g["blocked"][k]),
+                finished=bool(g["finished"][k]),
+                series=_read_series(series[f"scene_{b:03d}"]),
+                monitor=monitor,
+                verdict=verdict,
+            )
+        )
+    return scenes, indices
 
 
 def _write_sweep_results(
@@ -587,23 +616,44 @@ def read_sweep_checkpoint(path: str | Path, reader: str | None = None) -> Checkp
         text = _stored_config(f, "sweep")
         initial = np.asarray(require(f, "initial/positions", "sweep"))
         g = require(f, "checkpoint", "sweep")
-        # files written before sweeps could be split over processes hold every scene
-        indices = [int(b) for b in g["indices"]] if "indices" in g else None
-        numbers = range(len(g["steps"])) if indices is None else indices
-        scenes = []
-        for k, b in enumerate(numbers):
-            monitor, verdict = _read_monitor(g[f"scene_{b:03d}"])
-            scenes.append(
-                StoredProgress(
-                    steps=int(g["steps"][k]),
-                    blocked=bool(g["blocked"][k]),
-                    finished=bool(g["finished"][k]),
-                    series=_read_series(f[f"series/scene_{b:03d}"]),
-                    monitor=monitor,
-                    verdict=verdict,
-                )
-            )
+        scenes, indices = _read_batch_checkpoint(g, f["series"])
         return Checkpoint(text, initial, _read_state(g), scenes, indices, float(g.attrs["wall_time"]))
+
+
+# --- batch files (studies) ------------------------------------------------------------
+
+
+def write_batch(
+    path: str | Path, labels: Sequence[str], states: State, progress: RunProgress, initial: list[np.ndarray]
+) -> None:
+    """Write the checkpoint of a study's batch of compactions (any scenes, each named by
+    a label, e.g. its config overrides as JSON); atomic.  The study keeps its configs:
+    this file holds what a resume needs and no results.
+
+    Layout: attributes ``format`` ("cdjax.batch"), ``cdjax_version``, ``labels``
+    (B strings), ``status``; ``initial/positions`` (B, N, 3) [R]; ``series/scene_BBB/``;
+    ``checkpoint/`` as in a sweep file (:func:`write_sweep`).
+    """
+    with atomic_h5(path) as f:
+        f.attrs["format"] = BATCH_FORMAT
+        f.attrs["cdjax_version"] = __version__
+        f.attrs["labels"] = list(labels)
+        f.attrs["status"] = "finished" if progress.finished else "interrupted"
+        f.create_dataset("initial/positions", data=np.stack(initial))
+        series = f.create_group("series")
+        for b, p in zip(progress.indices, progress.scenes, strict=True):
+            _write_series(series.create_group(f"scene_{b:03d}"), p.series)
+        _write_batch_checkpoint(f.create_group("checkpoint"), states, progress)
+
+
+def read_batch(path: str | Path, reader: str | None = None) -> tuple[list[str], Checkpoint]:
+    """The labels and checkpoint that :func:`write_batch` wrote (``config_text`` empty)."""
+    with open_file(path, "batch", reader) as f:
+        labels = [_text(x) for x in f.attrs["labels"]]
+        initial = np.asarray(require(f, "initial/positions", "batch"))
+        g = require(f, "checkpoint", "batch")
+        scenes, indices = _read_batch_checkpoint(g, f["series"])
+        return labels, Checkpoint("", initial, _read_state(g), scenes, indices, float(g.attrs["wall_time"]))
 
 
 def results_only(src: str | Path, dst: str | Path) -> None:

@@ -24,6 +24,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from cdjax.params import SlidingThreshold
+
 Array = jnp.ndarray
 
 
@@ -103,6 +105,16 @@ def torsion_law(trial: Array, excluded: Array, mu_n: Array, r_eff: Array, smooth
 def rolling_law(trial: Array, excluded: Array, mu_t: Array, r_eff: Array, smoothing: float = 0.0) -> Array:
     """Eq. (4), rolling friction: |M_t| ≤ μ_t Λ r_eff (couple in the tangent plane)."""
     return project_disk(trial, mu_t * excluded * r_eff, smoothing)
+
+
+def coulomb_load(excluded: Array, cohesion: Array | None, threshold: SlidingThreshold) -> Array:
+    """The impulse that Eq. (2)'s limit multiplies by μ: Λ = (F_n + F_coh)·dt for
+    :attr:`~cdjax.params.SlidingThreshold.COHESIVE` (the paper), max(Λ − P_coh, 0) =
+    max(F_n, 0)·dt for :attr:`~cdjax.params.SlidingThreshold.COMPRESSIVE` (``cohesion``:
+    the contact's cohesion impulse P_coh, ``None`` without cohesion)."""
+    if threshold is SlidingThreshold.COHESIVE or cohesion is None:
+        return excluded
+    return jnp.maximum(excluded - cohesion, 0.0)
 
 
 def cohesion_switch(gap: Array, d_coh: Array, smoothing: float = 0.0) -> Array:

@@ -6,6 +6,7 @@ import jax.numpy as jnp
 
 from cdjax._pytree import pytree_dataclass
 from cdjax.contacts import effective_radius
+from cdjax.laws import coulomb_load
 from cdjax.model import EMPTY_KEY, Model, State
 from cdjax.space import periodic_xy_displacement
 
@@ -168,7 +169,8 @@ class ContactStatistics:
       coordination: mean number of force-carrying sphere–sphere contacts per sphere.
       n_pairs, n_floor, n_piston: force-carrying contacts of each kind.
       n_closed: contacts with λ > 0 (excluded-volume force), the ones with thresholds.
-      sliding: fraction of closed contacts whose |F_t| is at μλ (within ``rel_tol``).
+      sliding: fraction of closed contacts whose |F_t| is at the Coulomb limit μλ (or
+        μ·max(F_n, 0), ``law.sliding_threshold``), within ``rel_tol``.
       rolling: fraction of closed contacts whose |T_t| is at μ_t λ r_eff.
       twisting: fraction of closed contacts whose |T_n| is at μ_n λ r_eff.
     """
@@ -197,6 +199,7 @@ def contact_statistics(model: Model, state: State, rel_tol: float = 1e-3) -> Con
     tangential = forces.force - forces.normal_force[:, None] * forces.normal
     carrying = forces.valid & ((jnp.abs(forces.normal_force) > 0) | (jnp.sum(tangential**2, -1) > 0))
     lam = c.excluded / dt
+    cohesion_force = None if c.cohesion is None else c.cohesion / dt
     closed = forces.valid & (lam > 0)
     n_closed = jnp.sum(closed)
 
@@ -212,7 +215,7 @@ def contact_statistics(model: Model, state: State, rel_tol: float = 1e-3) -> Con
         n_floor=jnp.sum(carrying & (forces.j == n)),
         n_piston=jnp.sum(carrying & (forces.j == n + 1)),
         n_closed=n_closed,
-        sliding=at_threshold(t_norm, law.mu * lam),
+        sliding=at_threshold(t_norm, law.mu * coulomb_load(lam, cohesion_force, law.sliding_threshold)),
         rolling=at_threshold(roll, law.mu_t * lam * r_eff),
         twisting=at_threshold(jnp.abs(forces.torsion), law.mu_n * lam * r_eff),
     )

@@ -40,6 +40,9 @@ class Model:
       piston_inv_mass: inverse piston mass, 1/(ρR³) (paper: mass 1000 ρR³).
       piston_load: downward force F on the piston, in F_coh (paper: p·Lx·Ly with
         p = F_coh/(400 R²)).
+      piston_ramp_time: the load rises linearly to F over this time, in τ (0: at once).
+      piston_max_speed: the load drives the piston down at most this fast, in R/τ (0: no
+        cap); see :class:`cdjax.params.Piston`.
       solver: the numerical options (time step, iterations, …; MJX's ``Model.opt``).
       box: (Lx, Ly), periodic lengths in R (static).
       floor: whether the floor z = 0 exists (static).
@@ -55,6 +58,8 @@ class Model:
     law: ContactLaw
     piston_inv_mass: Array
     piston_load: Array
+    piston_ramp_time: Array
+    piston_max_speed: Array
     solver: SolverOptions
     box: tuple[float, float] = static_field()
     floor: bool = static_field()

@@ -25,7 +25,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from typing import Any, TypeVar
 
 import jax
@@ -181,6 +181,33 @@ def checked(obj: T, prefix: str) -> T:
 # --- physics ---------------------------------------------------------------------------
 
 
+class Cohesion(enum.StrEnum):
+    """Which pairs attract with F_coh (Eq. 1's cohesion; the paper's ref. 11 for ``BOND``)."""
+
+    #: every pair whose gap is below d_coh, touched before or not; no history
+    RANGE = "range"
+    #: only bonded pairs: a bond forms on touch (gap ≤ :data:`TOUCH`, or a compressive
+    #: excluded-volume impulse) and holds while the gap stays below d_coh, so breaking it
+    #: from contact takes the work F_coh·d_coh (Kadau et al. 2002); an untouched pair
+    #: inside d_coh does not attract
+    BOND = "bond"
+
+
+#: The gap [R] below which a pair counts as touching for :attr:`Cohesion.BOND` (round-off
+#: of a deposit's exact contacts; a contact the solver closes is caught by its impulse).
+TOUCH = 1e-9
+
+
+class SlidingThreshold(enum.StrEnum):
+    """The normal force that Eq. (2)'s Coulomb limit scales."""
+
+    #: |F_t| ≤ μ (F_n + F_coh) = μ λ: the paper's Eq. (2), friction from the cohesive load
+    COHESIVE = "cohesive"
+    #: |F_t| ≤ μ max(F_n, 0): Coulomb without the cohesion offset (a tensile contact
+    #: slides freely)
+    COMPRESSIVE = "compressive"
+
+
 def _threshold(default: float, doc: str, row: str) -> Any:
     """A friction coefficient (dimensionless, ≥ 0) whose nonzero value needs ``row``."""
     return Param(default, "-", doc, interval=NON_NEGATIVE, row=row, needs_row=True).field()
@@ -224,6 +251,22 @@ class ContactLaw:
     wall_cohesion: bool = Param(
         True, "-", "the floor and piston are cohesive too", kind=bool, static=True
     ).field()
+    cohesion: Cohesion = Param(
+        Cohesion.RANGE,
+        "-",
+        'which pairs attract: "range" (every pair with gap < d_coh) or "bond" (pairs that '
+        "touched, until their gap exceeds d_coh: breaking costs F_coh·d_coh)",
+        kind=Cohesion,
+        static=True,
+    ).field()
+    sliding_threshold: SlidingThreshold = Param(
+        SlidingThreshold.COHESIVE,
+        "-",
+        'the force Eq. (2) scales: "cohesive" μ(F_n + F_coh) (the paper) or "compressive" '
+        "μ·max(F_n, 0)",
+        kind=SlidingThreshold,
+        static=True,
+    ).field()
 
 
 #: The law parameters a model can be differentiated or swept by (array fields of
@@ -253,6 +296,22 @@ SEEDS = Param(
 PISTON_MASS = Param(1000.0, "ρR³", "piston mass (paper: 1000 ρR³)", interval=POSITIVE)
 
 
+#: The loading protocol of the piston, parameters of :class:`Piston` and of the TOML.
+RAMP_TIME = Param(
+    0.0,
+    "τ",
+    "the load rises linearly from 0 to F over this time (0: applied at once, the paper)",
+    interval=NON_NEGATIVE,
+)
+MAX_SPEED = Param(
+    0.0,
+    "R/τ",
+    "the load drives the piston down at most this fast (its free velocity is capped; "
+    "contact forces act as usual); 0: no cap, the paper",
+    interval=NON_NEGATIVE,
+)
+
+
 @dataclasses.dataclass(frozen=True)
 class Piston:
     """The piston: a horizontal plane with one degree of freedom (its height)."""
@@ -266,6 +325,8 @@ class Piston:
         interval=NON_NEGATIVE,
     ).field()
     velocity: float = Param(0.0, "R/τ", "initial velocity (positive up)").field()
+    ramp_time: float = RAMP_TIME.field()
+    max_speed: float = MAX_SPEED.field()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -294,6 +355,12 @@ class Rows:
                 if p.needs_row
             }
         )
+
+    @classmethod
+    def union(cls, rows: Iterable[Rows]) -> Rows:
+        """The rows any of ``rows`` has (those a batch of such scenes needs)."""
+        every = list(rows)
+        return cls(**{f.name: any(getattr(r, f.name) for r in every) for f in dataclasses.fields(cls)})
 
     def has_row_of(self, name: str) -> bool:
         """Whether the row that law parameter ``name`` acts in is built."""

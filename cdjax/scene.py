@@ -196,6 +196,8 @@ def make_scene(
         law=law_as_arrays(law, dtype),
         piston_inv_mass=jnp.asarray(0.0 if piston is None else 1.0 / piston.mass, dtype),
         piston_load=jnp.asarray(0.0 if piston is None else piston.load, dtype),
+        piston_ramp_time=jnp.asarray(0.0 if piston is None else piston.ramp_time, dtype),
+        piston_max_speed=jnp.asarray(0.0 if piston is None else piston.max_speed, dtype),
         solver=dataclasses.replace(
             solver,
             dt=jnp.asarray(solver.dt, dtype),

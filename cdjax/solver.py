@@ -300,7 +300,8 @@ def _sweep(model: Model, problem: Problem, it: _Iteration, p: Components, v6: Ar
     if p.slide is not None:
         a = p.slide[0] - it.gain_sliding * (_dot3(t1, dv) - _dot3(t2, s))
         b = p.slide[1] - it.gain_sliding * (_dot3(t2, dv) + _dot3(t1, s))
-        scale = keep * laws.disk_scale(a * a + b * b, it.slide_limit * lam, model.solver.smoothing)
+        load = laws.coulomb_load(lam, problem.cohesion, model.law.sliding_threshold)
+        scale = keep * laws.disk_scale(a * a + b * b, it.slide_limit * load, model.solver.smoothing)
         slide = (a * scale, b * scale)
     if p.twist is not None:
         trial = p.twist - it.gain_rotation * _dot3(n, dw)

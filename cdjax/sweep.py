@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import jax
@@ -38,6 +38,7 @@ from cdjax.driver import Progress, RunProgress
 from cdjax.errors import InputError
 from cdjax.model import Model, State
 from cdjax.params import SEEDS, Rows, law_parameter
+from cdjax.rest import RestConfig
 
 #: The paper's Fig. 5 grid of μ_t and μ_n (includes all of Table 1's points).
 FIG5_VALUES = (0.0, 0.1, 0.2, 0.3, 0.5, 1.0)
@@ -119,16 +120,28 @@ def build_sweep(
     """Stacked models and states of the sweep's scenes (all, or the numbers ``scenes``),
     buffers shared, and their deposits."""
     initial = deposits(config) if initial is None else initial
-    rows = rows_of(config)
-    models, states, positions = [], [], []
     every = points(config)
-    for mu_t, mu_n, seed in (every[b] for b in (range(len(every)) if scenes is None else scenes)):
-        model, state = build(scene_config(config, mu_t, mu_n, seed), initial[seed], rows=rows)
-        models.append(model)
-        states.append(state)
-        positions.append(initial[seed])
-    states = buffers.share(models, states)
-    return batch.stack(models), batch.stack(states), positions
+    chosen = [every[b] for b in (range(len(every)) if scenes is None else scenes)]
+    positions = [initial[seed] for _, _, seed in chosen]
+    configs = [scene_config(config, mu_t, mu_n, seed) for mu_t, mu_n, seed in chosen]
+    models, states = build_scenes(configs, positions, rows_of(config))
+    return models, states, positions
+
+
+def build_scenes(
+    configs: Sequence[CompactionConfig], positions: Sequence[np.ndarray], rows: Rows | None = None
+) -> tuple[Model, State]:
+    """Stacked models and states of compactions that may differ in any array parameter
+    (law coefficients, load, loading protocol, time step, deposit ``positions`` (N, 3)
+    [R]), with shared buffers and the constraint ``rows`` (default: the union of what
+    each scene's law needs).  Their static options (N, box, the law's and the solver's
+    static fields) must agree: :func:`cdjax.batch.stack` names the first difference."""
+    if rows is None:
+        rows = Rows.union(Rows.needed_by(c.law) for c in configs)
+    built = [build(c, x, rows=rows) for c, x in zip(configs, positions, strict=True)]
+    models = [m for m, _ in built]
+    states = buffers.share(models, [s for _, s in built])
+    return batch.stack(models), batch.stack(states)
 
 
 def new_progress(config: SweepConfig, scenes: list[int] | None = None) -> SweepProgress:
@@ -276,16 +289,26 @@ def resume(path: str | Path) -> tuple[SweepConfig, str, Model, State, SweepProgr
     labels = points(config)
     seeds = {labels[b][2]: x for b, x in zip(indices, initial, strict=True)}
     models, fresh, _ = build_sweep(config, seeds, indices)
+    states, progress = restore_scenes(stored, models, fresh, config.rest)
+    return config, stored.config_text, models, states, progress, initial
+
+
+def restore_scenes(
+    stored: io.Checkpoint, models: Model, fresh: State, rest: RestConfig
+) -> tuple[State, RunProgress]:
+    """The stacked states and the progress of a checkpointed batch: ``fresh`` (the
+    batch's states as built, in the stored scenes' order) with the stored arrays and
+    buffers at least as large as the stored ones."""
     states = restore_state(stored.state, fresh)
-    progress = new_progress(config, indices)
-    progress.wall_time = stored.wall_time
-    progress.scenes = [
-        restore_progress(p, batch.take(models, b), config.rest) for b, p in enumerate(stored.scenes)
-    ]
+    progress = RunProgress(
+        scenes=[restore_progress(p, batch.take(models, b), rest) for b, p in enumerate(stored.scenes)],
+        indices=list(range(len(stored.scenes))) if stored.indices is None else stored.indices,
+        wall_time=stored.wall_time,
+    )
     shared = buffers.share(
         batch.unstack(models), batch.unstack(states), min_neighbor_capacity=stored.state.neighbor_capacity
     )
-    return config, stored.config_text, models, batch.stack(shared), progress, initial
+    return batch.stack(shared), progress
 
 
 def merge_files(path: str | Path, parts: list[str | Path]) -> dict[str, np.ndarray]:

@@ -19,6 +19,7 @@ from cdjax.laws import cohesion_switch
 from cdjax.measure import kinetic_energy, stress
 from cdjax.model import EMPTY_KEY, ContactSet, Model, State
 from cdjax.neighbors import Neighbors
+from cdjax.params import TOUCH, Cohesion
 from cdjax.solver import (
     Impulses,
     Problem,
@@ -98,12 +99,33 @@ def body_arrays(model: Model, state: State) -> tuple[Array, Array]:
     dt = model.solver.dt
     v = state.velocity + dt * model.external_force * model.inv_mass[:, None]
     w = state.angular_velocity + dt * model.external_torque * model.inv_inertia[:, None]
-    vp = state.piston_velocity - dt * model.piston_load * piston_inv
+    vp = piston_free_velocity(model, state, piston_inv)
     piston_v = jnp.concatenate([jnp.zeros((2,), dtype), vp[None], jnp.zeros((3,), dtype)])
     velocity6 = jnp.concatenate(
         [jnp.concatenate([v, w], axis=1), jnp.concatenate([zero3, zero3], 1), piston_v[None]]
     )
     return inv_mass6, velocity6
+
+
+def piston_load_at(model: Model, time: Array) -> Array:
+    """The piston's load at ``time`` [τ], in F_coh: F, or F·t/T during a ramp of
+    ``model.piston_ramp_time`` T > 0."""
+    ramp = model.piston_ramp_time
+    fraction = jnp.clip(time / jnp.where(ramp > 0, ramp, 1.0), 0.0, 1.0)
+    return model.piston_load * jnp.where(ramp > 0, fraction, 1.0)
+
+
+def piston_free_velocity(model: Model, state: State, piston_inv: Array) -> Array:
+    """The piston's velocity before contact impulses: its velocity plus dt times the load
+    over its mass (the load at mid-step, :func:`piston_load_at`: the exact impulse of a
+    linear ramp), not below
+    −``model.piston_max_speed`` when that is > 0 (a speed governor on the drive, not a
+    constraint: the contacts' impulses still act in full)."""
+    dt = model.solver.dt
+    load = piston_load_at(model, (state.step.astype(dt.dtype) + 0.5) * dt)
+    v = state.piston_velocity - dt * load * piston_inv
+    cap = model.piston_max_speed
+    return jnp.where(cap > 0, jnp.maximum(v, -cap), v)
 
 
 def persisting(previous: ContactSet, frame: ContactFrame) -> tuple[Array, Array]:
@@ -112,6 +134,21 @@ def persisting(previous: ContactSet, frame: ContactFrame) -> tuple[Array, Array]
     pos = jnp.clip(jnp.searchsorted(previous.key, frame.key), 0, previous.capacity - 1)
     found = frame.valid & (previous.key[pos] == frame.key)
     return pos, found.astype(frame.gap.dtype)
+
+
+def bonded(model: Model, previous: ContactSet, frame: ContactFrame, pos: Array, keep: Array) -> Array:
+    """(C,) 1.0 for the contacts that hold a bond at the step's start
+    (:attr:`cdjax.params.Cohesion.BOND`): touching (gap ≤ :data:`cdjax.params.TOUCH`), or
+    persisting (``pos``, ``keep``: :func:`persisting`) from a step in which they were
+    pressed (Λ > 0) or bonded (at least half the cohesion impulse: the smoothed switch's
+    midpoint).  Whether the bond still holds is then the cohesion switch's gap < d_coh:
+    opened from contact, it breaks after the work F_coh·d_coh."""
+    touching = frame.gap <= TOUCH
+    if previous.cohesion is None:
+        return touching.astype(frame.gap.dtype)
+    half = 0.5 * model.law.f_coh * model.solver.dt
+    held = (previous.excluded[pos] > 0) | (previous.cohesion[pos] >= half)
+    return jnp.where(touching | ((keep > 0) & held), 1.0, 0.0).astype(frame.gap.dtype)
 
 
 def warm_start(previous: ContactSet, frame: ContactFrame, pos: Array, keep: Array) -> Impulses:
@@ -200,9 +237,12 @@ def prepare(model: Model, state: State) -> Prepared:
     beta = model.solver.overlap_correction
     target = -(jnp.maximum(gap, 0.0) + beta * jnp.minimum(gap, 0.0)) / dt
     wall = frame.j >= n
+    pos, keep = persisting(state.contacts, frame)  # (one key match for all that persists)
     cohesion = None
     if model.rows.cohesion:
         cohesive = cohesion_switch(gap, model.law.d_coh, model.solver.smoothing)
+        if model.law.cohesion is Cohesion.BOND:
+            cohesive = cohesive * bonded(model, state.contacts, frame, pos, keep)
         if not model.law.wall_cohesion:
             cohesive = jnp.where(wall, 0.0, cohesive)
         cohesion = valid * cohesive * (model.law.f_coh * dt)
@@ -218,7 +258,6 @@ def prepare(model: Model, state: State) -> Prepared:
         valid=valid,
         friction=None if model.law.wall_friction else jnp.where(wall, 0.0, 1.0).astype(valid.dtype),
     )
-    pos, keep = persisting(state.contacts, frame)  # (one key match for both)
     warm = warm_start(state.contacts, frame, pos, keep)
     travel = keep[:, None] * state.contacts.travel[pos]
     return Prepared(
@@ -285,7 +324,10 @@ __all__ = [
     "Prepared",
     "StepInfo",
     "body_arrays",
+    "bonded",
     "persisting",
+    "piston_free_velocity",
+    "piston_load_at",
     "prepare",
     "record",
     "step",

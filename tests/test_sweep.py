@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import h5py
 import numpy as np
 import pytest
@@ -237,3 +239,71 @@ def test_parts_without_coordinator_merge_to_the_one_program_result(tmp_path, cap
     with h5py.File(again) as a, h5py.File(out) as b:
         for name in ("porosity", "sigma_zz_plus", "steps", "blocked"):
             np.testing.assert_array_equal(a[name][:], b[name][:], err_msg=name)
+
+
+def test_mixed_scenes_checkpoint_resumes_bitwise(tmp_path):
+    """Scenes that differ in law, load protocol and time step run as one batch
+    (:func:`cdjax.sweep.build_scenes`); a checkpoint written after the first chunk
+    (:func:`cdjax.io.write_batch`) and resumed (:func:`cdjax.sweep.restore_scenes`)
+    continues bitwise like the uninterrupted run."""
+    from cdjax import driver, io
+
+    base, _ = tiny(**{"rest.max_time": "30.0", "output.chunk": "50"})
+    configs = [
+        sweep.scene_config(base, 0.0, 0.0, 3),
+        sweep.scene_config(
+            cfgmod.from_dict(
+                sweep.SweepConfig,
+                {**cfgmod.to_dict(base), "piston": {**cfgmod.to_dict(base.piston), "ramp_time": 20.0}},
+            ),
+            1.0,
+            0.0,
+            4,
+        ),
+        dataclasses.replace(
+            sweep.scene_config(base, 0.0, 0.0, 4), solver=dataclasses.replace(base.solver, dt=0.05)
+        ),
+    ]
+    positions = [compaction.deposit(c) for c in configs]
+
+    def fresh():
+        models, states = sweep.build_scenes(configs, positions)
+        return models, states, driver.scenes_of([driver.Progress() for _ in configs])
+
+    def run(models, states, progress, stop=None, checkpoint=None):
+        return driver.run(
+            driver.Batch(models),
+            states,
+            progress,
+            base.rest,
+            chunk=50,
+            series_every=10,
+            checkpoint_minutes=60.0,
+            stop=stop,
+            checkpoint=checkpoint,
+        )
+
+    models, states, progress = fresh()
+    assert models.rows.rolling and not models.rows.torsion  # the union of the scenes' rows
+    whole_states, whole = run(models, states, progress)
+    path = tmp_path / "batch.h5"
+    labels = ["a", "b", "c"]
+    models, states, progress = fresh()
+    run(
+        models,
+        states,
+        progress,
+        stop=lambda: True,
+        checkpoint=lambda s, p: io.write_batch(path, labels, s, p, positions),
+    )
+    stored_labels, stored = io.read_batch(path)
+    assert stored_labels == labels
+    models, states, _ = fresh()
+    states, progress = sweep.restore_scenes(stored, models, states, base.rest)
+    assert [p.steps for p in progress.scenes] == [50, 50, 50]
+    states, resumed = run(models, states, progress)
+    assert [p.steps for p in resumed.scenes] == [p.steps for p in whole.scenes] == [300, 300, 600]
+    np.testing.assert_array_equal(np.asarray(states.position), np.asarray(whole_states.position))
+    np.testing.assert_array_equal(np.asarray(states.piston_height), np.asarray(whole_states.piston_height))
+    with pytest.raises(io.FileFormatError, match="batch"):
+        compaction.read_config(path)
