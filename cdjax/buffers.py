@@ -95,6 +95,8 @@ def resize_contacts(contacts: ContactSet, capacity: int) -> ContactSet:
     old = contacts.capacity
     if capacity < old:
         raise ValueError(f"cannot shrink a contact buffer from {old} to {capacity} slots")
+    if capacity == old:
+        return contacts
 
     def grow(a: jax.Array | None, fill: float | int) -> jax.Array | None:
         if a is None:

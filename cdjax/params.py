@@ -193,9 +193,9 @@ class Cohesion(enum.StrEnum):
     BOND = "bond"
 
 
-#: The gap [R] below which a pair counts as touching for :attr:`Cohesion.BOND` (round-off
-#: of a deposit's exact contacts; a contact the solver closes is caught by its impulse).
-TOUCH = 1e-9
+#: The gap [R] below which a pair counts as touching for :attr:`Cohesion.BOND`, per
+#: precision: the round-off of a deposit's exact contacts (float32 positions of 10–50 R
+#: carry gaps of up to ~3e-6 R); a contact the solver closes is caught by its impulse.
 
 
 class SlidingThreshold(enum.StrEnum):
@@ -405,6 +405,12 @@ class Precision(enum.StrEnum):
     @property
     def dtype(self) -> jnp.dtype:
         return jnp.dtype(self.value)
+
+
+#: The gap [R] below which a pair counts as touching for :attr:`Cohesion.BOND`, per
+#: precision: the round-off of a deposit's exact contacts (float32 positions of 10–50 R
+#: carry gaps of up to ~3e-6 R); a contact the solver closes is caught by its impulse.
+TOUCH = {Precision.FLOAT64: 1e-9, Precision.FLOAT32: 1e-5}
 
 
 @pytree_dataclass

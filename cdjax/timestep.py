@@ -118,14 +118,15 @@ def piston_load_at(model: Model, time: Array) -> Array:
 def piston_free_velocity(model: Model, state: State, piston_inv: Array) -> Array:
     """The piston's velocity before contact impulses: its velocity plus dt times the load
     over its mass (the load at mid-step, :func:`piston_load_at`: the exact impulse of a
-    linear ramp), not below
-    −``model.piston_max_speed`` when that is > 0 (a speed governor on the drive, not a
-    constraint: the contacts' impulses still act in full)."""
+    linear ramp).  With ``model.piston_max_speed`` v_max > 0 the load accelerates it to
+    at most v_max downward: a governor on the drive, not a constraint — it never brakes a
+    piston already faster (the contacts' impulses act in full either way)."""
     dt = model.solver.dt
     load = piston_load_at(model, (state.step.astype(dt.dtype) + 0.5) * dt)
     v = state.piston_velocity - dt * load * piston_inv
     cap = model.piston_max_speed
-    return jnp.where(cap > 0, jnp.maximum(v, -cap), v)
+    governed = jnp.maximum(v, jnp.minimum(state.piston_velocity, -cap))
+    return jnp.where(cap > 0, governed, v)
 
 
 def persisting(previous: ContactSet, frame: ContactFrame) -> tuple[Array, Array]:
@@ -140,14 +141,17 @@ def bonded(model: Model, previous: ContactSet, frame: ContactFrame, pos: Array, 
     """(C,) 1.0 for the contacts that hold a bond at the step's start
     (:attr:`cdjax.params.Cohesion.BOND`): touching (gap ≤ :data:`cdjax.params.TOUCH`), or
     persisting (``pos``, ``keep``: :func:`persisting`) from a step in which they were
-    pressed (Λ > 0) or bonded (at least half the cohesion impulse: the smoothed switch's
-    midpoint).  Whether the bond still holds is then the cohesion switch's gap < d_coh:
+    pressed (Λ > 0) or bonded (a cohesion impulse; with the smoothed switch at least
+    half of F_coh·dt, its midpoint).  Whether the bond still holds is then the cohesion switch's gap < d_coh:
     opened from contact, it breaks after the work F_coh·d_coh."""
-    touching = frame.gap <= TOUCH
+    touching = frame.gap <= TOUCH[model.solver.dtype]
     if previous.cohesion is None:
         return touching.astype(frame.gap.dtype)
-    half = 0.5 * model.law.f_coh * model.solver.dt
-    held = (previous.excluded[pos] > 0) | (previous.cohesion[pos] >= half)
+    if model.solver.smoothing > 0:  # the smoothed switch's midpoint
+        cohesive = previous.cohesion[pos] >= 0.5 * model.law.f_coh * model.solver.dt
+    else:  # the exact law's impulse is 0 or F_coh·dt: "> 0" whatever dt was then
+        cohesive = previous.cohesion[pos] > 0
+    held = (previous.excluded[pos] > 0) | cohesive
     return jnp.where(touching | ((keep > 0) & held), 1.0, 0.0).astype(frame.gap.dtype)
 
 
