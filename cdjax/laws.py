@@ -112,7 +112,7 @@ def coulomb_load(excluded: Array, cohesion: Array | None, threshold: SlidingThre
     :attr:`~cdjax.params.SlidingThreshold.COHESIVE` (the paper), max(Λ − P_coh, 0) =
     max(F_n, 0)·dt for :attr:`~cdjax.params.SlidingThreshold.COMPRESSIVE` (``cohesion``:
     the contact's cohesion impulse P_coh, ``None`` without cohesion)."""
-    if threshold is SlidingThreshold.COHESIVE or cohesion is None:
+    if threshold == SlidingThreshold.COHESIVE or cohesion is None:
         return excluded
     return jnp.maximum(excluded - cohesion, 0.0)
 

@@ -187,15 +187,12 @@ class Cohesion(enum.StrEnum):
     #: every pair whose gap is below d_coh, touched before or not; no history
     RANGE = "range"
     #: only bonded pairs: a bond forms on touch (gap ≤ :data:`TOUCH`, or a compressive
-    #: excluded-volume impulse) and holds while the gap stays below d_coh, so breaking it
-    #: from contact takes the work F_coh·d_coh (Kadau et al. 2002); an untouched pair
-    #: inside d_coh does not attract
+    #: excluded-volume impulse) and holds while the gap at a step's start stays below
+    #: d_coh, so breaking it from contact takes the work F_coh·d_coh (Kadau et al. 2002)
+    #: plus at most F_coh·u_n·dt (the step that crosses d_coh still attracts: at
+    #: d_coh ≲ u_n·dt the time step sets the cohesion energy); an untouched pair inside
+    #: d_coh does not attract
     BOND = "bond"
-
-
-#: The gap [R] below which a pair counts as touching for :attr:`Cohesion.BOND`, per
-#: precision: the round-off of a deposit's exact contacts (float32 positions of 10–50 R
-#: carry gaps of up to ~3e-6 R); a contact the solver closes is caught by its impulse.
 
 
 class SlidingThreshold(enum.StrEnum):
@@ -218,7 +215,8 @@ class ContactLaw:
     """Parameters of the four contact laws of Bartels et al. (2005) (TOML ``[law]``).
 
     The five coefficients are array leaves (scalars, or batched under ``vmap``), so the
-    laws can be differentiated with respect to them; the wall switches are static.
+    laws can be differentiated with respect to them; the wall switches and the law
+    variants (``cohesion``, ``sliding_threshold``) are static.
     ``cdjax.derivatives`` differentiates by the names in :data:`LAW_PARAMETERS`.
     """
 
@@ -306,8 +304,9 @@ RAMP_TIME = Param(
 MAX_SPEED = Param(
     0.0,
     "R/τ",
-    "the load drives the piston down at most this fast (its free velocity is capped; "
-    "contact forces act as usual); 0: no cap, the paper",
+    "the load accelerates the piston down to at most this speed (a governor on the drive, "
+    "which never brakes it; contact forces act as usual; must exceed dt·F/M or the load "
+    "is never felt in full); 0: no cap, the paper",
     interval=NON_NEGATIVE,
 )
 
@@ -321,7 +320,8 @@ class Piston:
     load: float = Param(
         0.0,
         "F_coh",
-        "constant downward force F on the piston (paper: p·Lx·Ly, p = F_coh/(400 R²))",
+        "downward force F on the piston, constant (the paper: p·Lx·Ly, p = F_coh/(400 R²)) "
+        "or the end value of a ramp",
         interval=NON_NEGATIVE,
     ).field()
     velocity: float = Param(0.0, "R/τ", "initial velocity (positive up)").field()
@@ -408,9 +408,10 @@ class Precision(enum.StrEnum):
 
 
 #: The gap [R] below which a pair counts as touching for :attr:`Cohesion.BOND`, per
-#: precision: the round-off of a deposit's exact contacts (float32 positions of 10–50 R
-#: carry gaps of up to ~3e-6 R); a contact the solver closes is caught by its impulse.
-TOUCH = {Precision.FLOAT64: 1e-9, Precision.FLOAT32: 1e-5}
+#: precision: the round-off of a deposit's exact contacts (float32 positions up to
+#: ~100 R carry gaps of up to ~1.5e-5 R); a contact the solver closes is caught by its
+#: impulse.
+TOUCH = {Precision.FLOAT64: 1e-9, Precision.FLOAT32: 3e-5}
 
 
 @pytree_dataclass

@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from cdjax.model import EMPTY_KEY, Model, State
-from cdjax.params import POSITIVE, Param
+from cdjax.params import POSITIVE, Cohesion, Param, SlidingThreshold
 
 #: Columns of :attr:`cdjax.model.ContactSet.travel`.
 NORMAL, SLIDING, ROLLING, TWIST = slice(0, 1), slice(1, 4), slice(4, 7), slice(7, 8)
@@ -115,7 +115,10 @@ class ContactSnapshot:
       key: (M,) sorted keys of the contacts in the set (gap < margin).
       travel: (M, 8) their accumulated relative motion, in R (float32 suffices: it is
         compared over a window, to 10⁻³ R).
-      closed: (M,) gap < d_coh or a positive normal impulse.
+      closed: (M,) carrying a force: a positive normal impulse, or cohesion (the range
+        law: gap < d_coh; the bond law: a bond).
+      slide_free: (M,) the sliding mode has a zero threshold at this contact (a tensile
+        contact under ``law.sliding_threshold = "compressive"``).
       energy: (N,) kinetic energy of each sphere, in F_coh·R.
       speed: (N,) max(|v|, R|ω|) of each sphere, in R/τ.
     """
@@ -126,6 +129,7 @@ class ContactSnapshot:
     closed: np.ndarray
     energy: np.ndarray
     speed: np.ndarray
+    slide_free: np.ndarray | None = None
 
     @classmethod
     def of(cls, model: Model, state: State, time: float) -> ContactSnapshot:
@@ -133,8 +137,15 @@ class ContactSnapshot:
         c = state.contacts
         key = np.asarray(c.key)
         valid = key != int(EMPTY_KEY)
-        d_coh = float(np.asarray(model.law.d_coh))
-        closed = (np.asarray(c.gap) < d_coh) | (np.asarray(c.excluded) > 0)
+        excluded = np.asarray(c.excluded)
+        cohesion = np.zeros_like(excluded) if c.cohesion is None else np.asarray(c.cohesion)
+        if model.law.cohesion == Cohesion.BOND:
+            closed = (excluded > 0) | (cohesion > 0)
+        else:
+            closed = (np.asarray(c.gap) < float(np.asarray(model.law.d_coh))) | (excluded > 0)
+        slide_free = np.zeros_like(closed)
+        if model.law.sliding_threshold == SlidingThreshold.COMPRESSIVE:
+            slide_free = excluded <= cohesion
         inv_m, inv_i = np.asarray(model.inv_mass), np.asarray(model.inv_inertia)
         v, w = np.asarray(state.velocity), np.asarray(state.angular_velocity)
         energy = 0.5 * (np.sum(v**2, -1) / inv_m + np.sum(w**2, -1) / inv_i)
@@ -146,6 +157,7 @@ class ContactSnapshot:
             closed=closed[valid],
             energy=energy,
             speed=speed,
+            slide_free=slide_free[valid],
         )
 
 
@@ -155,7 +167,8 @@ class Verdict:
 
     Attributes:
       covered: the run is at least one window long (else nothing was tested).
-      blocked: all three conditions hold.
+      blocked: all three conditions hold, over a window that starts after the load
+        ramp (``piston.ramp_time``).
       piston_drift: net piston displacement over the window per unit time, in R/τ
         (condition 1).
       support_error: time-averaged support / F − 1 (condition 2).
@@ -211,6 +224,10 @@ class Verdict:
         )
 
 
+def _slide_free(snapshot: ContactSnapshot) -> np.ndarray:
+    return np.zeros(len(snapshot.key), bool) if snapshot.slide_free is None else snapshot.slide_free
+
+
 def _net_motion(start: ContactSnapshot, end: ContactSnapshot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per contact of ``end`` its travel over [start, end], and which ones count (closed at
     either time); and the keys of contacts closed at ``start`` and gone at ``end``."""
@@ -237,6 +254,7 @@ class RestMonitor:
     n_spheres: int
     load: float
     free: FreeModes
+    ramp_time: float = 0.0
     snapshots: list[ContactSnapshot] = dataclasses.field(default_factory=list)
     piston_time: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
     piston_height: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
@@ -248,7 +266,13 @@ class RestMonitor:
     @classmethod
     def for_model(cls, config: RestConfig, model: Model) -> RestMonitor:
         """A monitor for a scene of ``model`` (one scene, not a stacked batch)."""
-        return cls(config, model.n_spheres, float(np.asarray(model.piston_load)), FreeModes.of(model))
+        return cls(
+            config,
+            model.n_spheres,
+            float(np.asarray(model.piston_load)),
+            FreeModes.of(model),
+            float(np.asarray(model.piston_ramp_time)),
+        )
 
     def start(self, snapshot: ContactSnapshot) -> None:
         """The scene at the start of the run (or of a continuation)."""
@@ -334,6 +358,8 @@ class RestMonitor:
         in_free_mode = np.zeros(len(net))
         for name, magnitude in modes.items():
             free = wall & self.free.walls if not getattr(self.free, name) else np.ones(len(net), bool)
+            if name == "sliding" and end.slide_free is not None:
+                free = free | end.slide_free
             resisted = np.where(free, resisted, np.maximum(resisted, magnitude))
             in_free_mode = np.where(free, np.maximum(in_free_mode, magnitude), in_free_mode)
         # a sphere with no closed contact at either end of the window is free (one that
@@ -356,7 +382,9 @@ class RestMonitor:
         contact_drift = float(np.max(resisted[counted], initial=0.0)) / span
         if np.any(lost_counted):
             contact_drift = math.inf
-        blocked = abs(drift) < cfg.piston_drift and abs(support_error) < cfg.force_balance and n_moving == 0
+        loaded = start.time >= self.ramp_time - 1e-9  # the whole window under the full load
+        balanced = abs(drift) < cfg.piston_drift and abs(support_error) < cfg.force_balance
+        blocked = loaded and balanced and n_moving == 0
         return Verdict(
             time=end.time,
             window_start=start.time,
@@ -383,6 +411,7 @@ class RestMonitor:
             "snapshot_key": np.concatenate([x.key for x in s]) if s else np.zeros(0, np.int64),
             "snapshot_travel": np.concatenate([x.travel for x in s]) if s else np.zeros((0, 8), np.float32),
             "snapshot_closed": np.concatenate([x.closed for x in s]) if s else np.zeros(0, bool),
+            "snapshot_slide_free": np.concatenate([_slide_free(x) for x in s]) if s else np.zeros(0, bool),
             "snapshot_energy": np.stack([x.energy for x in s]) if s else np.zeros((0, self.n_spheres)),
             "snapshot_speed": np.stack([x.speed for x in s]) if s else np.zeros((0, self.n_spheres)),
             "piston_time": self.piston_time,
@@ -401,6 +430,9 @@ class RestMonitor:
                 key=np.asarray(arrays["snapshot_key"][a:b], np.int64),
                 travel=np.asarray(arrays["snapshot_travel"][a:b], np.float32),
                 closed=np.asarray(arrays["snapshot_closed"][a:b], bool),
+                slide_free=np.asarray(arrays["snapshot_slide_free"][a:b], bool)
+                if "snapshot_slide_free" in arrays
+                else None,
                 energy=np.asarray(arrays["snapshot_energy"][k]),
                 speed=np.asarray(arrays["snapshot_speed"][k]),
             )

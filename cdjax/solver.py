@@ -205,7 +205,8 @@ class _Iteration:
 
     ``axes``: the frame vectors n, t1, t2, each as its three world components ((C,)
     arrays); ``gain_*``: ω_r D⁻¹ per mode; ``*_limit``: the friction thresholds per unit Λ
-    (μ, μ_n r_eff, μ_t r_eff, zero at frictionless walls and empty slots).
+    (μ, μ_n r_eff, μ_t r_eff, zero at frictionless walls and empty slots; sliding's per
+    unit max(Λ − P_coh, 0) under ``law.sliding_threshold = "compressive"``).
     """
 
     axes: Axes

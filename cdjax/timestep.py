@@ -245,7 +245,7 @@ def prepare(model: Model, state: State) -> Prepared:
     cohesion = None
     if model.rows.cohesion:
         cohesive = cohesion_switch(gap, model.law.d_coh, model.solver.smoothing)
-        if model.law.cohesion is Cohesion.BOND:
+        if model.law.cohesion == Cohesion.BOND:
             cohesive = cohesive * bonded(model, state.contacts, frame, pos, keep)
         if not model.law.wall_cohesion:
             cohesive = jnp.where(wall, 0.0, cohesive)

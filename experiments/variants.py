@@ -87,17 +87,35 @@ def _stages() -> dict[str, list[Variant]]:
         )
         for d in d_values
     ]
+    # margin 0.3 R: a harder load drives the piston faster, dt·v must stay below the
+    # margin; the margin changes the mass splitting at finite K, hence the control
+    wide = "solver.margin=0.3"
     stages["load"] = [
-        Variant("pressure_x4", ("piston.pressure=0.01",), "pressure × 4 (p = F_coh/(100 R²))"),
-        Variant("pressure_x16", ("piston.pressure=0.04",), "pressure × 16 (p = F_coh/(25 R²))"),
-        Variant("capture_2R", ("deposit.capture_radius=2.0",), "deposit r_capt = 2R (capture on touch)"),
-        Variant("capture_2.5R", ("deposit.capture_radius=2.5",), "deposit r_capt = 2.5R"),
+        Variant("margin_0.3", (wide,), "control: the baseline with the load stage's margin 0.3 R"),
+        Variant("pressure_x4", (wide, "piston.pressure=0.01"), "pressure × 4 (p = F_coh/(100 R²))"),
+        Variant("pressure_x16", (wide, "piston.pressure=0.04"), "pressure × 16 (p = F_coh/(25 R²))"),
+        Variant("capture_2R", (wide, "deposit.capture_radius=2.0"), "deposit r_capt = 2R (capture on touch)"),
+        Variant("capture_2.5R", (wide, "deposit.capture_radius=2.5"), "deposit r_capt = 2.5R"),
     ]
+    # the variants that move E(0,0) most (the cohesion range) with those that move E(1,1)
+    stages["combined"] = [
+        Variant(
+            "range_d0.0001+capture_2R",
+            (wide, "law.d_coh=0.0001", "deposit.capture_radius=2.0"),
+            "range law d_coh = 1e-4 R and deposit r_capt = 2R",
+        ),
+        Variant(
+            "range_d0.0001+pressure_x4",
+            (wide, "law.d_coh=0.0001", "piston.pressure=0.01"),
+            "range law d_coh = 1e-4 R and pressure × 4",
+        ),
+    ]
+    # at (0,0) and (1,1) only: slow loading lengthens the runs (the session's budget)
     stages["protocol"] = [
-        Variant("ramp_300", ("piston.ramp_time=300.0",), "load ramped 0 → F over 300 τ"),
-        Variant("ramp_1000", ("piston.ramp_time=1000.0",), "load ramped 0 → F over 1000 τ"),
-        Variant("speed_0.1", ("piston.max_speed=0.1",), "piston drive capped at 0.1 R/τ"),
-        Variant("speed_0.03", ("piston.max_speed=0.03",), "piston drive capped at 0.03 R/τ"),
+        Variant("ramp_300", ("piston.ramp_time=300.0",), "load ramped 0 → F over 300 τ", TWO),
+        Variant("ramp_1000", ("piston.ramp_time=1000.0",), "load ramped 0 → F over 1000 τ", TWO),
+        Variant("speed_0.1", ("piston.max_speed=0.1",), "piston drive capped at 0.1 R/τ", TWO),
+        Variant("speed_0.03", ("piston.max_speed=0.03",), "piston drive capped at 0.03 R/τ", TWO),
     ]
     stages["compressive"] = [
         Variant(
@@ -108,15 +126,25 @@ def _stages() -> dict[str, list[Variant]]:
     ]
     stages["soft_K5"] = [Variant("soft_K5", ("solver.iterations=5",), "soft: K = 5 iterations")]
     stages["soft_K10"] = [Variant("soft_K10", ("solver.iterations=10",), "soft: K = 10 iterations")]
-    for law, prefix, extra in (("range", "range", ()), ("bond", "bond", ('law.cohesion="bond"',))):
+    # the range law's trend between and below the d values above
+    stages["range_fine"] = [
+        Variant(f"range_d{_d(d)}", (f"law.d_coh={d}",), f"range law, d_coh = {_d(d)} R") for d in (3e-4, 3e-5)
+    ]
+    # the time step at small d; margin 0.2 R since dt·v may reach 0.1 R at dt = 0.4, and
+    # dt = 0.2 again at that margin (the margin changes the mass splitting at finite K)
+    for law, extra in (("range", ()), ("bond", ('law.cohesion="bond"',))):
+        d_values = (1e-3, 1e-4) if law == "range" else (1e-4,)
+        runs = [(d, dt, TWO) for d in d_values for dt in (0.1, 0.2, 0.4)]
+        if law == "range":
+            runs.append((1e-4, 0.05, ((0.0, 0.0),)))
         stages[f"dt_{law}"] = [
             Variant(
-                f"{prefix}_d0.001_dt{dt:g}",
-                (*extra, "law.d_coh=0.001", f"solver.dt={dt}", "solver.margin=0.2"),
-                f"{law} law, d_coh = 0.001 R, dt = {dt:g} τ (detection margin 0.2 R: dt·v may reach 0.1 R)",
-                TWO,
+                f"{law}_d{_d(d)}_dt{dt:g}_margin0.2",
+                (*extra, f"law.d_coh={d}", f"solver.dt={dt}", "solver.margin=0.2"),
+                f"{law} law, d_coh = {_d(d)} R, dt = {dt:g} τ",
+                points,
             )
-            for dt in ((0.1, 0.4, 0.05) if law == "range" else (0.1, 0.4))
+            for d, dt, points in runs
         ]
     return stages
 
@@ -144,14 +172,22 @@ def scene_configs(
         for seed in study.seeds:
             sets = [*COMMON, *variant.overrides, f"law.mu_t={mu_t}", f"law.mu_n={mu_n}", f"scene.seed={seed}"]
             config, _ = cfgmod.load(compaction.CompactionConfig, study.base, sets)
-            label = json.dumps({"variant": variant.name, "mu_t": mu_t, "mu_n": mu_n, "seed": seed})
+            label = json.dumps(
+                {"variant": variant.name, "mu_t": mu_t, "mu_n": mu_n, "seed": seed, "overrides": sets[:-3]}
+            )
             out.append((label, config, mu_t, mu_n, seed))
     return out
 
 
 def run_stage(study: Study, name: str) -> None:
+    """Run stage ``name`` to the end (resuming its checkpoint) and write its results;
+    a stage whose results exist for the same variants and seeds is skipped."""
     done = study.out / "stages" / f"{name}.json"
     if done.exists():
+        stored = json.loads(done.read_text())
+        wanted = json.loads(json.dumps([dataclasses.asdict(v) for v in STAGES[name]]))
+        if stored["variants"] != wanted or stored["seeds"] != list(study.seeds):
+            raise SystemExit(f"{done} holds other variants or seeds than stage {name!r}: move it away.")
         print(f"[{name}] finished before: {done}")
         return
     scenes = [s for v in STAGES[name] for s in scene_configs(study, v)]
@@ -223,6 +259,9 @@ def run_stage(study: Study, name: str) -> None:
                 "coordination": m["coordination"],
                 "blocked": p.blocked,
                 "steps": p.steps,
+                "max_overlap": float(np.max(p.series.max_overlap, initial=0.0)),
+                "max_piston_speed": float(np.max(np.abs(p.series.piston_velocity), initial=0.0)),
+                "max_residual": float(np.max(p.series.residual_max, initial=0.0)),
                 "sim_time": m["sim_time"],
                 "deposit_porosity": compaction.deposit_porosity(positions[k], config.scene.box),
             }
@@ -260,7 +299,7 @@ def main() -> None:
     study = Study(args.base.resolve(), args.out.resolve(), args.runs.resolve(), tuple(range(args.seeds)))
     if args.list:
         for name, variants in STAGES.items():
-            n = sum(len(v.points) * len(SEEDS) for v in variants)
+            n = sum(len(v.points) * len(study.seeds) for v in variants)
             print(f"{name} ({n} scenes): " + ", ".join(v.name for v in variants))
         return
     if args.report:

@@ -16,15 +16,17 @@ from pathlib import Path
 
 import numpy as np
 
-#: Fig. 5 / Table 1 of the paper (E and σ_zz± in units of p).
-PAPER_POROSITY = {(0.0, 0.0): 0.54, (1.0, 0.0): 0.72, (0.0, 1.0): 0.62, (1.0, 1.0): 0.82}
-PAPER_SIGMA = {
-    (0.0, 0.0): (2.2, -1.2),
-    (1.0, 0.0): (1.4, -0.4),
-    (0.0, 1.0): (1.9, -0.9),
-    (1.0, 1.0): (1.1, -0.1),
+from cdjax.report import PAPER, PAPER_TABLE1
+
+#: The paper's E at the four points (Fig. 5: E₀ and E₀ + E₁), σ_zz± (Table 1, units of p).
+PAPER_POROSITY = {
+    (0.0, 0.0): PAPER["E_00"],
+    (1.0, 0.0): PAPER["E_00"] + PAPER["E1_10"],
+    (0.0, 1.0): PAPER["E_00"] + PAPER["E1_01"],
+    (1.0, 1.0): PAPER["E_11"],
 }
-PAPER_INCREMENTS = {"E1_10": 0.18, "E1_01": 0.08, "E1_11": 0.28}
+PAPER_SIGMA = {mu: PAPER_TABLE1[mu][1:] for mu in PAPER_POROSITY}
+PAPER_INCREMENTS = {"E1_10": PAPER["E1_10"], "E1_01": PAPER["E1_01"], "E1_11": PAPER["E_11"] - PAPER["E_00"]}
 FIELDS = ("porosity", "sigma_zz_plus", "sigma_zz_minus")
 
 
@@ -41,11 +43,15 @@ def _by_seed(rows: list[dict], point: tuple[float, float], field: str) -> dict[i
 
 def summarise(stages: list[dict]) -> list[dict]:
     """One row per variant: per point mean ± SEM, the increments and the shift from the baseline."""
-    variants, rows_of = [], {}
+    variants, rows_of, cut = [], {}, {}
     for stage in stages:
         for v in stage["variants"]:
+            if v["name"] in rows_of:
+                raise ValueError(f"variant {v['name']!r} appears in two stages")
             variants.append((stage["stage"], v))
-            rows_of[v["name"]] = [r for r in stage["scenes"] if r["variant"] == v["name"]]
+            # a scene cut at rest.max_time is not a result: only blocked ones are averaged
+            rows_of[v["name"]] = [r for r in stage["scenes"] if r["variant"] == v["name"] and r["blocked"]]
+            cut[v["name"]] = sum(r["variant"] == v["name"] and not r["blocked"] for r in stage["scenes"])
     base = rows_of.get("baseline", [])
     out = []
     for stage_name, v in variants:
@@ -56,7 +62,8 @@ def summarise(stages: list[dict]) -> list[dict]:
             entry = {"mu_t": point[0], "mu_n": point[1], "n_seeds": len(at)}
             for f in FIELDS:
                 entry[f], entry[f + "_sem"] = mean_sem([r[f] for r in at])
-            entry["all_blocked"] = all(r["blocked"] for r in at)
+            entry["all_blocked"] = cut[v["name"]] == 0
+            entry["max_overlap"] = max((r.get("max_overlap", math.nan) for r in at), default=math.nan)
             entry["sim_time"] = float(np.median([r["sim_time"] for r in at]))
             points.append(entry)
         row = {"name": v["name"], "stage": stage_name, "what": v["what"], "overrides": v["overrides"]}
@@ -70,7 +77,7 @@ def summarise(stages: list[dict]) -> list[dict]:
         row["additivity_dE"], row["additivity_dE_sem"] = mean_sem(
             [ends[0][s] - ends[1][s] - ends[2][s] + e00[s] for s in seeds]
         )
-        same_deposit = not any(o.startswith("deposit.") for o in v["overrides"])
+        same_deposit = not any(o.startswith(("deposit.", "scene.")) for o in v["overrides"])
         for key, point in (("dE_00", (0.0, 0.0)), ("dE_11", (1.0, 1.0))):
             mine, ref = _by_seed(rows, point, "porosity"), _by_seed(base, point, "porosity")
             diffs = [mine[s] - ref[s] for s in mine if s in ref]
@@ -81,6 +88,7 @@ def summarise(stages: list[dict]) -> list[dict]:
                 b, sb = mean_sem(list(ref.values()))
                 row[key], row[key + "_sem"] = a - b, math.hypot(sa, sb)
         row["paired_with_baseline"] = same_deposit
+        row["n_cut"] = cut[v["name"]]
         row["wall_s_stage"] = next(s["wall_s"] for s in stages if s["stage"] == stage_name)
         out.append(row)
     return out
@@ -95,13 +103,19 @@ def _fmt(x: float, sem: float, digits: int = 3) -> str:
 def table(rows: list[dict]) -> str:
     head = (
         "| variant | E(0,0) | ΔE(0,0) vs baseline | E₁(1,0) | E₁(0,1) | E(1,1) | E₁(1,1) | "
-        "σ⁺(0,0) [p] | σ⁻(0,0) [p] | σ⁺(1,1) [p] | σ⁻(1,1) [p] | all blocked |\n"
-        + "|---" * 12
-        + "|\n"
+        "σ⁺(0,0) [p] | σ⁻(0,0) [p] | σ⁺(1,1) [p] | σ⁻(1,1) [p] | all blocked |\n" + "|---" * 12 + "|\n"
     )
-    lines = [
-        "| **paper** | 0.54 | — | 0.18 | 0.08 | 0.82 | 0.28 | 2.2 | −1.2 | 1.1 | −0.1 | — |",
+    paper = [
+        PAPER_POROSITY[(0.0, 0.0)],
+        PAPER_INCREMENTS["E1_10"],
+        PAPER_INCREMENTS["E1_01"],
+        PAPER_POROSITY[(1.0, 1.0)],
+        PAPER_INCREMENTS["E1_11"],
+        *PAPER_SIGMA[(0.0, 0.0)],
+        *PAPER_SIGMA[(1.0, 1.0)],
     ]
+    cells = [f"{x:g}" for x in paper]
+    lines = ["| **paper** | " + " | ".join([cells[0], "—", *cells[1:]]) + " | — |"]
     for r in rows:
         pts = {(p["mu_t"], p["mu_n"]): p for p in r["points"]}
         p00, p11 = pts.get((0.0, 0.0)), pts.get((1.0, 1.0))
@@ -121,7 +135,7 @@ def table(rows: list[dict]) -> str:
             at(p00, "sigma_zz_minus", 2),
             at(p11, "sigma_zz_plus", 2),
             at(p11, "sigma_zz_minus", 2),
-            "yes" if all(p["all_blocked"] for p in r["points"]) else "NO",
+            "yes" if all(p["all_blocked"] for p in r["points"]) else f"NO ({r['n_cut']} cut)",
         ]
         lines.append("| " + " | ".join(cells) + " |")
     return head + "\n".join(lines) + "\n"
@@ -137,17 +151,11 @@ def figure(rows: list[dict], path: Path) -> None:
     y = np.arange(len(rows))[::-1]
     names = [r["name"] for r in rows]
 
-    def point(r: dict, mu: tuple[float, float], f: str) -> tuple[float, float]:
-        for p in r["points"]:
-            if (p["mu_t"], p["mu_n"]) == mu:
-                return p[f], p[f + "_sem"]
-        return math.nan, math.nan
-
     panels = [
-        ("E(0,0)", [point(r, (0.0, 0.0), "porosity") for r in rows], 0.54),
+        ("E(0,0)", [_point(r, (0.0, 0.0)) for r in rows], 0.54),
         ("E₁(1,0) = E(1,0) − E(0,0)", [(r["E1_10"], r["E1_10_sem"]) for r in rows], 0.18),
         ("E₁(0,1) = E(0,1) − E(0,0)", [(r["E1_01"], r["E1_01_sem"]) for r in rows], 0.08),
-        ("σ⁺_zz(0,0) [p]", [point(r, (0.0, 0.0), "sigma_zz_plus") for r in rows], 2.2),
+        ("σ⁺_zz(0,0) [p]", [_point(r, (0.0, 0.0), "sigma_zz_plus") for r in rows], 2.2),
     ]
     for ax, (title, values, paper) in zip(axes, panels, strict=True):
         m = np.array([v[0] for v in values])
@@ -165,9 +173,132 @@ def figure(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def _point(r: dict, mu: tuple[float, float], f: str = "porosity") -> tuple[float, float]:
+    for p in r["points"]:
+        if (p["mu_t"], p["mu_n"]) == mu:
+            return p[f], p[f + "_sem"]
+    return math.nan, math.nan
+
+
+def _d_coh(r: dict) -> float:
+    for o in r["overrides"]:
+        if o.startswith("law.d_coh="):
+            return float(o.split("=")[1])
+    return 0.05
+
+
+def _dt(r: dict) -> float:
+    for o in r["overrides"]:
+        if o.startswith("solver.dt="):
+            return float(o.split("=")[1])
+    return 0.2
+
+
+def _law(r: dict) -> str | None:
+    """ "range"/"bond" for a variant that changes only the cohesion law, range and dt."""
+    keys = {o.split("=")[0] for o in r["overrides"]} - {
+        "law.d_coh",
+        "solver.dt",
+        "solver.margin",
+        "law.cohesion",
+    }
+    if keys:
+        return None
+    return "bond" if 'law.cohesion="bond"' in r["overrides"] else "range"
+
+
+def cohesion_figure(rows: list[dict], path: Path) -> None:
+    """E at the four points and σ±(0,0) against d_coh (dt = 0.2), range and bond law;
+    E(0,0) and E(1,1) against dt at the small d."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    colours = {(0.0, 0.0): "k", (1.0, 0.0): "tab:blue", (0.0, 1.0): "tab:green", (1.0, 1.0): "tab:purple"}
+    for law, style in (("range", "-o"), ("bond", "--s")):
+        mine = sorted((r for r in rows if _law(r) == law and _dt(r) == 0.2), key=_d_coh)
+        if not mine:
+            continue
+        d = np.array([_d_coh(r) for r in mine])
+        for mu, colour in colours.items():
+            e = np.array([_point(r, mu) for r in mine])
+            axes[0].errorbar(
+                d,
+                e[:, 0],
+                yerr=e[:, 1],
+                fmt=style,
+                color=colour,
+                ms=4,
+                capsize=2,
+                label=f"{law} ({mu[0]:g},{mu[1]:g})",
+            )
+        for f, colour in (("sigma_zz_plus", "tab:red"), ("sigma_zz_minus", "tab:orange")):
+            sg = np.array([_point(r, (0.0, 0.0), f) for r in mine])
+            axes[1].errorbar(
+                d,
+                sg[:, 0],
+                yerr=sg[:, 1],
+                fmt=style,
+                color=colour,
+                ms=4,
+                capsize=2,
+                label=f"{law} σ{'⁺' if f.endswith('plus') else '⁻'}(0,0)",
+            )
+        for d_value, colour in ((1e-3, "tab:blue"), (1e-4, "tab:red")):
+            at = sorted((r for r in rows if _law(r) == law and _d_coh(r) == d_value), key=_dt)
+            if len(at) < 2:
+                continue
+            dts = np.array([_dt(r) for r in at])
+            for mu, marker in (((0.0, 0.0), "o"), ((1.0, 1.0), "^")):
+                e = np.array([_point(r, mu) for r in at])
+                ok = np.isfinite(e[:, 0])
+                axes[2].errorbar(
+                    dts[ok],
+                    e[ok, 0],
+                    yerr=e[ok, 1],
+                    fmt=style[:-1] + marker,
+                    color=colour,
+                    ms=4,
+                    capsize=2,
+                    label=f"{law} d={d_value:g} ({mu[0]:g},{mu[1]:g})",
+                )
+    for mu, value in PAPER_POROSITY.items():
+        axes[0].axhline(value, color=colours[mu], lw=0.8, alpha=0.5)
+    axes[1].axhline(2.2, color="tab:red", lw=0.8, alpha=0.5)
+    axes[1].axhline(-1.2, color="tab:orange", lw=0.8, alpha=0.5)
+    axes[0].set(
+        xscale="log",
+        xlabel="d_coh [R] (dt = 0.2 τ)",
+        ylabel="porosity E",
+        title="E against the cohesion range (thin lines: paper)",
+    )
+    axes[1].set(xscale="log", xlabel="d_coh [R]", ylabel="σ_zz± at (0,0) [p]", title="stress split at (0,0)")
+    axes[2].set(xscale="log", xlabel="dt [τ]", ylabel="porosity E", title="time step at small d")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6.5)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def main(out: Path) -> None:
     stages = [json.loads(p.read_text()) for p in sorted((out / "stages").glob("*.json"))]
-    order = ["range", "bond", "dt_range", "dt_bond", "compressive", "load", "protocol", "soft_K10", "soft_K5"]
+    order = [
+        "range",
+        "range_fine",
+        "bond",
+        "dt_range",
+        "dt_bond",
+        "compressive",
+        "load",
+        "protocol",
+        "soft_K10",
+        "soft_K5",
+        "combined",
+    ]
     stages.sort(key=lambda s: order.index(s["stage"]) if s["stage"] in order else len(order))
     rows = summarise(stages)
     summary = {
@@ -186,4 +317,5 @@ def main(out: Path) -> None:
     (out / "table.md").write_text(table(rows))
     if rows:
         figure(rows, out / "variants.png")
+        cohesion_figure(rows, out / "cohesion.png")
     print(table(rows))

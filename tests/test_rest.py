@@ -26,7 +26,10 @@ def key(i: int, j: int) -> int:
     return i * (N + 2) + j
 
 
-def snapshot(t: float, travel: dict[tuple[int, int], list[float]], closed: bool = True) -> ContactSnapshot:
+def snapshot(
+    t: float, travel: dict[tuple[int, int], list[float]], closed: bool = True, slide_free=()
+) -> ContactSnapshot:
+    """``slide_free``: the contacts (i, j) whose sliding threshold is zero."""
     keys = sorted(key(*c) for c in travel)
     by_key = {key(*c): v for c, v in travel.items()}
     return ContactSnapshot(
@@ -36,6 +39,7 @@ def snapshot(t: float, travel: dict[tuple[int, int], list[float]], closed: bool 
         closed=np.full(len(keys), closed),
         energy=np.zeros(N),
         speed=np.zeros(N),
+        slide_free=np.isin(keys, [key(*c) for c in slide_free]),
     )
 
 
@@ -47,9 +51,10 @@ def feed(
     support=1.0,
     chunk: float = 25.0,
     dt: float = 0.5,
+    slide_free=(),
 ):
     """Run the monitor from t = 0 to ``t_end`` in chunks; returns the verdicts."""
-    monitor.start(snapshot(0.0, travel_of_t(0.0)))
+    monitor.start(snapshot(0.0, travel_of_t(0.0), slide_free=slide_free))
     verdicts = []
     t0 = 0.0
     while t0 < t_end - 1e-9:
@@ -61,7 +66,7 @@ def feed(
                 height_of_t(times),
                 np.full(len(times), support),
                 stress,
-                snapshot(times[-1], travel_of_t(times[-1])),
+                snapshot(times[-1], travel_of_t(times[-1]), slide_free=slide_free),
             )
         )
         t0 = times[-1]
@@ -136,6 +141,33 @@ def test_free_modes_are_left_out_and_reported():
     assert v[-1].blocked and v[-1].n_free_spheres >= 1
     v = feed(RestMonitor(REST, N, load=1.0, free=RESISTED), 150.0, swing)
     assert not v[-1].blocked and v[-1].n_moving_contacts == 2
+
+
+def test_a_ramped_load_blocks_only_on_a_window_after_the_ramp():
+    """With ``piston.ramp_time`` T = 60 τ a still, supported packing is not blocked on a
+    window that starts before T (it may not have felt the full load yet): the first
+    blocked verdict is the first window starting at or after T, at t = T + W = 160 τ
+    (against t = 100 τ without a ramp)."""
+    still = lambda t: {(0, 1): zeros(), (1, N): zeros()}  # noqa: E731
+    plain = feed(RestMonitor(REST, N, load=1.0, free=RESISTED), 200.0, still)
+    ramped = feed(RestMonitor(REST, N, load=1.0, free=RESISTED, ramp_time=60.0), 200.0, still)
+    first = [next(v.time for v in run if v.blocked) for run in (plain, ramped)]
+    assert first == [100.0, 175.0]  # chunk ends every 25 τ: the first at or after 160
+    assert all(v.window_start >= 60.0 for v in ramped if v.blocked)
+
+
+def test_slip_at_a_tensile_contact_is_free_under_the_compressive_coulomb_limit():
+    """Under ``law.sliding_threshold = "compressive"`` a tensile contact (Λ ≤ P_coh) has
+    no sliding threshold: a steady slip there is a free mode (left out, reported), while
+    at a contact marked resisted the same slip stops the rest."""
+
+    def slip(t):
+        return {(0, 1): [0, 1e-3 * t, 0, 0, 0, 0, 0, 0], (1, N): zeros()}
+
+    free = feed(RestMonitor(REST, N, load=1.0, free=RESISTED), 150.0, slip, slide_free=[(0, 1)])
+    assert free[-1].blocked and free[-1].n_free_spheres >= 1
+    resisted = feed(RestMonitor(REST, N, load=1.0, free=RESISTED), 150.0, slip)
+    assert not resisted[-1].blocked and resisted[-1].n_moving_contacts == 1
 
 
 def test_monitor_memory_round_trips():
