@@ -151,7 +151,7 @@ def new_progress(config: SweepConfig, scenes: list[int] | None = None) -> SweepP
 
 
 def run(
-    config: SweepConfig,
+    config: CompactionConfig,
     models: Model,
     states: State,
     progress: SweepProgress,
@@ -163,7 +163,8 @@ def run(
     stop: Callable[[], bool] | None = None,
 ) -> tuple[State, SweepProgress]:
     """Advance every unfinished scene by ``output.chunk`` steps at a time until all are
-    blocked or at ``rest.max_time`` (:func:`cdjax.driver.run` on the batch; its
+    blocked or at ``rest.max_time`` (``config``: the sweep's, or any compaction config
+    whose ``output`` and ``rest`` the batch shares) (:func:`cdjax.driver.run` on the batch; its
     callbacks, for the whole batch).  Resuming is calling ``run`` again with the
     checkpointed states and progress.  ``layout``: how each device runs its scenes
     (default: the backend's, :func:`cdjax.batch.default_layout`).

@@ -97,18 +97,15 @@ def _stages() -> dict[str, list[Variant]]:
         Variant("capture_2R", (wide, "deposit.capture_radius=2.0"), "deposit r_capt = 2R (capture on touch)"),
         Variant("capture_2.5R", (wide, "deposit.capture_radius=2.5"), "deposit r_capt = 2.5R"),
     ]
-    # the variants that move E(0,0) most (the cohesion range) with those that move E(1,1)
+    # the variant that moves E(0,0) most (the cohesion range) with the one that brings
+    # E(1,1) to the paper's without moving E(0,0) (the deposit), over the d trend
     stages["combined"] = [
         Variant(
-            "range_d0.0001+capture_2R",
-            (wide, "law.d_coh=0.0001", "deposit.capture_radius=2.0"),
-            "range law d_coh = 1e-4 R and deposit r_capt = 2R",
-        ),
-        Variant(
-            "range_d0.0001+pressure_x4",
-            (wide, "law.d_coh=0.0001", "piston.pressure=0.01"),
-            "range law d_coh = 1e-4 R and pressure × 4",
-        ),
+            f"capture_2R+range_d{_d(d)}",
+            ("deposit.capture_radius=2.0", f"law.d_coh={d}"),
+            f"deposit r_capt = 2R and range law d_coh = {_d(d)} R",
+        )
+        for d in (1e-3, 3e-4, 1e-4)
     ]
     # at (0,0) and (1,1) only: slow loading lengthens the runs (the session's budget)
     stages["protocol"] = [
@@ -126,15 +123,20 @@ def _stages() -> dict[str, list[Variant]]:
     ]
     stages["soft_K5"] = [Variant("soft_K5", ("solver.iterations=5",), "soft: K = 5 iterations")]
     stages["soft_K10"] = [Variant("soft_K10", ("solver.iterations=10",), "soft: K = 10 iterations")]
-    # the range law's trend between and below the d values above
-    stages["range_fine"] = [
-        Variant(f"range_d{_d(d)}", (f"law.d_coh={d}",), f"range law, d_coh = {_d(d)} R") for d in (3e-4, 3e-5)
+    # the closest combination at a converged time step (dt = 0.2 is not, at d = 1e-4 R)
+    stages["converged"] = [
+        Variant(
+            "capture_2R+range_d0.0001_dt0.1",
+            ("deposit.capture_radius=2.0", "law.d_coh=0.0001", "solver.dt=0.1"),
+            "deposit r_capt = 2R and range law d_coh = 1e-4 R at dt = 0.1 τ (converged in dt)",
+        )
     ]
+    # the range law's trend between the d values above
+    stages["range_fine"] = [Variant("range_d0.0003", ("law.d_coh=0.0003",), "range law, d_coh = 3e-4 R")]
     # the time step at small d; margin 0.2 R since dt·v may reach 0.1 R at dt = 0.4, and
     # dt = 0.2 again at that margin (the margin changes the mass splitting at finite K)
     for law, extra in (("range", ()), ("bond", ('law.cohesion="bond"',))):
-        d_values = (1e-3, 1e-4) if law == "range" else (1e-4,)
-        runs = [(d, dt, TWO) for d in d_values for dt in (0.1, 0.2, 0.4)]
+        runs = [(1e-4, dt, TWO) for dt in (0.1, 0.2, 0.4)]
         if law == "range":
             runs.append((1e-4, 0.05, ((0.0, 0.0),)))
         stages[f"dt_{law}"] = [
@@ -232,15 +234,12 @@ def run_stage(study: Study, name: str) -> None:
     def checkpoint(st: object, pr: driver.RunProgress) -> None:
         io.write_batch(ckpt, labels, st, pr, positions)
 
-    out = first.output
-    states, progress = driver.run(
-        driver.Batch(models, mesh),
+    states, progress = sweep.run(
+        first,
+        models,
         states,
         progress,
-        first.rest,
-        chunk=out.chunk,
-        series_every=out.series_every,
-        checkpoint_minutes=out.checkpoint_minutes,
+        mesh=mesh,
         on_chunk=on_chunk,
         checkpoint=checkpoint,
         stop=lambda: stopping["now"],

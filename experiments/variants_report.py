@@ -147,12 +147,13 @@ def figure(rows: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 4, figsize=(15, 0.32 * len(rows) + 1.8), sharey=True)
+    fig, axes = plt.subplots(1, 5, figsize=(18, 0.32 * len(rows) + 1.8), sharey=True)
     y = np.arange(len(rows))[::-1]
     names = [r["name"] for r in rows]
 
     panels = [
-        ("E(0,0)", [_point(r, (0.0, 0.0)) for r in rows], 0.54),
+        ("E(0,0)", [_point(r, (0.0, 0.0)) for r in rows], PAPER_POROSITY[(0.0, 0.0)]),
+        ("E(1,1)", [_point(r, (1.0, 1.0)) for r in rows], PAPER_POROSITY[(1.0, 1.0)]),
         ("E₁(1,0) = E(1,0) − E(0,0)", [(r["E1_10"], r["E1_10_sem"]) for r in rows], 0.18),
         ("E₁(0,1) = E(0,1) − E(0,0)", [(r["E1_01"], r["E1_01_sem"]) for r in rows], 0.08),
         ("σ⁺_zz(0,0) [p]", [_point(r, (0.0, 0.0), "sigma_zz_plus") for r in rows], 2.2),
@@ -164,7 +165,14 @@ def figure(rows: list[dict], path: Path) -> None:
         ax.axvline(paper, color="tab:red", lw=1.5, label="paper")
         ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3)
-    axes[0].axvspan(0.51, 0.57, color="tab:red", alpha=0.1, label="paper ± 0.03")
+    for ax, mu in ((axes[0], (0.0, 0.0)), (axes[1], (1.0, 1.0))):
+        ax.axvspan(
+            PAPER_POROSITY[mu] - 0.03,
+            PAPER_POROSITY[mu] + 0.03,
+            color="tab:red",
+            alpha=0.1,
+            label="paper ± 0.03",
+        )
     axes[0].legend(fontsize=8, loc="lower right")
     axes[0].set_yticks(y, names, fontsize=8)
     fig.suptitle("Model variants on the paper's scene (N = 1015, 4 seeds, mean ± SEM)", fontsize=11)
@@ -207,6 +215,15 @@ def _law(r: dict) -> str | None:
     return "bond" if 'law.cohesion="bond"' in r["overrides"] else "range"
 
 
+def _errorbar(ax: object, x: np.ndarray, values: np.ndarray, fmt: str, colour: str, label: str) -> None:
+    """Means ``values[:, 0]`` ± SEM ``values[:, 1]`` against ``x``."""
+    ax.errorbar(x, values[:, 0], yerr=values[:, 1], fmt=fmt, color=colour, ms=4, capsize=2, label=label)
+
+
+def _margin_changed(r: dict) -> bool:
+    return any(o.startswith("solver.margin=") for o in r["overrides"])
+
+
 def cohesion_figure(rows: list[dict], path: Path) -> None:
     """E at the four points and σ±(0,0) against d_coh (dt = 0.2), range and bond law;
     E(0,0) and E(1,1) against dt at the small d."""
@@ -218,34 +235,18 @@ def cohesion_figure(rows: list[dict], path: Path) -> None:
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     colours = {(0.0, 0.0): "k", (1.0, 0.0): "tab:blue", (0.0, 1.0): "tab:green", (1.0, 1.0): "tab:purple"}
     for law, style in (("range", "-o"), ("bond", "--s")):
-        mine = sorted((r for r in rows if _law(r) == law and _dt(r) == 0.2), key=_d_coh)
+        mine = sorted(
+            (r for r in rows if _law(r) == law and _dt(r) == 0.2 and not _margin_changed(r)), key=_d_coh
+        )
         if not mine:
             continue
         d = np.array([_d_coh(r) for r in mine])
         for mu, colour in colours.items():
             e = np.array([_point(r, mu) for r in mine])
-            axes[0].errorbar(
-                d,
-                e[:, 0],
-                yerr=e[:, 1],
-                fmt=style,
-                color=colour,
-                ms=4,
-                capsize=2,
-                label=f"{law} ({mu[0]:g},{mu[1]:g})",
-            )
+            _errorbar(axes[0], d, e, style, colour, f"{law} ({mu[0]:g},{mu[1]:g})")
         for f, colour in (("sigma_zz_plus", "tab:red"), ("sigma_zz_minus", "tab:orange")):
             sg = np.array([_point(r, (0.0, 0.0), f) for r in mine])
-            axes[1].errorbar(
-                d,
-                sg[:, 0],
-                yerr=sg[:, 1],
-                fmt=style,
-                color=colour,
-                ms=4,
-                capsize=2,
-                label=f"{law} σ{'⁺' if f.endswith('plus') else '⁻'}(0,0)",
-            )
+            _errorbar(axes[1], d, sg, style, colour, f"{law} σ{'⁺' if f.endswith('plus') else '⁻'}(0,0)")
         for d_value, colour in ((1e-3, "tab:blue"), (1e-4, "tab:red")):
             at = sorted((r for r in rows if _law(r) == law and _d_coh(r) == d_value), key=_dt)
             if len(at) < 2:
@@ -301,6 +302,10 @@ def main(out: Path) -> None:
     ]
     stages.sort(key=lambda s: order.index(s["stage"]) if s["stage"] in order else len(order))
     rows = summarise(stages)
+    # the range law's d values in order, though they ran in two stages
+    ranged = sorted((r for r in rows if r["stage"] in ("range", "range_fine")), key=lambda r: -_d_coh(r))
+    rest = [r for r in rows if r["stage"] not in ("range", "range_fine")]
+    rows = ranged + rest
     summary = {
         "scene": "configs/paper.toml (N = 1015, 25R x 25R), solver K = 20 Nesterov, dt = 0.2, float64",
         "seeds": stages[0]["seeds"] if stages else [],
