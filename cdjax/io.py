@@ -630,14 +630,14 @@ def write_batch(
     a label, e.g. its config overrides as JSON); atomic.  The study keeps its configs:
     this file holds what a resume needs and no results.
 
-    Layout: attributes ``format`` ("cdjax.batch"), ``cdjax_version``, ``labels``
-    (B strings), ``status``; ``initial/positions`` (B, N, 3) [R]; ``series/scene_BBB/``;
+    Layout: attributes ``format`` ("cdjax.batch"), ``cdjax_version``, ``status``;
+    dataset ``labels`` (B strings); ``initial/positions`` (B, N, 3) [R]; ``series/scene_BBB/``;
     ``checkpoint/`` as in a sweep file (:func:`write_sweep`).
     """
     with atomic_h5(path) as f:
         f.attrs["format"] = BATCH_FORMAT
         f.attrs["cdjax_version"] = __version__
-        f.attrs["labels"] = list(labels)
+        f.create_dataset("labels", data=list(labels), dtype=h5py.string_dtype())
         f.attrs["status"] = "finished" if progress.finished else "interrupted"
         f.create_dataset("initial/positions", data=np.stack(initial))
         series = f.create_group("series")
@@ -649,7 +649,7 @@ def write_batch(
 def read_batch(path: str | Path, reader: str | None = None) -> tuple[list[str], Checkpoint]:
     """The labels and checkpoint that :func:`write_batch` wrote (``config_text`` empty)."""
     with open_file(path, "batch", reader) as f:
-        labels = [_text(x) for x in f.attrs["labels"]]
+        labels = [_text(x) for x in require(f, "labels", "batch")[()]]
         initial = np.asarray(require(f, "initial/positions", "batch"))
         g = require(f, "checkpoint", "batch")
         scenes, indices = _read_batch_checkpoint(g, f["series"])

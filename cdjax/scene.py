@@ -98,6 +98,16 @@ def _check_box(box: tuple[float, float], r_max: float, margin: float) -> tuple[f
     return box
 
 
+def _check_governor(piston: Piston, dt: float) -> None:
+    """A speed cap below one step's velocity gain dt·F/M would never let the full load act."""
+    gain = dt * piston.load / piston.mass
+    if 0 < piston.max_speed <= gain:
+        raise InputError(
+            f"piston.max_speed ({piston.max_speed} R/τ) must exceed the velocity the load adds in one "
+            f"step, dt·F/M = {gain:.3g} R/τ, or the load never acts in full (0: no cap)."
+        )
+
+
 def _check_no_overlap(
     x: np.ndarray, r: np.ndarray, box: tuple[float, float], floor: bool, piston: Piston | None, tol: float
 ) -> None:
@@ -180,6 +190,7 @@ def make_scene(
         raise InputError(f"mass must be > 0, got min {np.min(m)}.")
     if piston is not None:
         piston = checked(piston, "piston")
+        _check_governor(piston, float(np.max(np.asarray(solver.dt))))
     x[:, :2] = np.mod(x[:, :2], np.array(box))
     _check_no_overlap(x, r, box, floor, piston, overlap_tolerance)
 

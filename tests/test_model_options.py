@@ -506,3 +506,12 @@ def test_negative_piston_protocol_is_rejected_naming_the_key(key):
         cfgmod.from_dict(compaction.CompactionConfig, {"piston": {key: -1.0}})
     with pytest.raises(cdjax.InputError, match=rf"\bpiston\.{key}\b"):
         cdjax.make_scene([[5.0, 5.0, 1.0]], box=(10.0, 10.0), piston=cdjax.Piston(height=10.0, **{key: -1.0}))
+
+
+def test_a_speed_cap_below_one_steps_gain_is_rejected():
+    """``max_speed`` ≤ dt·F/M (here 0.1·1/10 = 0.01 R/τ) would hold the piston below the
+    speed one step of the load gives it, so the full load would never act: rejected, naming
+    ``piston.max_speed``; just above it is accepted."""
+    with pytest.raises(cdjax.InputError, match=r"piston\.max_speed"):
+        falling_piston(max_speed=0.01)
+    falling_piston(max_speed=0.0101)
