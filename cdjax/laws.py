@@ -117,6 +117,17 @@ def coulomb_load(excluded: Array, cohesion: Array | None, threshold: SlidingThre
     return jnp.maximum(excluded - cohesion, 0.0)
 
 
+def carried_cohesion(cohesion: Array, f_coh: Array, dt: Array, smoothing: float = 0.0) -> Array:
+    """Whether contacts whose recorded cohesion impulse is ``cohesion`` attracted in that
+    step (bool; NumPy or JAX arrays): the exact law's impulse is 0 or F_coh·dt, so "> 0"
+    (whatever dt was then); the smoothed switch's is never 0, so its midpoint, at least
+    half of F_coh·dt.  The bond law's memory (:func:`cdjax.timestep.bonded`) and the rest
+    criterion's "closed" (:mod:`cdjax.rest`) ask this one question."""
+    if smoothing > 0:
+        return cohesion >= 0.5 * f_coh * dt
+    return cohesion > 0
+
+
 def cohesion_switch(gap: Array, d_coh: Array, smoothing: float = 0.0) -> Array:
     """Eq. (1)'s cohesion: 1 while the gap is below d_coh, else 0 (dimensionless).
 

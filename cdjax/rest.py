@@ -49,6 +49,7 @@ from typing import Any
 
 import numpy as np
 
+from cdjax.laws import carried_cohesion
 from cdjax.model import EMPTY_KEY, Model, State
 from cdjax.params import POSITIVE, Cohesion, Param, SlidingThreshold
 
@@ -129,7 +130,7 @@ class ContactSnapshot:
     closed: np.ndarray
     energy: np.ndarray
     speed: np.ndarray
-    slide_free: np.ndarray | None = None
+    slide_free: np.ndarray
 
     @classmethod
     def of(cls, model: Model, state: State, time: float) -> ContactSnapshot:
@@ -140,7 +141,8 @@ class ContactSnapshot:
         excluded = np.asarray(c.excluded)
         cohesion = np.zeros_like(excluded) if c.cohesion is None else np.asarray(c.cohesion)
         if model.law.cohesion == Cohesion.BOND:
-            closed = (excluded > 0) | (cohesion > 0)
+            f_coh, dt = (float(np.asarray(x)) for x in (model.law.f_coh, model.solver.dt))
+            closed = (excluded > 0) | carried_cohesion(cohesion, f_coh, dt, model.solver.smoothing)
         else:
             closed = (np.asarray(c.gap) < float(np.asarray(model.law.d_coh))) | (excluded > 0)
         slide_free = np.zeros_like(closed)
@@ -222,10 +224,6 @@ class Verdict:
             f"still moving: {self.n_moving_spheres} spheres, E_kin {self.moving_energy:.1e} F_coh·R "
             f"({self.n_free_spheres} in a free mode or without contact)"
         )
-
-
-def _slide_free(snapshot: ContactSnapshot) -> np.ndarray:
-    return np.zeros(len(snapshot.key), bool) if snapshot.slide_free is None else snapshot.slide_free
 
 
 def _net_motion(start: ContactSnapshot, end: ContactSnapshot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -358,7 +356,7 @@ class RestMonitor:
         in_free_mode = np.zeros(len(net))
         for name, magnitude in modes.items():
             free = wall & self.free.walls if not getattr(self.free, name) else np.ones(len(net), bool)
-            if name == "sliding" and end.slide_free is not None:
+            if name == "sliding":
                 free = free | end.slide_free
             resisted = np.where(free, resisted, np.maximum(resisted, magnitude))
             in_free_mode = np.where(free, np.maximum(in_free_mode, magnitude), in_free_mode)
@@ -411,7 +409,7 @@ class RestMonitor:
             "snapshot_key": np.concatenate([x.key for x in s]) if s else np.zeros(0, np.int64),
             "snapshot_travel": np.concatenate([x.travel for x in s]) if s else np.zeros((0, 8), np.float32),
             "snapshot_closed": np.concatenate([x.closed for x in s]) if s else np.zeros(0, bool),
-            "snapshot_slide_free": np.concatenate([_slide_free(x) for x in s]) if s else np.zeros(0, bool),
+            "snapshot_slide_free": np.concatenate([x.slide_free for x in s]) if s else np.zeros(0, bool),
             "snapshot_energy": np.stack([x.energy for x in s]) if s else np.zeros((0, self.n_spheres)),
             "snapshot_speed": np.stack([x.speed for x in s]) if s else np.zeros((0, self.n_spheres)),
             "piston_time": self.piston_time,
@@ -430,9 +428,8 @@ class RestMonitor:
                 key=np.asarray(arrays["snapshot_key"][a:b], np.int64),
                 travel=np.asarray(arrays["snapshot_travel"][a:b], np.float32),
                 closed=np.asarray(arrays["snapshot_closed"][a:b], bool),
-                slide_free=np.asarray(arrays["snapshot_slide_free"][a:b], bool)
-                if "snapshot_slide_free" in arrays
-                else None,
+                # checkpoints from before the compressive threshold: no free slip
+                slide_free=np.asarray(arrays.get("snapshot_slide_free", np.zeros(b, bool))[a:b], bool),
                 energy=np.asarray(arrays["snapshot_energy"][k]),
                 speed=np.asarray(arrays["snapshot_speed"][k]),
             )

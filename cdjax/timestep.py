@@ -15,7 +15,7 @@ import jax.numpy as jnp
 
 from cdjax._pytree import pytree_dataclass, replace
 from cdjax.contacts import ContactFrame, detect, local_to_world, world_to_local
-from cdjax.laws import cohesion_switch
+from cdjax.laws import carried_cohesion, cohesion_switch
 from cdjax.measure import kinetic_energy, stress
 from cdjax.model import EMPTY_KEY, ContactSet, Model, State
 from cdjax.neighbors import Neighbors
@@ -141,16 +141,14 @@ def bonded(model: Model, previous: ContactSet, frame: ContactFrame, pos: Array, 
     """(C,) 1.0 for the contacts that hold a bond at the step's start
     (:attr:`cdjax.params.Cohesion.BOND`): touching (gap ≤ :data:`cdjax.params.TOUCH`), or
     persisting (``pos``, ``keep``: :func:`persisting`) from a step in which they were
-    pressed (Λ > 0) or bonded (a cohesion impulse; with the smoothed switch at least
-    half of F_coh·dt, its midpoint).  Whether the bond still holds is then the cohesion switch's gap < d_coh:
-    opened from contact, it breaks after the work F_coh·d_coh."""
+    pressed (Λ > 0) or bonded (:func:`cdjax.laws.carried_cohesion`).  Whether the bond
+    still holds is then the cohesion switch's gap < d_coh: opened from contact, it breaks
+    after the work F_coh·d_coh."""
     touching = frame.gap <= TOUCH[model.solver.dtype]
     if previous.cohesion is None:
         return touching.astype(frame.gap.dtype)
-    if model.solver.smoothing > 0:  # the smoothed switch's midpoint
-        cohesive = previous.cohesion[pos] >= 0.5 * model.law.f_coh * model.solver.dt
-    else:  # the exact law's impulse is 0 or F_coh·dt: "> 0" whatever dt was then
-        cohesive = previous.cohesion[pos] > 0
+    law, solver = model.law, model.solver
+    cohesive = carried_cohesion(previous.cohesion[pos], law.f_coh, solver.dt, solver.smoothing)
     held = (previous.excluded[pos] > 0) | cohesive
     return jnp.where(touching | ((keep > 0) & held), 1.0, 0.0).astype(frame.gap.dtype)
 
