@@ -2,8 +2,8 @@
 
 * ``cdjax compact CONFIG [--set key=value ...] --out FILE.h5`` — one compaction run;
   ``cdjax compact --resume FILE.h5`` continues an interrupted one.
-* ``cdjax sweep CONFIG [--set key=value ...] --out FILE.h5`` — the batched (μ_t, μ_n)
-  sweep; ``cdjax sweep --resume FILE.h5`` continues one.
+* ``cdjax sweep CONFIG [--set key=value ...] --out FILE.h5`` — a batched sweep over a
+  grid of law and load parameters (Fig. 5: μ_t × μ_n); ``cdjax sweep --resume FILE.h5`` continues one.
 * ``cdjax report FILE.h5 [PART.h5 ...] --out DIR`` — Fig. 5, Table 1, additivity and summary of a sweep.
 * ``cdjax render FILE.h5 --out DIR`` — pictures and extended-XYZ files of a run.
 
@@ -214,9 +214,8 @@ def _sweep_monitor(config: SweepConfig) -> Callable[[State, SweepProgress, float
             heights = np.array([pr.scenes[b].series.piston_height[-1] for b in running])
             slow = running[int(np.argmax(heights))]
             p = pr.scenes[slow]
-            mu_t, mu_n, seed = labels[pr.indices[slow]]
             line += (
-                f"  slowest (mu_t {mu_t}, mu_n {mu_n}, seed {seed}): t = {p.series.time[-1]:7.1f} τ "
+                f"  slowest ({labels[pr.indices[slow]].describe()}): t = {p.series.time[-1]:7.1f} τ "
                 f"h = {p.series.piston_height[-1]:7.3f} R E = {p.series.porosity[-1]:.4f} "
                 f"v_p = {p.series.piston_velocity[-1]:+.1e}  {_rest_state(p, config.rest)}"
             )
@@ -271,7 +270,8 @@ def _sweep(args: argparse.Namespace) -> int:
     if n_proc > 1:
         print(f"process {proc} of {n_proc}: {len(progress.scenes)} scenes -> {out}")
     print(
-        f"cdjax sweep: {c.n_scenes} scenes = {len(g.mu_t)} mu_t x {len(g.mu_n)} mu_n x {g.seeds} seeds, "
+        f"cdjax sweep: {c.n_scenes} scenes = {' x '.join(f'{len(a)} {a.label}' for a in g.axes)}"
+        f"{' x ' if g.axes else ''}{g.seeds} seeds, "
         f"N = {c.scene.n_particles}, box {c.scene.box[0]}x{c.scene.box[1]} R, dt = {c.solver.dt} τ, "
         f"K = {c.solver.iterations}, {c.solver.dtype}, {mesh.devices.size} device(s) "
         f"{jax.devices()[0].device_kind}, contact slots {states.contacts.capacity}",
@@ -418,7 +418,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     compact.add_argument("--out", help="result file (HDF5)")
     compact.add_argument("--resume", metavar="FILE", help="continue the run stored in FILE")
     compact.set_defaults(func=_compact)
-    sw = sub.add_parser("sweep", help="the (mu_t, mu_n) porosity sweep (Fig. 5) as one batched program")
+    sw = sub.add_parser(
+        "sweep", help="a porosity sweep over a grid of law/load parameters as one batched program"
+    )
     sw.add_argument("config", nargs="?", help="TOML config, e.g. configs/fig5.toml")
     sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     sw.add_argument("--out", help="result file (HDF5)")

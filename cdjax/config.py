@@ -122,7 +122,8 @@ def load(cls: type[C], path: str | Path, overrides: typing.Sequence[str] = ()) -
 
 
 def dumps(config: Any) -> str:
-    """A TOML rendering of a config dataclass (flat tables; enough for our schemas)."""
+    """A TOML rendering of a config dataclass (flat tables; enough for our schemas;
+    empty lists are left out, i.e. read back as their default ``()``)."""
     lines: list[str] = []
 
     def fmt(v: Any) -> str:
@@ -135,7 +136,8 @@ def dumps(config: Any) -> str:
         return repr(v)
 
     def emit(d: dict[str, Any], prefix: str) -> None:
-        scalars = {k: v for k, v in d.items() if not isinstance(v, dict) and v is not None}
+        # an empty list is an absent key (a grid axis not used; TOML lists are non-empty)
+        scalars = {k: v for k, v in d.items() if not isinstance(v, dict) and v is not None and v != []}
         tables = {k: v for k, v in d.items() if isinstance(v, dict)}
         if scalars:
             if prefix:

@@ -487,7 +487,7 @@ def verify(config: FitConfig, fitted: dict[str, float], seeds: int, first_seed: 
     base = {f.name: getattr(config, f.name) for f in dataclasses.fields(CompactionConfig)}
     base["law"] = law
     base["scene"] = dataclasses.replace(config.scene, seed=first_seed)
-    c = sweep.SweepConfig(**base, sweep=sweep.GridConfig(mu_t=(law.mu_t,), mu_n=(law.mu_n,), seeds=seeds))
+    c = sweep.SweepConfig(**base, sweep=sweep.GridConfig(seeds=seeds))  # no axis: seed replicates
     models, states, initial = sweep.build_sweep(c)
     progress = sweep.new_progress(c)
     states, progress = sweep.run(c, models, states, progress, mesh=batch.scene_mesh())

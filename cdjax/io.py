@@ -69,7 +69,7 @@ C = TypeVar("C")
 #: The kinds of cdjax file: their ``format`` attribute and the command that writes them.
 KINDS: dict[str, tuple[str, str]] = {
     "compaction": ("cdjax.compaction", "cdjax compact"),
-    "sweep": ("cdjax.sweep", "cdjax sweep"),
+    "sweep": ("cdjax.sweep/2", "cdjax sweep"),
     "fit": ("cdjax.fit", "cdjax fit"),
     "batch": ("cdjax.batch", "a study script (cdjax.io.write_batch)"),
 }
@@ -77,6 +77,13 @@ FORMAT = KINDS["compaction"][0]
 SWEEP_FORMAT = KINDS["sweep"][0]
 FIT_FORMAT = KINDS["fit"][0]
 BATCH_FORMAT = KINDS["batch"][0]
+
+#: Earlier formats of a kind that this cdjax still reads.  "cdjax.sweep" (version 1):
+#: the (μ_t, μ_n) grid only, no ``axes`` attribute (its axes are ``mu_t``, ``mu_n``).
+OLDER_FORMATS: dict[str, tuple[str, ...]] = {"sweep": ("cdjax.sweep",)}
+
+#: The axes of a version-1 sweep file.
+SWEEP_V1_AXES = ("mu_t", "mu_n")
 
 
 # --- opening, checking, writing -------------------------------------------------------
@@ -122,8 +129,8 @@ def open_file(path: str | Path, kind: str, reader: str | None = None) -> Iterato
         ) from None
     with f:
         found = _text(f.attrs.get("format"))
-        if found != fmt:
-            other = [k for k, (form, _) in KINDS.items() if form == found]
+        if found != fmt and found not in OLDER_FORMATS.get(kind, ()):
+            other = [k for k, (form, _) in KINDS.items() if found in (form, *OLDER_FORMATS.get(k, ()))]
             if other:
                 what = f"is a cdjax {other[0]} file, not a {kind} file"
             elif found is None:
@@ -199,7 +206,8 @@ def _flat_config(config: Any) -> dict[str, Any]:
             if isinstance(v, dict):
                 walk(v, key)
             else:
-                out[key] = v if isinstance(v, str) else np.asarray(v)
+                strings = isinstance(v, str) or (isinstance(v, list) and v and isinstance(v[0], str))
+                out[key] = v if strings else np.asarray(v)
 
     walk(cfgmod.to_dict(config), "")
     return out
@@ -468,25 +476,30 @@ def write_sweep(
     progress: RunProgress,
     initial: list[np.ndarray],
     results: dict[str, np.ndarray],
-    labels: Sequence[tuple[float, float, int]],
+    labels: Sequence[Any],
 ) -> None:
     """Write a sweep file (results so far, series, checkpoint); atomic.
 
     ``config``: the :class:`cdjax.sweep.SweepConfig`; ``states``: the stacked states of
     the scenes ``progress`` holds; ``initial``: their deposits (N, 3) [R]; ``results``:
-    the result arrays (n_t, n_n, n_seeds); ``labels``: (μ_t, μ_n, seed) of every scene
-    of the sweep.  :func:`cdjax.sweep.save` computes them.
+    the result arrays (axes …, n_seeds); ``labels``: the :class:`cdjax.sweep.ScenePoint`
+    (gridded values and seed) of every scene of the sweep.  :func:`cdjax.sweep.save`
+    computes them.
 
-    Layout (public; see README): attributes as a compaction file (``format``
-    "cdjax.sweep") plus ``wall_time_s`` and ``n_scenes``; datasets ``mu_t`` (n_t),
-    ``mu_n`` (n_n), ``seeds`` (n_seeds) and, of shape (n_t, n_n, n_seeds),
-    ``porosity``, ``sigma_zz``, ``sigma_zz_plus``, ``sigma_zz_minus`` (units of p),
-    ``blocked``, ``finished``, ``steps``, ``sim_time`` (τ), ``initial_porosity``,
-    ``coordination``, ``piston_height`` (R); ``series/scene_BBB/`` per scene (attributes
-    ``mu_t``, ``mu_n``, ``seed``); ``initial/positions`` (B, N, 3); ``checkpoint/``
-    (the stacked state's arrays, ``indices`` (B,), ``steps``, ``blocked``, ``finished``
-    (B,), attribute ``wall_time``, ``scene_BBB/`` each scene's rest monitor).
-    Values of unfinished scenes are those of their current state.
+    Layout (public; see README), format "cdjax.sweep/2": attributes as a compaction file
+    plus ``wall_time_s``, ``n_scenes`` and ``axes`` (one string per grid axis, in order:
+    its parameters joined by commas, e.g. ``["mu", "mu_t,mu_n"]``); one dataset per
+    gridded parameter, named after it, holding its values along its axis (e.g. ``mu``
+    (n_mu), ``mu_t`` and ``mu_n`` (n_pairs)); ``seeds`` (n_seeds); and, of shape
+    (axis lengths …, n_seeds), ``porosity``, ``sigma_zz``, ``sigma_zz_plus``,
+    ``sigma_zz_minus`` (units of the scene's p), ``blocked``, ``finished``, ``steps``,
+    ``sim_time`` (τ), ``initial_porosity``, ``coordination``, ``piston_height`` (R);
+    ``series/scene_BBB/`` per scene (attributes: its gridded values and ``seed``);
+    ``initial/positions`` (B, N, 3); ``checkpoint/`` (the stacked state's arrays,
+    ``indices`` (B,), ``steps``, ``blocked``, ``finished`` (B,), attribute ``wall_time``,
+    ``scene_BBB/`` each scene's rest monitor).  The Fig. 5 grid (axes ``mu_t``, ``mu_n``)
+    has the layout of format "cdjax.sweep" (version 1) plus ``axes``.  Values of
+    unfinished scenes are those of their current state.
     """
     if progress.finished:
         status = "finished"
@@ -498,9 +511,8 @@ def write_sweep(
         f.create_dataset("initial/positions", data=np.stack(initial))
         series = f.create_group("series")
         for b, p in zip(progress.indices, progress.scenes, strict=True):
-            mu_t, mu_n, seed = labels[b]
             g = series.create_group(f"scene_{b:03d}")
-            g.attrs.update({"mu_t": mu_t, "mu_n": mu_n, "seed": seed})
+            g.attrs.update({**labels[b].values, "seed": labels[b].seed})
             if p.verdict is not None:
                 g.attrs["stop_reason"] = p.verdict.summary(config.rest)
             _write_series(g, p.series)
@@ -553,8 +565,11 @@ def _write_sweep_results(
     f.attrs["wall_time_s"] = wall_time
     f.attrs["n_scenes"] = config.n_scenes
     f.attrs["all_blocked"] = bool(np.all(res["blocked"]))
-    f.create_dataset("mu_t", data=np.asarray(config.sweep.mu_t))
-    f.create_dataset("mu_n", data=np.asarray(config.sweep.mu_n))
+    axes = config.sweep.axes
+    f.attrs["axes"] = [a.label for a in axes]
+    for axis in axes:
+        for name, values in zip(axis.names, axis.values, strict=True):
+            f.create_dataset(name, data=np.asarray(values))
     f.create_dataset("seeds", data=config.scene.seed + np.arange(config.sweep.seeds))
     for k, v in res.items():
         f.create_dataset(k, data=v)
@@ -582,13 +597,21 @@ def write_merged_sweep(
 @dataclasses.dataclass
 class SweepResults:
     """The results of a sweep file (or of one part of a split sweep): the effective
-    config's TOML text, the scenes the file holds, the result arrays (n_t, n_n, n_seeds)
+    config's TOML text, the scenes the file holds, the result arrays (axes …, n_seeds)
     by name, and ``wall_time_s`` [s]."""
 
     config_text: str
     indices: np.ndarray
     arrays: dict[str, np.ndarray]
     wall_time: float
+
+
+def sweep_axes(f: h5py.File) -> list[tuple[str, ...]]:
+    """The grid axes of the open sweep file ``f``, each as its parameters' names (a
+    version-1 file: ``mu_t``, ``mu_n``)."""
+    if "axes" not in f.attrs:
+        return [(n,) for n in SWEEP_V1_AXES]
+    return [tuple(_text(a).split(",")) for a in f.attrs["axes"]]
 
 
 def read_sweep_results(path: str | Path, fields: Sequence[str], reader: str | None = None) -> SweepResults:

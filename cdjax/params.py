@@ -260,8 +260,7 @@ class ContactLaw:
     sliding_threshold: SlidingThreshold = Param(
         SlidingThreshold.COHESIVE,
         "-",
-        'the force Eq. (2) scales: "cohesive" μ(F_n + F_coh) (the paper) or "compressive" '
-        "μ·max(F_n, 0)",
+        'the force Eq. (2) scales: "cohesive" μ(F_n + F_coh) (the paper) or "compressive" μ·max(F_n, 0)',
         kind=SlidingThreshold,
         static=True,
     ).field()

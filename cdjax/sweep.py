@@ -1,4 +1,4 @@
-"""The (μ_t, μ_n) porosity sweep of the paper's Fig. 5 as one batched program.
+"""Porosity sweeps over a grid of law and load parameters as one batched program.
 
 Every grid point × deposit seed is a scene of the paper's compaction
 (:mod:`cdjax.compaction`); all of them advance together in one compiled, sharded chunk
@@ -6,19 +6,27 @@ Every grid point × deposit seed is a scene of the paper's compaction
 reached ``rest.max_time``) is frozen while the others go on.  The batch ends when every
 scene is finished.
 
-Scenes are ordered (μ_t, μ_n, seed) in C order: scene b = (i·n_n + j)·n_seeds + s holds
-μ_t = ``grid.mu_t[i]``, μ_n = ``grid.mu_n[j]`` and the deposit of seed
-``scene.seed + s``.  Any scene can be re-run alone with ``cdjax compact`` on
-:func:`scene_config` (same deposit, same law; the constraint rows of a batch are those
-the whole grid needs, so a lone run with fewer rows agrees to round-off per step, not
-bitwise over a chaotic run).
+The grid (``[sweep]``, :class:`GridConfig`) is a product of *axes*.  Each parameter of
+:data:`GRID_PARAMETERS` that ``[sweep]`` lists is an axis; parameters named together in
+``sweep.zip`` share one axis (their k-th values form its k-th point, e.g. the six
+(μ_t, μ_n) pairs of a study).  Axes come in the order of :data:`GRID_PARAMETERS` (a zipped
+axis at its first member's place), then the seeds.  The paper's Fig. 5 is the grid
+``mu_t × mu_n``.  A parameter that is not on the grid takes its value from its own
+section (``[law]``, ``[piston]``, ``[solver]``).
+
+Scenes are ordered in C order over (axis 0, axis 1, …, seed): :func:`points` lists
+them, each with its parameter values and the deposit seed ``scene.seed + s``.  Any scene
+can be re-run alone with ``cdjax compact`` on :func:`scene_config` (same deposit, same
+law; the constraint rows of a batch are those the whole grid needs, so a lone run with
+fewer rows agrees to round-off per step, not bitwise over a chaotic run).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import jax
@@ -27,6 +35,7 @@ import numpy as np
 from cdjax import batch, buffers, driver, io
 from cdjax.compaction import (
     CompactionConfig,
+    PistonConfig,
     build,
     deposit,
     deposit_porosity,
@@ -37,68 +46,202 @@ from cdjax.compaction import (
 from cdjax.driver import Progress, RunProgress
 from cdjax.errors import InputError
 from cdjax.model import Model, State
-from cdjax.params import SEEDS, Rows, law_parameter
+from cdjax.params import ANY_LENGTH, LAW_PARAMETERS, SEEDS, ContactLaw, Param, Rows, SolverOptions, params_of
 from cdjax.rest import RestConfig
 
 #: The paper's Fig. 5 grid of μ_t and μ_n (includes all of Table 1's points).
 FIG5_VALUES = (0.0, 0.1, 0.2, 0.3, 0.5, 1.0)
 
+#: The parameters a sweep can grid over, in axis order: name → the config section
+#: (a field of :class:`cdjax.compaction.CompactionConfig`) that holds it.  All are array
+#: leaves of the model, so scenes that differ in them share one compiled program.
+GRID_PARAMETERS: dict[str, str] = {
+    **{name: "law" for name in LAW_PARAMETERS},
+    "pressure": "piston",
+    "mass": "piston",
+    "ramp_time": "piston",
+    "max_speed": "piston",
+    "dt": "solver",
+}
+
+_SECTIONS: dict[str, type] = {"law": ContactLaw, "piston": PistonConfig, "solver": SolverOptions}
+
+
+def _axis_field(name: str) -> object:
+    """The ``[sweep]`` field of grid parameter ``name``: its own declaration as a list."""
+    param = dict(params_of(_SECTIONS[GRID_PARAMETERS[name]]))[name]
+    doc = f"grid values of {GRID_PARAMETERS[name]}.{name} ({param.doc}); absent: not on the grid"
+    return param.listing((), doc).field()
+
+
+@dataclasses.dataclass(frozen=True)
+class Axis:
+    """One axis of a grid: the parameters ``names`` and, per name, its values along the axis
+    (all of the same length: point k sets ``names[i]`` to ``values[i][k]``)."""
+
+    names: tuple[str, ...]
+    values: tuple[tuple[float, ...], ...]
+
+    def __len__(self) -> int:
+        return len(self.values[0])
+
+    @property
+    def label(self) -> str:
+        """The axis's name: its parameters joined by commas (``"mu_t,mu_n"``)."""
+        return ",".join(self.names)
+
+    def point(self, k: int) -> dict[str, float]:
+        """The parameter values of the axis's k-th point."""
+        return {n: v[k] for n, v in zip(self.names, self.values, strict=True)}
+
 
 @dataclasses.dataclass(frozen=True)
 class GridConfig:
-    mu_t: tuple[float, ...] = law_parameter("mu_t").listing(FIG5_VALUES, "rolling friction values").field()
-    mu_n: tuple[float, ...] = law_parameter("mu_n").listing(FIG5_VALUES, "torsion friction values").field()
+    """The ``[sweep]`` table: the grid's axes (one list per gridded parameter, see the
+    module docstring), which of them share an axis, and the deposits per point."""
+
+    mu: tuple[float, ...] = _axis_field("mu")
+    mu_t: tuple[float, ...] = _axis_field("mu_t")
+    mu_n: tuple[float, ...] = _axis_field("mu_n")
+    f_coh: tuple[float, ...] = _axis_field("f_coh")
+    d_coh: tuple[float, ...] = _axis_field("d_coh")
+    pressure: tuple[float, ...] = _axis_field("pressure")
+    mass: tuple[float, ...] = _axis_field("mass")
+    ramp_time: tuple[float, ...] = _axis_field("ramp_time")
+    max_speed: tuple[float, ...] = _axis_field("max_speed")
+    dt: tuple[float, ...] = _axis_field("dt")
+    zip: tuple[str, ...] = Param(
+        (),
+        "-",
+        "groups of listed parameters that share one axis, each as comma-separated names, "
+        'e.g. ["mu_t,mu_n"] (their lists must have equal lengths)',
+        kind=str,
+        length=ANY_LENGTH,
+    ).field()
     seeds: int = SEEDS.field()
 
     def validate(self, prefix: str) -> None:
-        for name in ("mu_t", "mu_n"):
-            values = getattr(self, name)
-            if len(set(values)) != len(values):
-                raise InputError(f"{prefix}.{name} lists a value twice: {values}.")
+        where = f"{prefix}." if prefix else ""
+        listed = [n for n in GRID_PARAMETERS if getattr(self, n)]
+        grouped: dict[str, int] = {}
+        for g, group in enumerate(self.zip):
+            names = [n.strip() for n in group.split(",")]
+            for n in names:
+                if n not in GRID_PARAMETERS:
+                    raise InputError(
+                        f"{where}zip[{g}] names {n!r}, not a grid parameter (choose from "
+                        f"{', '.join(GRID_PARAMETERS)})."
+                    )
+                if n not in listed:
+                    raise InputError(f"{where}zip[{g}] names {n!r}, which [sweep] does not list.")
+                if n in grouped:
+                    raise InputError(f"{where}zip names {n!r} in two groups.")
+                grouped[n] = g
+            if len(names) < 2:
+                raise InputError(
+                    f"{where}zip[{g}] = {group!r} names one parameter: a group needs two or more."
+                )
+            lengths = {n: len(getattr(self, n)) for n in names}
+            if len(set(lengths.values())) > 1:
+                raise InputError(f"{where}zip[{g}]: the zipped lists differ in length {lengths}.")
+        for axis in self.axes:
+            points = list(zip(*axis.values, strict=True))
+            if len(set(points)) != len(points):
+                raise InputError(f"{where}{axis.label} lists a grid point twice: {points}.")
+
+    @property
+    def axes(self) -> tuple[Axis, ...]:
+        """The grid's axes, in :data:`GRID_PARAMETERS` order (a zipped group at its first
+        member's place)."""
+        groups = [tuple(n.strip() for n in g.split(",")) for g in self.zip]
+        out, seen = [], set()
+        for name in GRID_PARAMETERS:
+            if not getattr(self, name) or name in seen:
+                continue
+            names = next((g for g in groups if name in g), (name,))
+            names = tuple(n for n in GRID_PARAMETERS if n in names)
+            seen.update(names)
+            out.append(Axis(names, tuple(tuple(getattr(self, n)) for n in names)))
+        return tuple(out)
+
+    @property
+    def parameters(self) -> tuple[str, ...]:
+        """Every gridded parameter, in axis order."""
+        return tuple(n for a in self.axes for n in a.names)
 
 
 @dataclasses.dataclass(frozen=True)
 class SweepConfig(CompactionConfig):
-    """A compaction config (``law.mu_t``/``law.mu_n`` are ignored) plus the grid."""
+    """A compaction config plus the grid (``[sweep]``): the gridded parameters' values in
+    ``[law]``, ``[piston]``, ``[solver]`` are replaced point by point."""
 
     sweep: GridConfig = GridConfig()
 
     @property
-    def shape(self) -> tuple[int, int, int]:
-        """(n_t, n_n, n_seeds)."""
-        return len(self.sweep.mu_t), len(self.sweep.mu_n), self.sweep.seeds
+    def shape(self) -> tuple[int, ...]:
+        """(length of each axis …, n_seeds)."""
+        return (*(len(a) for a in self.sweep.axes), self.sweep.seeds)
 
     @property
     def n_scenes(self) -> int:
         return math.prod(self.shape)
 
 
-def points(config: SweepConfig) -> list[tuple[float, float, int]]:
-    """(μ_t, μ_n, seed) of every scene, in batch order (see module docstring)."""
-    g = config.sweep
-    return [(t, n, config.scene.seed + s) for t in g.mu_t for n in g.mu_n for s in range(g.seeds)]
+@dataclasses.dataclass(frozen=True)
+class ScenePoint:
+    """One scene of a sweep: the gridded parameters' ``values`` and the deposit ``seed``."""
+
+    values: Mapping[str, float]
+    seed: int
+
+    def describe(self) -> str:
+        return ", ".join([*(f"{k} {v:g}" for k, v in self.values.items()), f"seed {self.seed}"])
 
 
-def scene_config(config: SweepConfig, mu_t: float, mu_n: float, seed: int) -> CompactionConfig:
-    """The single compaction of one scene of the sweep."""
+def grid_points(config: SweepConfig) -> list[dict[str, float]]:
+    """The parameter values of every grid point, in C order over the axes."""
+    axes = config.sweep.axes
+    return [
+        {k: v for a, i in zip(axes, idx, strict=True) for k, v in a.point(i).items()}
+        for idx in itertools.product(*(range(len(a)) for a in axes))
+    ]
+
+
+def points(config: SweepConfig) -> list[ScenePoint]:
+    """Every scene, in batch order (see module docstring)."""
+    seeds = [config.scene.seed + s for s in range(config.sweep.seeds)]
+    return [ScenePoint(values, seed) for values in grid_points(config) for seed in seeds]
+
+
+def scene_config(config: SweepConfig, values: Mapping[str, float], seed: int) -> CompactionConfig:
+    """The single compaction of the sweep's scene with gridded parameters ``values``
+    (names of :data:`GRID_PARAMETERS`; others keep the sweep's) and deposit ``seed``."""
     fields = {f.name: getattr(config, f.name) for f in dataclasses.fields(CompactionConfig)}
-    fields["law"] = dataclasses.replace(config.law, mu_t=mu_t, mu_n=mu_n)
+    for section in _SECTIONS:
+        changes = {k: v for k, v in values.items() if GRID_PARAMETERS.get(k) == section}
+        fields[section] = dataclasses.replace(fields[section], **changes)
+    unknown = set(values) - set(GRID_PARAMETERS)
+    if unknown:
+        raise InputError(f"{sorted(unknown)} are not grid parameters: choose from {list(GRID_PARAMETERS)}.")
     fields["scene"] = dataclasses.replace(config.scene, seed=seed)
     return CompactionConfig(**fields)
 
 
+def scene_configs(config: SweepConfig) -> list[CompactionConfig]:
+    """The compaction of every scene, in batch order."""
+    return [scene_config(config, p.values, p.seed) for p in points(config)]
+
+
 def rows_of(config: SweepConfig) -> Rows:
     """The constraint rows the whole grid needs (shared by every scene of the batch)."""
-    grid = config.sweep
-    return Rows.needed_by(
-        dataclasses.replace(config.law, mu_t=np.asarray(grid.mu_t), mu_n=np.asarray(grid.mu_n))
-    )
+    return Rows.union(Rows.needed_by(scene_config(config, values, 0).law) for values in grid_points(config))
 
 
 def deposits(config: SweepConfig) -> dict[int, np.ndarray]:
-    """The ballistic deposit of every seed (float64), computed once per seed."""
-    seeds = sorted({s for _, _, s in points(config)})
-    return {s: deposit(scene_config(config, 0.0, 0.0, s)) for s in seeds}
+    """The ballistic deposit of every seed (float64), computed once per seed (no grid
+    parameter changes the deposit)."""
+    seeds = sorted({p.seed for p in points(config)})
+    return {s: deposit(scene_config(config, {}, s)) for s in seeds}
 
 
 #: A sweep's progress: one :class:`cdjax.driver.Progress` per scene it holds.
@@ -122,8 +265,8 @@ def build_sweep(
     initial = deposits(config) if initial is None else initial
     every = points(config)
     chosen = [every[b] for b in (range(len(every)) if scenes is None else scenes)]
-    positions = [initial[seed] for _, _, seed in chosen]
-    configs = [scene_config(config, mu_t, mu_n, seed) for mu_t, mu_n, seed in chosen]
+    positions = [initial[p.seed] for p in chosen]
+    configs = [scene_config(config, p.values, p.seed) for p in chosen]
     models, states = build_scenes(configs, positions, rows_of(config))
     return models, states, positions
 
@@ -184,7 +327,8 @@ def run(
     )
 
 
-#: Result arrays of a sweep, each of shape (n_t, n_n, n_seeds); stresses in units of p.
+#: Result arrays of a sweep, each of shape :attr:`SweepConfig.shape` (axes …, seeds);
+#: stresses in units of each scene's p.
 RESULT_FIELDS = (
     "porosity",
     "sigma_zz",
@@ -203,14 +347,15 @@ def results(
     progress: SweepProgress,
     initial: list[np.ndarray],
 ) -> dict[str, np.ndarray]:
-    """Results as arrays of shape (n_t, n_n, n_seeds).
+    """Results as arrays of shape :attr:`SweepConfig.shape` (axes …, seeds).
 
     Scenes the progress does not hold (another process's) are NaN, ``blocked`` and
     ``finished`` false, ``steps`` −1; :func:`merge` combines the parts.
     """
+    every = scene_configs(config)
     per_scene = [
-        measurements(batch.take(models, k), batch.take(states, k), config.piston.pressure, p)
-        for k, p in enumerate(progress.scenes)
+        measurements(batch.take(models, k), batch.take(states, k), every[b].piston.pressure, p)
+        for k, (b, p) in enumerate(zip(progress.indices, progress.scenes, strict=True))
     ]
     values: dict[str, list] = {k: [r[k] for r in per_scene] for k in RESULT_FIELDS}
     values["blocked"] = [p.blocked for p in progress.scenes]
@@ -226,7 +371,7 @@ def results(
     return out
 
 
-#: Every result array of a sweep file, shape (n_t, n_n, n_seeds) (public names).
+#: Every result array of a sweep file, shape :attr:`SweepConfig.shape` (public names).
 GRID_FIELDS = (*RESULT_FIELDS, "blocked", "finished", "steps", "initial_porosity")
 
 #: Fill value and dtype of a result array at scenes a part does not hold.
@@ -262,7 +407,7 @@ def save(
     """Write the sweep to the sweep file ``path`` (atomic; layout in
     :func:`cdjax.io.write_sweep`): the :func:`results` so far, the series and the
     checkpoint that :func:`resume` continues.  Returns the results (arrays of shape
-    (n_t, n_n, n_seeds), stresses in units of p).  Raises
+    :attr:`SweepConfig.shape`, stresses in units of each scene's p).  Raises
     :class:`~cdjax.errors.InputError` if ``path``'s folder does not exist."""
     res = results(config, models, states, progress, initial)
     io.write_sweep(path, config, config_text, states, progress, initial, res, points(config))
@@ -288,7 +433,7 @@ def resume(path: str | Path) -> tuple[SweepConfig, str, Model, State, SweepProgr
     initial = list(stored.initial)
     indices = list(range(config.n_scenes)) if stored.indices is None else stored.indices
     labels = points(config)
-    seeds = {labels[b][2]: x for b, x in zip(indices, initial, strict=True)}
+    seeds = {labels[b].seed: x for b, x in zip(indices, initial, strict=True)}
     models, fresh, _ = build_sweep(config, seeds, indices)
     states, progress = restore_scenes(stored, models, fresh, config.rest)
     return config, stored.config_text, models, states, progress, initial

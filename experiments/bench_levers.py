@@ -82,7 +82,7 @@ def as_module(module, prep):
 
 def scene(steps: int, full_rows: bool, dtype: str):
     config, _ = cfgmod.load(sweep.SweepConfig, ROOT / "configs" / "fig5.toml", [f'solver.dtype="{dtype}"'])
-    single = sweep.scene_config(config, 0.0, 0.0, 0)
+    single = sweep.scene_config(config, {"mu_t": 0.0, "mu_n": 0.0}, 0)
     model, state = compaction.build(single, rows=Rows() if full_rows else None)
     state, _ = simulate.advance(model, state, steps)
     return model, state

@@ -236,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.compaction:
         runs = []
         for mu_t, mu_n in args.compaction_at:
-            single = sweep.scene_config(config, mu_t, mu_n, config.scene.seed)
+            single = sweep.scene_config(config, {"mu_t": mu_t, "mu_n": mu_n}, config.scene.seed)
             model, state = compaction.build(single)
             t0 = time.perf_counter()
             state, progress = compaction.run(single, model, state, compaction.Progress())

@@ -72,9 +72,9 @@ def scenes(config: sweep.SweepConfig, size: int):
     rows = sweep.rows_of(config)
     out = []
     for b in range(size):
-        mu_t, mu_n, seed = pts[b % len(pts)]
-        single = sweep.scene_config(config, mu_t, mu_n, seed)
-        model, state = compaction.build(single, deposits[seed], rows=rows)
+        point = pts[b % len(pts)]
+        single = sweep.scene_config(config, point.values, point.seed)
+        model, state = compaction.build(single, deposits[point.seed], rows=rows)
         out.append((model, state))
     return out
 

@@ -46,7 +46,7 @@ def main() -> None:
     ap.add_argument("--time", type=float, default=1300.0, help="simulated time before the analysis [τ]")
     args = ap.parse_args()
     config, _ = cfgmod.load(sweep.SweepConfig, args.config)
-    single = sweep.scene_config(config, args.mu_t, args.mu_n, args.seed)
+    single = sweep.scene_config(config, {"mu_t": args.mu_t, "mu_n": args.mu_n}, args.seed)
     model, state = compaction.build(single, rows=sweep.rows_of(config))
     steps = round(args.time / single.solver.dt)
     t0 = time.perf_counter()

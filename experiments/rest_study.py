@@ -153,9 +153,9 @@ def scene_record(config, p, label, e_stop: float) -> dict:
     t_stop = p.steps * config.solver.dt
     freeze = freeze_time(series, e_stop)
     return {
-        "mu_t": label[0],
-        "mu_n": label[1],
-        "seed": label[2],
+        "mu_t": label.values["mu_t"],
+        "mu_n": label.values["mu_n"],
+        "seed": label.seed,
         "blocked": p.blocked,
         "porosity": e_stop,
         "freeze_t": freeze,
@@ -197,7 +197,7 @@ def stage_cut(summary: dict) -> None:
     """The formerly cut scenes, as a batch with the grid's rows (like the sweep)."""
     sweep_config, _ = sweep.read_config(SWEEP)
     rows = sweep.rows_of(sweep_config)
-    configs = [sweep.scene_config(sweep_config, t, n, s) for t, n, s in CUT]
+    configs = [sweep.scene_config(sweep_config, {"mu_t": t, "mu_n": n}, s) for t, n, s in CUT]
     built = [compaction.build(c, rows=rows) for c in configs]
     models = [m for m, _ in built]
     states = buffers.share(models, [s for _, s in built])
@@ -231,7 +231,11 @@ def stage_continuation(summary: dict) -> None:
     config, _, models, states, progress, _ = sweep.resume(SWEEP)
     labels = sweep.points(config)
     wanted = [(t, 0.0) for t in config.sweep.mu_t] + list(MORE)
-    picks = [k for k, b in enumerate(progress.indices) if labels[b][:2] in wanted]
+    picks = [
+        k
+        for k, b in enumerate(progress.indices)
+        if (labels[b].values["mu_t"], labels[b].values["mu_n"]) in wanted
+    ]
     if "cut" not in _CACHE:
         stage_cut(summary)
     cut_models, cut_states, cut_progress = _CACHE["cut"]

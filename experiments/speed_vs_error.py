@@ -225,7 +225,7 @@ def gs_check(scene: str, ks: tuple[int, ...] = (20, 50, 200, 1000), mid_steps: i
 
     config, _, models, states, _, initial = sweep.resume(RUNS / f"{scene}_reference.h5")
     final_model, final = batch.take(models, 0), batch.take(states, 0)
-    single = sweep.scene_config(config, *sweep.points(config)[0])
+    single = sweep.scene_configs(config)[0]
     model, state = compaction.build(single, initial[0], rows=sweep.rows_of(config))
     mid, _ = cdjax.advance(model, state, mid_steps)
     out: dict = {"scene": scene, "K": list(ks), "gs_max_sweeps": 3000, "states": []}

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import h5py
 import numpy as np
 import pytest
@@ -44,8 +42,9 @@ def tiny(**overrides: str) -> tuple[sweep.SweepConfig, str]:
 
 def test_scene_order_and_single_scene_config():
     config, _ = tiny()
-    assert sweep.points(config) == [(0.0, 0.0, 3), (0.0, 0.0, 4), (1.0, 0.0, 3), (1.0, 0.0, 4)]
-    single = sweep.scene_config(config, 1.0, 0.0, 4)
+    labels = [(p.values["mu_t"], p.values["mu_n"], p.seed) for p in sweep.points(config)]
+    assert labels == [(0.0, 0.0, 3), (0.0, 0.0, 4), (1.0, 0.0, 3), (1.0, 0.0, 4)]
+    single = sweep.scene_config(config, {"mu_t": 1.0, "mu_n": 0.0}, 4)
     assert single.law.mu_t == 1.0 and single.scene.seed == 4 and single.piston == config.piston
     rows = sweep.rows_of(config)
     assert rows.rolling and not rows.torsion  # the grid's union: μ_n = 0 everywhere
@@ -67,7 +66,7 @@ def test_batched_scene_equals_its_single_run():
     progress = sweep.new_progress(config)
     states, progress = sweep.run(config, models, states, progress)
     b = 2  # (μ_t, μ_n, seed) = (1, 0, 3)
-    single = sweep.scene_config(config, *sweep.points(config)[b])
+    single = sweep.scene_configs(config)[b]
     model, state = compaction.build(single, initial[b], rows=sweep.rows_of(config))
     state, alone = compaction.run(single, model, state, compaction.Progress())
     got = batch.take(states, b)
@@ -102,7 +101,7 @@ def test_resume_is_bitwise_and_file_layout(tmp_path):
     )
     assert calls["n"] == 1 and not cut.finished
     with h5py.File(path) as f:
-        assert f.attrs["format"] == "cdjax.sweep" and f.attrs["status"] == "interrupted"
+        assert f.attrs["format"] == "cdjax.sweep/2" and f.attrs["status"] == "interrupted"
         assert f["porosity"].shape == (2, 1, 2)
     config2, _, models2, states2, progress2, _ = sweep.resume(path)
     assert config2 == config
@@ -250,19 +249,9 @@ def test_mixed_scenes_checkpoint_resumes_bitwise(tmp_path):
 
     base, _ = tiny(**{"rest.max_time": "30.0", "output.chunk": "50"})
     configs = [
-        sweep.scene_config(base, 0.0, 0.0, 3),
-        sweep.scene_config(
-            cfgmod.from_dict(
-                sweep.SweepConfig,
-                {**cfgmod.to_dict(base), "piston": {**cfgmod.to_dict(base.piston), "ramp_time": 20.0}},
-            ),
-            1.0,
-            0.0,
-            4,
-        ),
-        dataclasses.replace(
-            sweep.scene_config(base, 0.0, 0.0, 4), solver=dataclasses.replace(base.solver, dt=0.05)
-        ),
+        sweep.scene_config(base, {"mu_t": 0.0, "mu_n": 0.0}, 3),
+        sweep.scene_config(base, {"mu_t": 1.0, "mu_n": 0.0, "ramp_time": 20.0}, 4),
+        sweep.scene_config(base, {"mu_t": 0.0, "mu_n": 0.0, "dt": 0.05}, 4),
     ]
     positions = [compaction.deposit(c) for c in configs]
 
