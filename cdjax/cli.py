@@ -4,7 +4,8 @@
   ``cdjax compact --resume FILE.h5`` continues an interrupted one.
 * ``cdjax sweep CONFIG [--set key=value ...] --out FILE.h5`` — a batched sweep over a
   grid of law and load parameters (Fig. 5: μ_t × μ_n); ``cdjax sweep --resume FILE.h5`` continues one.
-* ``cdjax report FILE.h5 [PART.h5 ...] --out DIR`` — Fig. 5, Table 1, additivity and summary of a sweep.
+* ``cdjax report FILE.h5 [PART.h5 ...] --out DIR`` — every grid point, Fig. 5, Table 1,
+  additivity, interactions and summary of a sweep.
 * ``cdjax render FILE.h5 --out DIR`` — pictures and extended-XYZ files of a run.
 
 A bad input (a missing or invalid config, an unknown key, a file of the wrong kind, an
@@ -463,7 +464,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     ft.add_argument("--out", required=True, help="result file (HDF5), rewritten after every step")
     ft.set_defaults(func=_fit)
-    rep_ = sub.add_parser("report", help="Fig. 5, Table 1, additivity and summary.json of a sweep file")
+    rep_ = sub.add_parser("report", help="points, Fig. 5, Table 1, additivity, summary.json of a sweep")
     rep_.add_argument(
         "file",
         nargs="+",

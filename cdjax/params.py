@@ -88,6 +88,7 @@ class Param:
         recompiles) instead of an array leaf.
       row: the constraint row of :class:`Rows` the parameter acts in (law parameters).
       needs_row: a nonzero value needs that row to be built (the row's own threshold).
+      empty: a list (``length`` :data:`ANY_LENGTH`) may be empty.
     """
 
     default: Any
@@ -99,6 +100,7 @@ class Param:
     static: bool = False
     row: str | None = None
     needs_row: bool = False
+    empty: bool = False
 
     def field(self, **overrides: Any) -> Any:
         """A dataclass field declared by this parameter (``overrides``: e.g. another
@@ -109,9 +111,12 @@ class Param:
             return dataclasses.field(metadata=metadata)
         return dataclasses.field(default=p.default, metadata=metadata)
 
-    def listing(self, default: tuple[Any, ...], doc: str) -> Param:
-        """The same parameter as a list of values (a grid): same unit and check."""
-        return dataclasses.replace(self, default=default, doc=doc, length=ANY_LENGTH, static=False)
+    def listing(self, default: tuple[Any, ...], doc: str, empty: bool = False) -> Param:
+        """The same parameter as a list of values (a grid): same unit and check;
+        ``empty``: an empty list is valid (e.g. a grid axis that is not used)."""
+        return dataclasses.replace(
+            self, default=default, doc=doc, length=ANY_LENGTH, static=False, empty=empty
+        )
 
     def check(self, where: str, value: Any) -> Any:
         """``value`` checked (and normalised: lists to tuples, strings to enum members).
@@ -122,7 +127,7 @@ class Param:
         if self.length is not None:
             if isinstance(value, str) or not isinstance(value, list | tuple):
                 raise InputError(f"{where} must be a list, got {value!r}.")
-            if self.length == ANY_LENGTH and not value:
+            if self.length == ANY_LENGTH and not value and not self.empty:
                 raise InputError(f"{where} must list at least one value.")
             if self.length not in (ANY_LENGTH, len(value)):
                 raise InputError(f"{where} must have {self.length} entries, got {len(value)}.")

@@ -89,7 +89,12 @@ def _load_one(path: str | Path) -> SweepData:
     with io.open_file(path, "sweep", "`cdjax report`") as f:
         axes = tuple(io.sweep_axes(f))
         values = {n: np.asarray(io.require(f, n, "sweep")) for a in axes for n in a}
-        shape = (*(len(values[a[0]]) for a in axes), len(io.require(f, "seeds", "sweep")))
+        shape = io.require(f, "porosity", "sweep").shape
+        if shape[:-1] != tuple(len(values[a[0]]) for a in axes):
+            raise FileFormatError(
+                f"{path}: its porosity has shape {shape}, not (axis lengths …, seeds) of its axes "
+                f"{[','.join(a) for a in axes]}: not a complete cdjax sweep file."
+            )
         names = [k for k in f if isinstance(f[k], h5py.Dataset) and f[k].shape == shape and k not in values]
         return SweepData(
             axes=axes,
@@ -313,7 +318,7 @@ def summary(data: SweepData) -> dict[str, Any]:
     out["device"] = str(data.attrs.get("device", ""))
     out["dtype"] = str(data.attrs.get("dtype", ""))
     out["paper"] = PAPER
-    return _finite(out)
+    return json_safe(out)
 
 
 def _n_particles(data: SweepData) -> int:
@@ -322,12 +327,12 @@ def _n_particles(data: SweepData) -> int:
     return int(tomllib.loads(str(data.attrs["config"]))["scene"]["n_particles"])
 
 
-def _finite(x: Any) -> Any:
+def json_safe(x: Any) -> Any:
     """NaN → None, recursively (JSON has no NaN)."""
     if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
+        return {k: json_safe(v) for k, v in x.items()}
     if isinstance(x, list):
-        return [_finite(v) for v in x]
+        return [json_safe(v) for v in x]
     if isinstance(x, float) and not math.isfinite(x):
         return None
     return x
@@ -581,6 +586,8 @@ def report_data(data: SweepData, out_dir: str | Path) -> list[Path]:
         written["table1.md"] = table1_markdown(data)
     for name, text in written.items():
         (out / name).write_text(text)
+    if not data.axes:  # seed replicates of one point: nothing to plot against
+        return [out / n for n in written]
     figure_path = out / ("fig5.png" if data.axes == (("mu_t",), ("mu_n",)) else "grid.png")
     (figure if figure_path.name == "fig5.png" else grid_figure)(data, figure_path)
     return [out / n for n in written] + [figure_path]

@@ -49,9 +49,6 @@ from cdjax.model import Model, State
 from cdjax.params import ANY_LENGTH, LAW_PARAMETERS, SEEDS, ContactLaw, Param, Rows, SolverOptions, params_of
 from cdjax.rest import RestConfig
 
-#: The paper's Fig. 5 grid of μ_t and μ_n (includes all of Table 1's points).
-FIG5_VALUES = (0.0, 0.1, 0.2, 0.3, 0.5, 1.0)
-
 #: The parameters a sweep can grid over, in axis order: name → the config section
 #: (a field of :class:`cdjax.compaction.CompactionConfig`) that holds it.  All are array
 #: leaves of the model, so scenes that differ in them share one compiled program.
@@ -70,8 +67,8 @@ _SECTIONS: dict[str, type] = {"law": ContactLaw, "piston": PistonConfig, "solver
 def _axis_field(name: str) -> object:
     """The ``[sweep]`` field of grid parameter ``name``: its own declaration as a list."""
     param = dict(params_of(_SECTIONS[GRID_PARAMETERS[name]]))[name]
-    doc = f"grid values of {GRID_PARAMETERS[name]}.{name} ({param.doc}); absent: not on the grid"
-    return param.listing((), doc).field()
+    doc = f"grid values of {GRID_PARAMETERS[name]}.{name} ({param.doc}); absent or []: not on the grid"
+    return param.listing((), doc, empty=True).field()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,6 +114,7 @@ class GridConfig:
         'e.g. ["mu_t,mu_n"] (their lists must have equal lengths)',
         kind=str,
         length=ANY_LENGTH,
+        empty=True,
     ).field()
     seeds: int = SEEDS.field()
 

@@ -52,3 +52,24 @@ TWIST_ARM_DT = 0.05
 
 #: ``ContactLaw`` arguments of :func:`twist_arm`.
 TWIST_ARM_LAW = {"mu": 1.0, "mu_t": 1.0, "mu_n": 0.0, "f_coh": 1.0}
+
+
+#: A 24-sphere compaction (TOML without [sweep]) that blocks in a few hundred τ: the
+#: scene of the sweep and grid tests.
+TINY_COMPACTION = """
+[scene]
+n_particles = 24
+box = [7.0, 7.0]
+seed = 3
+[piston]
+mass = 10.0
+[solver]
+iterations = 20
+dtype = "float64"
+[rest]
+window = 20.0
+max_time = 300.0
+[output]
+chunk = 100
+series_every = 10
+"""

@@ -6,28 +6,13 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
+from scenes import TINY_COMPACTION
 
 from cdjax import config as cfgmod
 from cdjax import io, report, sweep
 from cdjax.params import InputError
 
-BASE = """
-[scene]
-n_particles = 24
-box = [7.0, 7.0]
-seed = 3
-[piston]
-mass = 10.0
-[solver]
-iterations = 20
-dtype = "float64"
-[rest]
-window = 20.0
-max_time = 300.0
-[output]
-chunk = 100
-series_every = 10
-"""
+BASE = TINY_COMPACTION
 
 #: μ × three zipped (μ_t, μ_n) pairs × two zipped (p, dt) pairs × 2 seeds = 24 scenes.
 GRID = """
@@ -75,8 +60,10 @@ def test_off_grid_parameters_come_from_their_sections():
         assert c.law.mu_t == 0.4 and c.law.mu == 0.2
     assert [c.law.mu_n for c in sweep.scene_configs(config)] == [0.0, 0.5]
     assert sweep.rows_of(config).rolling and sweep.rows_of(config).torsion
-    # no axis at all: seed replicates of one point
+    # no axis at all: seed replicates of one point; [] takes an axis off the grid
     assert grid("[sweep]\nseeds = 3\n").shape == (3,)
+    dropped = {"sweep.mu": "[]", "sweep.mu_t": "[]", "sweep.mu_n": "[]", "sweep.zip": '["pressure,dt"]'}
+    assert grid(**dropped).shape == (2, 2)
 
 
 def test_config_round_trip_keeps_the_grid():
@@ -96,7 +83,7 @@ def test_config_round_trip_keeps_the_grid():
         ('[sweep]\nmu = [0.1]\nzip = ["mu"]\n', r"names one parameter"),
         ('[sweep]\nmu = [0.1, 0.2]\nmu_t = [0.0]\nzip = ["mu,mu_t"]\n', r"differ in length"),
         (
-            '[sweep]\nmu = [0.1, 0.2]\nmu_t = [0.0, 1.0]\nd_coh = [0.01, 0.02]\n'
+            "[sweep]\nmu = [0.1, 0.2]\nmu_t = [0.0, 1.0]\nd_coh = [0.01, 0.02]\n"
             'zip = ["mu,mu_t", "mu_t,d_coh"]\n',
             r"in two groups",
         ),
@@ -106,7 +93,7 @@ def test_config_round_trip_keeps_the_grid():
         ),
         ("[sweep]\npressure = [0.01, -1.0]\n", r"sweep\.pressure\[1\] must be > 0"),
         ("[sweep]\nmu_q = [0.1]\n", r"unknown config key 'sweep\.mu_q'"),
-        ("[sweep]\nmu = []\n", r"sweep\.mu must list at least one value"),
+        ("[sweep]\nmu_t = [0.0, 1.0, 0.0]\n", r"sweep\.mu_t lists a grid point twice"),
     ],
 )
 def test_grid_errors_name_the_key(text: str, message: str):

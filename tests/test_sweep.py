@@ -5,32 +5,21 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
+from scenes import TINY_COMPACTION
 
 from cdjax import batch, compaction, sweep
 from cdjax import config as cfgmod
 from cdjax.params import InputError
 
-TINY = """
-[scene]
-n_particles = 24
-box = [7.0, 7.0]
-seed = 3
-[piston]
-mass = 10.0
-[solver]
-iterations = 20
-dtype = "float64"
-[rest]
-window = 20.0
-max_time = 300.0
-[output]
-chunk = 100
-series_every = 10
+TINY = (
+    TINY_COMPACTION
+    + """
 [sweep]
 mu_t = [0.0, 1.0]
 mu_n = [0.0]
 seeds = 2
 """
+)
 
 
 def tiny(**overrides: str) -> tuple[sweep.SweepConfig, str]:

@@ -1,0 +1,479 @@
+"""Beyond the paper (issue 20): do the translational modes add to the torques' porosity,
+and how does porosity fall with pressure?
+
+Reads the two sweeps (each one ``cdjax sweep`` command; see ``configs/beyond-*.toml``)::
+
+    cdjax sweep configs/beyond-sliding.toml --out runs/beyond/sliding.h5
+    cdjax sweep configs/beyond-pressure.toml --out runs/beyond/pressure.h5
+    python experiments/beyond.py            # -> experiments/results/beyond/
+
+and writes, under ``experiments/results/beyond/``: ``cdjax report``'s files of each sweep
+(``sliding/``, ``pressure/``), ``summary.json`` (per study: the grid, porosity means and
+SEMs, the additivity ΔE tables, the fitted compaction law, wall times, commands),
+``tables.md`` and the figures ``sliding.png``, ``cohesion.png``, ``compaction_law.png``.
+
+Statistics: a scene cut at ``rest.max_time`` is no result and is left out (NaN); a
+difference between grid points is taken seed by seed over the seeds blocked at every point
+it involves (the same deposit at every point), mean ± SEM (σ/√n, n − 1 in σ).  An
+interaction ΔE is Eq. (7)'s additivity defect with the two parameters as the two modes:
+ΔE = E(a, b) − E(a, b₀) − E(a₀, b) + E(a₀, b₀).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from cdjax import report
+
+ROOT = Path(__file__).resolve().parent.parent
+RUNS = ROOT / "runs" / "beyond"
+OUT = ROOT / "experiments" / "results" / "beyond"
+COMMANDS = {
+    "sliding": "cdjax sweep configs/beyond-sliding.toml --out runs/beyond/sliding.h5",
+    "pressure": "cdjax sweep configs/beyond-pressure.toml --out runs/beyond/pressure.h5",
+}
+#: The paper's pressure p₀ = F_coh/(400 R²) [F_coh/R²].
+P0 = 0.0025
+#: The torque points of both studies, the reference (0, 0) first.
+PAIRS = ((0.0, 0.0), (0.3, 0.0), (0.0, 0.3), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0))
+#: The points the compaction law is fitted at.
+LAW_POINTS = ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0))
+
+
+def blocked_porosity(data: report.SweepData) -> np.ndarray:
+    """Porosity with NaN where the scene was not blocked (cut at rest.max_time)."""
+    return np.where(data.fields["blocked"], data.fields["porosity"], np.nan)
+
+
+def msem(x: np.ndarray) -> tuple[float, float, int]:
+    """Mean, SEM and count over the finite entries of the seed vector ``x``."""
+    v = np.asarray(x, float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return math.nan, math.nan, 0
+    sem = float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else math.nan
+    return float(v.mean()), sem, int(v.size)
+
+
+def entry(x: np.ndarray) -> dict[str, float | int]:
+    """Mean, SEM, seeds used (``n``) of the ``of`` seeds."""
+    m, s, n = msem(x)
+    return {"mean": m, "sem": s, "n": n, "of": int(np.size(x))}
+
+
+def pair_index(data: report.SweepData, pair: tuple[float, float]) -> int:
+    t, n = data.values["mu_t"], data.values["mu_n"]
+    (k,) = np.flatnonzero(np.isclose(t, pair[0]) & np.isclose(n, pair[1]))
+    return int(k)
+
+
+def axis_of(data: report.SweepData, name: str) -> int:
+    return next(k for k, a in enumerate(data.axes) if name in a)
+
+
+# --- the sliding mode -------------------------------------------------------------------
+
+
+def sliding(data: report.SweepData) -> dict:
+    """E(μ, μ_t, μ_n); what the torques add at each μ; their interaction with sliding."""
+    e = blocked_porosity(data)  # (μ, pair, seed)
+    assert data.axes == (("mu",), ("mu_t", "mu_n")), data.axes
+    mus = data.values["mu"]
+    k0 = pair_index(data, (0.0, 0.0))
+    i_paper = int(np.flatnonzero(np.isclose(mus, 0.3))[0])
+    points, increments, interaction, interaction_paper, eq7 = [], [], [], [], []
+    for i, mu in enumerate(mus):
+        for pair in PAIRS:
+            k = pair_index(data, pair)
+            row = {"mu": float(mu), "mu_t": pair[0], "mu_n": pair[1]}
+            points.append({**row, "porosity": entry(e[i, k])})
+            if pair == (0.0, 0.0):
+                continue
+            # what the torques add at this μ (E₁ of the paper, at sliding friction μ)
+            increments.append({**row, "E1": entry(e[i, k] - e[i, k0])})
+            if i > 0:
+                # reference μ = 0 (all modes free): ΔE = E₁(μ) − E₁(0)
+                d = (e[i, k] - e[i, k0]) - (e[0, k] - e[0, k0])
+                interaction.append({**row, "dE": entry(d)})
+            if i != i_paper:
+                # against the paper's μ = 0.3: is E₁ independent of μ?
+                d = (e[i, k] - e[i, k0]) - (e[i_paper, k] - e[i_paper, k0])
+                interaction_paper.append({**row, "dE": entry(d)})
+        # Eq. (7) among the torques at this μ
+        k10, k01, k11 = (pair_index(data, p) for p in ((1.0, 0.0), (0.0, 1.0), (1.0, 1.0)))
+        d = e[i, k11] - e[i, k10] - e[i, k01] + e[i, k0]
+        eq7.append({"mu": float(mu), "mu_t": 1.0, "mu_n": 1.0, "dE": entry(d)})
+    alone = [{"mu": float(mu), "E1_sliding": entry(e[i, k0] - e[0, k0])} for i, mu in enumerate(mus) if i > 0]
+    # μ = 0: no tangential impulse, so the torques cannot act on the packing
+    frictionless_spread = float(np.nanmax(np.abs(e[0] - e[0, k0][None, :])))
+    return {
+        "command": COMMANDS["sliding"],
+        "grid": {"mu": mus.tolist(), "mu_t,mu_n": [list(p) for p in PAIRS], "seeds": data.n_seeds},
+        "points": points,
+        "torque_increments": increments,
+        "sliding_alone": alone,
+        "interaction_vs_frictionless": interaction,
+        "interaction_vs_paper_mu": interaction_paper,
+        "additivity_eq7_at_each_mu": eq7,
+        "frictionless_max_abs_difference_between_pairs": frictionless_spread,
+        "n_scenes": int(e.size),
+        "n_blocked": int(np.sum(data.fields["blocked"])),
+        "wall_time_s": float(data.attrs.get("wall_time_s", math.nan)),
+    }
+
+
+# --- cohesion against load and the compaction law ----------------------------------------
+
+
+def _law(p: np.ndarray, e_inf: float, log_p_star: float, alpha: float) -> np.ndarray:
+    """E(p) = E∞ + (p/p*)^(−α)."""
+    return e_inf + np.exp(-alpha * (np.log(p) - log_p_star))
+
+
+def _log_law(p: np.ndarray, a: float, b: float) -> np.ndarray:
+    """E(p) = a − b·ln(p/p₀)."""
+    return a - b * np.log(p / P0)
+
+
+def fit_law(p: np.ndarray, e: np.ndarray) -> dict:
+    """Fit both forms to the seed means of ``e`` (pressure, seed), weighted by their SEMs;
+    the parameters' uncertainties by the jackknife over seeds (leave one seed out)."""
+    from scipy.optimize import curve_fit
+
+    def fit(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+        mean = np.nanmean(values, axis=1)
+        n = np.sum(np.isfinite(values), axis=1)
+        sem = np.nanstd(values, axis=1, ddof=1) / np.sqrt(n)
+        sigma = np.maximum(np.nan_to_num(sem, nan=0.01), 1e-3)
+        ok = np.isfinite(mean)
+        x, y, s = p[ok], mean[ok], sigma[ok]
+        start = (float(y.min()) - 0.05, math.log(float(x.min())) - 2.0, 0.3)
+        bounds = ([0.0, -60.0, 1e-3], [1.0, 10.0, 5.0])
+        power, _ = curve_fit(_law, x, y, p0=start, sigma=s, bounds=bounds, maxfev=20000)
+        log, _ = curve_fit(_log_law, x, y, p0=(float(np.median(y)), 0.05), sigma=s, maxfev=20000)
+        chi_power = float(np.sum(((y - _law(x, *power)) / s) ** 2) / max(len(x) - 3, 1))
+        chi_log = float(np.sum(((y - _log_law(x, *log)) / s) ** 2) / max(len(x) - 2, 1))
+        return power, log, chi_power, chi_log
+
+    power, log, chi_power, chi_log = fit(e)
+    seeds = e.shape[1]
+    jk_power, jk_log = [], []
+    for s in range(seeds):
+        keep = [k for k in range(seeds) if k != s]
+        a, b, _, _ = fit(e[:, keep])
+        jk_power.append(a)
+        jk_log.append(b)
+
+    def jackknife(samples: list[np.ndarray]) -> np.ndarray:
+        a = np.asarray(samples)
+        return np.sqrt((seeds - 1) / seeds * np.sum((a - a.mean(0)) ** 2, axis=0))
+
+    sp, sl = jackknife(jk_power), jackknife(jk_log)
+    p_star = math.exp(power[1])
+    return {
+        "power_law": {
+            "form": "E(p) = E_inf + (p/p_star)^(-alpha)",
+            "E_inf": float(power[0]),
+            "E_inf_err": float(sp[0]),
+            "p_star": p_star,
+            "p_star_err": p_star * float(sp[1]),
+            "alpha": float(power[2]),
+            "alpha_err": float(sp[2]),
+            "chi2_per_dof": chi_power,
+        },
+        "log_law": {
+            "form": "E(p) = a - b ln(p/p0), p0 = F_coh/(400 R^2)",
+            "a": float(log[0]),
+            "a_err": float(sl[0]),
+            "b": float(log[1]),
+            "b_err": float(sl[1]),
+            "chi2_per_dof": chi_log,
+        },
+        "uncertainty": f"jackknife over {seeds} seeds (leave one seed out)",
+    }
+
+
+def overlaps(path: Path, data: report.SweepData) -> list[dict]:
+    """Per pressure: the largest overlap [R] in any scene's series, over the run and at its end."""
+    import h5py
+
+    kp = axis_of(data, "pressure")
+    shape = data.fields["porosity"].shape
+    during, end = np.full(shape, np.nan), np.full(shape, np.nan)
+    with h5py.File(path) as f:
+        for b, idx in enumerate(np.ndindex(*shape)):
+            g = f[f"series/scene_{b:03d}/max_overlap"][()]
+            if len(g):
+                during[idx], end[idx] = np.max(g), g[-1]
+    move = lambda a: np.moveaxis(a, kp, 0).reshape(shape[kp], -1)  # noqa: E731
+    return [
+        {
+            "pressure": float(p),
+            "max_overlap_R": float(np.nanmax(d)),
+            "final_max_overlap_R": float(np.nanmax(e)),
+        }
+        for p, d, e in zip(data.values["pressure"], move(during), move(end), strict=True)
+    ]
+
+
+def pressure(data: report.SweepData, path: Path) -> dict:
+    """E(p, μ_t, μ_n); the torques' increments against F_coh/(pR²); the compaction law."""
+    e = blocked_porosity(data)
+    kp, kt = axis_of(data, "pressure"), axis_of(data, "mu_t")
+    e = np.moveaxis(e, (kt, kp), (0, 1))  # (pair, pressure, seed)
+    p = data.values["pressure"]
+    dt = data.values["dt"]
+    k0 = pair_index(data, (0.0, 0.0))
+    j0 = int(np.flatnonzero(np.isclose(p, P0))[0])
+    cohesion = 1.0 / p  # F_coh/(p R²) with F_coh = R = 1
+    points, increments, interaction = [], [], []
+    for pair in PAIRS:
+        k = pair_index(data, pair)
+        for j in range(len(p)):
+            row = {
+                "mu_t": pair[0],
+                "mu_n": pair[1],
+                "pressure": float(p[j]),
+                "dt": float(dt[j]),
+                "cohesion_number": float(cohesion[j]),
+            }
+            points.append({**row, "porosity": entry(e[k, j])})
+            if pair == (0.0, 0.0):
+                continue
+            e1 = e[k, j] - e[k0, j]
+            increments.append({**row, "E1": entry(e1), "E1_over_paper_p": entry(e1 - (e[k, j0] - e[k0, j0]))})
+            if j != j0:
+                interaction.append({**row, "dE": entry(e1 - (e[k, j0] - e[k0, j0]))})
+    eq7 = []
+    k10, k01, k11 = (pair_index(data, q) for q in ((1.0, 0.0), (0.0, 1.0), (1.0, 1.0)))
+    for j in range(len(p)):
+        d = e[k11, j] - e[k10, j] - e[k01, j] + e[k0, j]
+        eq7.append({"pressure": float(p[j]), "cohesion_number": float(cohesion[j]), "dE": entry(d)})
+    laws = {f"{t:g},{n:g}": fit_law(p, e[pair_index(data, (t, n))]) for t, n in LAW_POINTS}
+    return {
+        "command": COMMANDS["pressure"],
+        "grid": {
+            "mu_t,mu_n": [list(q) for q in PAIRS],
+            "pressure": p.tolist(),
+            "dt": dt.tolist(),
+            "cohesion_number": cohesion.tolist(),
+            "seeds": data.n_seeds,
+        },
+        "points": points,
+        "torque_increments": increments,
+        "interaction_vs_paper_pressure": interaction,
+        "additivity_eq7_at_each_pressure": eq7,
+        "compaction_law": laws,
+        "overlaps": overlaps(path, data),
+        "n_scenes": int(e.size),
+        "n_blocked": int(np.sum(data.fields["blocked"])),
+        "wall_time_s": float(data.attrs.get("wall_time_s", math.nan)),
+    }
+
+
+# --- tables and figures -----------------------------------------------------------------
+
+
+def _pm(x: dict, digits: int = 3) -> str:
+    if not math.isfinite(x["mean"]):
+        return "—"
+    sem = "" if not math.isfinite(x["sem"]) else f" ± {x['sem']:.{digits}f}"
+    cut = "" if x["n"] == x.get("of", x["n"]) else f" ({x['n']})"
+    return f"{x['mean']:.{digits}f}{sem}{cut}"
+
+
+def _table(title: str, lead: list[str], pairs: tuple, body: list[list[str]], extra: str = "") -> list[str]:
+    """A markdown table: ``lead`` columns, one column per (μ_t, μ_n) pair, an ``extra`` one."""
+    head = [*lead, *(f"({t:g}, {n:g})" for t, n in pairs), *([extra] if extra else [])]
+    return [f"## {title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + [
+        "| " + " | ".join(row) + " |" for row in body
+    ]
+
+
+def tables(summary: dict) -> str:
+    lines = [
+        "# Beyond the paper: tables (mean ± SEM over seeds, (n): seeds blocked if not all; fractions)",
+        "",
+    ]
+    eq7 = "ΔE Eq. (7) at (1, 1)"
+    if "sliding" in summary:
+        s = summary["sliding"]
+        mus = s["grid"]["mu"]
+
+        def at(rows: list[dict], mu: float, key: str) -> list[str]:
+            return [_pm(r[key]) for r in rows if r["mu"] == mu]
+
+        d7 = {r["mu"]: _pm(r["dE"], 4) for r in s["additivity_eq7_at_each_mu"]}
+        lines += _table(
+            "Sliding mode: E(μ; μ_t, μ_n)",
+            ["μ"],
+            PAIRS,
+            [[f"{m:g}", *at(s["points"], m, "porosity")] for m in mus],
+        )
+        lines += [
+            "",
+            *_table(
+                "Sliding mode: what the torques add, E₁ = E(μ; μ_t, μ_n) − E(μ; 0, 0)",
+                ["μ"],
+                PAIRS[1:],
+                [[f"{m:g}", *at(s["torque_increments"], m, "E1"), d7[m]] for m in mus],
+                eq7,
+            ),
+        ]
+        alone = ", ".join(f"μ = {r['mu']:g}: {_pm(r['E1_sliding'])}" for r in s["sliding_alone"])
+        lines += ["", f"What sliding friction adds alone, E(μ; 0, 0) − E(0; 0, 0): {alone}.", ""]
+    if "pressure" in summary:
+        s = summary["pressure"]
+        grid = list(zip(s["grid"]["pressure"], s["grid"]["dt"], strict=True))
+
+        def at_p(rows: list[dict], p: float, key: str) -> list[str]:
+            return [_pm(r[key]) for r in rows if r["pressure"] == p]
+
+        d7 = {r["pressure"]: _pm(r["dE"], 4) for r in s["additivity_eq7_at_each_pressure"]}
+        lines += _table(
+            "Cohesion against load: E(p; μ_t, μ_n)",
+            ["p [F_coh/R²]", "F_coh/(pR²)", "dt [τ]"],
+            PAIRS,
+            [[f"{p:g}", f"{1 / p:g}", f"{dt:g}", *at_p(s["points"], p, "porosity")] for p, dt in grid],
+        )
+        lines += [
+            "",
+            *_table(
+                "What the torques add at each load, E₁ = E(p; μ_t, μ_n) − E(p; 0, 0)",
+                ["F_coh/(pR²)"],
+                PAIRS[1:],
+                [[f"{1 / p:g}", *at_p(s["torque_increments"], p, "E1"), d7[p]] for p, _ in grid],
+                eq7,
+            ),
+        ]
+        lines += ["", "## Compaction law fits", ""]
+        lines += [
+            "| (μ_t, μ_n) | E∞ | p* [F_coh/R²] | α | χ²/dof | log law a, b | χ²/dof |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for point, law in s["compaction_law"].items():
+            w, g = law["power_law"], law["log_law"]
+            cells = [
+                f"({point})",
+                f"{w['E_inf']:.3f} ± {w['E_inf_err']:.3f}",
+                f"{w['p_star']:.2e} ± {w['p_star_err']:.1e}",
+                f"{w['alpha']:.3f} ± {w['alpha_err']:.3f}",
+                f"{w['chi2_per_dof']:.2f}",
+                f"{g['a']:.3f} ± {g['a_err']:.3f}, {g['b']:.4f} ± {g['b_err']:.4f}",
+                f"{g['chi2_per_dof']:.2f}",
+            ]
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _series(rows: list[dict], key: str, where: dict) -> tuple[np.ndarray, np.ndarray]:
+    chosen = [r for r in rows if all(r[k] == v for k, v in where.items())]
+    return np.array([r[key]["mean"] for r in chosen]), np.array([r[key]["sem"] for r in chosen])
+
+
+def figures(summary: dict, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    if "sliding" in summary:
+        s = summary["sliding"]
+        mus = np.array(s["grid"]["mu"])
+        fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.4))
+        for t, n in PAIRS:
+            m, e = _series(s["points"], "porosity", {"mu_t": t, "mu_n": n})
+            a.errorbar(mus, m, yerr=e, fmt="o-", ms=4, capsize=2, label=f"(μ_t, μ_n) = ({t:g}, {n:g})")
+            if (t, n) != (0.0, 0.0):
+                m, e = _series(s["torque_increments"], "E1", {"mu_t": t, "mu_n": n})
+                b.errorbar(mus, m, yerr=e, fmt="o-", ms=4, capsize=2, label=f"({t:g}, {n:g})")
+        a.set_xlabel("sliding friction μ")
+        a.set_ylabel("porosity E")
+        a.legend(fontsize=7)
+        a.grid(alpha=0.3)
+        b.axhline(0, color="k", lw=0.6)
+        b.set_xlabel("sliding friction μ")
+        b.set_ylabel("E₁ = E(μ; μ_t, μ_n) − E(μ; 0, 0)")
+        b.set_title("what the torques add, at each μ", fontsize=10)
+        b.legend(fontsize=7)
+        b.grid(alpha=0.3)
+        fig.suptitle(f"sliding mode: N = 1015, {s['grid']['seeds']} seeds, SEM error bars", fontsize=10)
+        fig.tight_layout()
+        path = out / "sliding.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        written.append(path)
+    if "pressure" in summary:
+        s = summary["pressure"]
+        p = np.array(s["grid"]["pressure"])
+        fig, ax = plt.subplots(figsize=(6.5, 4.4))
+        for t, n in PAIRS[1:]:
+            m, e = _series(s["torque_increments"], "E1", {"mu_t": t, "mu_n": n})
+            ax.errorbar(1 / p, m, yerr=e, fmt="o-", ms=4, capsize=2, label=f"({t:g}, {n:g})")
+        ax.axvline(400, color="grey", ls=":", label="the paper: F_coh/(pR²) = 400")
+        ax.set_xscale("log")
+        ax.set_xlabel("cohesion against load F_coh/(p R²)")
+        ax.set_ylabel("E₁ = E(μ_t, μ_n) − E(0, 0)")
+        ax.set_title("what the torques add, against cohesion (μ = 0.3)", fontsize=10)
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3, which="both")
+        fig.tight_layout()
+        path = out / "cohesion.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        written.append(path)
+        fig, ax = plt.subplots(figsize=(6.5, 4.6))
+        fine = np.geomspace(p.min(), p.max(), 200)
+        for (t, n), color in zip(LAW_POINTS, ("C0", "C1", "C2", "C3"), strict=True):
+            m, e = _series(s["points"], "porosity", {"mu_t": t, "mu_n": n})
+            law = s["compaction_law"][f"{t:g},{n:g}"]["power_law"]
+            ax.errorbar(p, m, yerr=e, fmt="o", ms=4, capsize=2, color=color, label=f"({t:g}, {n:g})")
+            fit = _law(fine, law["E_inf"], math.log(law["p_star"]), law["alpha"])
+            ax.plot(
+                fine, fit, "-", color=color, lw=1, label=f"E∞ = {law['E_inf']:.3f}, α = {law['alpha']:.2f}"
+            )
+        ax.axvline(P0, color="grey", ls=":", label="the paper's p")
+        ax.set_xscale("log")
+        ax.set_xlabel("pressure p [F_coh/R²]")
+        ax.set_ylabel("porosity E")
+        ax.set_title("compaction law E(p) = E∞ + (p/p*)^(−α) (μ = 0.3)", fontsize=10)
+        ax.legend(fontsize=7, ncol=2)
+        ax.grid(alpha=0.3, which="both")
+        fig.tight_layout()
+        path = out / "compaction_law.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=Path, default=RUNS, help="folder of the sweep files")
+    ap.add_argument("--out", type=Path, default=OUT, help="results folder")
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    summary: dict = {}
+    for name in ("sliding", "pressure"):
+        path = args.runs / f"{name}.h5"
+        if not path.exists():
+            print(f"{path}: not there, skipped ({COMMANDS[name]})")
+            continue
+        report.report(path, args.out / name)
+        data = report.load(path)
+        summary[name] = sliding(data) if name == "sliding" else pressure(data, path)
+        print(f"{name}: {summary[name]['n_blocked']}/{summary[name]['n_scenes']} blocked")
+    (args.out / "summary.json").write_text(json.dumps(report.json_safe(summary), indent=2) + "\n")
+    (args.out / "tables.md").write_text(tables(summary))
+    for path in figures(summary, args.out):
+        print("wrote", path)
+
+
+if __name__ == "__main__":
+    main()
