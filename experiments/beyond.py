@@ -36,6 +36,7 @@ OUT = ROOT / "experiments" / "results" / "beyond"
 COMMANDS = {
     "sliding": "cdjax sweep configs/beyond-sliding.toml --out runs/beyond/sliding.h5",
     "pressure": "cdjax sweep configs/beyond-pressure.toml --out runs/beyond/pressure.h5",
+    "pressure_dt": "cdjax sweep configs/beyond-pressure-dt.toml --out runs/beyond/pressure_dt.h5",
 }
 #: The paper's pressure p₀ = F_coh/(400 R²) [F_coh/R²].
 P0 = 0.0025
@@ -160,6 +161,9 @@ def fit_law(p: np.ndarray, e: np.ndarray) -> dict:
         chi_log = float(np.sum(((y - _log_law(x, *log)) / s) ** 2) / max(len(x) - 2, 1))
         return power, log, chi_power, chi_log
 
+    enough = np.sum(np.any(np.isfinite(e), axis=1))
+    if enough < 5 or np.min(np.sum(np.isfinite(e), axis=1)) < 2:
+        return {"skipped": f"blocked scenes at {enough} pressures, some with fewer than 2 seeds: no fit"}
     power, log, chi_power, chi_log = fit(e)
     seeds = e.shape[1]
     jk_power, jk_log = [], []
@@ -276,6 +280,30 @@ def pressure(data: report.SweepData, path: Path) -> dict:
     }
 
 
+def dt_control(control: report.SweepData, study: report.SweepData) -> dict:
+    """The time-step error of the pressure study at its ends: per point of the control
+    sweep (half the study's dt), E(dt/2) − E(dt) seed by seed against the study's scene of
+    the same deposit, pressure and (μ_t, μ_n)."""
+    ec, es = blocked_porosity(control), blocked_porosity(study)
+    rows = []
+    for idx, vals in control.grid():
+        where = {k: v for k, v in vals.items() if k != "dt"}
+        ref = study.index(**where)
+        if ref is None:
+            continue
+        d = ec[idx] - es[ref]
+        rows.append(
+            {**vals, "study_dt": float(study.values["dt"][ref[axis_of(study, "dt")]]), "dE": entry(d)}
+        )
+    return {
+        "command": COMMANDS["pressure_dt"],
+        "rows": rows,
+        "n_blocked": int(np.sum(control.fields["blocked"])),
+        "n_scenes": int(control.fields["blocked"].size),
+        "wall_time_s": float(control.attrs.get("wall_time_s", math.nan)),
+    }
+
+
 # --- tables and figures -----------------------------------------------------------------
 
 
@@ -351,12 +379,23 @@ def tables(summary: dict) -> str:
                 eq7,
             ),
         ]
+        if "dt_control" in s:
+            lines += ["", "## Time-step control: E(dt/2) − E(dt), paired by deposit", ""]
+            lines += ["| (μ_t, μ_n) | p [F_coh/R²] | dt → dt/2 [τ] | ΔE |", "|---|---|---|---|"]
+            for r in s["dt_control"]["rows"]:
+                point = f"({r['mu_t']:g}, {r['mu_n']:g})"
+                lines.append(
+                    f"| {point} | {r['pressure']:g} | {r['study_dt']:g} → {r['dt']:g} | {_pm(r['dE'], 4)} |"
+                )
         lines += ["", "## Compaction law fits", ""]
         lines += [
             "| (μ_t, μ_n) | E∞ | p* [F_coh/R²] | α | χ²/dof | log law a, b | χ²/dof |",
             "|---|---|---|---|---|---|---|",
         ]
         for point, law in s["compaction_law"].items():
+            if "skipped" in law:
+                lines.append(f"| ({point}) | {law['skipped']} | | | | | |")
+                continue
             w, g = law["power_law"], law["log_law"]
             cells = [
                 f"({point})",
@@ -432,8 +471,10 @@ def figures(summary: dict, out: Path) -> list[Path]:
         fine = np.geomspace(p.min(), p.max(), 200)
         for (t, n), color in zip(LAW_POINTS, ("C0", "C1", "C2", "C3"), strict=True):
             m, e = _series(s["points"], "porosity", {"mu_t": t, "mu_n": n})
-            law = s["compaction_law"][f"{t:g},{n:g}"]["power_law"]
             ax.errorbar(p, m, yerr=e, fmt="o", ms=4, capsize=2, color=color, label=f"({t:g}, {n:g})")
+            if "skipped" in s["compaction_law"][f"{t:g},{n:g}"]:
+                continue
+            law = s["compaction_law"][f"{t:g},{n:g}"]["power_law"]
             fit = _law(fine, law["E_inf"], math.log(law["p_star"]), law["alpha"])
             ax.plot(
                 fine, fit, "-", color=color, lw=1, label=f"E∞ = {law['E_inf']:.3f}, α = {law['alpha']:.2f}"
@@ -457,10 +498,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=Path, default=RUNS, help="folder of the sweep files")
     ap.add_argument("--out", type=Path, default=OUT, help="results folder")
+    ap.add_argument("--only", choices=("sliding", "pressure"), help="one study only")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     summary: dict = {}
-    for name in ("sliding", "pressure"):
+    for name in ("sliding", "pressure") if args.only is None else (args.only,):
         path = args.runs / f"{name}.h5"
         if not path.exists():
             print(f"{path}: not there, skipped ({COMMANDS[name]})")
@@ -468,6 +510,9 @@ def main() -> None:
         report.report(path, args.out / name)
         data = report.load(path)
         summary[name] = sliding(data) if name == "sliding" else pressure(data, path)
+        control = args.runs / "pressure_dt.h5"
+        if name == "pressure" and control.exists():
+            summary["pressure"]["dt_control"] = dt_control(report.load(control), data)
         print(f"{name}: {summary[name]['n_blocked']}/{summary[name]['n_scenes']} blocked")
     (args.out / "summary.json").write_text(json.dumps(report.json_safe(summary), indent=2) + "\n")
     (args.out / "tables.md").write_text(tables(summary))
