@@ -38,6 +38,7 @@ from cdjax.params import (
     Rows,
     SolverOptions,
     check_detection,
+    check_governor,
 )
 from cdjax.rest import RestConfig, RestMonitor, Verdict
 from cdjax.scene import make_scene
@@ -108,12 +109,19 @@ class CompactionConfig:
     output: OutputConfig = OutputConfig()
 
     def validate(self, prefix: str) -> None:
-        check_detection(self.law, self.solver)
+        check_consistency(self)
 
     @property
     def load(self) -> float:
         """Piston force F = p·Lx·Ly, in F_coh."""
         return self.piston.pressure * self.scene.box[0] * self.scene.box[1]
+
+
+def check_consistency(config: CompactionConfig) -> None:
+    """The checks that involve several sections: the detection margin against the
+    cohesion range, the piston's speed cap against one step's velocity gain."""
+    check_detection(config.law, config.solver)
+    check_governor(config.piston.max_speed, config.load, config.piston.mass, config.solver.dt)
 
 
 def deposit(config: CompactionConfig) -> np.ndarray:

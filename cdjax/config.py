@@ -136,7 +136,7 @@ def dumps(config: Any) -> str:
         return repr(v)
 
     def emit(d: dict[str, Any], prefix: str) -> None:
-        # an empty list is an absent key (a grid axis not used; TOML lists are non-empty)
+        # an empty list is left out: every list parameter that may be empty defaults to ()
         scalars = {k: v for k, v in d.items() if not isinstance(v, dict) and v is not None and v != []}
         tables = {k: v for k, v in d.items() if isinstance(v, dict)}
         if scalars:

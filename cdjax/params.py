@@ -484,6 +484,21 @@ def check_detection(law: ContactLaw, solver: SolverOptions) -> None:
         )
 
 
+def check_governor(max_speed: float, load: float, mass: float, dt: float) -> None:
+    """A piston speed cap ``max_speed`` [R/τ] at or below one step's velocity gain dt·F/M
+    would never let the full load act (0: no cap)."""
+    gain = dt * load / mass
+    if 0 < max_speed <= gain:
+        raise InputError(
+            f"piston.max_speed ({max_speed} R/τ) must exceed the velocity the load adds in one "
+            f"step, dt·F/M = {gain:.3g} R/τ, or the load never acts in full (0: no cap)."
+        )
+
+
+#: Two grid values closer than this (``numpy.isclose`` tolerances) are the same value.
+SAME_VALUE = {"rtol": 1e-9, "atol": 1e-12}
+
+
 def use_precision(precision: Precision | str) -> jnp.dtype:
     """Switch JAX to 64-bit if ``precision`` is float64; return its dtype.
 

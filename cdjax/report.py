@@ -1,4 +1,5 @@
-"""Report of a sweep file: the paper's Fig. 5, Table 1, additivity (Eq. 7), summary.json.
+"""Report of a sweep file: every grid point, the paper's Fig. 5 and Table 1, additivity
+(Eq. 7), interactions between grid axes, summary.json (:func:`report`).
 
 Host-side analysis and plotting only (matplotlib, imported lazily); no physics.  Means
 are over the deposit seeds; every ``_sem`` is the standard error of the mean over seeds
@@ -10,6 +11,7 @@ point uses the same deposits, so the pairing removes most of the deposit noise.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import json
 import math
@@ -23,6 +25,7 @@ import numpy as np
 
 from cdjax import io
 from cdjax.errors import FileFormatError, InputError
+from cdjax.params import SAME_VALUE
 
 #: The paper's Table 1: (μ_t, μ_n) → (σ_zz, σ⁺_zz, σ⁻_zz) in units of p.
 PAPER_TABLE1: dict[tuple[float, float], tuple[float, float, float]] = {
@@ -72,12 +75,36 @@ class SweepData:
         ]
 
     def index(self, **where: float) -> tuple[int, ...] | None:
-        """Grid index of the one point at which every named parameter has the given value,
-        or None if the grid has no such point, several, or does not grid a named one."""
-        if not set(where) <= set(self.parameters):
+        """Grid index of the one point at which every named parameter has the given value
+        (a parameter off the grid: its value in the stored config must match), or None if
+        the grid has no such point or several (an axis the names do not fix has more than
+        one point)."""
+        off = {k: v for k, v in where.items() if k not in self.parameters}
+        fixed = self.off_grid
+        if any(k not in fixed or not np.isclose(fixed[k], v, **SAME_VALUE) for k, v in off.items()):
             return None
-        found = [idx for idx, vals in self.grid() if all(np.isclose(vals[k], v) for k, v in where.items())]
-        return found[0] if len(found) == 1 else None
+        idx = []
+        for axis in self.axes:
+            hits = np.ones(len(self.values[axis[0]]), bool)
+            for n in axis:
+                if n in where:
+                    hits &= np.isclose(self.values[n], where[n], **SAME_VALUE)
+            if np.sum(hits) != 1:
+                return None
+            idx.append(int(np.flatnonzero(hits)[0]))
+        return tuple(idx)
+
+    @functools.cached_property
+    def off_grid(self) -> dict[str, float]:
+        """The numeric [law], [piston] and [solver] values of the stored config (the
+        values of parameters that are not on the grid)."""
+        config = tomllib.loads(str(self.attrs.get("config", "")))
+        return {
+            k: float(v)
+            for section in ("law", "piston", "solver")
+            for k, v in config.get(section, {}).items()
+            if isinstance(v, int | float) and not isinstance(v, bool)
+        }
 
     def at(self, name: str, **where: float) -> np.ndarray | None:
         """Per-seed values of field ``name`` at the point :meth:`index` finds."""
@@ -95,7 +122,8 @@ def _load_one(path: str | Path) -> SweepData:
                 f"{path}: its porosity has shape {shape}, not (axis lengths …, seeds) of its axes "
                 f"{[','.join(a) for a in axes]}: not a complete cdjax sweep file."
             )
-        names = [k for k in f if isinstance(f[k], h5py.Dataset) and f[k].shape == shape and k not in values]
+        grid = {*values, "seeds"}
+        names = [k for k in f if isinstance(f[k], h5py.Dataset) and f[k].shape == shape and k not in grid]
         return SweepData(
             axes=axes,
             values=values,
@@ -538,8 +566,9 @@ def grid_figure(data: SweepData, path: Path) -> None:
     mean = e.mean(axis=-1)
     sem = e.std(axis=-1, ddof=1) / math.sqrt(data.n_seeds) if data.n_seeds > 1 else np.zeros_like(mean)
     kx = _x_axis(data)
-    xname = data.axes[kx][0]
-    x = data.values[xname]
+    names = data.axes[kx]
+    zipped = len(names) > 1  # the axis's points in order, labelled by their values
+    x = np.arange(len(data.values[names[0]])) if zipped else data.values[names[0]]
     fig, ax = plt.subplots(figsize=(7, 4.6))
     others = [k for k in range(len(data.axes)) if k != kx]
     for rest in np.ndindex(*(mean.shape[k] for k in others)):
@@ -551,9 +580,12 @@ def grid_figure(data: SweepData, path: Path) -> None:
         ax.errorbar(
             x, mean[tuple(idx)], yerr=sem[tuple(idx)], fmt="o-", ms=4, capsize=2, label="; ".join(label)
         )
-    if np.all(x > 0) and x.max() / x.min() > 10:
+    if zipped:
+        labels = [", ".join(f"{data.values[n][i]:g}" for n in names) for i in range(len(x))]
+        ax.set_xticks(x, labels, fontsize=8)
+    elif np.all(x > 0) and x.max() / x.min() > 10:
         ax.set_xscale("log")
-    ax.set_xlabel(xname)
+    ax.set_xlabel(f"({', '.join(names)})" if zipped else names[0])
     ax.set_ylabel("porosity E")
     ax.set_title(f"N = {_n_particles(data)}; error bars: SEM over {data.n_seeds} seeds", fontsize=10)
     ax.grid(alpha=0.3)

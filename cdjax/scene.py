@@ -32,6 +32,7 @@ from cdjax.params import (
     Rows,
     SolverOptions,
     check_detection,
+    check_governor,
     checked,
     law_as_arrays,
 )
@@ -96,16 +97,6 @@ def _check_box(box: tuple[float, float], r_max: float, margin: float) -> tuple[f
             "convention would miss contacts with a second image. Use a larger box."
         )
     return box
-
-
-def _check_governor(piston: Piston, dt: float) -> None:
-    """A speed cap below one step's velocity gain dt·F/M would never let the full load act."""
-    gain = dt * piston.load / piston.mass
-    if 0 < piston.max_speed <= gain:
-        raise InputError(
-            f"piston.max_speed ({piston.max_speed} R/τ) must exceed the velocity the load adds in one "
-            f"step, dt·F/M = {gain:.3g} R/τ, or the load never acts in full (0: no cap)."
-        )
 
 
 def _check_no_overlap(
@@ -190,7 +181,7 @@ def make_scene(
         raise InputError(f"mass must be > 0, got min {np.min(m)}.")
     if piston is not None:
         piston = checked(piston, "piston")
-        _check_governor(piston, float(np.max(np.asarray(solver.dt))))
+        check_governor(piston.max_speed, piston.load, piston.mass, float(np.max(np.asarray(solver.dt))))
     x[:, :2] = np.mod(x[:, :2], np.array(box))
     _check_no_overlap(x, r, box, floor, piston, overlap_tolerance)
 

@@ -37,6 +37,7 @@ from cdjax.compaction import (
     CompactionConfig,
     PistonConfig,
     build,
+    check_consistency,
     deposit,
     deposit_porosity,
     measurements,
@@ -46,7 +47,17 @@ from cdjax.compaction import (
 from cdjax.driver import Progress, RunProgress
 from cdjax.errors import InputError
 from cdjax.model import Model, State
-from cdjax.params import ANY_LENGTH, LAW_PARAMETERS, SEEDS, ContactLaw, Param, Rows, SolverOptions, params_of
+from cdjax.params import (
+    ANY_LENGTH,
+    LAW_PARAMETERS,
+    SAME_VALUE,
+    SEEDS,
+    ContactLaw,
+    Param,
+    Rows,
+    SolverOptions,
+    params_of,
+)
 from cdjax.rest import RestConfig
 
 #: The parameters a sweep can grid over, in axis order: name → the config section
@@ -132,6 +143,8 @@ class GridConfig:
                     )
                 if n not in listed:
                     raise InputError(f"{where}zip[{g}] names {n!r}, which [sweep] does not list.")
+                if names.count(n) > 1:
+                    raise InputError(f"{where}zip[{g}] = {group!r} names {n!r} twice.")
                 if n in grouped:
                     raise InputError(f"{where}zip names {n!r} in two groups.")
                 grouped[n] = g
@@ -143,9 +156,11 @@ class GridConfig:
             if len(set(lengths.values())) > 1:
                 raise InputError(f"{where}zip[{g}]: the zipped lists differ in length {lengths}.")
         for axis in self.axes:
-            points = list(zip(*axis.values, strict=True))
-            if len(set(points)) != len(points):
-                raise InputError(f"{where}{axis.label} lists a grid point twice: {points}.")
+            pts = np.array(axis.values).T  # (points, names)
+            same = np.all(np.isclose(pts[:, None], pts[None], **SAME_VALUE), axis=-1)
+            if np.sum(same) > len(pts):
+                listed_ = [tuple(p) for p in pts.tolist()]
+                raise InputError(f"{where}{axis.label} lists a grid point twice: {listed_}.")
 
     @property
     def axes(self) -> tuple[Axis, ...]:
@@ -174,6 +189,16 @@ class SweepConfig(CompactionConfig):
     ``[law]``, ``[piston]``, ``[solver]`` are replaced point by point."""
 
     sweep: GridConfig = GridConfig()
+
+    def validate(self, prefix: str) -> None:
+        """The cross-section checks (:func:`cdjax.compaction.check_consistency`) at every
+        grid point (the sections' own values of a gridded parameter are not used)."""
+        for values in grid_points(self):
+            try:
+                check_consistency(scene_config(self, values, self.scene.seed))
+            except InputError as err:
+                where = ", ".join(f"sweep.{k} = {v:g}" for k, v in values.items())
+                raise InputError(f"at the grid point {where}: {err}") from None
 
     @property
     def shape(self) -> tuple[int, ...]:

@@ -207,9 +207,9 @@ def overlaps(path: Path, data: report.SweepData) -> list[dict]:
     import h5py
 
     kp = axis_of(data, "pressure")
-    shape = data.fields["porosity"].shape
-    during, end = np.full(shape, np.nan), np.full(shape, np.nan)
     with h5py.File(path) as f:
+        shape = f["porosity"].shape  # the file's scenes (report.load may drop seeds)
+        during, end = np.full(shape, np.nan), np.full(shape, np.nan)
         for b, idx in enumerate(np.ndindex(*shape)):
             g = f[f"series/scene_{b:03d}/max_overlap"][()]
             if len(g):
@@ -415,6 +415,27 @@ def _series(rows: list[dict], key: str, where: dict) -> tuple[np.ndarray, np.nda
     return np.array([r[key]["mean"] for r in chosen]), np.array([r[key]["sem"] for r in chosen])
 
 
+def _finish(ax: object, xlabel: str, ylabel: str, title: str = "", log: bool = False) -> None:
+    """Labels, legend and grid of one panel (log x axis if ``log``)."""
+    if log:
+        ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3, which="both")
+
+
+def _save(fig: object, path: Path, written: list[Path]) -> None:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    written.append(path)
+
+
 def figures(summary: dict, out: Path) -> list[Path]:
     import matplotlib
 
@@ -432,22 +453,13 @@ def figures(summary: dict, out: Path) -> list[Path]:
             if (t, n) != (0.0, 0.0):
                 m, e = _series(s["torque_increments"], "E1", {"mu_t": t, "mu_n": n})
                 b.errorbar(mus, m, yerr=e, fmt="o-", ms=4, capsize=2, label=f"({t:g}, {n:g})")
-        a.set_xlabel("sliding friction μ")
-        a.set_ylabel("porosity E")
-        a.legend(fontsize=7)
-        a.grid(alpha=0.3)
+        _finish(a, "sliding friction μ", "porosity E")
         b.axhline(0, color="k", lw=0.6)
-        b.set_xlabel("sliding friction μ")
-        b.set_ylabel("E₁ = E(μ; μ_t, μ_n) − E(μ; 0, 0)")
-        b.set_title("what the torques add, at each μ", fontsize=10)
-        b.legend(fontsize=7)
-        b.grid(alpha=0.3)
+        _finish(
+            b, "sliding friction μ", "E₁ = E(μ; μ_t, μ_n) − E(μ; 0, 0)", "what the torques add, at each μ"
+        )
         fig.suptitle(f"sliding mode: N = 1015, {s['grid']['seeds']} seeds, SEM error bars", fontsize=10)
-        fig.tight_layout()
-        path = out / "sliding.png"
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        written.append(path)
+        _save(fig, out / "sliding.png", written)
     if "pressure" in summary:
         s = summary["pressure"]
         p = np.array(s["grid"]["pressure"])
@@ -456,17 +468,9 @@ def figures(summary: dict, out: Path) -> list[Path]:
             m, e = _series(s["torque_increments"], "E1", {"mu_t": t, "mu_n": n})
             ax.errorbar(1 / p, m, yerr=e, fmt="o-", ms=4, capsize=2, label=f"({t:g}, {n:g})")
         ax.axvline(400, color="grey", ls=":", label="the paper: F_coh/(pR²) = 400")
-        ax.set_xscale("log")
-        ax.set_xlabel("cohesion against load F_coh/(p R²)")
-        ax.set_ylabel("E₁ = E(μ_t, μ_n) − E(0, 0)")
-        ax.set_title("what the torques add, against cohesion (μ = 0.3)", fontsize=10)
-        ax.legend(fontsize=7)
-        ax.grid(alpha=0.3, which="both")
-        fig.tight_layout()
-        path = out / "cohesion.png"
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        written.append(path)
+        title = "what the torques add, against cohesion (μ = 0.3)"
+        _finish(ax, "cohesion against load F_coh/(p R²)", "E₁ = E(μ_t, μ_n) − E(0, 0)", title, log=True)
+        _save(fig, out / "cohesion.png", written)
         fig, ax = plt.subplots(figsize=(6.5, 4.6))
         fine = np.geomspace(p.min(), p.max(), 200)
         for (t, n), color in zip(LAW_POINTS, ("C0", "C1", "C2", "C3"), strict=True):
@@ -480,17 +484,9 @@ def figures(summary: dict, out: Path) -> list[Path]:
                 fine, fit, "-", color=color, lw=1, label=f"E∞ = {law['E_inf']:.3f}, α = {law['alpha']:.2f}"
             )
         ax.axvline(P0, color="grey", ls=":", label="the paper's p")
-        ax.set_xscale("log")
-        ax.set_xlabel("pressure p [F_coh/R²]")
-        ax.set_ylabel("porosity E")
-        ax.set_title("compaction law E(p) = E∞ + (p/p*)^(−α) (μ = 0.3)", fontsize=10)
-        ax.legend(fontsize=7, ncol=2)
-        ax.grid(alpha=0.3, which="both")
-        fig.tight_layout()
-        path = out / "compaction_law.png"
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        written.append(path)
+        title = "compaction law E(p) = E∞ + (p/p*)^(−α) (μ = 0.3)"
+        _finish(ax, "pressure p [F_coh/R²]", "porosity E", title, log=True)
+        _save(fig, out / "compaction_law.png", written)
     return written
 
 
@@ -501,7 +497,9 @@ def main() -> None:
     ap.add_argument("--only", choices=("sliding", "pressure"), help="one study only")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    summary: dict = {}
+    previous = args.out / "summary.json"
+    # one study only: keep the other's results
+    summary: dict = json.loads(previous.read_text()) if args.only and previous.exists() else {}
     for name in ("sliding", "pressure") if args.only is None else (args.only,):
         path = args.runs / f"{name}.h5"
         if not path.exists():

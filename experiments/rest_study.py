@@ -244,7 +244,10 @@ def stage_continuation(summary: dict) -> None:
     series = [progress.scenes[k].series.arrays() for k in picks] + [
         p.series.arrays() for p in cut_progress.scenes
     ]
-    names = [labels[progress.indices[k]] for k in picks] + list(CUT)
+    names = [
+        (labels[b].values["mu_t"], labels[b].values["mu_n"], labels[b].seed)
+        for b in (progress.indices[k] for k in picks)
+    ] + list(CUT)
     stops = [progress.scenes[k].steps * config.solver.dt for k in picks] + [
         p.steps * config.solver.dt for p in cut_progress.scenes
     ]

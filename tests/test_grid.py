@@ -66,6 +66,37 @@ def test_off_grid_parameters_come_from_their_sections():
     assert grid(**dropped).shape == (2, 2)
 
 
+def test_cross_section_checks_run_at_every_grid_point():
+    """d_coh on the grid is checked against the margin point by point (the [law] value is
+    then not used), and so is the piston's speed cap against each point's dt·F/M."""
+    with pytest.raises(InputError, match=r"grid point .*sweep\.d_coh = 0\.5.*solver\.margin"):
+        grid("[sweep]\nd_coh = [0.01, 0.5]\n")
+    config = grid("[sweep]\nd_coh = [0.01, 0.05]\n", **{"law.d_coh": "0.5"})
+    assert config.shape == (2, 4)
+    # dt·F/M = 0.2 · p · 49 / 10: 0.0098 at p = 0.01, 0.98 at p = 1
+    with pytest.raises(InputError, match=r"sweep\.pressure = 1.*piston\.max_speed"):
+        grid("[sweep]\npressure = [0.01, 1.0]\n", **{"piston.max_speed": "0.05"})
+
+
+SIGMAS = ("sigma_zz", "sigma_zz_plus", "sigma_zz_minus")
+
+
+def test_points_found_by_value_on_and_off_the_grid():
+    """A mu_t-only grid fixes (μ_t, μ_n) through [law] mu_n: the Fig. 5 numbers exist."""
+    mu_t = np.array([0.0, 1.0])
+    e = np.array([[0.6, 0.62], [0.8, 0.82]])
+    data = report.SweepData(
+        (("mu_t",),),
+        {"mu_t": mu_t},
+        {"porosity": e, "blocked": np.ones(e.shape, bool), **{k: np.ones(e.shape) for k in SIGMAS}},
+        {"config": "[scene]\nn_particles = 24\n[law]\nmu_n = 0.0\nmu = 0.3\n"},
+    )
+    assert data.index(mu_t=1.0, mu_n=0.0) == (1,) and data.index(mu_t=1.0, mu_n=0.5) is None
+    assert data.index(mu_t=1.0, d_coh=0.05) is None  # not in the stored config: unknown
+    s = report.summary(data)
+    assert s["E1_10"] == pytest.approx(0.2) and s["E1_10_sem"] == pytest.approx(0.0, abs=1e-12)
+
+
 def test_config_round_trip_keeps_the_grid():
     config = grid()
     again = cfgmod.from_dict(sweep.SweepConfig, cfgmod.tomllib.loads(cfgmod.dumps(config)))
@@ -94,6 +125,8 @@ def test_config_round_trip_keeps_the_grid():
         ("[sweep]\npressure = [0.01, -1.0]\n", r"sweep\.pressure\[1\] must be > 0"),
         ("[sweep]\nmu_q = [0.1]\n", r"unknown config key 'sweep\.mu_q'"),
         ("[sweep]\nmu_t = [0.0, 1.0, 0.0]\n", r"sweep\.mu_t lists a grid point twice"),
+        ("[sweep]\nmu_t = [0.1, 0.1000000000001]\n", r"sweep\.mu_t lists a grid point twice"),
+        ('[sweep]\nmu = [0.1]\nmu_t = [0.0]\nzip = ["mu,mu"]\n', r"names 'mu' twice"),
     ],
 )
 def test_grid_errors_name_the_key(text: str, message: str):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import h5py
 import numpy as np
 import pytest
@@ -92,6 +94,15 @@ def test_resume_is_bitwise_and_file_layout(tmp_path):
     with h5py.File(path) as f:
         assert f.attrs["format"] == "cdjax.sweep/2" and f.attrs["status"] == "interrupted"
         assert f["porosity"].shape == (2, 1, 2)
+    # a version-1 file (format "cdjax.sweep", no axes) of the same checkpoint resumes the same
+    old = tmp_path / "v1.h5"
+    shutil.copy(path, old)
+    with h5py.File(old, "a") as f:
+        f.attrs["format"] = "cdjax.sweep"
+        del f.attrs["axes"]
+    config1, _, models1, states1, progress1, _ = sweep.resume(old)
+    states1, _ = sweep.run(config1, models1, states1, progress1)
+    np.testing.assert_array_equal(np.asarray(states1.position), np.asarray(ref_states.position))
     config2, _, models2, states2, progress2, _ = sweep.resume(path)
     assert config2 == config
     states2, progress2 = sweep.run(config2, models2, states2, progress2)
