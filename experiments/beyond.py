@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -165,19 +166,9 @@ def fit_law(p: np.ndarray, e: np.ndarray) -> dict:
     if enough < 5 or np.min(np.sum(np.isfinite(e), axis=1)) < 2:
         return {"skipped": f"blocked scenes at {enough} pressures, some with fewer than 2 seeds: no fit"}
     power, log, chi_power, chi_log = fit(e)
+    _, err = jackknife(lambda v: np.concatenate(fit(v)[:2]), e)
+    sp, sl = err[:3], err[3:]
     seeds = e.shape[1]
-    jk_power, jk_log = [], []
-    for s in range(seeds):
-        keep = [k for k in range(seeds) if k != s]
-        a, b, _, _ = fit(e[:, keep])
-        jk_power.append(a)
-        jk_log.append(b)
-
-    def jackknife(samples: list[np.ndarray]) -> np.ndarray:
-        a = np.asarray(samples)
-        return np.sqrt((seeds - 1) / seeds * np.sum((a - a.mean(0)) ** 2, axis=0))
-
-    sp, sl = jackknife(jk_power), jackknife(jk_log)
     p_star = math.exp(power[1])
     return {
         "power_law": {
@@ -200,6 +191,34 @@ def fit_law(p: np.ndarray, e: np.ndarray) -> dict:
         },
         "uncertainty": f"jackknife over {seeds} seeds (leave one seed out)",
     }
+
+
+def jackknife(
+    estimate: Callable[[np.ndarray], np.ndarray], values: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``estimate`` of ``values`` (…, seed) and its jackknife standard error over the seeds."""
+    n = values.shape[-1]
+    full = np.asarray(estimate(values))
+    loo = np.array([estimate(np.delete(values, s, axis=-1)) for s in range(n)])
+    return full, np.sqrt((n - 1) / n * np.sum((loo - loo.mean(0)) ** 2, axis=0))
+
+
+def increment_slope(cohesion: np.ndarray, e1: np.ndarray) -> dict:
+    """E₁ against ln(F_coh/(pR²)/400): the least-squares line through the seed means of
+    ``e1`` (pressure, seed), jackknife errors.  k = 0: the torques' increment does not
+    depend on cohesion against load."""
+    x = np.log(cohesion / 400.0)
+
+    def line(v: np.ndarray) -> np.ndarray:
+        y = np.nanmean(v, axis=-1)
+        ok = np.isfinite(y)
+        k, c = np.polyfit(x[ok], y[ok], 1)
+        return np.array([c, k])
+
+    if np.sum(np.any(np.isfinite(e1), axis=1)) < 3:
+        return {"skipped": "fewer than 3 pressures with blocked scenes"}
+    (c, k), (c_err, k_err) = jackknife(line, e1)
+    return {"form": "E1 = c + k ln(F_coh/(p R^2) / 400)", "c": c, "c_err": c_err, "k": k, "k_err": k_err}
 
 
 def overlaps(path: Path, data: report.SweepData) -> list[dict]:
@@ -259,6 +278,9 @@ def pressure(data: report.SweepData, path: Path) -> dict:
         d = e[k11, j] - e[k10, j] - e[k01, j] + e[k0, j]
         eq7.append({"pressure": float(p[j]), "cohesion_number": float(cohesion[j]), "dE": entry(d)})
     laws = {f"{t:g},{n:g}": fit_law(p, e[pair_index(data, (t, n))]) for t, n in LAW_POINTS}
+    slopes = {
+        f"{t:g},{n:g}": increment_slope(cohesion, e[pair_index(data, (t, n))] - e[k0]) for t, n in PAIRS[1:]
+    }
     return {
         "command": COMMANDS["pressure"],
         "grid": {
@@ -273,6 +295,7 @@ def pressure(data: report.SweepData, path: Path) -> dict:
         "interaction_vs_paper_pressure": interaction,
         "additivity_eq7_at_each_pressure": eq7,
         "compaction_law": laws,
+        "increment_against_cohesion": slopes,
         "overlaps": overlaps(path, data),
         "n_scenes": int(e.size),
         "n_blocked": int(np.sum(data.fields["blocked"])),
@@ -379,6 +402,15 @@ def tables(summary: dict) -> str:
                 eq7,
             ),
         ]
+        lines += ["", "## E₁ against cohesion: E₁ = c + k ln(F_coh/(pR²)/400), jackknife errors", ""]
+        lines += ["| (μ_t, μ_n) | c | k |", "|---|---|---|"]
+        for point, fit in s["increment_against_cohesion"].items():
+            if "skipped" in fit:
+                lines.append(f"| ({point}) | {fit['skipped']} | |")
+            else:
+                lines.append(
+                    f"| ({point}) | {fit['c']:.3f} ± {fit['c_err']:.3f} | {fit['k']:+.4f} ± {fit['k_err']:.4f} |"
+                )
         if "dt_control" in s:
             lines += ["", "## Time-step control: E(dt/2) − E(dt), paired by deposit", ""]
             lines += ["| (μ_t, μ_n) | p [F_coh/R²] | dt → dt/2 [τ] | ΔE |", "|---|---|---|---|"]
