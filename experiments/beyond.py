@@ -408,9 +408,8 @@ def tables(summary: dict) -> str:
             if "skipped" in fit:
                 lines.append(f"| ({point}) | {fit['skipped']} | |")
             else:
-                lines.append(
-                    f"| ({point}) | {fit['c']:.3f} ± {fit['c_err']:.3f} | {fit['k']:+.4f} ± {fit['k_err']:.4f} |"
-                )
+                c, k = f"{fit['c']:.3f} ± {fit['c_err']:.3f}", f"{fit['k']:+.4f} ± {fit['k_err']:.4f}"
+                lines.append(f"| ({point}) | {c} | {k} |")
         if "dt_control" in s:
             lines += ["", "## Time-step control: E(dt/2) − E(dt), paired by deposit", ""]
             lines += ["| (μ_t, μ_n) | p [F_coh/R²] | dt → dt/2 [τ] | ΔE |", "|---|---|---|---|"]
