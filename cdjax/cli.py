@@ -311,7 +311,7 @@ def _sweep(args: argparse.Namespace) -> int:
         print(f"interrupted; resume with: cdjax sweep --resume {combined}")
         return 130
     blocked = int(np.sum(res["blocked"]))
-    first = ", ".join(f"{k} {v:g}" for k, v in sweep.points(c)[0].values.items()) or "no axes"
+    first = sweep.points(c)[0].describe(seed=False) or "no axes"
     print(
         f"finished: {blocked}/{c.n_scenes} blocked, E = {res['porosity'].reshape(-1, g.seeds)[0].mean():.4f} "
         f"at the first grid point ({first}), wall {progress.wall_time:.0f} s -> {combined}"

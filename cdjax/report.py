@@ -609,12 +609,13 @@ def report_data(data: SweepData, out_dir: str | Path) -> list[Path]:
     """:func:`report` of loaded sweep data."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    written = {"points.md": points_markdown(data), "summary.json": json.dumps(summary(data), indent=2) + "\n"}
-    if additivity(data):
+    head = summary(data)  # its tables decide which files the grid has
+    written = {"points.md": points_markdown(data), "summary.json": json.dumps(head, indent=2) + "\n"}
+    if head["additivity"]:
         written["additivity.md"] = additivity_markdown(data)
-    if interactions(data):
+    if any(pair["rows"] for pair in head["interactions"]):
         written["interactions.md"] = interactions_markdown(data)
-    if table1(data):
+    if head["table1"]:
         written["table1.md"] = table1_markdown(data)
     for name, text in written.items():
         (out / name).write_text(text)

@@ -217,8 +217,10 @@ class ScenePoint:
     values: Mapping[str, float]
     seed: int
 
-    def describe(self) -> str:
-        return ", ".join([*(f"{k} {v:g}" for k, v in self.values.items()), f"seed {self.seed}"])
+    def describe(self, seed: bool = True) -> str:
+        """ "mu 0.3, mu_t 1, seed 4" (``seed``: with the deposit seed)."""
+        parts = [f"{k} {v:g}" for k, v in self.values.items()]
+        return ", ".join(parts + [f"seed {self.seed}"] * seed)
 
 
 def grid_points(config: SweepConfig) -> list[dict[str, float]]:
