@@ -182,7 +182,7 @@ def balance(active: np.ndarray, n_shards: int) -> np.ndarray:
     return order
 
 
-def _pad(tree: T, size: int) -> T:
+def pad(tree: T, size: int) -> T:
     """Pad a stacked batch to ``size`` scenes with copies of its last scene."""
     extra = size - batch_size(tree)
     if extra == 0:
@@ -243,7 +243,7 @@ def advance(
     layout = default_layout(mesh) if layout is None else Layout(layout)
     n_dev = mesh.devices.size
     padded = n_dev * math.ceil(size / n_dev)
-    models_p = _pad(models, padded)
+    models_p = pad(models, padded)
     length = int(max(1, min(chunk, int(budget.max(initial=0)))))
     done = np.zeros(size, np.int64)
     empty = empty_info(take(models, 0), take(states, 0))
@@ -256,7 +256,7 @@ def advance(
             *on_mesh(
                 (
                     _permute(models_p, order),
-                    _permute(_pad(states, padded), order),
+                    _permute(pad(states, padded), order),
                     jnp.asarray(todo[order], jnp.int32),
                 ),
                 mesh,

@@ -483,6 +483,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "sweep":
         _use_cpu_devices(args.cpu_devices or os.cpu_count() or 1)
+    elif args.command == "fit":  # the fit's deposits are split over the cores
+        _use_cpu_devices(os.cpu_count() or 1)
     try:
         return args.func(args)
     except InputError as err:  # FileFormatError included

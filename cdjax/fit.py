@@ -21,7 +21,10 @@ and a porosity target it is safeguarded: :func:`safeguarded_newton`).  A fit sto
 every target is met within its tolerance ("converged"), when a parameter sits on a
 bound and the step points outwards (confirmed by a secant for one free value, twice
 in a row for several; "unreachable", with the
-porosity at the bound), or after ``fit.max_iterations`` ("not converged").
+porosity at the bound), or after ``fit.max_iterations`` ("not converged").  Several free
+values that meet their targets but are not pinned down by them within the objective's
+sampling error (``fit.determined``, :func:`determination`) end "undetermined": the fit
+names the ridge direction instead of returning one point of it as the answer.
 """
 
 from __future__ import annotations
@@ -38,12 +41,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.sharding import PartitionSpec
 
 from cdjax import batch, buffers, derivatives, io, sweep
 from cdjax.compaction import CompactionConfig, build, deposit
 from cdjax.errors import InputError
 from cdjax.model import Model, State
 from cdjax.params import AT_LEAST_ONE, POSITIVE, SEEDS, SMOOTHING, Param, Rows
+from cdjax.report import mean_sem
 
 
 class Optimizer(enum.StrEnum):
@@ -86,6 +91,13 @@ class FitSettings:
     ).field()
     seed_average: SeedAverage = Param(  # noqa: RUF009
         SeedAverage.MEDIAN, "-", "how the seeds' derivatives are combined", kind=SeedAverage
+    ).field()
+    determined: float = Param(
+        0.1,
+        "-",
+        "largest standard error of a fitted value (the objective's SEM through the Jacobian) "
+        "with which several free values count as determined by their targets",
+        interval=POSITIVE,
     ).field()
 
 
@@ -139,8 +151,11 @@ class Step:
 
     @property
     def sem(self) -> float:
-        n = len(self.porosity)
-        return float(np.std(self.porosity, ddof=1) / math.sqrt(n)) if n > 1 else float("nan")
+        return mean_sem(self.porosity)[1]
+
+    @property
+    def sigma_sem(self) -> float:
+        return mean_sem(self.sigma_zz_plus)[1]
 
 
 @dataclasses.dataclass
@@ -148,7 +163,7 @@ class FitResult:
     groups: tuple[tuple[str, ...], ...]
     targets: Targets
     steps: list[Step]
-    status: str = "running"  # "converged", "unreachable", "not converged"
+    status: str = "running"  # "converged", "undetermined", "unreachable", "not converged"
     message: str = ""
 
     @property
@@ -175,38 +190,64 @@ def build_batch(config: FitConfig) -> tuple[Model, State]:
 
 
 def evaluator(
-    config: FitConfig, model: Model, groups: tuple[tuple[str, ...], ...]
-) -> Callable[[np.ndarray, State], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
-    """values (G,) → per-seed porosity and σ⁺_zz (S,), and their Jacobians (S, G).
+    config: FitConfig, model: Model, groups: tuple[tuple[str, ...], ...], derivative: bool = True
+) -> Callable[[np.ndarray, State], tuple[np.ndarray, ...]]:
+    """values (G,) → per-seed porosity and σ⁺_zz (S,), and (``derivative``) their
+    Jacobians (S, G).
 
-    Compiled once; the seeds run one after another (``lax.map``)."""
+    Compiled once.  The seeds are split over the devices (:func:`cdjax.batch.scene_mesh`:
+    one XLA CPU device per core) and run one after another on each (``lax.map``).
+    Without ``derivative`` the run carries no tangents: the objective alone, at the cost
+    of one plain simulation per seed (the derivative-free baselines use it).
+    """
     names = tuple(n for g in groups for n in g)
     column = np.array([k for k, g in enumerate(groups) for _ in g])
     n_steps = round(config.fit.horizon / config.solver.dt)
-    g = derivatives.jacobian_function(model, names, n_steps, config.piston.pressure, "forward")
     expand = jnp.asarray(np.eye(len(groups))[column])  # (P, G): names ← groups
+    if derivative:
+        g = derivatives.jacobian_function(model, names, n_steps, config.piston.pressure, "forward")
 
-    @jax.jit
-    def run(values: jax.Array, states: State) -> tuple[jax.Array, ...]:
-        def one(s: State) -> tuple[jax.Array, ...]:
+        def one(values: jax.Array, s: State) -> tuple[jax.Array, ...]:
             out, d, overflow = g(expand @ values, s)
             return out.porosity, out.sigma_zz_plus, d.porosity @ expand, d.sigma_zz_plus @ expand, overflow
 
-        return jax.lax.map(one, states)
+    else:
+        f = derivatives.outcome_function(model, names, n_steps, config.piston.pressure)
 
-    def evaluate(values: np.ndarray, states: State) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        e, s, de, ds, overflow = run(jnp.asarray(values, model.solver.dt.dtype), states)
-        if bool(np.any(np.asarray(overflow))):
+        def one(values: jax.Array, s: State) -> tuple[jax.Array, ...]:
+            out, overflow = f(expand @ values, s)
+            return out.porosity, out.sigma_zz_plus, overflow
+
+    mesh = batch.scene_mesh()
+    spec = PartitionSpec(batch.AXIS)
+
+    @jax.jit
+    def run(values: jax.Array, states: State) -> tuple[jax.Array, ...]:
+        def shard(v: jax.Array, s: State) -> tuple[jax.Array, ...]:
+            return jax.lax.map(lambda x: one(v, x), s)
+
+        mapped = jax.shard_map(
+            shard, mesh=mesh, in_specs=(PartitionSpec(), spec), out_specs=spec, check_vma=False
+        )
+        return mapped(values, states)
+
+    def evaluate(values: np.ndarray, states: State) -> tuple[np.ndarray, ...]:
+        n = batch.batch_size(states)
+        padded = batch.pad(states, mesh.size * math.ceil(n / mesh.size))
+        *outs, overflow = run(jnp.asarray(values, model.solver.dt.dtype), padded)
+        if bool(np.any(np.asarray(overflow)[:n])):
             raise InputError(
                 "a buffer overflowed in a fit run: raise fit.neighbor_factor (now "
                 f"{config.fit.neighbor_factor}) in the config."
             )
-        return tuple(np.asarray(a, np.float64) for a in (e, s, de, ds))  # type: ignore[return-value]
+        return tuple(np.asarray(a, np.float64)[:n] for a in outs)
 
     return evaluate
 
 
-def prepared(config: FitConfig, groups: tuple[tuple[str, ...], ...]) -> tuple[Callable, State]:
+def prepared(
+    config: FitConfig, groups: tuple[tuple[str, ...], ...], derivative: bool = True
+) -> tuple[Callable, State]:
     """The compiled :func:`evaluator` and the deposits of a fit, shared by fits whose
     simulations are the same (they differ only in targets or optimizer settings)."""
     f = config.fit
@@ -216,13 +257,15 @@ def prepared(config: FitConfig, groups: tuple[tuple[str, ...], ...]) -> tuple[Ca
             seeds=f.seeds, horizon=f.horizon, smoothing=f.smoothing, neighbor_factor=f.neighbor_factor
         ),
     )
-    return _prepared(simulation, groups)
+    return _prepared(simulation, groups, derivative)
 
 
 @functools.lru_cache(maxsize=4)
-def _prepared(config: FitConfig, groups: tuple[tuple[str, ...], ...]) -> tuple[Callable, State]:
+def _prepared(
+    config: FitConfig, groups: tuple[tuple[str, ...], ...], derivative: bool
+) -> tuple[Callable, State]:
     model, states = build_batch(config)
-    return evaluator(config, model, groups), states
+    return evaluator(config, model, groups, derivative), states
 
 
 def _loss(
@@ -255,6 +298,41 @@ def gauss_newton(step: Step, targets: Targets, settings: FitSettings) -> np.ndar
         jac.append(step.gradient_sigma / settings.sigma_tolerance)
     delta = -np.linalg.lstsq(np.array(jac), np.array(rows), rcond=None)[0]
     return np.clip(delta, -settings.max_step, settings.max_step)
+
+
+@dataclasses.dataclass(frozen=True)
+class Determination:
+    """How well the targets pin the free values down at a step: the standard errors
+    ``sem`` (G,) of the values, and the worst-determined direction ``direction`` (G,, unit)
+    with its standard error ``worst`` (inf where the targets are fewer than the free
+    values or the Jacobian is singular)."""
+
+    sem: np.ndarray
+    direction: np.ndarray
+    worst: float
+
+
+def determination(step: Step, targets: Targets) -> Determination:
+    """The free values' sampling error at ``step``: the objective's SEMs (porosity, and
+    σ⁺_zz when it is a target) mapped through the pseudo-inverse of the seed-combined
+    Jacobian J (targets × free values), C = J⁺ diag(SEM²) J⁺ᵀ.  Values along a direction
+    in which the targets hardly change (a ridge of equal targets) get a large error."""
+    rows, errors = [step.gradient_porosity], [step.sem]
+    if targets.sigma_zz_plus is not None:
+        rows.append(step.gradient_sigma)
+        errors.append(step.sigma_sem)
+    jac = np.array(rows, dtype=np.float64)
+    g = jac.shape[1]
+    sv = np.linalg.svd(jac, compute_uv=False) if np.all(np.isfinite(jac)) else np.zeros(1)
+    if len(rows) < g or sv[-1] <= 1e-12 * sv[0]:  # (sv[0] = 0: no derivative at all)
+        _, _, vt = np.linalg.svd(np.nan_to_num(jac))
+        return Determination(sem=np.full(g, np.inf), direction=vt[-1], worst=float("inf"))
+    inverse = np.linalg.pinv(jac)
+    cov = inverse @ np.diag(np.square(errors)) @ inverse.T
+    eigenvalues, vectors = np.linalg.eigh(cov)
+    return Determination(
+        sem=np.sqrt(np.diag(cov)), direction=vectors[:, -1], worst=float(np.sqrt(eigenvalues[-1]))
+    )
 
 
 #: Iterations without progress after which a target outside every bracket is given up.
@@ -367,8 +445,7 @@ def fit(
         )
         result.steps.append(step)
         if met(step, targets, settings):
-            result.status = "converged"
-            result.message = f"target met: mean porosity {step.mean:.4f} ± {step.sem:.4f} (sem)"
+            result.status, result.message = _verdict(result.groups, step, targets, settings)
             break
         gradient = d_loss_e * step.gradient_porosity + d_loss_s * step.gradient_sigma
         if settings.optimizer == "adam":
@@ -432,6 +509,29 @@ def fit(
     return result
 
 
+def _verdict(
+    groups: tuple[tuple[str, ...], ...], step: Step, targets: Targets, settings: FitSettings
+) -> tuple[str, str]:
+    """Status and message of a step that meets its targets: "converged", or with several
+    free values "undetermined" when the targets leave a direction of them free within
+    the objective's sampling error (:func:`determination`)."""
+    d = determination(step, targets)
+    names = [",".join(g) for g in groups]
+    errors = ", ".join(f"{n} ± {e:.2g}" for n, e in zip(names, d.sem, strict=True))
+    met_ = f"mean porosity {step.mean:.4f} ± {step.sem:.4f} (sem)"
+    if targets.sigma_zz_plus is not None:
+        met_ += f", sigma+ {float(np.mean(step.sigma_zz_plus)):.3f} ± {step.sigma_sem:.3f} p"
+    if len(groups) > 1 and not d.worst <= settings.determined:
+        along = ", ".join(f"{c:+.2f} {n}" for c, n in zip(d.direction, names, strict=True))
+        return "undetermined", (
+            f"targets met ({met_}), but they do not determine {names}: along the direction "
+            f"({along}) the objective's sampling error allows ±{d.worst:.2g} (fit.determined = "
+            f"{settings.determined}); the fitted point is one of a ridge of equally good "
+            "values: add a target that separates them or average more deposits"
+        )
+    return "converged", f"target met: {met_}; fitted values {errors} (sampling error)"
+
+
 def bisection(
     config: FitConfig,
     group: tuple[str, ...],
@@ -439,15 +539,15 @@ def bisection(
     lower: float = 0.0,
     upper: float | None = None,
 ) -> tuple[float, int, list[tuple[float, float]]]:
-    """Bisection on the fit's own objective (same seeds, horizon, smoothing): the
-    derivative-free baseline.  Evaluates both ends, then halves the bracket until the
+    """Bisection on the fit's own objective (same seeds, horizon, smoothing; runs without
+    tangents): the derivative-free baseline.  Evaluates both ends, then halves the bracket until the
     mean porosity is within ``fit.tolerance`` of the target (at most 30 halvings).
 
     Returns (value, simulations used, [(value, mean porosity) …]); value is NaN when
     the target is not bracketed by the ends (unreachable).
     """
     upper = config.fit.upper if upper is None else upper
-    evaluate, states = prepared(config, (group,))
+    evaluate, states = prepared(config, (group,), derivative=False)
     history: list[tuple[float, float]] = []
 
     def mean_at(x: float) -> float:
@@ -532,6 +632,7 @@ def save(path: str | Path, config: FitConfig, config_text: str, result: FitResul
 
 
 __all__ = [
+    "Determination",
     "FitConfig",
     "FitResult",
     "FitSettings",
@@ -540,6 +641,7 @@ __all__ = [
     "Step",
     "Targets",
     "bisection",
+    "determination",
     "fit",
     "parse_free",
     "prepared",

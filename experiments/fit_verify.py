@@ -1,25 +1,34 @@
-"""Verification of `cdjax fit`: fit, re-simulate on fresh seeds with the exact laws,
-compare with bisection.
+"""Verification of `cdjax fit`: fit, re-simulate on fresh deposits with the exact laws,
+compare the cost with bisection and with a derivative-free surrogate.
 
-    python experiments/fit_verify.py [--scene tiny] [--only NAME ...] [--report]
-    python experiments/fit_verify.py --bias NAME ...   # where a verification offset comes from
+    python experiments/fit_verify.py [--scene representative|tiny] [--only NAME ...] [--report]
+    python experiments/fit_verify.py --scene tiny --bias NAME ...   # where a verification offset comes from
 
-Every fit (FITS) runs :func:`cdjax.fit.fit` on the scene's fit objective (``fit.seeds``
-deposits, fixed horizon, smoothed laws), then :func:`cdjax.fit.verify` re-simulates the
-fitted value with the exact laws to the blocked state on 8 fresh deposits (seeds
-1000–1007), and :func:`cdjax.fit.bisection` counts the simulations that bisection on
-the same objective needs for the same tolerance.  A fit is within tolerance when the
-verified mean porosity is within ``fit.tolerance`` of the target, or within two
-standard errors of the mean when the seed spread is larger.
+Every fit of the scene (``Scene.fits``) runs :func:`cdjax.fit.fit` on the scene's fit
+objective (``fit.seeds`` deposits, fixed horizon), then :func:`cdjax.fit.verify`
+re-simulates the fitted value with the exact laws to the blocked state on
+``Scene.verify_seeds`` fresh deposits (seeds from 1000).  Two baselines on the same
+objective deposits, for one free value and a porosity target:
 
-Results: experiments/results/fit/ (summary.json with the keys of issue 6, README.md,
-fits.png).  Each fit's stages (fit, verification, bisection) are saved to experiments/results/fit/partial.json
-as they finish: a stopped study resumes at the stage it was in.
+* bisection (:func:`cdjax.fit.bisection`, fixed horizon, no tangents) to the same
+  ``fit.tolerance``;
+* the surrogate (:mod:`cdjax.surrogate`): the scene's grid sweep (``Scene.grid``, one
+  batched ``cdjax sweep`` of the free value on the objective's deposits, run to the
+  blocked state), interpolated to the target, then confirming batches on the same
+  deposits; its answer is verified on the same fresh deposits as the fit's.
+
+A verification passes when the verified mean porosity is within 0.01 of the target
+(``VERIFY_TOLERANCE``; the tiny scene's record also accepted two standard errors).
+
+Results: ``Scene.out`` (summary.json, fits.png; partial.json holds every finished stage of
+every fit, so a stopped study resumes at the stage it was in).  The representative
+scene needs its grid first: ``cdjax sweep configs/fit-grid.toml --out runs/fit/grid.h5``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -29,144 +38,141 @@ import jax
 import numpy as np
 
 from cdjax import config as cfgmod
-from cdjax import fit
-from cdjax.report import mean_sem as report_mean_sem
+from cdjax import fit, report, surrogate
+from cdjax.report import mean_sem
 
 ROOT = Path(__file__).resolve().parents[1]
-OUT = ROOT / "experiments" / "results" / "fit"
-PARTIAL = OUT / "partial.json"  # finished fits, committed: a later session resumes
-BIAS = OUT / "bias_check.json"  # bias_check of finished fits
-
-SCENES = {
-    # as experiments/gradient_quality.py: 40 spheres in 6R × 6R, K = 20.  The horizon must
-    # reach the blocked state: at (μ_t, μ_n) = (0.2, 0.4) these deposits block at
-    # 650–1100 τ (rest window included), and at 400 τ (the first run's horizon,
-    # results/fit/first_run_horizon400.json) their porosity is still 0.008 above its blocked
-    # value.  The seed spread of this scene is large (0.015–0.036 per deposit), so the
-    # objective averages 8 deposits and the fit stops within 0.005 of the target
-    "tiny": [
-        "scene.n_particles=40",
-        "scene.box=[6.0, 6.0]",
-        "piston.mass=57.6",
-        "solver.iterations=20",
-        "fit.horizon=1000.0",
-        "fit.seeds=8",
-        "fit.tolerance=0.005",
-    ],
-}
-VERIFY_SEEDS, FIRST_VERIFY_SEED = 8, 1000
-#: issue 6: the verified mean within 1% (absolute) of the target, or within two standard
-#: errors where the seed spread is larger
+RESULTS = ROOT / "experiments" / "results" / "fit"
+FIRST_VERIFY_SEED = 1000
+#: issue 21: a verification passes when |verified − target| ≤ 0.01
 VERIFY_TOLERANCE = 0.01
 
-
-def within_tolerance(mean: float, sem: float, target: float) -> bool:
-    return bool(abs(mean - target) <= max(VERIFY_TOLERANCE, 2 * sem))
-
-
-#: name → (free groups, target porosity, target σ⁺ or None, config overrides, start)
-FITS: dict[str, tuple[list[str], float, float | None, list[str], list[float] | None]] = {
-    **{f"mu_t_{e}": (["mu_t"], e, None, ["law.mu_n=0.0"], [0.3]) for e in (0.62, 0.70, 0.76)},
-    **{f"mu_n_{e}": (["mu_n"], e, None, ["law.mu_t=0.0"], [0.3]) for e in (0.62, 0.70, 0.76)},
-    "tied_0.76": (["mu_t,mu_n"], 0.76, None, [], [0.3]),
-    # (μ_t, μ_n) to a porosity and a σ⁺_zz together: the targets are the objective's
-    # values at REFERENCE (so a solution exists); the fit starts elsewhere
-    # σ⁺_zz of 8 tiny deposits has a standard error of ~0.2 p and jumps by ±0.5 p between
-    # neighbouring parameter values (first run, tolerance 0.1 p: not converged in 12
-    # iterations): the σ⁺ tolerance is set to the objective's resolution, 0.3 p
-    "two_target": (["mu_t", "mu_n"], float("nan"), float("nan"), ["fit.sigma_tolerance=0.3"], [0.5, 0.1]),
-    # the two fits whose verification missed or passed only by the two-sem rule, again
-    # with an objective of 16 deposits (half its seed variance): is the miss the
-    # objective's seed noise?
-    "mu_t_0.7_16seeds": (["mu_t"], 0.70, None, ["law.mu_n=0.0", "fit.seeds=16"], [0.3]),
-    "two_target_16seeds": (
-        ["mu_t", "mu_n"],
-        float("nan"),
-        float("nan"),
-        ["fit.sigma_tolerance=0.3", "fit.seeds=16"],
-        [0.5, 0.1],
-    ),
-}
+#: (free groups, target porosity, target σ⁺ or None, config overrides, start); a NaN
+#: target: the objective's values at REFERENCE (the two-target fit, so a solution exists)
+FitSpec = tuple[list[str], float, float | None, list[str], list[float] | None]
 REFERENCE = (0.2, 0.4)
 
 
-def fit_config(name: str, scene: str) -> fit.FitConfig:
-    """``configs/fit-small.toml`` with the scene's and the fit's overrides."""
-    config, _ = cfgmod.load(
-        fit.FitConfig, str(ROOT / "configs" / "fit-small.toml"), [*SCENES[scene], *FITS[name][3]]
-    )
+def _one_target_fits(mu_t: tuple[float, ...], mu_n: tuple[float, ...], tied: tuple[float, ...]) -> dict:
+    return {
+        **{f"mu_t_{e}": (["mu_t"], e, None, ["law.mu_n=0.0"], [0.3]) for e in mu_t},
+        **{f"mu_n_{e}": (["mu_n"], e, None, ["law.mu_t=0.0"], [0.3]) for e in mu_n},
+        **{f"tied_{e}": (["mu_t,mu_n"], e, None, [], [0.3]) for e in tied},
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    """A fit scene: its config and overrides, fresh deposits per verification, where
+    its results go, its surrogate grid (a sweep file, or None) and its fits."""
+
+    config: str
+    overrides: tuple[str, ...]
+    verify_seeds: int
+    out: Path
+    grid: Path | None
+    fits: dict[str, FitSpec]
+
+
+SCENES = {
+    # configs/fit.toml: N = 300 at the paper's areal density, K = 20 Nesterov, dt = 0.2 τ,
+    # 8 deposits per objective.  Targets from the scene's own curves (runs/fit/grid.h5):
+    # E(0, 0) = 0.66, E(μ_t, 0) rises to 0.85 at μ_t = 2, torsion alone saturates near
+    # 0.74, so 0.62 (μ_t) and 0.78 (μ_n) are out of reach
+    "representative": Scene(
+        config="configs/fit.toml",
+        overrides=(),
+        verify_seeds=16,
+        out=RESULTS,
+        grid=ROOT / "runs" / "fit" / "grid.h5",
+        fits={
+            **_one_target_fits(mu_t=(0.62, 0.72, 0.8), mu_n=(0.7, 0.78), tied=(0.78,)),
+            "two_target": (["mu_t", "mu_n"], float("nan"), float("nan"), [], [0.5, 0.1]),
+        },
+    ),
+    # 40 spheres in 6R × 6R, K = 20 plain Jacobi, dt = 0.1 τ (issue 6; kept in
+    # results/fit/tiny/).  The horizon must reach the blocked state: at (0.2, 0.4) these
+    # deposits block at 650–1100 τ.  σ⁺ of 8 tiny deposits has a standard error of ~0.2 p,
+    # so the two-target fits use a σ⁺ tolerance of 0.3 p
+    "tiny": Scene(
+        config="configs/fit-small.toml",
+        overrides=(
+            "scene.n_particles=40",
+            "scene.box=[6.0, 6.0]",
+            "piston.mass=57.6",
+            "solver.iterations=20",
+            "fit.horizon=1000.0",
+            "fit.seeds=8",
+            "fit.tolerance=0.005",
+        ),
+        verify_seeds=8,
+        out=RESULTS / "tiny",
+        grid=None,
+        fits={
+            **_one_target_fits(mu_t=(0.62, 0.7, 0.76), mu_n=(0.62, 0.7, 0.76), tied=(0.76,)),
+            "two_target": (
+                ["mu_t", "mu_n"],
+                float("nan"),
+                float("nan"),
+                ["fit.sigma_tolerance=0.3"],
+                [0.5, 0.1],
+            ),
+            "mu_t_0.7_16seeds": (["mu_t"], 0.70, None, ["law.mu_n=0.0", "fit.seeds=16"], [0.3]),
+            "two_target_16seeds": (
+                ["mu_t", "mu_n"],
+                float("nan"),
+                float("nan"),
+                ["fit.sigma_tolerance=0.3", "fit.seeds=16"],
+                [0.5, 0.1],
+            ),
+        },
+    ),
+}
+
+
+def within_tolerance(mean: float, target: float) -> bool:
+    return bool(abs(mean - target) <= VERIFY_TOLERANCE)
+
+
+def fit_config(scene: Scene, name: str) -> fit.FitConfig:
+    config, _ = cfgmod.load(fit.FitConfig, str(ROOT / scene.config), [*scene.overrides, *scene.fits[name][3]])
     return config
 
 
-def bias_check(name: str, scene: str, entry: dict, fresh: int = 32) -> dict:
-    """Where does a fit's verification offset come from?  The fitted value run to the
-    blocked state on the objective's own deposits (against the objective at the fixed
-    horizon: the horizon's bias) and on ``fresh`` fresh deposits from seed 1000 (the
-    verification's 8 among them: their sampling error)."""
-    config = fit_config(name, scene)
+def verified(config: fit.FitConfig, fitted: dict[str, float], scene: Scene, prefix: str = "verified") -> dict:
+    """``fitted`` run with the exact laws to the blocked state on the scene's fresh deposits."""
     t0 = time.perf_counter()
-    own = fit.verify(config, entry["fitted"], config.fit.seeds, config.scene.seed)
-    new = fit.verify(config, entry["fitted"], fresh, FIRST_VERIFY_SEED)
-    (own_mean, own_sem), (new_mean, new_sem) = (
-        report_mean_sem(own["porosity"]),
-        report_mean_sem(new["porosity"]),
-    )
+    v = fit.verify(config, fitted, scene.verify_seeds, FIRST_VERIFY_SEED)
+    mean, sem = mean_sem(v["porosity"])
+    sigma, sigma_sem = mean_sem(v["sigma_zz_plus"])
     return {
-        "objective_at_fitted": entry["trajectory"][-1]["porosity_mean"],
-        "own_deposits_blocked_mean": own_mean,
-        "own_deposits_blocked_sem": own_sem,
-        "own_deposits_blocked_all": bool(np.all(own["blocked"])),
-        "n_fresh": fresh,
-        "fresh_blocked_mean": new_mean,
-        "fresh_blocked_sem": new_sem,
-        "fresh_blocked_all": bool(np.all(new["blocked"])),
-        "fresh_porosity": new["porosity"].tolist(),
-        **(_reference_fresh(config, fresh) if name.startswith("two_target") else {}),
-        "wall_s": time.perf_counter() - t0,
+        f"{prefix}_mean": mean,
+        f"{prefix}_sem": sem,
+        f"{prefix}_all_blocked": bool(np.all(v["blocked"])),
+        f"{prefix}_sigma_zz_plus": sigma,
+        f"{prefix}_sigma_zz_plus_sem": sigma_sem,
+        f"{prefix}_porosity": v["porosity"].tolist(),
+        f"{prefix}_wall_s": time.perf_counter() - t0,
     }
 
 
-def _reference_fresh(config: fit.FitConfig, fresh: int) -> dict:
-    """The two-target fit's targets are the objective at REFERENCE: that point on the
-    same fresh deposits, to set its verification beside."""
-    ref = fit.verify(config, dict(zip(("mu_t", "mu_n"), REFERENCE, strict=True)), fresh, FIRST_VERIFY_SEED)
-    mean, sem = report_mean_sem(ref["porosity"])
-    sigma, sigma_sem = report_mean_sem(ref["sigma_zz_plus"])
-    return {
-        "reference_fresh_blocked_mean": mean,
-        "reference_fresh_blocked_sem": sem,
-        "reference_fresh_sigma_zz_plus_mean": sigma,
-        "reference_fresh_sigma_zz_plus_sem": sigma_sem,
-    }
-
-
-def one(name: str, scene: str, entry: dict, save: Callable[[dict], None]) -> dict:
-    """Fit ``name``, verify it, run its bisection baseline: three stages, each saved
-    (``save(entry)``) when done, so that a stopped study resumes at the stage it was in.
-    A complete entry has the key ``bisection_simulations``."""
-    free, target, sigma, _, start = FITS[name]
-    config = fit_config(name, scene)
+def one(name: str, scene: Scene, entry: dict, save: Callable[[dict], None]) -> dict:
+    """Fit ``name``, verify it, run its baselines: stages saved (``save(entry)``) as they
+    finish, so that a stopped study resumes at the stage it was in.  A complete entry
+    has the key ``complete``."""
+    free, target, sigma, _, start = scene.fits[name]
+    config = fit_config(scene, name)
     groups = fit.parse_free(free)
     if "status" not in entry:
         entry.update(_fit_stage(name, config, groups, target, sigma, start))
         save(entry)
-    target, sigma = entry["target_porosity"], entry["target_sigma_zz_plus"]
-    if entry["status"] == "converged" and "verified_mean" not in entry:
-        t0 = time.perf_counter()
-        v = fit.verify(config, entry["fitted"], VERIFY_SEEDS, FIRST_VERIFY_SEED)
-        mean, sem = report_mean_sem(v["porosity"])
-        entry.update(
-            verified_mean=mean,
-            verified_sem=sem,
-            verified_all_blocked=bool(np.all(v["blocked"])),
-            verified_sigma_zz_plus=float(np.mean(v["sigma_zz_plus"])),
-            within_tolerance=within_tolerance(mean, sem, target),
-            verify_wall_s=time.perf_counter() - t0,
-        )
+    target = entry["target_porosity"]
+    if entry["status"] in ("converged", "undetermined") and "verified_mean" not in entry:
+        entry.update(verified(config, entry["fitted"], scene))
+        entry["within_tolerance"] = within_tolerance(entry["verified_mean"], target)
         save(entry)
-    elif entry["status"] != "converged":
-        entry.update(verified_mean=None, verified_sem=None, within_tolerance=False)
-    if len(groups) == 1 and sigma is None:
+    one_value = len(groups) == 1 and entry["target_sigma_zz_plus"] is None
+    if one_value and "bisection_simulations" not in entry:
         t0 = time.perf_counter()
         value, sims, history = fit.bisection(config, groups[0], fit.Targets(porosity=target))
         entry.update(
@@ -175,10 +181,58 @@ def one(name: str, scene: str, entry: dict, save: Callable[[dict], None]) -> dic
             bisection_history=history,
             bisection_wall_s=time.perf_counter() - t0,
         )
-    else:
-        entry.update(bisection_simulations=None)
+        save(entry)
+    if one_value and scene.grid is not None and "surrogate_status" not in entry:
+        entry.update(_surrogate_stage(config, groups[0], target, scene))
+        save(entry)
+    if entry.get("surrogate_status") == "converged" and "surrogate_verified_mean" not in entry:
+        group = ",".join(groups[0])
+        entry.update(verified(config, {group: entry["surrogate_value"]}, scene, "surrogate_verified"))
+        entry["surrogate_within_tolerance"] = within_tolerance(entry["surrogate_verified_mean"], target)
+        save(entry)
+    entry["complete"] = True
     save(entry)
     return entry
+
+
+#: The fixed parameters of each free group's curve in the grid sweep.
+FIXED = {("mu_t",): {"mu_n": 0.0}, ("mu_n",): {"mu_t": 0.0}, ("mu_t", "mu_n"): {}}
+
+
+def _surrogate_stage(config: fit.FitConfig, group: tuple[str, ...], target: float, scene: Scene) -> dict:
+    """The grid's curve of ``group``, interpolated and confirmed on the objective's deposits.
+
+    The grid's cost is its share of the sweep: its scenes, and the sweep's wall time in
+    proportion of their steps (every scene of the batch ran in one program)."""
+    data = report.load(scene.grid)
+    seeds = data.n_seeds
+    if seeds != config.fit.seeds:
+        raise SystemExit(f"{scene.grid} has {seeds} deposits per point, the fit objective {config.fit.seeds}")
+    grid = surrogate.curve(data, group, FIXED[group])
+    share = float(np.sum(grid.steps) / np.sum(data.fields["steps"]))
+    name = ",".join(group)
+    walls: list[float] = []
+
+    def confirm(x: float) -> np.ndarray:
+        t0 = time.perf_counter()
+        e = fit.verify(config, {name: x}, config.fit.seeds, config.scene.seed)["porosity"]
+        walls.append(time.perf_counter() - t0)
+        print(f"  surrogate {name} = {x:.4f}: {np.mean(e):.4f}", flush=True)
+        return e
+
+    r = surrogate.fit(grid, group, target, config.fit.tolerance, confirm)
+    return {
+        "surrogate_status": r.status,
+        "surrogate_message": r.message,
+        "surrogate_value": None if np.isnan(r.value) else r.value,
+        "surrogate_simulations": r.simulations,
+        "surrogate_grid_simulations": r.grid_simulations,
+        "surrogate_grid_wall_s": share * float(data.attrs["wall_time_s"]),
+        "surrogate_confirm_wall_s": float(sum(walls)),
+        "surrogate_wall_s": share * float(data.attrs["wall_time_s"]) + float(sum(walls)),
+        "surrogate_table": r.table,
+        "surrogate_grid_all_blocked": bool(np.all(grid.blocked)),
+    }
 
 
 def _fit_stage(
@@ -202,12 +256,15 @@ def _fit_stage(
     def show(r: fit.FitResult) -> None:
         st = r.steps[-1]
         print(
-            f"  {name} step {len(r.steps)}: {st.values.tolist()} E = {st.mean:.4f} "
-            f"dE = {st.gradient_porosity.tolist()} {st.kind}",
+            f"  {name} step {len(r.steps)}: {st.values.tolist()} E = {st.mean:.4f} ± {st.sem:.4f} "
+            f"sigma+ = {np.mean(st.sigma_zz_plus):.3f} dE = {st.gradient_porosity.tolist()} {st.kind} "
+            f"{st.wall_s:.0f} s",
             flush=True,
         )
 
     result = fit.fit(config, groups, targets, start=None if start is None else np.array(start), on_step=show)
+    last = result.steps[-1]
+    d = fit.determination(last, targets)
     return {
         "free": [",".join(g) for g in groups],
         "target_porosity": target,
@@ -215,16 +272,16 @@ def _fit_stage(
         "status": result.status,
         "message": result.message,
         "fitted": result.fitted,
+        "fitted_sem": d.sem.tolist(),
         "simulations_used": result.simulations,
         "fit_wall_s": time.perf_counter() - t0,
         "trajectory": [_step_record(st) for st in result.steps],
-        "n_verify_seeds": VERIFY_SEEDS,
     }
 
 
 def _step_record(st: fit.Step) -> dict:
     """One fit iteration as saved in ``partial.json``."""
-    sigma_mean, sigma_sem = report_mean_sem(st.sigma_zz_plus)
+    sigma_mean, sigma_sem = mean_sem(st.sigma_zz_plus)
     return {
         "values": st.values.tolist(),
         "porosity_mean": st.mean,
@@ -232,104 +289,146 @@ def _step_record(st: fit.Step) -> dict:
         "sigma_zz_plus_mean": sigma_mean,
         "sigma_zz_plus_sem": sigma_sem,
         "gradient_porosity": st.gradient_porosity.tolist(),
+        "gradient_sigma_zz_plus": st.gradient_sigma.tolist(),
         "kind": st.kind,
+        "wall_s": st.wall_s,
     }
 
 
-def report(data: dict) -> None:
+#: summary.json's keys of each fit (issue 6's, and issue 21's cost fields).
+SUMMARY_KEYS = (
+    "free",
+    "target_porosity",
+    "target_sigma_zz_plus",
+    "status",
+    "message",
+    "fitted",
+    "fitted_sem",
+    "verified_mean",
+    "verified_sem",
+    "n_verify_seeds",
+    "within_tolerance",
+    "simulations_used",
+    "wall_s",
+    "bisection_simulations",
+    "bisection_value",
+    "bisection_wall_s",
+    "surrogate_status",
+    "surrogate_value",
+    "surrogate_simulations",
+    "surrogate_grid_simulations",
+    "surrogate_wall_s",
+    "surrogate_verified_mean",
+    "surrogate_verified_sem",
+    "surrogate_within_tolerance",
+)
+
+
+def report_files(scene_name: str, data: dict) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    OUT.mkdir(parents=True, exist_ok=True)
-    fits = [data[k] for k in FITS if k in data]
-    for f in fits:  # (recomputed: files from runs with another criterion)
+    scene = SCENES[scene_name]
+    scene.out.mkdir(parents=True, exist_ok=True)
+    names = [k for k in scene.fits if k in data]
+    fits = []
+    for n in names:
+        f = data[n]
+        config = fit_config(scene, n)
+        row = {"name": n, "scene": scene_name, "n_objective_seeds": config.fit.seeds}
+        row |= {k: f.get(k) for k in SUMMARY_KEYS}
+        row["wall_s"] = f.get("fit_wall_s")
+        row["n_verify_seeds"] = scene.verify_seeds if f.get("verified_mean") is not None else None
         if f.get("verified_mean") is not None:
-            ok = within_tolerance(f["verified_mean"], f["verified_sem"], f["target_porosity"])
-            f["within_tolerance"] = ok
-    keys = (
-        "free",
-        "target_porosity",
-        "target_sigma_zz_plus",
-        "fitted",
-        "verified_mean",
-        "verified_sem",
-        "n_verify_seeds",
-        "within_tolerance",
-        "simulations_used",
-        "bisection_simulations",
-        "status",
-        "message",
-    )
-    names = [k for k in FITS if k in data]
-    scene = data.get("meta", {}).get("scene", "tiny")
-    summary = {
-        "meta": data.get("meta", {}),
-        "fits": [
-            {"name": n, "objective_deposits": fit_config(n, scene).fit.seeds, **{k: f.get(k) for k in keys}}
-            for n, f in zip(names, fits, strict=True)
-        ],
-    }
-    benchlib.write_json(OUT / "summary.json", summary)
+            row["within_tolerance"] = within_tolerance(f["verified_mean"], f["target_porosity"])
+        fits.append(row)
+    benchlib.write_json(scene.out / "summary.json", {"meta": data.get("meta", {}), "fits": fits})
     fig, ax = plt.subplots(figsize=(6, 4))
-    for name in FITS:
-        if name in data:
-            traj = data[name]["trajectory"]
-            ax.plot(range(1, len(traj) + 1), [t["porosity_mean"] for t in traj], "o-", label=name)
-            ax.axhline(data[name]["target_porosity"], ls=":", lw=0.8, color=ax.lines[-1].get_color())
+    for name in names:
+        traj = data[name]["trajectory"]
+        ax.plot(range(1, len(traj) + 1), [t["porosity_mean"] for t in traj], "o-", label=name)
+        ax.axhline(data[name]["target_porosity"], ls=":", lw=0.8, color=ax.lines[-1].get_color())
     ax.set_xlabel("fit iteration")
     ax.set_ylabel("mean porosity of the fit objective")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(OUT / "fits.png", dpi=120)
+    fig.savefig(scene.out / "fits.png", dpi=120)
     plt.close(fig)
+
+
+def bias_check(scene: Scene, name: str, entry: dict, fresh: int = 32) -> dict:
+    """Where does a fit's verification offset come from?  The fitted value run to the
+    blocked state on the objective's own deposits (against the objective at the fixed
+    horizon: the horizon's bias) and on ``fresh`` fresh deposits from seed 1000."""
+    config = fit_config(scene, name)
+    t0 = time.perf_counter()
+    own = fit.verify(config, entry["fitted"], config.fit.seeds, config.scene.seed)
+    new = fit.verify(config, entry["fitted"], fresh, FIRST_VERIFY_SEED)
+    (own_mean, own_sem), (new_mean, new_sem) = mean_sem(own["porosity"]), mean_sem(new["porosity"])
+    return {
+        "objective_at_fitted": entry["trajectory"][-1]["porosity_mean"],
+        "own_deposits_blocked_mean": own_mean,
+        "own_deposits_blocked_sem": own_sem,
+        "own_deposits_blocked_all": bool(np.all(own["blocked"])),
+        "n_fresh": fresh,
+        "fresh_blocked_mean": new_mean,
+        "fresh_blocked_sem": new_sem,
+        "fresh_blocked_all": bool(np.all(new["blocked"])),
+        "fresh_porosity": new["porosity"].tolist(),
+        "wall_s": time.perf_counter() - t0,
+    }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scene", default="tiny", choices=sorted(SCENES))
+    ap.add_argument("--scene", default="representative", choices=sorted(SCENES))
     ap.add_argument("--only", nargs="*", help="run only these fits")
     ap.add_argument("--report", action="store_true", help="only write the report from the finished fits")
-    ap.add_argument(
-        "--bias", nargs="*", metavar="NAME", help="bias check of these finished fits (bias_check)"
-    )
+    ap.add_argument("--bias", nargs="*", metavar="NAME", help="bias check of these finished fits")
     args = ap.parse_args()
-    data = benchlib.read_json(PARTIAL, {})
+    scene = SCENES[args.scene]
+    partial = scene.out / "partial.json"
+    data = benchlib.read_json(partial, {})
     data.setdefault(
         "meta",
         {
             "scene": args.scene,
-            "overrides": SCENES[args.scene],
+            "config": scene.config,
+            "overrides": list(scene.overrides),
             "machine": benchlib.machine(),
             "jax_version": jax.__version__,
-            "verify_seeds": f"{FIRST_VERIFY_SEED}..",
+            "devices": len(jax.devices()),
+            "verify_seeds": f"{FIRST_VERIFY_SEED}..{FIRST_VERIFY_SEED + scene.verify_seeds - 1}",
         },
     )
     if args.bias is not None:  # (its own file: a fit may be writing partial.json meanwhile)
-        checks = benchlib.read_json(BIAS, {})
+        path = scene.out / "bias_check.json"
+        checks = benchlib.read_json(path, {})
         for name in args.bias:
             if name not in checks:
-                checks[name] = bias_check(name, args.scene, data[name])
-                benchlib.write_json(BIAS, checks)
+                checks[name] = bias_check(scene, name, data[name])
+                benchlib.write_json(path, checks)
             print(name, {k: v for k, v in checks[name].items() if k != "fresh_porosity"}, flush=True)
         return
     if not args.report:
-        for name in args.only or list(FITS):
-            if "bisection_simulations" in data.get(name, {}):
-                continue  # complete
+        for name in args.only or list(scene.fits):
+            if data.get(name, {}).get("complete"):
+                continue
 
             def save(entry: dict, name: str = name) -> None:
                 data[name] = entry
-                benchlib.write_json(PARTIAL, data)
+                benchlib.write_json(partial, data)
 
-            one(name, args.scene, data.get(name, {}), save)
+            one(name, scene, data.get(name, {}), save)
+            e = data[name]
             print(
-                f"{name}: {data[name]['status']} fitted {data[name]['fitted']} "
-                f"verified {data[name].get('verified_mean')}",
+                f"{name}: {e['status']} fitted {e['fitted']} verified {e.get('verified_mean')}; "
+                f"surrogate {e.get('surrogate_status')} {e.get('surrogate_value')}",
                 flush=True,
             )
-    report(data)
+    report_files(args.scene, data)
 
 
 if __name__ == "__main__":

@@ -155,7 +155,7 @@ def test_safeguarded_newton_at_a_bound_probes_then_reports_unreachable() -> None
 def test_bisection_counts_simulations_and_detects_unreachable(monkeypatch: pytest.MonkeyPatch) -> None:
     """Bisection on a synthetic objective E(μ) = 0.6 + 0.2·μ (2 seeds per evaluation)."""
 
-    def prepared(config, groups):
+    def prepared(config, groups, derivative=True):
         def evaluate(values, states):
             e = 0.6 + 0.2 * float(values[0])
             return np.array([e, e]), np.zeros(2), np.zeros((2, 1)), np.zeros((2, 1))
@@ -169,3 +169,49 @@ def test_bisection_counts_simulations_and_detects_unreachable(monkeypatch: pytes
     assert sims == 2 * len(history) and len(history) == 3  # both ends, then the midpoint 0.5
     value, sims, history = fit.bisection(config, ("mu_t",), fit.Targets(porosity=0.55))
     assert np.isnan(value) and len(history) == 2
+
+
+def _two(de: list[float], ds: list[float], spread_e: float = 0.006, spread_s: float = 0.1) -> fit.Step:
+    signs = np.array([-1.0, 1.0, -1.0, 1.0])
+    return fit.Step(
+        values=np.array([0.2, 0.4]),
+        porosity=0.78 + spread_e * signs,
+        sigma_zz_plus=1.4 + spread_s * signs,
+        gradient_porosity=np.array(de),
+        gradient_sigma=np.array(ds),
+        loss=0.0,
+        wall_s=0.0,
+    )
+
+
+def test_determination_maps_the_objectives_sampling_error_through_the_jacobian() -> None:
+    """Independent targets (E moves with μ_t only, σ⁺ with μ_n only): each value's error
+    is its target's SEM over its slope.  Parallel gradients (a ridge of equal targets):
+    the fit says the targets do not determine the values, and names the direction."""
+    targets = fit.Targets(porosity=0.78, sigma_zz_plus=1.4)
+    settings = fit.FitSettings(determined=0.1)
+    st = _two([0.1, 0.0], [0.0, 2.0])
+    sem_e, sem_s = st.sem, st.sigma_sem
+    assert sem_e == pytest.approx(0.006 * np.sqrt(4 / 3) / 2)
+    d = fit.determination(st, targets)
+    assert d.sem == pytest.approx([sem_e / 0.1, sem_s / 2.0])
+    assert d.worst == pytest.approx(max(sem_e / 0.1, sem_s / 2.0))
+    status, message = fit._verdict((("mu_t",), ("mu_n",)), st, targets, settings)
+    assert status == "converged" and "mu_t ±" in message  # errors 0.03, 0.025 < 0.1
+    # a ridge: σ⁺ changes along the same direction as E (rolling and torsion trade off)
+    ridge = _two([0.1, 0.05], [1.0, 0.5])
+    assert fit.determination(ridge, targets).worst == np.inf
+    status, message = fit._verdict((("mu_t",), ("mu_n",)), ridge, targets, settings)
+    assert status == "undetermined" and "do not determine" in message and "ridge" in message
+    # nearly a ridge: finite but large along (−0.45, +0.89), the direction of equal E
+    near = _two([0.1, 0.05], [1.0, 0.6])
+    d = fit.determination(near, targets)
+    assert 0.1 < d.worst < np.inf and abs(d.direction @ np.array([0.1, 0.05])) < 0.05
+    assert fit._verdict((("mu_t",), ("mu_n",)), near, targets, settings)[0] == "undetermined"
+    # two free values, one target: never determined
+    one = fit.Targets(porosity=0.78)
+    assert fit.determination(st, one).worst == np.inf
+    # one free value: converged with its error in the message
+    single = _step(0.2, 0.70, 0.5)
+    status, message = fit._verdict((("mu_t",),), single, fit.Targets(porosity=0.70), settings)
+    assert status == "converged" and "mu_t ± 0" in message

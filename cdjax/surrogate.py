@@ -1,0 +1,220 @@
+"""A derivative-free fit from one batched sweep: grid, interpolate, confirm.
+
+The baseline a user can run with the sweep alone (``cdjax sweep``, no derivatives):
+
+1. one batch over a grid of the free value on the fit's own deposits (``fit.seeds``
+   deposits from ``scene.seed``), each scene run to the blocked state;
+2. the seed-mean porosity along the grid (:func:`curve`) interpolated linearly to the
+   target between the neighbouring grid values that bracket it (:func:`crossing`);
+3. one confirming batch at the interpolated value on the same deposits
+   (:func:`cdjax.fit.verify`); when it misses the target by more than
+   ``fit.tolerance``, the confirmed point joins the table and step 2 is repeated, at
+   most ``confirmations`` batches in all (:func:`fit`).
+
+A target that no grid value brackets is *unreachable* within the grid's range, with the
+reason (every mean above it; every mean below it, the largest at an interior value:
+the porosity saturates).  One grid serves every target of the same free value, which is
+where this baseline is cheapest (``experiments/fit_verify.py`` compares its cost with
+the gradient fit and bisection).  One free value (or one tied group, μ_t = μ_n = μ̃)
+and a porosity target only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+
+from cdjax.errors import InputError
+from cdjax.params import SAME_VALUE
+from cdjax.report import SweepData, mean_sem
+
+
+@dataclasses.dataclass(frozen=True)
+class Curve:
+    """Porosity along a grid of one free value: ``values`` (V,) ascending, ``porosity``
+    and ``blocked`` per value and deposit (V, S), and the time steps each scene took
+    (``steps``, V × S, where the sweep recorded them: the grid's cost)."""
+
+    values: np.ndarray
+    porosity: np.ndarray
+    blocked: np.ndarray
+    steps: np.ndarray | None = None
+
+    @property
+    def mean(self) -> np.ndarray:
+        return np.mean(self.porosity, axis=1)
+
+    @property
+    def sem(self) -> np.ndarray:
+        return np.array([mean_sem(row)[1] for row in self.porosity])
+
+
+def curve(data: SweepData, group: Sequence[str], fixed: Mapping[str, float] | None = None) -> Curve:
+    """The points of sweep ``data`` where the names of ``group`` share one value (the
+    free value; a tied group ``("mu_t", "mu_n")`` takes the diagonal) and every parameter
+    of ``fixed`` has the given value (e.g. ``{"mu_n": 0.0}`` for μ_t alone).  Parameters
+    off the grid take their value from the stored config."""
+    fixed = dict(fixed or {})
+    xs, rows, blocked, steps = [], [], [], []
+    for idx, point in data.grid():
+        merged = {**data.off_grid, **point}
+        missing = [n for n in (*group, *fixed) if n not in merged]
+        if missing:
+            raise InputError(f"the sweep has no value of {missing}: it is not a grid of {list(group)}.")
+        x = merged[group[0]]
+        if not all(np.isclose(merged[n], x, **SAME_VALUE) for n in group[1:]):
+            continue
+        if not all(np.isclose(merged[k], v, **SAME_VALUE) for k, v in fixed.items()):
+            continue
+        xs.append(x)
+        rows.append(data.fields["porosity"][idx])
+        blocked.append(data.fields["blocked"][idx])
+        steps.append(data.fields["steps"][idx] if "steps" in data.fields else None)
+    name = ",".join(group)
+    if len(xs) < 2:
+        raise InputError(
+            f"the sweep holds {len(xs)} point(s) with {name} free and {fixed or 'nothing else'} fixed; "
+            "a surrogate needs a grid of at least 2 values of the free parameter."
+        )
+    order = np.argsort(xs)
+    values = np.asarray(xs)[order]
+    if np.any(np.isclose(np.diff(values), 0.0, **SAME_VALUE)):
+        raise InputError(
+            f"the sweep holds several points at one value of {name} with {fixed or 'nothing'} fixed: "
+            "fix the other gridded parameters (argument fixed)."
+        )
+    return Curve(
+        values=values,
+        porosity=np.asarray(rows)[order],
+        blocked=np.asarray(blocked)[order],
+        steps=np.asarray(steps)[order] if "steps" in data.fields else None,
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class Crossing:
+    """Where a table of (value, mean porosity) crosses the target.
+
+    ``value`` is NaN when no pair of neighbouring values brackets the target
+    (``reachable`` false, ``message`` says why)."""
+
+    value: float
+    reachable: bool
+    message: str
+
+
+def crossing(values: np.ndarray, means: np.ndarray, sems: np.ndarray, target: float, name: str) -> Crossing:
+    """Linear interpolation of ``means`` (at ascending ``values``) to ``target`` between
+    the first pair of neighbours on opposite sides of it (a value that hits the target
+    exactly is returned as is).  Several crossings (a noisy plateau) are reported in the
+    message; the first is taken."""
+    values, means = np.asarray(values, float), np.asarray(means, float)
+    r = means - target
+    hits = [k for k in range(len(values) - 1) if r[k] == 0 or r[k] * r[k + 1] < 0]
+    if r[-1] == 0:
+        hits.append(len(values) - 1)
+    if not hits:
+        lo, hi = int(np.argmin(means)), int(np.argmax(means))
+        if r[lo] > 0:
+            k, reason = lo, f"the lowest mean porosity on the grid, {means[lo]:.4f} ± {sems[lo]:.4f}"
+        else:
+            where = "saturates at" if 0 < hi < len(values) - 1 else "reaches at most"
+            k, reason = hi, f"the mean porosity {where} {means[hi]:.4f} ± {sems[hi]:.4f}"
+        return Crossing(
+            value=float("nan"),
+            reachable=False,
+            message=(
+                f"cannot reach the target {target}: {reason} ({name} = {values[k]:g}) lies on the "
+                f"{'high' if r[k] > 0 else 'low'} side, and no value of the grid "
+                f"[{values[0]:g}, {values[-1]:g}] comes across it"
+            ),
+        )
+    k = hits[0]
+    if r[k] == 0 or k == len(values) - 1:
+        x = float(values[k])
+    else:
+        x = float(values[k] - r[k] * (values[k + 1] - values[k]) / (r[k + 1] - r[k]))
+    note = f" (the grid crosses it {len(hits)} times: the first crossing is taken)" if len(hits) > 1 else ""
+    return Crossing(value=x, reachable=True, message=f"interpolated {name} = {x:.4g}{note}")
+
+
+@dataclasses.dataclass
+class SurrogateResult:
+    """A surrogate fit: ``status`` "converged", "unreachable" or "not converged"; the
+    table of (value, mean porosity, sem) it interpolated on (grid, then confirmations)."""
+
+    group: tuple[str, ...]
+    target: float
+    value: float
+    status: str
+    message: str
+    grid_simulations: int
+    confirm_simulations: int
+    table: list[tuple[float, float, float]]
+    confirmed: list[tuple[float, float, float]]
+
+    @property
+    def simulations(self) -> int:
+        return self.grid_simulations + self.confirm_simulations
+
+
+def fit(
+    grid: Curve,
+    group: Sequence[str],
+    target: float,
+    tolerance: float,
+    confirm: Callable[[float], np.ndarray],
+    confirmations: int = 2,
+) -> SurrogateResult:
+    """Interpolate ``grid`` to ``target`` and confirm (module docstring).
+
+    ``confirm(value)`` runs the confirming batch and returns the per-deposit blocked
+    porosities on the grid's deposits (e.g. :func:`cdjax.fit.verify`'s ``porosity``).
+    Converged when a confirmation is within ``tolerance`` of the target.
+    """
+    if not 0 < target < 1:
+        raise InputError(f"the target porosity must lie in (0, 1), got {target}.")
+    if confirmations < 1:
+        raise InputError(f"confirmations must be >= 1, got {confirmations}.")
+    name = ",".join(group)
+    seeds = grid.porosity.shape[1]
+    table = [(float(x), float(m), float(s)) for x, m, s in zip(grid.values, grid.mean, grid.sem, strict=True)]
+    result = SurrogateResult(
+        group=tuple(group),
+        target=target,
+        value=float("nan"),
+        status="not converged",
+        message="",
+        grid_simulations=grid.porosity.size,
+        confirm_simulations=0,
+        table=table,
+        confirmed=[],
+    )
+    for _ in range(confirmations):
+        xs, ms, ss = (np.array(c) for c in zip(*sorted(result.table), strict=True))
+        cross = crossing(xs, ms, ss, target, name)
+        if not cross.reachable:
+            result.status, result.message = "unreachable", cross.message
+            return result
+        e = np.asarray(confirm(cross.value), float)
+        mean, sem = mean_sem(e)
+        result.confirm_simulations += len(e)
+        result.confirmed.append((cross.value, mean, sem))
+        result.table.append((cross.value, mean, sem))
+        result.value = cross.value
+        if abs(mean - target) <= tolerance:
+            result.status = "converged"
+            result.message = (
+                f"target met: {cross.message}, confirmed {mean:.4f} ± {sem:.4f} (sem) on {seeds} deposits"
+            )
+            return result
+    result.message = (
+        f"no confirmation within {tolerance} of {target} in {confirmations} batches: last {name} = "
+        f"{result.value:.4g} gave {result.confirmed[-1][1]:.4f}"
+    )
+    return result
+
+
+__all__ = ["Crossing", "Curve", "SurrogateResult", "crossing", "curve", "fit"]

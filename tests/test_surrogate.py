@@ -1,0 +1,102 @@
+"""The derivative-free surrogate fit (cdjax.surrogate): curves out of a sweep's grid,
+interpolation to the target, confirmation, unreachable targets with their reason."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cdjax import InputError, report, surrogate
+
+GRID = np.array([0.0, 0.1, 0.2, 0.5, 1.0, 2.0])
+
+
+def rolling(x: np.ndarray) -> np.ndarray:
+    """A saturating curve like E(μ_t, 0): 0.66 + 0.2 (1 − e^(−3x))."""
+    return 0.66 + 0.2 * (1.0 - np.exp(-3.0 * np.asarray(x, float)))
+
+
+def _curve(e: np.ndarray, spread: float = 0.004) -> surrogate.Curve:
+    offsets = spread * np.array([-1.0, 1.0, -0.5, 0.5])  # four deposits, mean zero
+    return surrogate.Curve(GRID, e[:, None] + offsets[None, :], np.ones((len(GRID), 4), bool))
+
+
+def test_crossing_interpolates_between_the_bracketing_neighbours() -> None:
+    e = 0.6 + 0.2 * GRID  # linear: interpolation is exact
+    sem = np.zeros_like(e)
+    assert surrogate.crossing(GRID, e, sem, 0.7, "mu_t").value == pytest.approx(0.5)
+    assert surrogate.crossing(GRID, e, sem, 0.75, "mu_t").value == pytest.approx(0.75)
+    assert surrogate.crossing(GRID, e, sem, 0.6, "mu_t").value == 0.0  # a grid value hit exactly
+    assert surrogate.crossing(GRID, e, sem, 1.0, "mu_t").value == 2.0
+    # a noisy plateau crossed three times: the first crossing, and the message says so
+    noisy = np.array([0.70, 0.72, 0.731, 0.729, 0.7305, 0.732])
+    c = surrogate.crossing(GRID, noisy, sem, 0.730, "mu_n")
+    assert c.value == pytest.approx(0.1 + 0.1 * 0.010 / 0.011) and "3 times" in c.message
+
+
+def test_targets_out_of_the_grid_are_unreachable_with_their_reason() -> None:
+    e = rolling(GRID)
+    low = surrogate.crossing(GRID, e, np.full(6, 0.003), 0.60, "mu_t")
+    assert not low.reachable and np.isnan(low.value)
+    assert "lowest mean porosity on the grid, 0.6600" in low.message and "mu_t = 0" in low.message
+    plateau = np.array([0.66, 0.69, 0.71, 0.73, 0.735, 0.733])  # the torsion curve: maximum inside
+    high = surrogate.crossing(GRID, plateau, np.full(6, 0.003), 0.80, "mu_n")
+    assert not high.reachable and "saturates at 0.7350" in high.message and "mu_n = 1" in high.message
+
+
+def test_surrogate_fit_converges_on_a_curved_objective() -> None:
+    """Linear interpolation on the grid misses a curved E(μ_t); the confirmed points join
+    the table until one is within tolerance.  Confirmation batches are counted."""
+    calls = []
+
+    def confirm(x: float) -> np.ndarray:
+        calls.append(x)
+        return rolling(np.array([x]))[0] + 0.004 * np.array([-1.0, 1.0, -0.5, 0.5])
+
+    target = 0.78
+    exact = -np.log(1.0 - (target - 0.66) / 0.2) / 3.0  # 0.3054
+    r = surrogate.fit(_curve(rolling(GRID)), ("mu_t",), target, 0.002, confirm, confirmations=4)
+    assert r.status == "converged", r.message
+    assert abs(rolling(np.array([r.value]))[0] - target) <= 0.002
+    assert r.value == pytest.approx(exact, abs=0.02)
+    assert len(calls) >= 2  # the first interpolation (between 0.2 and 0.5) misses by > 0.002
+    assert r.grid_simulations == 24 and r.confirm_simulations == 4 * len(calls)
+    assert r.simulations == 24 + 4 * len(calls)
+    # one batch allowed and it misses: not converged, the miss named
+    r1 = surrogate.fit(_curve(rolling(GRID)), ("mu_t",), target, 0.0001, confirm, confirmations=1)
+    assert r1.status == "not converged" and "1 batches" in r1.message
+    # unreachable: decided on the grid alone, no confirming batch
+    calls.clear()
+    r2 = surrogate.fit(_curve(rolling(GRID)), ("mu_t",), 0.62, 0.005, confirm)
+    assert r2.status == "unreachable" and r2.confirm_simulations == 0 and not calls
+    with pytest.raises(InputError, match="target porosity"):
+        surrogate.fit(_curve(rolling(GRID)), ("mu_t",), 1.5, 0.005, confirm)
+
+
+def test_curve_takes_the_free_value_out_of_a_zipped_grid() -> None:
+    """The fit scene's grid (configs/fit-grid.toml): μ_t alone, μ_n alone and μ_t = μ_n
+    zipped into one axis; a μ_t-only grid with μ_n from [law]."""
+    g = [0.0, 0.5, 1.0]
+    mu_t = np.array([*g, 0.0, 0.0, 0.5, 1.0])
+    mu_n = np.array([0.0, 0.0, 0.0, 0.5, 1.0, 0.5, 1.0])
+    e = 0.6 + 0.2 * mu_t + 0.1 * mu_n
+    fields = {"porosity": e[:, None] + np.array([0.0, 0.01]), "blocked": np.ones((7, 2), bool)}
+    config = "[scene]\nn_particles = 24\n[law]\nmu = 0.3\nmu_t = 0.0\nmu_n = 0.0\n"
+    data = report.SweepData((("mu_t", "mu_n"),), {"mu_t": mu_t, "mu_n": mu_n}, fields, {"config": config})
+    c = surrogate.curve(data, ("mu_t",), {"mu_n": 0.0})
+    assert c.values.tolist() == g and c.mean == pytest.approx(0.6 + 0.2 * np.array(g) + 0.005)
+    c = surrogate.curve(data, ("mu_n",), {"mu_t": 0.0})
+    assert c.values.tolist() == g and c.mean == pytest.approx(0.605 + 0.1 * np.array(g))
+    c = surrogate.curve(data, ("mu_t", "mu_n"))  # the diagonal, (0, 0) included
+    assert c.values.tolist() == g and c.mean == pytest.approx(0.605 + 0.3 * np.array(g))
+    assert c.sem == pytest.approx(0.005)
+    with pytest.raises(InputError, match="several points"):
+        surrogate.curve(data, ("mu_t",))  # (0, 0), (0, 0.5), (0, 1): μ_n not fixed
+    with pytest.raises(InputError, match="no value of"):
+        surrogate.curve(data, ("d_coh",))
+    with pytest.raises(InputError, match="at least 2 values"):
+        surrogate.curve(data, ("mu_t",), {"mu_n": 0.3})
+    only_t = report.SweepData(
+        (("mu_t",),), {"mu_t": np.array(g)}, {k: v[:3] for k, v in fields.items()}, {"config": config}
+    )
+    assert surrogate.curve(only_t, ("mu_t",), {"mu_n": 0.0}).values.tolist() == g
