@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from jax.sharding import PartitionSpec
+from jax.sharding import Mesh, PartitionSpec
 
 from cdjax import batch, buffers, derivatives, io, sweep
 from cdjax.compaction import CompactionConfig, build, deposit
@@ -190,13 +190,18 @@ def build_batch(config: FitConfig) -> tuple[Model, State]:
 
 
 def evaluator(
-    config: FitConfig, model: Model, groups: tuple[tuple[str, ...], ...], derivative: bool = True
+    config: FitConfig,
+    model: Model,
+    groups: tuple[tuple[str, ...], ...],
+    derivative: bool = True,
+    mesh: Mesh | None = None,
 ) -> Callable[[np.ndarray, State], tuple[np.ndarray, ...]]:
     """values (G,) → per-seed porosity and σ⁺_zz (S,), and (``derivative``) their
     Jacobians (S, G).
 
-    Compiled once.  The seeds are split over the devices (:func:`cdjax.batch.scene_mesh`:
-    one XLA CPU device per core) and run one after another on each (``lax.map``).
+    Compiled once.  The seeds are split over the devices of ``mesh`` (default
+    :func:`cdjax.batch.scene_mesh`: every device, one XLA CPU device per core) and run
+    one after another on each (``lax.map``).
     Without ``derivative`` the run carries no tangents: the objective alone, at the cost
     of one plain simulation per seed (the derivative-free baselines use it).
     """
@@ -218,7 +223,7 @@ def evaluator(
             out, overflow = f(expand @ values, s)
             return out.porosity, out.sigma_zz_plus, overflow
 
-    mesh = batch.scene_mesh()
+    mesh = batch.scene_mesh() if mesh is None else mesh
     spec = PartitionSpec(batch.AXIS)
 
     @jax.jit

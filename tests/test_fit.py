@@ -3,6 +3,12 @@ to be unreachable, the result file holds the trajectory, bad input is refused.""
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
 import numpy as np
 import pytest
 
@@ -215,3 +221,52 @@ def test_determination_maps_the_objectives_sampling_error_through_the_jacobian()
     single = _step(0.2, 0.70, 0.5)
     status, message = fit._verdict((("mu_t",),), single, fit.Targets(porosity=0.70), settings)
     assert status == "converged" and "mu_t ± 0" in message
+
+
+SHARDED_FIT = textwrap.dedent(
+    """
+    import json
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    from cdjax import batch, fit
+    from cdjax import config as cfgmod
+    extra = ["fit.seeds=3", "fit.horizon=20.0"]
+    config, _ = cfgmod.load(fit.FitConfig, "configs/fit-small.toml", {small!r} + extra)
+    model, states = fit.build_batch(config)
+    groups = (("mu_t",),)
+    x = np.array([0.2])
+    two = fit.evaluator(config, model, groups)(x, states)
+    one = fit.evaluator(config, model, groups, mesh=batch.scene_mesh(jax.devices()[:1]))(x, states)
+    plain = fit.evaluator(config, model, groups, derivative=False)(x, states)
+    print(json.dumps({{
+        "devices": len(jax.devices()),
+        "shapes": [list(a.shape) for a in two],
+        "max_diff": max(float(np.max(np.abs(a - b))) for a, b in zip(two, one)),
+        "plain_diff": max(float(np.max(np.abs(a - b))) for a, b in zip(two[:2], plain)),
+        "spread": float(np.ptp(two[0])),
+    }}))
+    """
+)
+
+
+@pytest.mark.slow
+def test_fit_deposits_split_over_two_devices_equal_one_device() -> None:
+    """3 deposits (padded to 4) over 2 host devices: the same porosities and Jacobians as
+    on one device, and the run without tangents the same objective."""
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    out = subprocess.run(
+        [sys.executable, "-c", SHARDED_FIT.format(small=SMALL)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result["devices"] == 2
+    assert result["shapes"] == [[3], [3], [3, 1], [3, 1]]
+    assert result["spread"] > 1e-4  # three different deposits
+    assert result["max_diff"] < 1e-10
+    assert result["plain_diff"] < 1e-10

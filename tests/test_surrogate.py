@@ -3,6 +3,8 @@ interpolation to the target, confirmation, unreachable targets with their reason
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -100,3 +102,26 @@ def test_curve_takes_the_free_value_out_of_a_zipped_grid() -> None:
         (("mu_t",),), {"mu_t": np.array(g)}, {k: v[:3] for k, v in fields.items()}, {"config": config}
     )
     assert surrogate.curve(only_t, ("mu_t",), {"mu_n": 0.0}).values.tolist() == g
+
+
+def test_the_fit_grid_runs_on_the_fit_objectives_deposits() -> None:
+    """configs/fit-grid.toml is the surrogate grid of configs/fit.toml: the same scene,
+    deposits, law (but the gridded thresholds), load, solver and rest criterion, and the
+    fit objective's deposits."""
+    from cdjax import config as cfgmod
+    from cdjax import fit, sweep
+
+    f, _ = cfgmod.load(fit.FitConfig, "configs/fit.toml", [])
+    g, _ = cfgmod.load(sweep.SweepConfig, "configs/fit-grid.toml", [])
+    for section in ("scene", "deposit", "piston", "solver", "output"):
+        assert getattr(f, section) == getattr(g, section), section
+    assert dataclasses.replace(f.law, mu_t=0.0, mu_n=0.0) == g.law
+    assert g.sweep.seeds == f.fit.seeds
+    assert dataclasses.replace(g.rest, max_time=f.rest.max_time) == f.rest
+    # the paper's areal density and load per piston mass
+    lx, ly = f.scene.box
+    assert f.scene.n_particles / (lx * ly) == pytest.approx(1015 / 625, rel=0.002)
+    assert f.piston.pressure * lx * ly / f.piston.mass == pytest.approx(0.0025 * 625 / 1000)
+    values = {(p["mu_t"], p["mu_n"]) for p in sweep.grid_points(g)}
+    line = (0.0, 0.1, 0.2, 0.3, 0.5, 1.0, f.fit.upper)
+    assert values == {(x, 0.0) for x in line} | {(0.0, x) for x in line} | {(x, x) for x in line}
