@@ -182,8 +182,10 @@ def share(
         )
         for m, s in pairs
     ]
+    # (counted on the shared lists: one array shape for every scene, so the count's
+    # operations compile once, not once per scene's own capacity)
     needed = max(
-        count_contacts(m, s.position, s.piston_height, nb) for (m, s), nb in zip(pairs, fresh, strict=True)
+        count_contacts(m, s.position, s.piston_height, nb) for (m, s), nb in zip(pairs, shared, strict=True)
     )
     slots = max(
         min_contact_capacity,

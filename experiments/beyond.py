@@ -244,9 +244,52 @@ def overlaps(path: Path, data: report.SweepData) -> list[dict]:
     ]
 
 
-def pressure(data: report.SweepData, path: Path) -> dict:
-    """E(p, μ_t, μ_n); the torques' increments against F_coh/(pR²); the compaction law."""
+#: A scene that is not blocked counts as *frozen* when its porosity changed by less than
+#: FROZEN_CHANGE over its last FROZEN_WINDOW τ.
+FROZEN_WINDOW, FROZEN_CHANGE = 500.0, 1e-3
+
+
+def unblocked(path: Path, data: report.SweepData) -> tuple[list[dict], np.ndarray]:
+    """Every scene that is not blocked: its grid point, seed, time reached, porosity and
+    its change over the last FROZEN_WINDOW τ, the piston's height range over that window.
+    Also the porosity array with these scenes' last porosity where they are frozen
+    (blocked scenes as they are, NaN elsewhere)."""
+    import h5py
+
     e = blocked_porosity(data)
+    rows = []
+    with h5py.File(path) as f:
+        shape = f["porosity"].shape
+        for b, idx in enumerate(np.ndindex(*shape)):
+            if data.fields["blocked"][idx]:
+                continue
+            g = f[f"series/scene_{b:03d}"]
+            t, por, h = g["time"][()], g["porosity"][()], g["piston_height"][()]
+            late = t >= t[-1] - FROZEN_WINDOW
+            change = float(por[-1] - por[late][0])
+            frozen = t[-1] - t[0] >= FROZEN_WINDOW and abs(change) < FROZEN_CHANGE
+            point = {n: float(data.values[n][idx[k]]) for k, axis in enumerate(data.axes) for n in axis}
+            rows.append(
+                {
+                    **point,
+                    "seed": idx[-1],
+                    "time": float(t[-1]),
+                    "porosity": float(por[-1]),
+                    "porosity_change": change,
+                    "piston_range_R": float(np.ptp(h[late])),
+                    "frozen": bool(frozen),
+                }
+            )
+            if frozen:
+                e[idx] = por[-1]
+    return rows, e
+
+
+def pressure(data: report.SweepData, path: Path, e: np.ndarray | None = None) -> dict:
+    """E(p, μ_t, μ_n); the torques' increments against F_coh/(pR²); the compaction law.
+
+    ``e``: the porosities to use (default: the blocked scenes', NaN elsewhere)."""
+    e = blocked_porosity(data) if e is None else e
     kp, kt = axis_of(data, "pressure"), axis_of(data, "mu_t")
     e = np.moveaxis(e, (kt, kp), (0, 1))  # (pair, pressure, seed)
     p = data.values["pressure"]
@@ -418,27 +461,52 @@ def tables(summary: dict) -> str:
                 lines.append(
                     f"| {point} | {r['pressure']:g} | {r['study_dt']:g} → {r['dt']:g} | {_pm(r['dE'], 4)} |"
                 )
-        lines += ["", "## Compaction law fits", ""]
-        lines += [
-            "| (μ_t, μ_n) | E∞ | p* [F_coh/R²] | α | χ²/dof | log law a, b | χ²/dof |",
-            "|---|---|---|---|---|---|---|",
-        ]
-        for point, law in s["compaction_law"].items():
-            if "skipped" in law:
-                lines.append(f"| ({point}) | {law['skipped']} | | | | | |")
-                continue
-            w, g = law["power_law"], law["log_law"]
-            cells = [
-                f"({point})",
-                f"{w['E_inf']:.3f} ± {w['E_inf_err']:.3f}",
-                f"{w['p_star']:.2e} ± {w['p_star_err']:.1e}",
-                f"{w['alpha']:.3f} ± {w['alpha_err']:.3f}",
-                f"{w['chi2_per_dof']:.2f}",
-                f"{g['a']:.3f} ± {g['a_err']:.3f}, {g['b']:.4f} ± {g['b_err']:.4f}",
-                f"{g['chi2_per_dof']:.2f}",
+        lines += ["", "## Compaction law fits (blocked scenes)", "", *_law_table(s["compaction_law"])]
+        if "unblocked" in s:
+            lines += ["", "## Scenes not blocked when the sweep ended", ""]
+            lines += [
+                "| (μ_t, μ_n) | p [F_coh/R²] | seed | t [τ] | E "
+                f"| E change over the last {FROZEN_WINDOW:g} τ | piston range [R] | frozen |",
+                "|---|---|---|---|---|---|---|---|",
             ]
-            lines.append("| " + " | ".join(cells) + " |")
+            for r in s["unblocked"]:
+                lines.append(
+                    f"| ({r['mu_t']:g}, {r['mu_n']:g}) | {r['pressure']:g} | {r['seed']} | {r['time']:.0f} "
+                    f"| {r['porosity']:.4f} | {r['porosity_change']:+.1e} | {r['piston_range_R']:.3f} "
+                    f"| {'yes' if r['frozen'] else 'no'} |"
+                )
+            lines += [
+                "",
+                "## Compaction law fits with the frozen scenes "
+                f"(|ΔE| < {FROZEN_CHANGE:g} over {FROZEN_WINDOW:g} τ)",
+                "",
+                *_law_table(s["with_frozen"]["compaction_law"]),
+            ]
     return "\n".join(lines) + "\n"
+
+
+def _law_table(laws: dict) -> list[str]:
+    """The compaction-law fits of each (μ_t, μ_n) point as markdown table rows."""
+    lines = [
+        "| (μ_t, μ_n) | E∞ | p* [F_coh/R²] | α | χ²/dof | log law a, b | χ²/dof |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for point, law in laws.items():
+        if "skipped" in law:
+            lines.append(f"| ({point}) | {law['skipped']} | | | | | |")
+            continue
+        w, g = law["power_law"], law["log_law"]
+        cells = [
+            f"({point})",
+            f"{w['E_inf']:.3f} ± {w['E_inf_err']:.3f}",
+            f"{w['p_star']:.2e} ± {w['p_star_err']:.1e}",
+            f"{w['alpha']:.3f} ± {w['alpha_err']:.3f}",
+            f"{w['chi2_per_dof']:.2f}",
+            f"{g['a']:.3f} ± {g['a_err']:.3f}, {g['b']:.4f} ± {g['b_err']:.4f}",
+            f"{g['chi2_per_dof']:.2f}",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
 
 
 def _series(rows: list[dict], key: str, where: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -539,6 +607,14 @@ def main() -> None:
         report.report(path, args.out / name)
         data = report.load(path)
         summary[name] = sliding(data) if name == "sliding" else pressure(data, path)
+        if name == "pressure" and not np.all(data.fields["blocked"]):
+            rows, with_frozen = unblocked(path, data)
+            summary[name]["unblocked"] = rows
+            frozen = pressure(data, path, with_frozen)
+            summary[name]["with_frozen"] = {
+                k: frozen[k]
+                for k in ("points", "torque_increments", "additivity_eq7_at_each_pressure", "compaction_law")
+            }
         control = args.runs / "pressure_dt.h5"
         if name == "pressure" and control.exists():
             summary["pressure"]["dt_control"] = dt_control(report.load(control), data)

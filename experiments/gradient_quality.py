@@ -35,7 +35,7 @@ OUT = ROOT / "experiments" / "results" / "gradients"
 PARTIAL = OUT / "partial.json"  # raw per-seed data, committed: a later session resumes
 
 SCENES = {
-    # 40 spheres in 6R × 6R: the paper's areal density, pressure and load per piston mass;
+    # 40 spheres in 6R × 6R (0.68× the paper's areal density), its pressure and load per piston mass;
     # K = 20.  It blocks by ~350 τ at μ_t = 0.
     "tiny": ["scene.n_particles=40", "scene.box=[6.0, 6.0]", "piston.mass=57.6", "solver.iterations=20"],
 }
