@@ -77,8 +77,9 @@ class Scene:
 SCENES = {
     # configs/fit.toml: N = 300 at the paper's areal density, K = 20 Nesterov, dt = 0.2 τ,
     # 8 deposits per objective.  Targets from the scene's own curves (runs/fit/grid.h5):
-    # E(0, 0) = 0.66, E(μ_t, 0) rises to 0.85 at μ_t = 2, torsion alone saturates near
-    # 0.74, so 0.62 (μ_t) and 0.78 (μ_n) are out of reach
+    # E(0, 0) = 0.655, E(μ_t, 0) rises to 0.836 at μ_t = 2, torsion alone saturates at
+    # 0.740, so 0.62 (μ_t) and 0.78 (μ_n) are out of reach; the reachable targets lie
+    # between grid values (μ_t ≈ 0.12 and 0.43, μ_n ≈ 0.13, μ̃ ≈ 0.15)
     "representative": Scene(
         config="configs/fit.toml",
         overrides=(),
@@ -86,7 +87,7 @@ SCENES = {
         out=RESULTS,
         grid=ROOT / "runs" / "fit" / "grid.h5",
         fits={
-            **_one_target_fits(mu_t=(0.62, 0.72, 0.8), mu_n=(0.7, 0.78), tied=(0.78,)),
+            **_one_target_fits(mu_t=(0.62, 0.72, 0.79), mu_n=(0.7, 0.78), tied=(0.78,)),
             "two_target": (["mu_t", "mu_n"], float("nan"), float("nan"), [], [0.5, 0.1]),
         },
     ),
@@ -358,6 +359,108 @@ def report_files(scene_name: str, data: dict) -> None:
     plt.close(fig)
 
 
+#: The paper scene's Fig. 5 grid (N = 1015, 4 deposits, dt = 0.1 τ): results-only part files.
+FIG5_PARTS = sorted((ROOT / "experiments" / "results" / "fig5" / "parts").glob("fig5.part*of4.h5"))
+
+
+def scene_check(scene: Scene) -> dict:
+    """Does the fit scene represent the paper's?  Its grid's curves E(μ_t, 0), E(0, μ_n)
+    and E(μ̃, μ̃) beside the paper scene's (the committed Fig. 5 grid) at the values both
+    hold: differences, their combined SEM and the per-deposit spread of each scene."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ours, paper = report.load(scene.grid), report.load(*FIG5_PARTS)
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    out: dict = {
+        "fit_scene": {"grid": str(scene.grid.relative_to(ROOT)), "deposits": ours.n_seeds},
+        "paper_scene": {"grid": "experiments/results/fig5/parts", "deposits": paper.n_seeds},
+        "curves": {},
+    }
+    for group, label in ((("mu_t",), "E(μ_t, 0)"), (("mu_n",), "E(0, μ_n)"), (("mu_t", "mu_n"), "E(μ̃, μ̃)")):
+        a, b = surrogate.curve(ours, group, FIXED[group]), surrogate.curve(paper, group, FIXED[group])
+        rows = []
+        for x, m, e, spread in zip(a.values, a.mean, a.sem, np.std(a.porosity, axis=1, ddof=1), strict=True):
+            hit = np.flatnonzero(np.isclose(b.values, x))
+            row = {
+                "value": float(x),
+                "fit_scene": float(m),
+                "fit_scene_sem": float(e),
+                "fit_scene_std": float(spread),
+            }
+            if len(hit):
+                k = int(hit[0])
+                diff, sem = float(m - b.mean[k]), float(np.hypot(e, b.sem[k]))
+                row |= {
+                    "paper_scene": float(b.mean[k]),
+                    "paper_scene_sem": float(b.sem[k]),
+                    "paper_scene_std": float(np.std(b.porosity[k], ddof=1)),
+                    "difference": diff,
+                    "difference_sem": sem,
+                    "z": diff / sem,
+                }
+            rows.append(row)
+        out["curves"][",".join(group)] = rows
+        line = ax.errorbar(
+            a.values, a.mean, a.sem, fmt="o-", ms=4, capsize=2, label=f"{label}, N = 300 (fit scene)"
+        )
+        ax.errorbar(
+            b.values,
+            b.mean,
+            b.sem,
+            fmt="s--",
+            ms=4,
+            capsize=2,
+            color=line[0].get_color(),
+            mfc="none",
+            label=f"{label}, N = 1015 (paper scene)",
+        )
+    # the paper scene at the fit scene's time step (dt = 0.2 τ): the sliding study's μ = 0.3
+    # points (issue 20, experiments/results/beyond/summary.json)
+    beyond = benchlib.read_json(ROOT / "experiments" / "results" / "beyond" / "summary.json", {})
+    same_dt = []
+    for r in beyond.get("sliding", {}).get("points", []):
+        if r["mu"] == 0.3:
+            here = ours.at("porosity", mu_t=r["mu_t"], mu_n=r["mu_n"])
+            m, e = mean_sem(here)
+            diff, sem = m - r["porosity"]["mean"], float(np.hypot(e, r["porosity"]["sem"]))
+            same_dt.append(
+                {
+                    "mu_t": r["mu_t"],
+                    "mu_n": r["mu_n"],
+                    "fit_scene": m,
+                    "paper_scene_dt_0.2": r["porosity"]["mean"],
+                    "paper_scene_sem": r["porosity"]["sem"],
+                    "difference": diff,
+                    "difference_sem": sem,
+                    "z": diff / sem,
+                }
+            )
+    out["paper_scene_at_dt_0.2"] = same_dt
+    # (the point (0, 0) starts all three curves: counted once)
+    compared = [
+        r
+        for c in out["curves"].values()
+        for r in c
+        if "z" in r and (r["value"] > 0 or c is out["curves"]["mu_t"])
+    ]
+    out["largest_abs_difference"] = max(abs(r["difference"]) for r in compared)
+    out["mean_difference"] = float(np.mean([r["difference"] for r in compared]))
+    out["largest_abs_z"] = max(abs(r["z"]) for r in compared)
+    out["n_compared"] = len(compared)
+    ax.set_xscale("symlog", linthresh=0.1)
+    ax.set_xlabel("friction threshold (μ_t, μ_n or μ̃)")
+    ax.set_ylabel("porosity E (mean ± SEM over deposits)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(scene.out / "scene_check.png", dpi=120)
+    plt.close(fig)
+    benchlib.write_json(scene.out / "scene_check.json", out)
+    return out
+
+
 def bias_check(scene: Scene, name: str, entry: dict, fresh: int = 32) -> dict:
     """Where does a fit's verification offset come from?  The fitted value run to the
     blocked state on the objective's own deposits (against the objective at the fixed
@@ -387,8 +490,15 @@ def main() -> None:
     ap.add_argument("--only", nargs="*", help="run only these fits")
     ap.add_argument("--report", action="store_true", help="only write the report from the finished fits")
     ap.add_argument("--bias", nargs="*", metavar="NAME", help="bias check of these finished fits")
+    ap.add_argument(
+        "--scene-check", action="store_true", help="the fit scene's curves beside the paper scene's"
+    )
     args = ap.parse_args()
     scene = SCENES[args.scene]
+    if args.scene_check:
+        check = scene_check(scene)
+        print({k: v for k, v in check.items() if k != "curves"})
+        return
     partial = scene.out / "partial.json"
     data = benchlib.read_json(partial, {})
     data.setdefault(
