@@ -22,6 +22,7 @@ interaction ΔE is Eq. (7)'s additivity defect with the two parameters as the tw
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 from collections.abc import Callable
@@ -132,65 +133,104 @@ def sliding(data: report.SweepData) -> dict:
 # --- cohesion against load and the compaction law ----------------------------------------
 
 
-def _law(p: np.ndarray, e_inf: float, log_p_star: float, alpha: float) -> np.ndarray:
-    """E(p) = E∞ + (p/p*)^(−α)."""
+def _power(p: np.ndarray, e_inf: float, log_p_star: float, alpha: float) -> np.ndarray:
+    """E(p) = E∞ + (p/p*)^(−α) (Brendel et al. 2005)."""
     return e_inf + np.exp(-alpha * (np.log(p) - log_p_star))
 
 
-def _log_law(p: np.ndarray, a: float, b: float) -> np.ndarray:
+def _crossover(p: np.ndarray, e_inf: float, rise: float, log_p_star: float, alpha: float) -> np.ndarray:
+    """E(p) = E∞ + ΔE / (1 + (p/p*)^α): a cohesive plateau E∞ + ΔE where the load cannot
+    break the cohesive structure (p ≪ p*), the power-law approach E∞ + ΔE·(p/p*)^(−α) of
+    the first form above it (p ≫ p*)."""
+    return e_inf + rise / (1.0 + np.exp(alpha * (np.log(p) - log_p_star)))
+
+
+def _log(p: np.ndarray, a: float, b: float) -> np.ndarray:
     """E(p) = a − b·ln(p/p₀)."""
     return a - b * np.log(p / P0)
 
 
+@dataclasses.dataclass(frozen=True)
+class Law:
+    """A form of E(p): its function of (p, *θ), the names of θ (a name ``log_X`` is
+    reported as X = exp(θ)), a start from the data (x, y) and bounds of θ."""
+
+    form: str
+    function: Callable[..., np.ndarray]
+    names: tuple[str, ...]
+    start: Callable[[np.ndarray, np.ndarray], tuple[float, ...]]
+    bounds: tuple[tuple[float, ...], tuple[float, ...]]
+
+
+LAWS = {
+    "power_law": Law(
+        "E(p) = E_inf + (p/p_star)^(-alpha)",
+        _power,
+        ("E_inf", "log_p_star", "alpha"),
+        lambda x, y: (float(y.min()) - 0.05, math.log(float(x.min())) - 2.0, 0.3),
+        ((0.0, -60.0, 1e-3), (1.0, 10.0, 5.0)),
+    ),
+    "crossover_law": Law(
+        "E(p) = E_inf + dE / (1 + (p/p_star)^alpha)",
+        _crossover,
+        ("E_inf", "dE", "log_p_star", "alpha"),
+        lambda x, y: (
+            float(y.min()) - 0.02,
+            float(y.max() - y.min()) + 0.04,
+            math.log(float(np.median(x))),
+            1.0,
+        ),
+        ((0.0, 0.0, -20.0, 0.05), (1.0, 1.0, 5.0, 10.0)),
+    ),
+    "log_law": Law(
+        "E(p) = a - b ln(p/p0), p0 = F_coh/(400 R^2)",
+        _log,
+        ("a", "b"),
+        lambda x, y: (float(np.median(y)), 0.05),
+        ((-np.inf, -np.inf), (np.inf, np.inf)),
+    ),
+}
+
+
 def fit_law(p: np.ndarray, e: np.ndarray) -> dict:
-    """Fit both forms to the seed means of ``e`` (pressure, seed), weighted by their SEMs;
-    the parameters' uncertainties by the jackknife over seeds (leave one seed out)."""
+    """Fit every form of LAWS to the seed means of ``e`` (pressure, seed), weighted by
+    their SEMs; the parameters' uncertainties by the jackknife over seeds (leave one seed
+    out); χ²/dof says which form the data support."""
     from scipy.optimize import curve_fit
 
-    def fit(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+    def fit(values: np.ndarray) -> tuple[np.ndarray, list[float]]:
         mean = np.nanmean(values, axis=1)
         n = np.sum(np.isfinite(values), axis=1)
         sem = np.nanstd(values, axis=1, ddof=1) / np.sqrt(n)
         sigma = np.maximum(np.nan_to_num(sem, nan=0.01), 1e-3)
         ok = np.isfinite(mean)
         x, y, s = p[ok], mean[ok], sigma[ok]
-        start = (float(y.min()) - 0.05, math.log(float(x.min())) - 2.0, 0.3)
-        bounds = ([0.0, -60.0, 1e-3], [1.0, 10.0, 5.0])
-        power, _ = curve_fit(_law, x, y, p0=start, sigma=s, bounds=bounds, maxfev=20000)
-        log, _ = curve_fit(_log_law, x, y, p0=(float(np.median(y)), 0.05), sigma=s, maxfev=20000)
-        chi_power = float(np.sum(((y - _law(x, *power)) / s) ** 2) / max(len(x) - 3, 1))
-        chi_log = float(np.sum(((y - _log_law(x, *log)) / s) ** 2) / max(len(x) - 2, 1))
-        return power, log, chi_power, chi_log
+        thetas, chis = [], []
+        for law in LAWS.values():
+            theta, _ = curve_fit(
+                law.function, x, y, p0=law.start(x, y), sigma=s, bounds=law.bounds, maxfev=20000
+            )
+            thetas.append(theta)
+            chis.append(float(np.sum(((y - law.function(x, *theta)) / s) ** 2) / max(len(x) - len(theta), 1)))
+        return np.concatenate(thetas), chis
 
     enough = np.sum(np.any(np.isfinite(e), axis=1))
     if enough < 5 or np.min(np.sum(np.isfinite(e), axis=1)) < 2:
         return {"skipped": f"blocked scenes at {enough} pressures, some with fewer than 2 seeds: no fit"}
-    power, log, chi_power, chi_log = fit(e)
-    _, err = jackknife(lambda v: np.concatenate(fit(v)[:2]), e)
-    sp, sl = err[:3], err[3:]
-    seeds = e.shape[1]
-    p_star = math.exp(power[1])
-    return {
-        "power_law": {
-            "form": "E(p) = E_inf + (p/p_star)^(-alpha)",
-            "E_inf": float(power[0]),
-            "E_inf_err": float(sp[0]),
-            "p_star": p_star,
-            "p_star_err": p_star * float(sp[1]),
-            "alpha": float(power[2]),
-            "alpha_err": float(sp[2]),
-            "chi2_per_dof": chi_power,
-        },
-        "log_law": {
-            "form": "E(p) = a - b ln(p/p0), p0 = F_coh/(400 R^2)",
-            "a": float(log[0]),
-            "a_err": float(sl[0]),
-            "b": float(log[1]),
-            "b_err": float(sl[1]),
-            "chi2_per_dof": chi_log,
-        },
-        "uncertainty": f"jackknife over {seeds} seeds (leave one seed out)",
-    }
+    theta, chis = fit(e)
+    _, err = jackknife(lambda v: fit(v)[0], e)
+    out: dict = {"uncertainty": f"jackknife over {e.shape[1]} seeds (leave one seed out)"}
+    k = 0
+    for (name, law), chi in zip(LAWS.items(), chis, strict=True):
+        row: dict = {"form": law.form, "chi2_per_dof": chi}
+        for par in law.names:
+            value, error = float(theta[k]), float(err[k])
+            if par.startswith("log_"):  # reported as the value, its error propagated
+                par, value, error = par[4:], math.exp(value), math.exp(value) * error
+            row[par], row[f"{par}_err"] = value, error
+            k += 1
+        out[name] = row
+    return out
 
 
 def jackknife(
@@ -245,7 +285,8 @@ def overlaps(path: Path, data: report.SweepData) -> list[dict]:
 
 
 #: A scene that is not blocked counts as *frozen* when its porosity changed by less than
-#: FROZEN_CHANGE over its last FROZEN_WINDOW τ.
+#: FROZEN_CHANGE over its last FROZEN_WINDOW τ, or over the second half of its run if that
+#: is shorter (the high-pressure scenes, whose small time step covers less time per chunk).
 FROZEN_WINDOW, FROZEN_CHANGE = 500.0, 1e-3
 
 
@@ -265,9 +306,10 @@ def unblocked(path: Path, data: report.SweepData) -> tuple[list[dict], np.ndarra
                 continue
             g = f[f"series/scene_{b:03d}"]
             t, por, h = g["time"][()], g["porosity"][()], g["piston_height"][()]
-            late = t >= t[-1] - FROZEN_WINDOW
+            window = min(FROZEN_WINDOW, 0.5 * (t[-1] - t[0]))
+            late = t >= t[-1] - window
             change = float(por[-1] - por[late][0])
-            frozen = t[-1] - t[0] >= FROZEN_WINDOW and abs(change) < FROZEN_CHANGE
+            frozen = abs(change) < FROZEN_CHANGE
             point = {n: float(data.values[n][idx[k]]) for k, axis in enumerate(data.axes) for n in axis}
             rows.append(
                 {
@@ -276,6 +318,7 @@ def unblocked(path: Path, data: report.SweepData) -> tuple[list[dict], np.ndarra
                     "time": float(t[-1]),
                     "porosity": float(por[-1]),
                     "porosity_change": change,
+                    "window": float(window),
                     "piston_range_R": float(np.ptp(h[late])),
                     "frozen": bool(frozen),
                 }
@@ -466,19 +509,19 @@ def tables(summary: dict) -> str:
             lines += ["", "## Scenes not blocked when the sweep ended", ""]
             lines += [
                 "| (μ_t, μ_n) | p [F_coh/R²] | seed | t [τ] | E "
-                f"| E change over the last {FROZEN_WINDOW:g} τ | piston range [R] | frozen |",
-                "|---|---|---|---|---|---|---|---|",
+                "| E change over the last W | W [τ] | piston range over W [R] | frozen |",
+                "|---|---|---|---|---|---|---|---|---|",
             ]
             for r in s["unblocked"]:
                 lines.append(
                     f"| ({r['mu_t']:g}, {r['mu_n']:g}) | {r['pressure']:g} | {r['seed']} | {r['time']:.0f} "
-                    f"| {r['porosity']:.4f} | {r['porosity_change']:+.1e} | {r['piston_range_R']:.3f} "
+                    f"| {r['porosity']:.4f} | {r['porosity_change']:+.1e} | {r['window']:.0f} "
+                    f"| {r['piston_range_R']:.3f} "
                     f"| {'yes' if r['frozen'] else 'no'} |"
                 )
             lines += [
                 "",
-                "## Compaction law fits with the frozen scenes "
-                f"(|ΔE| < {FROZEN_CHANGE:g} over {FROZEN_WINDOW:g} τ)",
+                f"## Compaction law fits with the frozen scenes (|ΔE| < {FROZEN_CHANGE:g} over the last W)",
                 "",
                 *_law_table(s["with_frozen"]["compaction_law"]),
             ]
@@ -486,26 +529,18 @@ def tables(summary: dict) -> str:
 
 
 def _law_table(laws: dict) -> list[str]:
-    """The compaction-law fits of each (μ_t, μ_n) point as markdown table rows."""
-    lines = [
-        "| (μ_t, μ_n) | E∞ | p* [F_coh/R²] | α | χ²/dof | log law a, b | χ²/dof |",
-        "|---|---|---|---|---|---|---|",
-    ]
+    """The compaction-law fits of each (μ_t, μ_n) point as markdown table rows: every
+    form of LAWS, its parameters ± jackknife errors and χ²/dof."""
+    lines = ["| (μ_t, μ_n) | form | parameters | χ²/dof |", "|---|---|---|---|"]
     for point, law in laws.items():
         if "skipped" in law:
-            lines.append(f"| ({point}) | {law['skipped']} | | | | | |")
+            lines.append(f"| ({point}) | {law['skipped']} | | |")
             continue
-        w, g = law["power_law"], law["log_law"]
-        cells = [
-            f"({point})",
-            f"{w['E_inf']:.3f} ± {w['E_inf_err']:.3f}",
-            f"{w['p_star']:.2e} ± {w['p_star_err']:.1e}",
-            f"{w['alpha']:.3f} ± {w['alpha_err']:.3f}",
-            f"{w['chi2_per_dof']:.2f}",
-            f"{g['a']:.3f} ± {g['a_err']:.3f}, {g['b']:.4f} ± {g['b_err']:.4f}",
-            f"{g['chi2_per_dof']:.2f}",
-        ]
-        lines.append("| " + " | ".join(cells) + " |")
+        for name, form in LAWS.items():
+            row = law[name]
+            names = [n[4:] if n.startswith("log_") else n for n in form.names]
+            cells = ", ".join(f"{n} = {row[n]:.4g} ± {row[n + '_err']:.2g}" for n in names)
+            lines.append(f"| ({point}) | {form.form} | {cells} | {row['chi2_per_dof']:.2f} |")
     return lines
 
 
@@ -577,13 +612,15 @@ def figures(summary: dict, out: Path) -> list[Path]:
             ax.errorbar(p, m, yerr=e, fmt="o", ms=4, capsize=2, color=color, label=f"({t:g}, {n:g})")
             if "skipped" in s["compaction_law"][f"{t:g},{n:g}"]:
                 continue
-            law = s["compaction_law"][f"{t:g},{n:g}"]["power_law"]
-            fit = _law(fine, law["E_inf"], math.log(law["p_star"]), law["alpha"])
-            ax.plot(
-                fine, fit, "-", color=color, lw=1, label=f"E∞ = {law['E_inf']:.3f}, α = {law['alpha']:.2f}"
-            )
+            law = s["compaction_law"][f"{t:g},{n:g}"]
+            c, w = law["crossover_law"], law["power_law"]
+            fit = _crossover(fine, c["E_inf"], c["dE"], math.log(c["p_star"]), c["alpha"])
+            label = f"E∞ = {c['E_inf']:.3f}, p* = {c['p_star']:.2g}, α = {c['alpha']:.2f}"
+            ax.plot(fine, fit, "-", color=color, lw=1, label=label)
+            power = _power(fine, w["E_inf"], math.log(w["p_star"]), w["alpha"])
+            ax.plot(fine, power, ":", color=color, lw=0.8)
         ax.axvline(P0, color="grey", ls=":", label="the paper's p")
-        title = "compaction law E(p) = E∞ + (p/p*)^(−α) (μ = 0.3)"
+        title = "E = E∞ + ΔE/(1 + (p/p*)^α) (lines), E∞ + (p/p*)^(−α) (dotted); μ = 0.3"
         _finish(ax, "pressure p [F_coh/R²]", "porosity E", title, log=True)
         _save(fig, out / "compaction_law.png", written)
     return written

@@ -39,6 +39,7 @@ import numpy as np
 
 from cdjax import config as cfgmod
 from cdjax import fit, report, surrogate
+from cdjax.params import use_precision
 from cdjax.report import mean_sem
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -495,6 +496,7 @@ def main() -> None:
     )
     args = ap.parse_args()
     scene = SCENES[args.scene]
+    use_precision(fit_config(scene, next(iter(scene.fits))).solver.dtype)
     if args.scene_check:
         check = scene_check(scene)
         print({k: v for k, v in check.items() if k != "curves"})
