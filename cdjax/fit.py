@@ -78,6 +78,14 @@ class FitSettings:
         0.1, "-", "adam's step size, in units of the free parameters", interval=POSITIVE
     ).field()
     max_step: float = Param(0.3, "-", "largest Gauss–Newton step of a parameter", interval=POSITIVE).field()
+    min_step: float = Param(
+        0.05,
+        "-",
+        "smallest step of one free value while the target is missed by more than twice the "
+        "tolerance, and the least spacing of two values whose secant is trusted (the objective "
+        "cannot resolve closer values: it is rough on that scale)",
+        interval=POSITIVE,
+    ).field()
     max_iterations: int = Param(20, "-", "optimizer steps at most", kind=int, interval=AT_LEAST_ONE).field()
     tolerance: float = Param(
         0.01, "-", "|mean porosity − target| that counts as met", interval=POSITIVE
@@ -95,8 +103,9 @@ class FitSettings:
     determined: float = Param(
         0.1,
         "-",
-        "largest standard error of a fitted value (the objective's SEM through the Jacobian) "
-        "with which several free values count as determined by their targets",
+        "largest standard error of several fitted values along their worst-determined direction "
+        "(the objective's sampling error through the Jacobian, in units of the free values: "
+        "dimensionless for the friction thresholds) with which they count as determined",
         interval=POSITIVE,
     ).field()
 
@@ -285,63 +294,95 @@ def _loss(
     return loss, de, ds
 
 
-def met(step: Step, targets: Targets, settings: FitSettings) -> bool:
-    ok = abs(step.mean - targets.porosity) <= settings.tolerance
+@dataclasses.dataclass(frozen=True)
+class Residuals:
+    """The targets of a step, one row each (porosity, then σ⁺_zz if it is a target):
+    ``residual`` (T,) mean − target, ``tolerance`` (T,), ``jacobian`` (T, G) the
+    seed-combined derivatives, ``per_seed`` (T, S) the seeds' values."""
+
+    residual: np.ndarray
+    tolerance: np.ndarray
+    jacobian: np.ndarray
+    per_seed: np.ndarray
+
+
+def residuals(step: Step, targets: Targets, settings: FitSettings) -> Residuals:
+    rows = [(step.porosity, targets.porosity, settings.tolerance, step.gradient_porosity)]
     if targets.sigma_zz_plus is not None:
-        ok = (
-            ok and abs(float(np.mean(step.sigma_zz_plus)) - targets.sigma_zz_plus) <= settings.sigma_tolerance
-        )
-    return ok
+        sigma = (step.sigma_zz_plus, targets.sigma_zz_plus, settings.sigma_tolerance, step.gradient_sigma)
+        rows.append(sigma)
+    return Residuals(
+        residual=np.array([float(np.mean(v)) - t for v, t, _, _ in rows]),
+        tolerance=np.array([tol for _, _, tol, _ in rows]),
+        jacobian=np.array([d for _, _, _, d in rows], dtype=np.float64),
+        per_seed=np.array([v for v, _, _, _ in rows], dtype=np.float64),
+    )
+
+
+def met(step: Step, targets: Targets, settings: FitSettings) -> bool:
+    r = residuals(step, targets, settings)
+    return bool(np.all(np.abs(r.residual) <= r.tolerance))
 
 
 def gauss_newton(step: Step, targets: Targets, settings: FitSettings) -> np.ndarray:
-    """Least-squares step −J⁺r on the scaled residuals, each parameter capped."""
-    rows = [(step.mean - targets.porosity) / settings.tolerance]
-    jac = [step.gradient_porosity / settings.tolerance]
-    if targets.sigma_zz_plus is not None:
-        rows.append((float(np.mean(step.sigma_zz_plus)) - targets.sigma_zz_plus) / settings.sigma_tolerance)
-        jac.append(step.gradient_sigma / settings.sigma_tolerance)
-    delta = -np.linalg.lstsq(np.array(jac), np.array(rows), rcond=None)[0]
+    """Least-squares step −J⁺r on the residuals in units of their tolerances, each
+    parameter capped."""
+    r = residuals(step, targets, settings)
+    scale = r.tolerance[:, None]
+    delta = -np.linalg.lstsq(r.jacobian / scale, r.residual / r.tolerance, rcond=None)[0]
     return np.clip(delta, -settings.max_step, settings.max_step)
 
 
 @dataclasses.dataclass(frozen=True)
 class Determination:
-    """How well the targets pin the free values down at a step: the standard errors
-    ``sem`` (G,) of the values, and the worst-determined direction ``direction`` (G,, unit)
-    with its standard error ``worst`` (inf where the targets are fewer than the free
-    values or the Jacobian is singular)."""
+    """How well the targets pin the free values down at a step.
+
+    ``sem`` (G,) the values' standard errors; ``direction`` (G,, unit) the worst-determined
+    direction and ``worst`` its standard error, both in units of the free values.
+    ``reason`` is "" when they are known, else why not: "fewer targets than free values",
+    "singular" (the targets do not change along ``direction``: inf), or "unknown" (fewer
+    than 2 deposits, or no spread among them: NaN)."""
 
     sem: np.ndarray
     direction: np.ndarray
     worst: float
+    reason: str = ""
 
 
 def determination(step: Step, targets: Targets) -> Determination:
-    """The free values' sampling error at ``step``: the objective's SEMs (porosity, and
-    σ⁺_zz when it is a target) mapped through the pseudo-inverse of the seed-combined
-    Jacobian J (targets × free values), C = J⁺ diag(SEM²) J⁺ᵀ.  Values along a direction
-    in which the targets hardly change (a ridge of equal targets) get a large error."""
-    rows, errors = [step.gradient_porosity], [step.sem]
-    if targets.sigma_zz_plus is not None:
-        rows.append(step.gradient_sigma)
-        errors.append(step.sigma_sem)
-    jac = np.array(rows, dtype=np.float64)
-    g = jac.shape[1]
-    sv = np.linalg.svd(jac, compute_uv=False) if np.all(np.isfinite(jac)) else np.zeros(1)
-    if len(rows) < g or sv[-1] <= 1e-12 * sv[0]:  # (sv[0] = 0: no derivative at all)
-        _, _, vt = np.linalg.svd(np.nan_to_num(jac))
-        return Determination(sem=np.full(g, np.inf), direction=vt[-1], worst=float("inf"))
-    inverse = np.linalg.pinv(jac)
-    cov = inverse @ np.diag(np.square(errors)) @ inverse.T
+    """The free values' sampling error at ``step``: the covariance Σ of the mean targets
+    over the deposits (porosity, and σ⁺_zz when it is a target, with their correlation:
+    they come from the same deposits) mapped through the seed-combined Jacobian J
+    (targets × free values), C = J⁻¹ Σ J⁻ᵀ (as many targets as values; (Jᵀ Σ⁻¹ J)⁻¹
+    with more).  Values along a direction in which the
+    targets hardly change (a ridge of equal targets) get a large error."""
+    r = residuals(step, targets, FitSettings())
+    jac = r.jacobian
+    t, g = jac.shape
+    ok = np.all(np.isfinite(jac))
+    _, sv, vt = np.linalg.svd(np.nan_to_num(jac))
+    direction = vt[-1]
+    if t < g:
+        return Determination(np.full(g, np.inf), direction, float("inf"), "fewer targets than free values")
+    if not ok or sv[-1] <= 1e-12 * sv[0] or sv[0] == 0:
+        return Determination(np.full(g, np.inf), direction, float("inf"), "singular")
+    n = r.per_seed.shape[1]
+    sigma = np.atleast_2d(np.cov(r.per_seed)) / n if n > 1 else np.full((t, t), np.nan)
+    if not np.all(np.isfinite(sigma)) or np.any(np.diag(sigma) <= 0):
+        return Determination(np.full(g, np.nan), direction, float("nan"), "unknown")
+    if t == g:  # C = J⁻¹ Σ J⁻ᵀ (Σ may be singular: perfectly correlated targets)
+        inverse = np.linalg.inv(jac)
+        cov = inverse @ sigma @ inverse.T
+    else:  # more targets than values: the weighted least-squares covariance
+        cov = np.linalg.pinv(jac.T @ np.linalg.pinv(sigma) @ jac)
     eigenvalues, vectors = np.linalg.eigh(cov)
-    return Determination(
-        sem=np.sqrt(np.diag(cov)), direction=vectors[:, -1], worst=float(np.sqrt(eigenvalues[-1]))
-    )
+    return Determination(np.sqrt(np.diag(cov)), vectors[:, -1], float(np.sqrt(eigenvalues[-1])))
 
 
 #: Iterations without progress after which a target outside every bracket is given up.
 STALL = 3
+#: The autodiff derivative is credible only within this factor of the secant's slope.
+SECANT_RATIO = 4.0
 
 
 def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitSettings) -> tuple[float, str]:
@@ -349,12 +390,17 @@ def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitS
     it is credible, else secant or bisection (the root-finder's safeguard).
 
     With r = Ē − E* at the evaluated values: a *bracket* is the closest pair of values
-    with opposite signs of r; the *secant* runs through the last value and the latest
-    different one before it.  The Newton step −r/J is taken when J is finite, nonzero,
-    has the sign of the secant (when there is one), and lands inside the bracket (when
-    there is one) within ``max_step``.  Otherwise: the bracket's midpoint, or the secant
-    step (capped), or — with one point and no usable J — ``max_step`` in the direction
-    the sign of J suggests.
+    with opposite signs of r; the *secant* runs through the last value and the latest one
+    at least ``min_step`` away from it (closer values differ by the objective's roughness,
+    not its slope).  The autodiff derivative J is credible when it is finite, nonzero, and
+    — where there is a secant — of its sign and within a factor ``SECANT_RATIO`` of it
+    (pathwise derivatives through a compaction overestimate the slope of the seed-mean
+    curve, by 10–40× on the 300-sphere fit scene).  The Newton step −r/J is taken when J
+    is credible and the step lands inside the bracket (when there is one) within
+    ``max_step``.  Otherwise: the bracket's midpoint, or the secant step (capped), or —
+    with one point and no usable J — ``max_step`` in the direction the sign of J
+    suggests.  While |r| > 2·tolerance, a step is at least ``min_step`` long (a
+    derivative that overestimates the slope would otherwise creep).
 
     At a bound of [0, ``upper``], a step that points out of the range is not taken: if
     the secant confirms that the target lies outside (moving inwards takes Ē away from
@@ -377,12 +423,15 @@ def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitS
         a, b = min(pairs, key=lambda ab: abs(ab[0] - ab[1]))
         bracket = (min(a, b), max(a, b))
     secant = None
-    other = np.flatnonzero(xs[:-1] != x)
+    other = np.flatnonzero(np.abs(xs[:-1] - x) >= settings.min_step * (1 - 1e-9))
     if len(other):
         k = other[-1]
         secant = (r - rs[k]) / (x - xs[k])
     jac = float(last.gradient_porosity[0])
-    credible = np.isfinite(jac) and jac != 0 and (secant is None or np.sign(jac) == np.sign(secant))
+    credible = np.isfinite(jac) and jac != 0
+    if credible and secant is not None:
+        credible = np.sign(jac) == np.sign(secant) and abs(jac) <= SECANT_RATIO * abs(secant)
+        credible = credible and abs(jac) >= abs(secant) / SECANT_RATIO
     step, kind = None, ""
     if credible:
         newton = x - r / jac
@@ -396,6 +445,10 @@ def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitS
     if step is None:
         direction = -np.sign(r) * (np.sign(jac) if np.isfinite(jac) and jac != 0 else 1.0)
         step, kind = float(direction * settings.max_step), "capped"
+    if abs(r) > 2 * settings.tolerance and 0 < abs(step) < settings.min_step:
+        step = float(np.sign(step) * settings.min_step)
+        if bracket is not None:  # never beyond the bracket
+            step = float(np.clip(x + step, bracket[0], bracket[1]) - x)
     if bracket is None and len(history) > STALL:
         best_before = np.min(np.abs(rs[:-STALL]))
         if np.min(np.abs(rs[-STALL:])) > best_before - 0.5 * settings.tolerance:
@@ -522,19 +575,33 @@ def _verdict(
     the objective's sampling error (:func:`determination`)."""
     d = determination(step, targets)
     names = [",".join(g) for g in groups]
-    errors = ", ".join(f"{n} ± {e:.2g}" for n, e in zip(names, d.sem, strict=True))
     met_ = f"mean porosity {step.mean:.4f} ± {step.sem:.4f} (sem)"
     if targets.sigma_zz_plus is not None:
         met_ += f", sigma+ {float(np.mean(step.sigma_zz_plus)):.3f} ± {step.sigma_sem:.3f} p"
-    if len(groups) > 1 and not d.worst <= settings.determined:
-        along = ", ".join(f"{c:+.2f} {n}" for c, n in zip(d.direction, names, strict=True))
+    along = ", ".join(f"{c:+.2f} {n}" for c, n in zip(d.direction, names, strict=True))
+    if len(groups) > 1 and d.reason in ("fewer targets than free values", "singular"):
+        return "undetermined", (
+            f"targets met ({met_}), but {len(targets_of(targets))} target(s) cannot fix {names}: "
+            f"they do not change along ({along}); tie the values (--free mu_t,mu_n), fix one, or "
+            "add a target that separates them (--target-sigma-plus)"
+        )
+    if len(groups) > 1 and d.reason == "" and d.worst > settings.determined:
         return "undetermined", (
             f"targets met ({met_}), but they do not determine {names}: along the direction "
             f"({along}) the objective's sampling error allows ±{d.worst:.2g} (fit.determined = "
             f"{settings.determined}); the fitted point is one of a ridge of equally good "
-            "values: add a target that separates them or average more deposits"
+            "values: average more deposits (fit.seeds) or add a target that separates them"
         )
-    return "converged", f"target met: {met_}; fitted values {errors} (sampling error)"
+    if d.reason == "":
+        errors = ", ".join(f"{n} ± {e:.2g}" for n, e in zip(names, d.sem, strict=True))
+        return "converged", f"target met: {met_}; fitted values {errors} (sampling error)"
+    why = "with fewer than 2 deposits" if d.reason == "unknown" else "without a usable derivative"
+    return "converged", f"target met: {met_}; sampling error of the fitted values unknown ({why})"
+
+
+def targets_of(targets: Targets) -> list[str]:
+    """The names of the targets: "porosity" [, "sigma_zz_plus"]."""
+    return ["porosity"] + ([] if targets.sigma_zz_plus is None else ["sigma_zz_plus"])
 
 
 def bisection(

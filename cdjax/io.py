@@ -718,7 +718,7 @@ def write_fit(
     README):
 
     file attributes as for a compaction file plus ``status`` ("running", "converged",
-    "unreachable", "not converged"), ``message``, ``free`` (the groups, e.g.
+    "undetermined", "unreachable", "not converged", "interrupted"), ``message``, ``free`` (the groups, e.g.
     "mu_t" or "mu_t,mu_n", one string each), ``target_porosity``,
     ``target_sigma_zz_plus`` (NaN if none), ``simulations``; datasets, one row per
     iteration: ``values`` (n, G), ``porosity`` and ``sigma_zz_plus`` (n, S) per seed,

@@ -9,7 +9,8 @@ The baseline a user can run with the sweep alone (``cdjax sweep``, no derivative
 3. one confirming batch at the interpolated value on the same deposits
    (:func:`cdjax.fit.verify`); when it misses the target by more than
    ``fit.tolerance``, the confirmed point joins the table and step 2 is repeated, at
-   most ``confirmations`` batches in all (:func:`fit`).
+   most ``confirmations`` batches in all (:func:`fit`).  A grid value whose mean is
+   already within the tolerance is the answer, without a confirming batch.
 
 A target that no grid value brackets is *unreachable* within the grid's range, with the
 reason (every mean above it; every mean below it, the largest at an interior value:
@@ -27,6 +28,7 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from cdjax.errors import InputError
+from cdjax.fit import Targets
 from cdjax.params import SAME_VALUE
 from cdjax.report import SweepData, mean_sem
 
@@ -51,12 +53,34 @@ class Curve:
         return np.array([mean_sem(row)[1] for row in self.porosity])
 
 
-def curve(data: SweepData, group: Sequence[str], fixed: Mapping[str, float] | None = None) -> Curve:
+def curve(
+    data: SweepData,
+    group: Sequence[str],
+    fixed: Mapping[str, float] | None = None,
+    require_blocked: bool = True,
+) -> Curve:
     """The points of sweep ``data`` where the names of ``group`` share one value (the
     free value; a tied group ``("mu_t", "mu_n")`` takes the diagonal) and every parameter
     of ``fixed`` has the given value (e.g. ``{"mu_n": 0.0}`` for μ_t alone).  Parameters
-    off the grid take their value from the stored config."""
+    off the grid take their value from the stored config.  Every scene must have blocked
+    (``require_blocked``; else only have a result)."""
     fixed = dict(fixed or {})
+    name = ",".join(group)
+    if group[0] not in data.parameters:
+        raise InputError(
+            f"{group[0]} is not gridded in this sweep (gridded: {list(data.parameters)}): a surrogate "
+            f"needs a sweep over the free value; list {group[0]} in [sweep]."
+        )
+    for k, v in fixed.items():
+        if (
+            k not in data.parameters
+            and k in data.off_grid
+            and not np.isclose(data.off_grid[k], v, **SAME_VALUE)
+        ):
+            raise InputError(
+                f"{k} is not gridded in this sweep and is {data.off_grid[k]:g} in its config, not {v:g}."
+            )
+    has_steps = "steps" in data.fields
     xs, rows, blocked, steps = [], [], [], []
     for idx, point in data.grid():
         merged = {**data.off_grid, **point}
@@ -71,8 +95,7 @@ def curve(data: SweepData, group: Sequence[str], fixed: Mapping[str, float] | No
         xs.append(x)
         rows.append(data.fields["porosity"][idx])
         blocked.append(data.fields["blocked"][idx])
-        steps.append(data.fields["steps"][idx] if "steps" in data.fields else None)
-    name = ",".join(group)
+        steps.append(data.fields["steps"][idx] if has_steps else None)
     if len(xs) < 2:
         raise InputError(
             f"the sweep holds {len(xs)} point(s) with {name} free and {fixed or 'nothing else'} fixed; "
@@ -85,11 +108,22 @@ def curve(data: SweepData, group: Sequence[str], fixed: Mapping[str, float] | No
             f"the sweep holds several points at one value of {name} with {fixed or 'nothing'} fixed: "
             "fix the other gridded parameters (argument fixed)."
         )
+    porosity, blocked_ = np.asarray(rows)[order], np.asarray(blocked)[order]
+    bad = [
+        f"{x:g}"
+        for x, e, b in zip(values, porosity, blocked_, strict=True)
+        if not ((np.all(b) or not require_blocked) and np.all(np.isfinite(e)))
+    ]
+    if bad:
+        raise InputError(
+            f"the sweep's scenes at {name} = {', '.join(bad)} are not all blocked (or have no result): "
+            "finish the sweep (cdjax sweep --resume FILE) before interpolating on it."
+        )
     return Curve(
         values=values,
-        porosity=np.asarray(rows)[order],
-        blocked=np.asarray(blocked)[order],
-        steps=np.asarray(steps)[order] if "steps" in data.fields else None,
+        porosity=porosity,
+        blocked=blocked_,
+        steps=np.asarray(steps)[order] if has_steps else None,
     )
 
 
@@ -111,6 +145,8 @@ def crossing(values: np.ndarray, means: np.ndarray, sems: np.ndarray, target: fl
     exactly is returned as is).  Several crossings (a noisy plateau) are reported in the
     message; the first is taken."""
     values, means = np.asarray(values, float), np.asarray(means, float)
+    if not (np.all(np.diff(values) > 0) and np.all(np.isfinite(means))):
+        raise InputError(f"crossing needs ascending values and finite means, got {values} and {means}.")
     r = means - target
     hits = [k for k in range(len(values) - 1) if r[k] == 0 or r[k] * r[k + 1] < 0]
     if r[-1] == 0:
@@ -122,13 +158,14 @@ def crossing(values: np.ndarray, means: np.ndarray, sems: np.ndarray, target: fl
         else:
             where = "saturates at" if 0 < hi < len(values) - 1 else "reaches at most"
             k, reason = hi, f"the mean porosity {where} {means[hi]:.4f} ± {sems[hi]:.4f}"
+        side = "above" if r[k] > 0 else "below"
         return Crossing(
             value=float("nan"),
             reachable=False,
             message=(
-                f"cannot reach the target {target}: {reason} ({name} = {values[k]:g}) lies on the "
-                f"{'high' if r[k] > 0 else 'low'} side, and no value of the grid "
-                f"[{values[0]:g}, {values[-1]:g}] comes across it"
+                f"cannot reach the target {target}: {reason} ({name} = {values[k]:g}) lies {side} it, "
+                f"and no value of the grid [{values[0]:g}, {values[-1]:g}] crosses it; choose a target "
+                f"within [{means.min():.4f}, {means.max():.4f}] or extend the grid"
             ),
         )
     k = hits[0]
@@ -174,8 +211,7 @@ def fit(
     porosities on the grid's deposits (e.g. :func:`cdjax.fit.verify`'s ``porosity``).
     Converged when a confirmation is within ``tolerance`` of the target.
     """
-    if not 0 < target < 1:
-        raise InputError(f"the target porosity must lie in (0, 1), got {target}.")
+    Targets(porosity=target).validate()
     if confirmations < 1:
         raise InputError(f"confirmations must be >= 1, got {confirmations}.")
     name = ",".join(group)
@@ -194,6 +230,14 @@ def fit(
     )
     for _ in range(confirmations):
         xs, ms, ss = (np.array(c) for c in zip(*sorted(result.table), strict=True))
+        best = int(np.argmin(np.abs(ms - target)))
+        if not result.confirmed and abs(ms[best] - target) <= tolerance:  # the grid meets it
+            result.value, result.status = float(xs[best]), "converged"
+            result.message = (
+                f"target met on the grid: {name} = {xs[best]:g} gives {ms[best]:.4f} ± {ss[best]:.4f} "
+                f"(sem) on {seeds} deposits"
+            )
+            return result
         cross = crossing(xs, ms, ss, target, name)
         if not cross.reachable:
             result.status, result.message = "unreachable", cross.message
@@ -207,12 +251,13 @@ def fit(
         if abs(mean - target) <= tolerance:
             result.status = "converged"
             result.message = (
-                f"target met: {cross.message}, confirmed {mean:.4f} ± {sem:.4f} (sem) on {seeds} deposits"
+                f"target met: {cross.message}, confirmed {mean:.4f} ± {sem:.4f} (sem) on {len(e)} deposits"
             )
             return result
     result.message = (
-        f"no confirmation within {tolerance} of {target} in {confirmations} batches: last {name} = "
-        f"{result.value:.4g} gave {result.confirmed[-1][1]:.4f}"
+        f"no confirmation within {tolerance} of {target} in {confirmations} batch(es): last {name} = "
+        f"{result.value:.4g} gave {result.confirmed[-1][1]:.4f}; allow more confirmations or refine "
+        "the grid around it"
     )
     return result
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
+import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -39,7 +40,7 @@ import numpy as np
 
 from cdjax import config as cfgmod
 from cdjax import fit, report, surrogate
-from cdjax.params import use_precision
+from cdjax.params import SAME_VALUE, use_precision
 from cdjax.report import mean_sem
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -205,22 +206,35 @@ def _surrogate_stage(config: fit.FitConfig, group: tuple[str, ...], target: floa
     """The grid's curve of ``group``, interpolated and confirmed on the objective's deposits.
 
     The grid's cost is its share of the sweep: its scenes, and the sweep's wall time in
-    proportion of their steps (every scene of the batch ran in one program)."""
+    proportion of their steps (every scene of the batch ran in one program).  The grid
+    must hold the objective's deposits (same scene, first seed and number of seeds)."""
     data = report.load(scene.grid)
-    seeds = data.n_seeds
-    if seeds != config.fit.seeds:
-        raise SystemExit(f"{scene.grid} has {seeds} deposits per point, the fit objective {config.fit.seeds}")
+    stored = tomllib.loads(str(data.attrs["config"]))
+    same = data.n_seeds == config.fit.seeds and all(
+        stored["scene"][k] == getattr(config.scene, k)
+        if k != "box"
+        else list(config.scene.box) == stored["scene"][k]
+        for k in ("n_particles", "box", "seed")
+    )
+    if not same:
+        raise SystemExit(
+            f"{scene.grid} is not a grid on the fit objective's deposits ({data.n_seeds} seeds of "
+            f"{stored['scene']}; the objective: {config.fit.seeds} seeds of {config.scene}): rerun "
+            "cdjax sweep configs/fit-grid.toml with the fit's scene and sweep.seeds = fit.seeds"
+        )
     grid = surrogate.curve(data, group, FIXED[group])
-    share = float(np.sum(grid.steps) / np.sum(data.fields["steps"]))
+    grid_wall = float(np.sum(grid.steps) / np.sum(data.fields["steps"])) * float(data.attrs["wall_time_s"])
     name = ",".join(group)
     walls: list[float] = []
+    blocked: list[bool] = []
 
     def confirm(x: float) -> np.ndarray:
         t0 = time.perf_counter()
-        e = fit.verify(config, {name: x}, config.fit.seeds, config.scene.seed)["porosity"]
+        v = fit.verify(config, {name: x}, config.fit.seeds, config.scene.seed)
         walls.append(time.perf_counter() - t0)
-        print(f"  surrogate {name} = {x:.4f}: {np.mean(e):.4f}", flush=True)
-        return e
+        blocked.append(bool(np.all(v["blocked"])))
+        print(f"  surrogate {name} = {x:.4f}: {np.mean(v['porosity']):.4f}", flush=True)
+        return v["porosity"]
 
     r = surrogate.fit(grid, group, target, config.fit.tolerance, confirm)
     return {
@@ -229,11 +243,11 @@ def _surrogate_stage(config: fit.FitConfig, group: tuple[str, ...], target: floa
         "surrogate_value": None if np.isnan(r.value) else r.value,
         "surrogate_simulations": r.simulations,
         "surrogate_grid_simulations": r.grid_simulations,
-        "surrogate_grid_wall_s": share * float(data.attrs["wall_time_s"]),
+        "surrogate_grid_wall_s": grid_wall,
         "surrogate_confirm_wall_s": float(sum(walls)),
-        "surrogate_wall_s": share * float(data.attrs["wall_time_s"]) + float(sum(walls)),
+        "surrogate_wall_s": grid_wall + float(sum(walls)),
         "surrogate_table": r.table,
-        "surrogate_grid_all_blocked": bool(np.all(grid.blocked)),
+        "surrogate_confirm_all_blocked": all(blocked),
     }
 
 
@@ -346,7 +360,9 @@ def report_files(scene_name: str, data: dict) -> None:
         if f.get("verified_mean") is not None:
             row["within_tolerance"] = within_tolerance(f["verified_mean"], f["target_porosity"])
         fits.append(row)
-    benchlib.write_json(scene.out / "summary.json", {"meta": data.get("meta", {}), "fits": fits})
+    benchlib.write_json(
+        scene.out / "summary.json", report.json_safe({"meta": data.get("meta", {}), "fits": fits})
+    )
     fig, ax = plt.subplots(figsize=(6, 4))
     for name in names:
         traj = data[name]["trajectory"]
@@ -381,10 +397,12 @@ def scene_check(scene: Scene) -> dict:
         "curves": {},
     }
     for group, label in ((("mu_t",), "E(μ_t, 0)"), (("mu_n",), "E(0, μ_n)"), (("mu_t", "mu_n"), "E(μ̃, μ̃)")):
-        a, b = surrogate.curve(ours, group, FIXED[group]), surrogate.curve(paper, group, FIXED[group])
+        # (three of the paper scene's Fig. 5 scenes were cut at rest.max_time, at rest: kept)
+        a = surrogate.curve(ours, group, FIXED[group])
+        b = surrogate.curve(paper, group, FIXED[group], require_blocked=False)
         rows = []
         for x, m, e, spread in zip(a.values, a.mean, a.sem, np.std(a.porosity, axis=1, ddof=1), strict=True):
-            hit = np.flatnonzero(np.isclose(b.values, x))
+            hit = np.flatnonzero(np.isclose(b.values, x, **SAME_VALUE))
             row = {
                 "value": float(x),
                 "fit_scene": float(m),
@@ -425,6 +443,8 @@ def scene_check(scene: Scene) -> dict:
     for r in beyond.get("sliding", {}).get("points", []):
         if r["mu"] == 0.3:
             here = ours.at("porosity", mu_t=r["mu_t"], mu_n=r["mu_n"])
+            if here is None:
+                continue
             m, e = mean_sem(here)
             diff, sem = m - r["porosity"]["mean"], float(np.hypot(e, r["porosity"]["sem"]))
             same_dt.append(
@@ -531,7 +551,7 @@ def main() -> None:
 
             def save(entry: dict, name: str = name) -> None:
                 data[name] = entry
-                benchlib.write_json(partial, data)
+                benchlib.write_json(partial, report.json_safe(data))
 
             one(name, scene, data.get(name, {}), save)
             e = data[name]

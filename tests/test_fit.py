@@ -3,6 +3,7 @@ to be unreachable, the result file holds the trajectory, bad input is refused.""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -122,6 +123,31 @@ def test_safeguarded_newton_uses_the_derivative_only_where_credible() -> None:
     assert kind == "capped" and delta == pytest.approx(-0.3)
 
 
+def test_safeguarded_newton_distrusts_an_overestimated_derivative() -> None:
+    """The 300-sphere fit scene's μ_t → 0.72 from 0.3: the median pathwise derivative
+    (5.9, then 3.0) is 20–40× the slope of the seed-mean curve (~0.15–0.2).  Newton would
+    creep by 0.009 per iteration, and the secant over so short a step is the objective's
+    roughness (E rose from 0.7711 to 0.7716 going down): steps are at least min_step long,
+    a secant needs values min_step apart, and a derivative far off that secant is not used."""
+    settings = fit.FitSettings(max_step=0.3, min_step=0.05, tolerance=0.005)
+    target = fit.Targets(porosity=0.72)
+    delta, kind = fit.safeguarded_newton([_step(0.3, 0.7711, 5.93)], target, settings)
+    assert kind == "newton" and delta == pytest.approx(-0.05)
+    history = [_step(0.3, 0.7711, 5.93), _step(0.2914, 0.7716, 2.96)]  # too close for a secant
+    delta, kind = fit.safeguarded_newton(history, target, settings)
+    assert kind == "newton" and delta == pytest.approx(-0.05)
+    # 0.05 apart: the secant (0.18) is trusted, the derivative (3.0) is 17× it: secant step
+    history = [_step(0.3, 0.7711, 5.93), _step(0.25, 0.762, 3.0)]
+    delta, kind = fit.safeguarded_newton(history, target, settings)
+    assert kind == "secant" and 0.25 + delta == pytest.approx(0.25 - 0.042 / 0.182, abs=1e-3)
+    # a derivative within 4× of the secant is used
+    history = [_step(0.3, 0.7711, 5.93), _step(0.25, 0.762, 0.5)]
+    assert fit.safeguarded_newton(history, target, settings)[1] == "newton"
+    # close to the target (|r| <= 2 tol) a short Newton step stays short
+    delta, kind = fit.safeguarded_newton([_step(0.2, 0.728, 2.0)], target, settings)
+    assert kind == "newton" and delta == pytest.approx(-0.004)
+
+
 def test_safeguarded_newton_at_a_bound_probes_then_reports_unreachable() -> None:
     """The case of the tiny scene's fit of μ_t to E* = 0.62 < E(μ_t = 0): at the bound the
     pathwise derivative exploded (−1800), the secant from a different value decides, and
@@ -162,9 +188,11 @@ def test_bisection_counts_simulations_and_detects_unreachable(monkeypatch: pytes
     """Bisection on a synthetic objective E(μ) = 0.6 + 0.2·μ (2 seeds per evaluation)."""
 
     def prepared(config, groups, derivative=True):
+        assert derivative is False  # the baseline runs without tangents
+
         def evaluate(values, states):
             e = 0.6 + 0.2 * float(values[0])
-            return np.array([e, e]), np.zeros(2), np.zeros((2, 1)), np.zeros((2, 1))
+            return np.array([e, e]), np.zeros(2)
 
         return evaluate, None
 
@@ -178,11 +206,11 @@ def test_bisection_counts_simulations_and_detects_unreachable(monkeypatch: pytes
 
 
 def _two(de: list[float], ds: list[float], spread_e: float = 0.006, spread_s: float = 0.1) -> fit.Step:
-    signs = np.array([-1.0, 1.0, -1.0, 1.0])
+    """A two-value step whose porosity and σ⁺ scatter independently over 4 deposits."""
     return fit.Step(
         values=np.array([0.2, 0.4]),
-        porosity=0.78 + spread_e * signs,
-        sigma_zz_plus=1.4 + spread_s * signs,
+        porosity=0.78 + spread_e * np.array([-1.0, 1.0, -1.0, 1.0]),
+        sigma_zz_plus=1.4 + spread_s * np.array([-1.0, -1.0, 1.0, 1.0]),
         gradient_porosity=np.array(de),
         gradient_sigma=np.array(ds),
         loss=0.0,
@@ -200,27 +228,38 @@ def test_determination_maps_the_objectives_sampling_error_through_the_jacobian()
     sem_e, sem_s = st.sem, st.sigma_sem
     assert sem_e == pytest.approx(0.006 * np.sqrt(4 / 3) / 2)
     d = fit.determination(st, targets)
+    assert d.reason == ""
     assert d.sem == pytest.approx([sem_e / 0.1, sem_s / 2.0])
     assert d.worst == pytest.approx(max(sem_e / 0.1, sem_s / 2.0))
     status, message = fit._verdict((("mu_t",), ("mu_n",)), st, targets, settings)
-    assert status == "converged" and "mu_t ±" in message  # errors 0.03, 0.025 < 0.1
+    assert status == "converged" and f"mu_t ± {sem_e / 0.1:.2g}" in message  # 0.035, 0.029 < 0.1
+    # correlated scatter (the same deposits are loose in both): the error of a
+    # combination that cancels it shrinks
+    corr = dataclasses.replace(st, sigma_zz_plus=1.4 + 0.1 * np.array([-1.0, 1.0, -1.0, 1.0]))
+    assert fit.determination(corr, targets).sem == pytest.approx(d.sem)  # (J diagonal: unchanged)
     # a ridge: σ⁺ changes along the same direction as E (rolling and torsion trade off)
     ridge = _two([0.1, 0.05], [1.0, 0.5])
-    assert fit.determination(ridge, targets).worst == np.inf
+    assert fit.determination(ridge, targets).reason == "singular"
     status, message = fit._verdict((("mu_t",), ("mu_n",)), ridge, targets, settings)
-    assert status == "undetermined" and "do not determine" in message and "ridge" in message
-    # nearly a ridge: finite but large along (−0.45, +0.89), the direction of equal E
+    assert status == "undetermined" and "cannot fix" in message and "--free mu_t,mu_n" in message
+    # nearly a ridge: finite but large along the direction of equal E, ∝ (−0.05, 0.1)
     near = _two([0.1, 0.05], [1.0, 0.6])
     d = fit.determination(near, targets)
-    assert 0.1 < d.worst < np.inf and abs(d.direction @ np.array([0.1, 0.05])) < 0.05
-    assert fit._verdict((("mu_t",), ("mu_n",)), near, targets, settings)[0] == "undetermined"
+    assert 0.1 < d.worst < np.inf
+    assert np.abs(d.direction) == pytest.approx(np.array([0.447, 0.894]), abs=0.05)
+    status, message = fit._verdict((("mu_t",), ("mu_n",)), near, targets, settings)
+    assert status == "undetermined" and "ridge" in message and "fit.seeds" in message
     # two free values, one target: never determined
     one = fit.Targets(porosity=0.78)
-    assert fit.determination(st, one).worst == np.inf
-    # one free value: converged with its error in the message
-    single = _step(0.2, 0.70, 0.5)
+    assert fit.determination(st, one).reason == "fewer targets than free values"
+    # one free value: converged with its error (SEM / slope) in the message
+    single = dataclasses.replace(_step(0.2, 0.70, 0.5), porosity=0.70 + 0.01 * np.array([-1.0, 1.0]))
     status, message = fit._verdict((("mu_t",),), single, fit.Targets(porosity=0.70), settings)
-    assert status == "converged" and "mu_t ± 0" in message
+    assert status == "converged" and f"mu_t ± {0.01 / 0.5:.2g} " in message
+    # one deposit: the sampling error is unknown, not zero
+    lone = dataclasses.replace(single, porosity=np.array([0.70]), sigma_zz_plus=np.zeros(1))
+    assert fit.determination(lone, fit.Targets(porosity=0.70)).reason == "unknown"
+    assert "unknown" in fit._verdict((("mu_t",),), lone, fit.Targets(porosity=0.70), settings)[1]
 
 
 SHARDED_FIT = textwrap.dedent(

@@ -46,6 +46,25 @@ def test_targets_out_of_the_grid_are_unreachable_with_their_reason() -> None:
     assert not high.reachable and "saturates at 0.7350" in high.message and "mu_n = 1" in high.message
 
 
+def test_a_grid_value_within_tolerance_is_the_answer_and_bad_tables_are_refused() -> None:
+    """A target just past the grid's end but within tolerance of it (bisection accepts an
+    end the same way), or met at an inner grid value: converged, no confirming batch."""
+    e = np.array([0.60, 0.62, 0.64, 0.66, 0.68, 0.695])
+
+    def confirm(x: float) -> np.ndarray:
+        raise AssertionError("no confirming batch expected")
+
+    r = surrogate.fit(_curve(e), ("mu_t",), 0.70, 0.006, confirm)
+    assert r.status == "converged" and r.value == 2.0 and r.confirm_simulations == 0
+    assert "on the grid" in r.message
+    r = surrogate.fit(_curve(e), ("mu_t",), 0.641, 0.005, confirm)
+    assert r.status == "converged" and r.value == pytest.approx(0.2)
+    with pytest.raises(InputError, match="ascending"):
+        surrogate.crossing(GRID[::-1], e, e, 0.65, "mu_t")
+    with pytest.raises(InputError, match="finite"):
+        surrogate.crossing(GRID, np.array([0.6, np.nan, 0.8, 0.8, 0.8, 0.8]), e, 0.7, "mu_t")
+
+
 def test_surrogate_fit_converges_on_a_curved_objective() -> None:
     """Linear interpolation on the grid misses a curved E(μ_t); the confirmed points join
     the table until one is within tolerance.  Confirmation batches are counted."""
@@ -66,7 +85,7 @@ def test_surrogate_fit_converges_on_a_curved_objective() -> None:
     assert r.simulations == 24 + 4 * len(calls)
     # one batch allowed and it misses: not converged, the miss named
     r1 = surrogate.fit(_curve(rolling(GRID)), ("mu_t",), target, 0.0001, confirm, confirmations=1)
-    assert r1.status == "not converged" and "1 batches" in r1.message
+    assert r1.status == "not converged" and "1 batch(es)" in r1.message
     # unreachable: decided on the grid alone, no confirming batch
     calls.clear()
     r2 = surrogate.fit(_curve(rolling(GRID)), ("mu_t",), 0.62, 0.005, confirm)
@@ -94,8 +113,18 @@ def test_curve_takes_the_free_value_out_of_a_zipped_grid() -> None:
     assert c.sem == pytest.approx(0.005)
     with pytest.raises(InputError, match="several points"):
         surrogate.curve(data, ("mu_t",))  # (0, 0), (0, 0.5), (0, 1): μ_n not fixed
-    with pytest.raises(InputError, match="no value of"):
+    with pytest.raises(InputError, match="d_coh is not gridded"):
         surrogate.curve(data, ("d_coh",))
+    with pytest.raises(InputError, match=r"is 0\.3 in its config"):
+        surrogate.curve(data, ("mu_t",), {"mu": 0.5})
+    with pytest.raises(InputError, match="no value of"):
+        surrogate.curve(data, ("mu_t",), {"f_coh": 1.0})  # not in this (short) config
+    # a scene not blocked (cut at rest.max_time) or without a result: refused, named
+    cut = dict(fields, blocked=fields["blocked"].copy())
+    cut["blocked"][1, 0] = False
+    unfinished = report.SweepData(data.axes, data.values, cut, data.attrs)
+    with pytest.raises(InputError, match=r"mu_t = 0.5 are not all blocked"):
+        surrogate.curve(unfinished, ("mu_t",), {"mu_n": 0.0})
     with pytest.raises(InputError, match="at least 2 values"):
         surrogate.curve(data, ("mu_t",), {"mu_n": 0.3})
     only_t = report.SweepData(
