@@ -368,11 +368,18 @@ def report_files(scene_name: str, data: dict) -> None:
         traj = data[name]["trajectory"]
         ax.plot(range(1, len(traj) + 1), [t["porosity_mean"] for t in traj], "o-", label=name)
         ax.axhline(data[name]["target_porosity"], ls=":", lw=0.8, color=ax.lines[-1].get_color())
-    ax.set_xlabel("fit iteration")
-    ax.set_ylabel("mean porosity of the fit objective")
+    _save(fig, ax, scene.out / "fits.png", "fit iteration", "mean porosity of the fit objective")
+
+
+def _save(fig: object, ax: object, path: Path, xlabel: str, ylabel: str) -> None:
+    """Label one panel, add its legend, write the figure to ``path`` and close it."""
+    import matplotlib.pyplot as plt
+
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(scene.out / "fits.png", dpi=120)
+    fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
@@ -472,12 +479,13 @@ def scene_check(scene: Scene) -> dict:
     out["largest_abs_z"] = max(abs(r["z"]) for r in compared)
     out["n_compared"] = len(compared)
     ax.set_xscale("symlog", linthresh=0.1)
-    ax.set_xlabel("friction threshold (μ_t, μ_n or μ̃)")
-    ax.set_ylabel("porosity E (mean ± SEM over deposits)")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(scene.out / "scene_check.png", dpi=120)
-    plt.close(fig)
+    _save(
+        fig,
+        ax,
+        scene.out / "scene_check.png",
+        "friction threshold (μ_t, μ_n or μ̃)",
+        "porosity E (mean ± SEM over deposits)",
+    )
     benchlib.write_json(scene.out / "scene_check.json", out)
     return out
 

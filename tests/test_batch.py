@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
 import textwrap
 from pathlib import Path
 
 import numpy as np
 import pytest
+from multidevice import run_on_cpu_devices
 from test_vmap import scene
 
 import cdjax
@@ -151,18 +148,7 @@ SHARDED = textwrap.dedent(
 @pytest.mark.slow
 def test_sharded_over_two_cpu_devices_equals_one_device():
     """The batch axis sharded over 2 host devices (XLA_FLAGS) gives the one-device result."""
-    tests = str(Path(__file__).parent)
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
-    out = subprocess.run(
-        [sys.executable, "-c", SHARDED.format(tests=tests)],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
-    result = json.loads(out.stdout.strip().splitlines()[-1])
+    result = run_on_cpu_devices(SHARDED.format(tests=str(Path(__file__).parent)))
     assert result["devices"] == 2
     assert result["steps"] == [50, 20, 50]
     assert result["moved"] > 1e-3  # the scenes did move

@@ -4,14 +4,11 @@ to be unreachable, the result file holds the trajectory, bad input is refused.""
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
-import subprocess
-import sys
 import textwrap
 
 import numpy as np
 import pytest
+from multidevice import run_on_cpu_devices
 
 from cdjax import InputError, fit, io
 from cdjax import config as cfgmod
@@ -293,17 +290,7 @@ SHARDED_FIT = textwrap.dedent(
 def test_fit_deposits_split_over_two_devices_equal_one_device() -> None:
     """3 deposits (padded to 4) over 2 host devices: the same porosities and Jacobians as
     on one device, and the run without tangents the same objective."""
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
-    out = subprocess.run(
-        [sys.executable, "-c", SHARDED_FIT.format(small=SMALL)],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
-    result = json.loads(out.stdout.strip().splitlines()[-1])
+    result = run_on_cpu_devices(SHARDED_FIT.format(small=SMALL))
     assert result["devices"] == 2
     assert result["shapes"] == [[3], [3], [3, 1], [3, 1]]
     assert result["spread"] > 1e-4  # three different deposits
