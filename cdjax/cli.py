@@ -134,6 +134,11 @@ def _rest_state(progress: object, rest: object) -> str:
 DEVICE_FLAG = "--xla_force_host_platform_device_count"
 
 
+CPU_DEVICES_HELP = (
+    f"CPU devices for the batch (default: one per core; ignored if XLA_FLAGS has {DEVICE_FLAG})"
+)
+
+
 def _use_cpu_devices(n_devices: int) -> None:
     """One XLA CPU device per core (``XLA_FLAGS``), unless the user set the flag.
 
@@ -427,12 +432,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     sw.add_argument("--out", help="result file (HDF5)")
     sw.add_argument("--resume", metavar="FILE", help="continue the sweep stored in FILE")
-    sw.add_argument(
-        "--cpu-devices",
-        type=int,
-        default=0,
-        help=f"CPU devices for the batch (default: one per core; ignored if XLA_FLAGS has {DEVICE_FLAG})",
-    )
+    sw.add_argument("--cpu-devices", type=int, default=0, help=CPU_DEVICES_HELP)
     sw.add_argument(
         "--coordinator",
         metavar="HOST:PORT",
@@ -464,6 +464,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="a free parameter (mu, mu_t, mu_n, f_coh, d_coh); repeat for more; 'mu_t,mu_n' ties them",
     )
     ft.add_argument("--out", required=True, help="result file (HDF5), rewritten after every step")
+    ft.add_argument("--cpu-devices", type=int, default=0, help=CPU_DEVICES_HELP)
     ft.set_defaults(func=_fit)
     rep_ = sub.add_parser("report", help="points, Fig. 5, Table 1, additivity, summary.json of a sweep")
     rep_.add_argument(
@@ -481,10 +482,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     rend.add_argument("--dpi", type=int, default=130, help="resolution of the PNG pictures [dots per inch]")
     rend.set_defaults(func=_render)
     args = parser.parse_args(argv)
-    if args.command == "sweep":
+    if args.command in ("sweep", "fit"):  # the batch (a fit's deposits) is split over the cores
         _use_cpu_devices(args.cpu_devices or os.cpu_count() or 1)
-    elif args.command == "fit":  # the fit's deposits are split over the cores
-        _use_cpu_devices(os.cpu_count() or 1)
     try:
         return args.func(args)
     except InputError as err:  # FileFormatError included
