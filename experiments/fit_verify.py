@@ -159,10 +159,10 @@ def verified(config: fit.FitConfig, fitted: dict[str, float], scene: Scene, pref
     }
 
 
-def one(name: str, scene: Scene, entry: dict, save: Callable[[dict], None]) -> dict:
+def one(name: str, scene: Scene, entry: dict, save: Callable[[dict], None], bisection: bool = True) -> dict:
     """Fit ``name``, verify it, run its baselines: stages saved (``save(entry)``) as they
     finish, so that a stopped study resumes at the stage it was in.  A complete entry
-    has the key ``complete``."""
+    has the key ``complete``; without ``bisection`` that stage is left for a later run."""
     free, target, sigma, _, start = scene.fits[name]
     config = fit_config(scene, name)
     groups = fit.parse_free(free)
@@ -175,7 +175,7 @@ def one(name: str, scene: Scene, entry: dict, save: Callable[[dict], None]) -> d
         entry["within_tolerance"] = within_tolerance(entry["verified_mean"], target)
         save(entry)
     one_value = len(groups) == 1 and entry["target_sigma_zz_plus"] is None
-    if one_value and "bisection_simulations" not in entry:
+    if one_value and "bisection_simulations" not in entry and bisection:
         t0 = time.perf_counter()
         value, sims, history = fit.bisection(config, groups[0], fit.Targets(porosity=target))
         entry.update(
@@ -193,7 +193,7 @@ def one(name: str, scene: Scene, entry: dict, save: Callable[[dict], None]) -> d
         entry.update(verified(config, {group: entry["surrogate_value"]}, scene, "surrogate_verified"))
         entry["surrogate_within_tolerance"] = within_tolerance(entry["surrogate_verified_mean"], target)
         save(entry)
-    entry["complete"] = True
+    entry["complete"] = not one_value or "bisection_simulations" in entry
     save(entry)
     return entry
 
@@ -522,6 +522,9 @@ def main() -> None:
     ap.add_argument(
         "--scene-check", action="store_true", help="the fit scene's curves beside the paper scene's"
     )
+    ap.add_argument(
+        "--no-bisection", action="store_true", help="leave the bisection baselines for a later run"
+    )
     args = ap.parse_args()
     scene = SCENES[args.scene]
     use_precision(fit_config(scene, next(iter(scene.fits))).solver.dtype)
@@ -561,7 +564,7 @@ def main() -> None:
                 data[name] = entry
                 benchlib.write_json(partial, report.json_safe(data))
 
-            one(name, scene, data.get(name, {}), save)
+            one(name, scene, data.get(name, {}), save, bisection=not args.no_bisection)
             e = data[name]
             print(
                 f"{name}: {e['status']} fitted {e['fitted']} verified {e.get('verified_mean')}; "
