@@ -399,8 +399,9 @@ def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitS
     is credible and the step lands inside the bracket (when there is one) within
     ``max_step``.  Otherwise: the bracket's midpoint, or the secant step (capped), or —
     with one point and no usable J — ``max_step`` in the direction the sign of J
-    suggests.  While |r| > 2·tolerance, a step is at least ``min_step`` long (a
-    derivative that overestimates the slope would otherwise creep).
+    suggests.  Without a bracket, while |r| > 2·tolerance, a step is at least ``min_step``
+    long (a derivative that overestimates the slope would otherwise creep); inside a
+    bracket steps may be shorter.
 
     At a bound of [0, ``upper``], a step that points out of the range is not taken: if
     the secant confirms that the target lies outside (moving inwards takes Ē away from
@@ -445,10 +446,10 @@ def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitS
     if step is None:
         direction = -np.sign(r) * (np.sign(jac) if np.isfinite(jac) and jac != 0 else 1.0)
         step, kind = float(direction * settings.max_step), "capped"
-    if abs(r) > 2 * settings.tolerance and 0 < abs(step) < settings.min_step:
+    if bracket is None and abs(r) > 2 * settings.tolerance and 0 < abs(step) < settings.min_step:
         step = float(np.sign(step) * settings.min_step)
-        if bracket is not None:  # never beyond the bracket
-            step = float(np.clip(x + step, bracket[0], bracket[1]) - x)
+    if bracket is not None and np.any(np.isclose(xs, x + step, rtol=0.0, atol=1e-12)):
+        step, kind = 0.5 * (bracket[0] + bracket[1]) - x, "bisection"  # never a value twice
     if bracket is None and len(history) > STALL:
         best_before = np.min(np.abs(rs[:-STALL]))
         if np.min(np.abs(rs[-STALL:])) > best_before - 0.5 * settings.tolerance:

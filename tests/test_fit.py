@@ -140,6 +140,16 @@ def test_safeguarded_newton_distrusts_an_overestimated_derivative() -> None:
     # a derivative within 4× of the secant is used
     history = [_step(0.3, 0.7711, 5.93), _step(0.25, 0.762, 0.5)]
     assert fit.safeguarded_newton(history, target, settings)[1] == "newton"
+    # inside a bracket a short step is allowed: the fit scene's μ_t → 0.72 cycled between
+    # 0.0919 and 0.1419 when the bracket's midpoint (0.025 away) was lengthened to min_step
+    history = [_step(0.3, 0.7711, 5.9), _step(0.0392, 0.6761, -327.0), _step(0.1446, 0.7366, 3.3)]
+    history += [_step(0.0919, 0.7040, 5.5), _step(0.1419, 0.7324, -6.1)]
+    delta, kind = fit.safeguarded_newton(history, target, settings)
+    assert kind == "bisection" and 0.1419 + delta == pytest.approx(0.1169)
+    history.append(_step(0.1169, 0.7150, 5.5))
+    delta, kind = fit.safeguarded_newton(history, target, settings)
+    x = 0.1169 + delta
+    assert 0.1169 < x < 0.1419 and all(abs(x - h.values[0]) > 1e-9 for h in history)
     # close to the target (|r| <= 2 tol) a short Newton step stays short
     delta, kind = fit.safeguarded_newton([_step(0.2, 0.728, 2.0)], target, settings)
     assert kind == "newton" and delta == pytest.approx(-0.004)
