@@ -15,9 +15,10 @@ seeds (:func:`verify`, ``experiments/fit_verify.py``).
 Free parameters are groups of law parameters that share one value (``"mu_t"``, or
 ``"mu_t,mu_n"`` for μ_t = μ_n = μ̃), kept in [0, ``fit.upper``] by projection after each
 step.  The loss is ((Ē − E*)/tol_E)² [+ ((σ̄⁺ − σ⁺*)/tol_σ)²]; the step is optax's
-``adam`` (default) or a Gauss–Newton step from the same Jacobian
-(``fit.optimizer = "gauss-newton"``, capped at ``fit.max_step``; for one free value
-and a porosity target it is safeguarded: :func:`safeguarded_newton`).  A fit stops when
+``adam`` (default) or a Gauss–Newton step (``fit.optimizer = "gauss-newton"``, capped
+at ``fit.max_step``) from the Jacobian — the secant one through the evaluated points
+once they span the free values (:func:`secant_jacobian`), the pathwise one before; for
+one free value and a porosity target it is safeguarded: :func:`safeguarded_newton`.  A fit stops when
 every target is met within its tolerance ("converged"), when a parameter sits on a
 bound and the step points outwards (confirmed by a secant for one free value, twice
 in a row for several; "unreachable", with the
@@ -151,7 +152,8 @@ class Step:
     gradient_sigma: np.ndarray  # (G,)
     loss: float
     wall_s: float
-    kind: str = ""  # step from here: adam, newton, secant, bisection, capped, probe, gauss-newton
+    kind: str = ""  # step from here: adam, newton, secant, bisection, capped, probe, gauss-newton,
+    # secant gauss-newton
     # (or why the fit stopped: unreachable, saturated)
 
     @property
@@ -324,12 +326,36 @@ def met(step: Step, targets: Targets, settings: FitSettings) -> bool:
     return bool(np.all(np.abs(r.residual) <= r.tolerance))
 
 
-def gauss_newton(step: Step, targets: Targets, settings: FitSettings) -> np.ndarray:
+def secant_jacobian(history: Sequence[Step], targets: Targets, settings: FitSettings) -> np.ndarray | None:
+    """The Jacobian (targets × free values) of the mean targets from the evaluated points:
+    a least-squares plane through the last point and the 2G others nearest to it (G free
+    values), or None unless their displacements from the last point span every direction
+    by at least ``fit.min_step`` (smallest singular value).  Unlike the seed-combined
+    pathwise derivative it measures the slope of the seed-mean objective itself, at the
+    scale ``min_step`` on which that objective is resolved."""
+    if len(history) < 2:
+        return None
+    xs = np.array([st.values for st in history], dtype=np.float64)
+    ys = np.array([residuals(st, targets, settings).residual for st in history])
+    near = np.argsort(np.linalg.norm(xs - xs[-1], axis=1), kind="stable")[: 2 * xs.shape[1] + 1]
+    d = xs[near] - xs[-1]
+    if len(near) <= xs.shape[1] or np.linalg.svd(d, compute_uv=False)[-1] < settings.min_step:
+        return None
+    design = np.hstack([np.ones((len(near), 1)), d])
+    coefficients = np.linalg.lstsq(design, ys[near], rcond=None)[0]  # (1 + G, T)
+    return coefficients[1:].T
+
+
+def gauss_newton(
+    step: Step, targets: Targets, settings: FitSettings, jacobian: np.ndarray | None = None
+) -> np.ndarray:
     """Least-squares step −J⁺r on the residuals in units of their tolerances, each
-    parameter capped."""
+    parameter capped; J is ``jacobian`` (e.g. :func:`secant_jacobian`) or the step's
+    seed-combined pathwise derivative."""
     r = residuals(step, targets, settings)
+    jac = r.jacobian if jacobian is None else jacobian
     scale = r.tolerance[:, None]
-    delta = -np.linalg.lstsq(r.jacobian / scale, r.residual / r.tolerance, rcond=None)[0]
+    delta = -np.linalg.lstsq(jac / scale, r.residual / r.tolerance, rcond=None)[0]
     return np.clip(delta, -settings.max_step, settings.max_step)
 
 
@@ -349,15 +375,16 @@ class Determination:
     reason: str = ""
 
 
-def determination(step: Step, targets: Targets) -> Determination:
+def determination(step: Step, targets: Targets, jacobian: np.ndarray | None = None) -> Determination:
     """The free values' sampling error at ``step``: the covariance Σ of the mean targets
     over the deposits (porosity, and σ⁺_zz when it is a target, with their correlation:
     they come from the same deposits) mapped through the seed-combined Jacobian J
     (targets × free values), C = J⁻¹ Σ J⁻ᵀ (as many targets as values; (Jᵀ Σ⁻¹ J)⁻¹
     with more).  Values along a direction in which the
-    targets hardly change (a ridge of equal targets) get a large error."""
+    targets hardly change (a ridge of equal targets) get a large error.  ``jacobian``
+    replaces J (e.g. :func:`secant_jacobian`: the pathwise one overestimates slopes)."""
     r = residuals(step, targets, FitSettings())
-    jac = r.jacobian
+    jac = r.jacobian if jacobian is None else np.asarray(jacobian, np.float64)
     t, g = jac.shape
     ok = np.all(np.isfinite(jac))
     _, sv, vt = np.linalg.svd(np.nan_to_num(jac))
@@ -504,7 +531,7 @@ def fit(
         )
         result.steps.append(step)
         if met(step, targets, settings):
-            result.status, result.message = _verdict(result.groups, step, targets, settings)
+            result.status, result.message = _verdict(result.groups, step, targets, settings, result.steps)
             break
         gradient = d_loss_e * step.gradient_porosity + d_loss_s * step.gradient_sigma
         if settings.optimizer == "adam":
@@ -534,7 +561,9 @@ def fit(
                 break
             proposal = values + delta
         else:
-            proposal, step.kind = values + gauss_newton(step, targets, settings), "gauss-newton"
+            secant = secant_jacobian(result.steps, targets, settings) if len(groups) > 1 else None
+            proposal = values + gauss_newton(step, targets, settings, secant)
+            step.kind = "gauss-newton" if secant is None else "secant gauss-newton"
         at_bound = ((values <= 0.0) & (proposal < 0.0)) | (
             (values >= settings.upper) & (proposal > settings.upper)
         )
@@ -569,12 +598,21 @@ def fit(
 
 
 def _verdict(
-    groups: tuple[tuple[str, ...], ...], step: Step, targets: Targets, settings: FitSettings
+    groups: tuple[tuple[str, ...], ...],
+    step: Step,
+    targets: Targets,
+    settings: FitSettings,
+    history: Sequence[Step] = (),
 ) -> tuple[str, str]:
     """Status and message of a step that meets its targets: "converged", or with several
     free values "undetermined" when the targets leave a direction of them free within
-    the objective's sampling error (:func:`determination`)."""
-    d = determination(step, targets)
+    the objective's sampling error (:func:`determination`, with the secant Jacobian of
+    ``history`` where the evaluated points span the free values, else the pathwise one)."""
+    secant = secant_jacobian(history, targets, settings) if len(groups) > 1 else None
+    d = determination(step, targets, secant)
+    source = (
+        "" if len(groups) == 1 else (" (secant Jacobian)" if secant is not None else " (pathwise Jacobian)")
+    )
     names = [",".join(g) for g in groups]
     met_ = f"mean porosity {step.mean:.4f} ± {step.sem:.4f} (sem)"
     if targets.sigma_zz_plus is not None:
@@ -589,13 +627,13 @@ def _verdict(
     if len(groups) > 1 and d.reason == "" and d.worst > settings.determined:
         return "undetermined", (
             f"targets met ({met_}), but they do not determine {names}: along the direction "
-            f"({along}) the objective's sampling error allows ±{d.worst:.2g} (fit.determined = "
+            f"({along}) the objective's sampling error allows ±{d.worst:.2g}{source} (fit.determined = "
             f"{settings.determined}); the fitted point is one of a ridge of equally good "
             "values: average more deposits (fit.seeds) or add a target that separates them"
         )
     if d.reason == "":
         errors = ", ".join(f"{n} ± {e:.2g}" for n, e in zip(names, d.sem, strict=True))
-        return "converged", f"target met: {met_}; fitted values {errors} (sampling error)"
+        return "converged", f"target met: {met_}; fitted values {errors} (sampling error{source})"
     why = "with fewer than 2 deposits" if d.reason == "unknown" else "without a usable derivative"
     return "converged", f"target met: {met_}; sampling error of the fitted values unknown ({why})"
 
@@ -720,5 +758,6 @@ __all__ = [
     "prepared",
     "safeguarded_newton",
     "save",
+    "secant_jacobian",
     "verify",
 ]

@@ -306,3 +306,51 @@ def test_fit_deposits_split_over_two_devices_equal_one_device() -> None:
     assert result["spread"] > 1e-4  # three different deposits
     assert result["max_diff"] < 1e-10
     assert result["plain_diff"] < 1e-10
+
+
+def test_secant_jacobian_measures_the_slope_of_the_seed_mean_objective() -> None:
+    """A linear objective E = 0.7 + 0.1 μ_t + 0.05 μ_n, σ⁺ = 1.4 − 0.5 μ_t + 0.8 μ_n, seen
+    through pathwise derivatives 30× too large with the wrong sign on μ_n (as on the fit
+    scene): the secant Jacobian through the evaluated points is the true one, and the
+    verdict on a ridge uses it."""
+    targets = fit.Targets(porosity=0.75, sigma_zz_plus=1.5)
+    settings = fit.FitSettings(min_step=0.05, determined=0.1)
+    true = np.array([[0.1, 0.05], [-0.5, 0.8]])
+
+    def at(x: list[float], jac: np.ndarray = true) -> fit.Step:
+        e, s = 0.7 + true[0] @ x, 1.4 + true[1] @ x
+        return fit.Step(
+            values=np.array(x, float),
+            porosity=e + 0.004 * np.array([-1.0, 1.0, -1.0, 1.0]),
+            sigma_zz_plus=s + 0.05 * np.array([-1.0, -1.0, 1.0, 1.0]),
+            gradient_porosity=30 * jac[0] * np.array([1.0, -1.0]),
+            gradient_sigma=30 * jac[1] * np.array([1.0, -1.0]),
+            loss=0.0,
+            wall_s=0.0,
+        )
+
+    history = [at([0.5, 0.1]), at([0.3, 0.3]), at([0.25, 0.2])]
+    assert fit.secant_jacobian(history, targets, settings) == pytest.approx(true)
+    assert fit.secant_jacobian(history[:1], targets, settings) is None
+    close = [at([0.3, 0.3]), at([0.31, 0.3]), at([0.3, 0.31])]  # closer than min_step
+    assert fit.secant_jacobian(close, targets, settings) is None
+    line = [at([0.1, 0.1]), at([0.2, 0.2]), at([0.3, 0.3])]  # collinear: one direction only
+    assert fit.secant_jacobian(line, targets, settings) is None
+    # the Gauss–Newton step with the secant Jacobian solves the linear problem at once
+    delta = fit.gauss_newton(
+        history[-1],
+        targets,
+        dataclasses.replace(settings, max_step=1.0),
+        fit.secant_jacobian(history, targets, settings),
+    )
+    x = history[-1].values + delta
+    assert 0.7 + true[0] @ x == pytest.approx(0.75) and 1.4 + true[1] @ x == pytest.approx(1.5)
+    # a ridge (σ⁺ parallel to E) hidden by pathwise derivatives that are not parallel:
+    ridge = np.array([[0.1, 0.05], [1.0, 0.5]])
+    true[:] = ridge
+    skew = np.array([[0.1, 0.05], [-1.0, 0.9]])  # what the pathwise derivatives say
+    hist = [at([0.5, 0.1], skew), at([0.3, 0.3], skew), at([0.25, 0.2], skew)]
+    status, message = fit._verdict((("mu_t",), ("mu_n",)), hist[-1], targets, settings, hist)
+    assert status == "undetermined" and "cannot fix" in message
+    # the pathwise Jacobian alone would have called the ridge point determined
+    assert fit._verdict((("mu_t",), ("mu_n",)), hist[-1], targets, settings)[0] == "converged"
