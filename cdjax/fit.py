@@ -328,19 +328,26 @@ def met(step: Step, targets: Targets, settings: FitSettings) -> bool:
 
 def secant_jacobian(history: Sequence[Step], targets: Targets, settings: FitSettings) -> np.ndarray | None:
     """The Jacobian (targets × free values) of the mean targets from the evaluated points:
-    a least-squares plane through the last point and the 2G others nearest to it (G free
-    values), or None unless their displacements from the last point span every direction
-    by at least ``fit.min_step`` (smallest singular value).  Unlike the seed-combined
+    a least-squares plane through the last point and the others nearest to it — at least
+    2G of them (G free values), more until their displacements from the last point span
+    every direction by at least ``fit.min_step`` (smallest singular value) — or None if
+    all the points together do not.  Unlike the seed-combined
     pathwise derivative it measures the slope of the seed-mean objective itself, at the
     scale ``min_step`` on which that objective is resolved."""
     if len(history) < 2:
         return None
     xs = np.array([st.values for st in history], dtype=np.float64)
     ys = np.array([residuals(st, targets, settings).residual for st in history])
-    near = np.argsort(np.linalg.norm(xs - xs[-1], axis=1), kind="stable")[: 2 * xs.shape[1] + 1]
-    d = xs[near] - xs[-1]
-    if len(near) <= xs.shape[1] or np.linalg.svd(d, compute_uv=False)[-1] < settings.min_step:
+    g = xs.shape[1]
+    order = np.argsort(np.linalg.norm(xs - xs[-1], axis=1), kind="stable")
+    near = order[: min(len(xs), 2 * g + 1)]
+    for k in range(len(near), len(xs) + 1):  # the fewest nearest points that span
+        near = order[:k]
+        if len(near) > g and np.linalg.svd(xs[near] - xs[-1], compute_uv=False)[-1] >= settings.min_step:
+            break
+    else:
         return None
+    d = xs[near] - xs[-1]
     design = np.hstack([np.ones((len(near), 1)), d])
     coefficients = np.linalg.lstsq(design, ys[near], rcond=None)[0]  # (1 + G, T)
     return coefficients[1:].T
@@ -608,11 +615,9 @@ def _verdict(
     free values "undetermined" when the targets leave a direction of them free within
     the objective's sampling error (:func:`determination`, with the secant Jacobian of
     ``history`` where the evaluated points span the free values, else the pathwise one)."""
-    secant = secant_jacobian(history, targets, settings) if len(groups) > 1 else None
+    secant = secant_jacobian(history, targets, settings)
     d = determination(step, targets, secant)
-    source = (
-        "" if len(groups) == 1 else (" (secant Jacobian)" if secant is not None else " (pathwise Jacobian)")
-    )
+    source = " (secant Jacobian)" if secant is not None else " (pathwise Jacobian)"
     names = [",".join(g) for g in groups]
     met_ = f"mean porosity {step.mean:.4f} ± {step.sem:.4f} (sem)"
     if targets.sigma_zz_plus is not None:

@@ -340,6 +340,39 @@ SUMMARY_KEYS = (
 )
 
 
+def _pattern(n: int) -> np.ndarray:
+    """n numbers of mean 0 and standard deviation 1 (ddof = 1)."""
+    z = np.linspace(-1.0, 1.0, n)
+    return z / np.std(z, ddof=1)
+
+
+def fitted_error(entry: dict, config: fit.FitConfig) -> list[float] | None:
+    """The fitted values' sampling error from a saved trajectory, as the fit computes it
+    now (:func:`cdjax.fit.determination` with the secant Jacobian of the trajectory):
+    each step rebuilt from its recorded mean and SEM (the per-deposit values were not
+    saved; for two targets their correlation is left out)."""
+    if entry.get("status") not in ("converged", "undetermined"):
+        return None
+    n = config.fit.seeds
+    targets = fit.Targets(porosity=entry["target_porosity"], sigma_zz_plus=entry["target_sigma_zz_plus"])
+    steps = []
+    for t in entry["trajectory"]:
+        sem_s = t["sigma_zz_plus_sem"] if t["sigma_zz_plus_sem"] is not None else 0.0
+        steps.append(
+            fit.Step(
+                values=np.array(t["values"]),
+                porosity=t["porosity_mean"] + t["porosity_sem"] * np.sqrt(n) * _pattern(n),
+                sigma_zz_plus=t["sigma_zz_plus_mean"] + sem_s * np.sqrt(n) * _pattern(n)[::-1],
+                gradient_porosity=np.array(t["gradient_porosity"]),
+                gradient_sigma=np.array(t.get("gradient_sigma_zz_plus", [np.nan] * len(t["values"]))),
+                loss=0.0,
+                wall_s=0.0,
+            )
+        )
+    secant = fit.secant_jacobian(steps, targets, config.fit)
+    return fit.determination(steps[-1], targets, secant).sem.tolist()
+
+
 def report_files(scene_name: str, data: dict) -> None:
     import matplotlib
 
@@ -356,6 +389,7 @@ def report_files(scene_name: str, data: dict) -> None:
         row = {"name": n, "scene": scene_name, "n_objective_seeds": config.fit.seeds}
         row |= {k: f.get(k) for k in SUMMARY_KEYS}
         row["wall_s"] = f.get("fit_wall_s")
+        row["fitted_sem"] = fitted_error(f, config)  # (recomputed with the secant Jacobian)
         row["n_verify_seeds"] = scene.verify_seeds if f.get("verified_mean") is not None else None
         if f.get("verified_mean") is not None:
             row["within_tolerance"] = within_tolerance(f["verified_mean"], f["target_porosity"])

@@ -354,3 +354,28 @@ def test_secant_jacobian_measures_the_slope_of_the_seed_mean_objective() -> None
     assert status == "undetermined" and "cannot fix" in message
     # the pathwise Jacobian alone would have called the ridge point determined
     assert fit._verdict((("mu_t",), ("mu_n",)), hist[-1], targets, settings)[0] == "converged"
+
+
+def test_one_value_fit_reports_its_error_from_the_secant() -> None:
+    """The fit scene's μ_t → 0.72 (its six iterations): the last pathwise derivative, 46.9,
+    would make the fitted value's error 8e-5; the secant through the nearest points that
+    span min_step (0.092, 0.145, 0.039: slope ≈ 0.57) gives SEM/slope ≈ 0.006."""
+    trajectory = [
+        (0.3, 0.7711, 5.93),
+        (0.25, 0.7613, -1.13),
+        (0.0392, 0.6761, -327.1),
+        (0.1446, 0.7366, 3.32),
+        (0.0919, 0.7040, 5.51),
+        (0.1183, 0.7213, 46.9),
+    ]
+    history = [
+        dataclasses.replace(_step(x, e, de), porosity=e + 0.0037 * np.array([-1.0, 1.0]))
+        for x, e, de in trajectory
+    ]
+    settings = fit.FitSettings(min_step=0.05)
+    secant = fit.secant_jacobian(history, fit.Targets(porosity=0.72), settings)
+    assert secant is not None and 0.4 < secant[0, 0] < 0.7
+    status, message = fit._verdict((("mu_t",),), history[-1], fit.Targets(porosity=0.72), settings, history)
+    assert status == "converged" and "secant Jacobian" in message
+    error = float(message.split("mu_t ± ")[1].split(" ")[0])
+    assert 0.004 < error < 0.012
