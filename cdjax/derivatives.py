@@ -190,8 +190,13 @@ def jacobian_function(
     mode: str = "forward",
     checkpoint_every: int | None = None,
     every: int | None = None,
+    tie: np.ndarray | None = None,
 ) -> Callable[[Array, State], tuple[Outcome, Outcome, Array]]:
     """f(values, state) → (outcome, its Jacobian (fields (..., P)), overflow); jittable.
+
+    ``tie`` (P, G): the function takes G values, the names' values being ``tie @ values``
+    (e.g. μ_t = μ_n = μ̃: a column of ones), and the Jacobian is by those G values — one
+    tangent per value in forward mode, not one per name.
 
     ``mode``: ``"forward"`` or ``"reverse"`` (module docstring); reverse mode
     checkpoints every ``checkpoint_every`` steps (default ≈ √n_steps, a divisor).
@@ -209,8 +214,10 @@ def jacobian_function(
         checkpoint_every = None
     f = outcome_function(model, names, n_steps, pressure, checkpoint_every, every)
 
+    matrix = None if tie is None else jnp.asarray(tie)
+
     def with_aux(values: Array, state: State) -> tuple[Outcome, tuple[Outcome, Array]]:
-        out, overflow = f(values, state)
+        out, overflow = f(values if matrix is None else matrix.astype(values.dtype) @ values, state)
         return out, (out, overflow)
 
     jac = jax.jacfwd if mode == "forward" else jax.jacrev

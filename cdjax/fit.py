@@ -220,12 +220,14 @@ def evaluator(
     column = np.array([k for k, g in enumerate(groups) for _ in g])
     n_steps = round(config.fit.horizon / config.solver.dt)
     expand = jnp.asarray(np.eye(len(groups))[column])  # (P, G): names ← groups
-    if derivative:
-        g = derivatives.jacobian_function(model, names, n_steps, config.piston.pressure, "forward")
+    if derivative:  # (one tangent per free value, not per name: μ̃ of μ_t = μ_n costs one)
+        g = derivatives.jacobian_function(
+            model, names, n_steps, config.piston.pressure, "forward", tie=np.eye(len(groups))[column]
+        )
 
         def one(values: jax.Array, s: State) -> tuple[jax.Array, ...]:
-            out, d, overflow = g(expand @ values, s)
-            return out.porosity, out.sigma_zz_plus, d.porosity @ expand, d.sigma_zz_plus @ expand, overflow
+            out, d, overflow = g(values, s)
+            return out.porosity, out.sigma_zz_plus, d.porosity, d.sigma_zz_plus, overflow
 
     else:
         f = derivatives.outcome_function(model, names, n_steps, config.piston.pressure)

@@ -229,3 +229,19 @@ def test_overflow_and_bad_parameters_raise_clear_errors() -> None:
     tiny = replace(state, contacts=empty_contact_set(8, model.rows, state.position.dtype))
     with pytest.raises(InputError, match="overflowed"):
         derivatives.derivatives(model, tiny, {"mu_t": 0.1}, 5, 0.0025)
+
+
+@pytest.mark.slow
+def test_tied_values_take_one_tangent_and_the_chain_rule() -> None:
+    """μ_t = μ_n = μ̃ (tie = a column of ones): dE/dμ̃ = ∂E/∂μ_t + ∂E/∂μ_n, from one tangent."""
+    config, model, state = _small_deposit()
+    n_steps, p = 60, config.piston.pressure
+    both = jax.jit(derivatives.jacobian_function(model, ["mu_t", "mu_n"], n_steps, p))
+    tied = jax.jit(derivatives.jacobian_function(model, ["mu_t", "mu_n"], n_steps, p, tie=np.ones((2, 1))))
+    out, d, _ = both(jnp.array([0.3, 0.3]), state)
+    out_t, d_t, _ = tied(jnp.array([0.3]), state)
+    assert float(out_t.porosity) == pytest.approx(float(out.porosity), abs=1e-12)
+    assert d_t.porosity.shape == (1,) and d_t.sigma_zz_plus.shape == (1,)
+    assert float(d_t.porosity[0]) == pytest.approx(float(np.sum(d.porosity)), rel=1e-8, abs=1e-12)
+    assert float(d_t.sigma_zz_plus[0]) == pytest.approx(float(np.sum(d.sigma_zz_plus)), rel=1e-8, abs=1e-10)
+    assert abs(float(np.sum(d.sigma_zz_plus))) > 1e-3  # the torques act on the stresses by then
