@@ -445,7 +445,8 @@ def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitS
     inwards probes it ("probe").  The objective is deterministic (common random
     numbers), so a value is never evaluated twice.  Without a bracket, when the last
     ``STALL`` values came no closer to the target (by half the tolerance) than the best
-    before them, the porosity saturates short of the target inside the range: kind
+    before them, or when the step would return to a value already evaluated (the curve
+    turned over), the porosity saturates short of the target inside the range: kind
     "saturated" (step 0).  Returns (step, kind).
     """
     last = history[-1]
@@ -484,8 +485,11 @@ def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitS
         step, kind = float(direction * settings.max_step), "capped"
     if bracket is None and abs(r) > 2 * settings.tolerance and 0 < abs(step) < settings.min_step:
         step = float(np.sign(step) * settings.min_step)
-    if bracket is not None and np.any(np.isclose(xs, x + step, rtol=0.0, atol=1e-12)):
+    repeated = np.any(np.isclose(xs, x + step, rtol=0.0, atol=1e-12))
+    if repeated and bracket is not None:
         step, kind = 0.5 * (bracket[0] + bracket[1]) - x, "bisection"  # never a value twice
+    elif repeated and not (x + step < 0.0 or x + step > settings.upper):
+        return 0.0, "saturated"  # the secant turns back to a value already seen: a plateau
     if bracket is None and len(history) > STALL:
         best_before = np.min(np.abs(rs[:-STALL]))
         if np.min(np.abs(rs[-STALL:])) > best_before - 0.5 * settings.tolerance:

@@ -185,6 +185,12 @@ def test_safeguarded_newton_at_a_bound_probes_then_reports_unreachable() -> None
     assert fit.safeguarded_newton(history, target, settings)[1] != "saturated"  # still improving
     history = [_step(x, e, 0.01) for x, e in plateau]
     assert fit.safeguarded_newton(history, target, settings) == (0.0, "saturated")
+    # the fit scene's μ_n → 0.78 climbing the torsion plateau: from 1.725 the secant turned
+    # back to 1.425, already evaluated: saturated there, not evaluated again
+    climb = [(0.3, 0.7205), (0.2254, 0.7125), (0.5254, 0.7292), (0.8254, 0.7320), (1.1254, 0.7358)]
+    climb += [(1.4254, 0.7375), (1.7254, 0.7369)]
+    history = [_step(x, e, 0.3) for x, e in climb]
+    assert fit.safeguarded_newton(history, fit.Targets(porosity=0.78), settings) == (0.0, "saturated")
     # the secant ignores repeated values: it uses the latest different one
     history = [_step(0.3, 0.7526, 0.13), _step(0.0, 0.658, 0.3), _step(0.0, 0.658, 0.3)]
     delta, kind = fit.safeguarded_newton(history, fit.Targets(porosity=0.70), settings)
