@@ -156,8 +156,11 @@ def crossing(values: np.ndarray, means: np.ndarray, sems: np.ndarray, target: fl
         if r[lo] > 0:
             k, reason = lo, f"the lowest mean porosity on the grid, {means[lo]:.4f} ± {sems[lo]:.4f}"
         else:
-            where = "saturates at" if 0 < hi < len(values) - 1 else "reaches at most"
-            k, reason = hi, f"the mean porosity {where} {means[hi]:.4f} ± {sems[hi]:.4f}"
+            inside = 0 < hi < len(values) - 1
+            k = hi
+            reason = f"the highest mean porosity on the grid, {means[hi]:.4f} ± {sems[hi]:.4f}" + (
+                " (the porosity saturates inside the grid)" if inside else ""
+            )
         side = "above" if r[k] > 0 else "below"
         return Crossing(
             value=float("nan"),

@@ -43,7 +43,8 @@ def test_targets_out_of_the_grid_are_unreachable_with_their_reason() -> None:
     assert "lowest mean porosity on the grid, 0.6600" in low.message and "mu_t = 0" in low.message
     plateau = np.array([0.66, 0.69, 0.71, 0.73, 0.735, 0.733])  # the torsion curve: maximum inside
     high = surrogate.crossing(GRID, plateau, np.full(6, 0.003), 0.80, "mu_n")
-    assert not high.reachable and "saturates at 0.7350" in high.message and "mu_n = 1" in high.message
+    assert not high.reachable and "highest mean porosity on the grid, 0.7350" in high.message
+    assert "saturates inside the grid" in high.message and "mu_n = 1" in high.message
 
 
 def test_a_grid_value_within_tolerance_is_the_answer_and_bad_tables_are_refused() -> None:
