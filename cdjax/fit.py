@@ -24,8 +24,10 @@ bound and the step points outwards (confirmed by a secant for one free value, tw
 in a row for several; "unreachable", with the
 porosity at the bound), or after ``fit.max_iterations`` ("not converged").  Several free
 values that meet their targets but are not pinned down by them within the objective's
-sampling error (``fit.determined``, :func:`determination`) end "undetermined": the fit
-names the ridge direction instead of returning one point of it as the answer.
+sampling error (``fit.determined``, :func:`determination`, with the secant Jacobian of the
+evaluated points — where they do not span the free values yet, each value is first probed by
+``fit.min_step``) end "undetermined": the fit names the ridge direction instead of returning
+one point of it as the answer.
 """
 
 from __future__ import annotations
@@ -153,7 +155,7 @@ class Step:
     loss: float
     wall_s: float
     kind: str = ""  # step from here: adam, newton, secant, bisection, capped, probe, gauss-newton,
-    # secant gauss-newton
+    # secant gauss-newton; "jacobian probe": a point beside the fitted one, for the verdict
     # (or why the fit stopped: unreachable, saturated)
 
     @property
@@ -345,7 +347,8 @@ def secant_jacobian(history: Sequence[Step], targets: Targets, settings: FitSett
     near = order[: min(len(xs), 2 * g + 1)]
     for k in range(len(near), len(xs) + 1):  # the fewest nearest points that span
         near = order[:k]
-        if len(near) > g and np.linalg.svd(xs[near] - xs[-1], compute_uv=False)[-1] >= settings.min_step:
+        spread = np.linalg.svd(xs[near] - xs[-1], compute_uv=False)[-1]
+        if len(near) > g and spread >= settings.min_step * (1 - 1e-9):  # (a probe of min_step spans)
             break
     else:
         return None
@@ -528,13 +531,13 @@ def fit(
     opt_state = optimizer.init(jnp.asarray(values))
     outward = 0
     average = np.median if settings.seed_average == "median" else np.mean
-    for _ in range(settings.max_iterations):
+
+    def evaluated(at: np.ndarray) -> Step:
         t0 = time.perf_counter()
-        e, s, de, ds = evaluate(values, states)
-        mean_e, mean_s = float(np.mean(e)), float(np.mean(s))
-        loss, d_loss_e, d_loss_s = _loss(mean_e, mean_s, targets, settings)
-        step = Step(
-            values=values.copy(),
+        e, s, de, ds = evaluate(at, states)
+        loss = _loss(float(np.mean(e)), float(np.mean(s)), targets, settings)[0]
+        return Step(
+            values=at.copy(),
             porosity=e,
             sigma_zz_plus=s,
             gradient_porosity=average(de, axis=0),
@@ -542,8 +545,25 @@ def fit(
             loss=loss,
             wall_s=time.perf_counter() - t0,
         )
+
+    for _ in range(settings.max_iterations):
+        step = evaluated(values)
+        _, d_loss_e, d_loss_s = _loss(step.mean, float(np.mean(step.sigma_zz_plus)), targets, settings)
         result.steps.append(step)
         if met(step, targets, settings):
+            if len(groups) > 1 and secant_jacobian(result.steps, targets, settings) is None:
+                # the verdict needs a measured Jacobian: probe each value by min_step (inwards
+                # at a bound); the probes go before the fitted point, which stays the last step
+                probes = []
+                for i in range(len(groups)):
+                    at = values.copy()
+                    at[i] += (
+                        settings.min_step
+                        if values[i] + settings.min_step <= settings.upper
+                        else -settings.min_step
+                    )
+                    probes.append(dataclasses.replace(evaluated(at), kind="jacobian probe"))
+                result.steps[-1:-1] = probes
             result.status, result.message = _verdict(result.groups, step, targets, settings, result.steps)
             break
         gradient = d_loss_e * step.gradient_porosity + d_loss_s * step.gradient_sigma

@@ -385,3 +385,44 @@ def test_one_value_fit_reports_its_error_from_the_secant() -> None:
     assert status == "converged" and "secant Jacobian" in message
     error = float(message.split("mu_t ± ")[1].split(" ")[0])
     assert 0.004 < error < 0.012
+
+
+def test_two_target_fit_measures_its_jacobian_before_calling_the_point_determined(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A linear objective over (μ_t, μ_n), met at the start: without a spanning secant the
+    fit probes each value by min_step and judges from that.  A ridge (σ⁺ parallel to E),
+    with pathwise derivatives that are not parallel (as on the fit scene), is called
+    "undetermined"; independent targets are "converged" with the secant's errors."""
+    signs_e, signs_s = np.array([-1.0, 1.0, -1.0, 1.0]), np.array([-1.0, -1.0, 1.0, 1.0])
+
+    def objective(true: np.ndarray):
+        def prepared(config, groups, derivative=True):
+            def evaluate(values, states):
+                e, s = 0.7 + true[0] @ values, 1.4 + true[1] @ values
+                skew = np.array([[0.1, 0.05], [45.0, -221.0]])  # what pathwise derivatives say
+                return (
+                    e + 0.003 * signs_e,
+                    s + 0.03 * signs_s,
+                    np.tile(skew[0], (4, 1)),
+                    np.tile(skew[1], (4, 1)),
+                )
+
+            return evaluate, None
+
+        return prepared
+
+    config, _ = _config("fit.optimizer='gauss-newton'", "fit.min_step=0.05")
+    start = np.array([0.36, 0.06])
+    for true, status in (
+        (np.array([[0.1, 0.05], [1.0, 0.5]]), "undetermined"),
+        (np.array([[0.1, 0.05], [-0.5, 0.8]]), "converged"),
+    ):
+        monkeypatch.setattr(fit, "prepared", objective(true))
+        e0, s0 = 0.7 + true[0] @ start, 1.4 + true[1] @ start
+        r = fit.fit(config, (("mu_t",), ("mu_n",)), fit.Targets(porosity=e0, sigma_zz_plus=s0), start=start)
+        assert r.status == status, r.message
+        assert [st.kind for st in r.steps] == ["jacobian probe", "jacobian probe", ""]
+        assert r.fitted == pytest.approx({"mu_t": 0.36, "mu_n": 0.06})
+        assert r.simulations == 3 * 4
+        assert "secant Jacobian" in r.message or "cannot fix" in r.message
