@@ -154,6 +154,7 @@ class Step:
     gradient_sigma: np.ndarray  # (G,)
     loss: float
     wall_s: float
+    gradient_loss: np.ndarray | None = None  # (G,) d loss / d values, pathwise
     kind: str = ""  # step from here: adam, newton, secant, bisection, capped, probe, gauss-newton,
     # secant gauss-newton; "jacobian probe": a point beside the fitted one, for the verdict
     # (or why the fit stopped: unreachable, saturated)
@@ -288,18 +289,6 @@ def _prepared(
     return evaluator(config, model, groups, derivative), states
 
 
-def _loss(
-    step_e: float, step_s: float, targets: Targets, settings: FitSettings
-) -> tuple[float, float, float]:
-    """Loss and its derivatives with respect to the mean porosity and mean σ⁺."""
-    re = (step_e - targets.porosity) / settings.tolerance
-    loss, de, ds = re * re, 2.0 * re / settings.tolerance, 0.0
-    if targets.sigma_zz_plus is not None:
-        rs = (step_s - targets.sigma_zz_plus) / settings.sigma_tolerance
-        loss, ds = loss + rs * rs, 2.0 * rs / settings.sigma_tolerance
-    return loss, de, ds
-
-
 @dataclasses.dataclass(frozen=True)
 class Residuals:
     """The targets of a step, one row each (porosity, then σ⁺_zz if it is a target):
@@ -323,6 +312,14 @@ def residuals(step: Step, targets: Targets, settings: FitSettings) -> Residuals:
         jacobian=np.array([d for _, _, _, d in rows], dtype=np.float64),
         per_seed=np.array([v for v, _, _, _ in rows], dtype=np.float64),
     )
+
+
+def loss(step: Step, targets: Targets, settings: FitSettings) -> tuple[float, np.ndarray]:
+    """The loss Σ ((mean − target)/tolerance)² over the targets, and its gradient in the
+    free values through the step's seed-combined Jacobian."""
+    r = residuals(step, targets, settings)
+    scaled = r.residual / r.tolerance
+    return float(scaled @ scaled), (2.0 * scaled / r.tolerance) @ r.jacobian
 
 
 def met(step: Step, targets: Targets, settings: FitSettings) -> bool:
@@ -535,20 +532,20 @@ def fit(
     def evaluated(at: np.ndarray) -> Step:
         t0 = time.perf_counter()
         e, s, de, ds = evaluate(at, states)
-        loss = _loss(float(np.mean(e)), float(np.mean(s)), targets, settings)[0]
-        return Step(
+        step = Step(
             values=at.copy(),
             porosity=e,
             sigma_zz_plus=s,
             gradient_porosity=average(de, axis=0),
             gradient_sigma=average(ds, axis=0),
-            loss=loss,
+            loss=0.0,
             wall_s=time.perf_counter() - t0,
         )
+        step.loss, step.gradient_loss = loss(step, targets, settings)
+        return step
 
     for _ in range(settings.max_iterations):
         step = evaluated(values)
-        _, d_loss_e, d_loss_s = _loss(step.mean, float(np.mean(step.sigma_zz_plus)), targets, settings)
         result.steps.append(step)
         if met(step, targets, settings):
             if len(groups) > 1 and secant_jacobian(result.steps, targets, settings) is None:
@@ -566,7 +563,7 @@ def fit(
                 result.steps[-1:-1] = probes
             result.status, result.message = _verdict(result.groups, step, targets, settings, result.steps)
             break
-        gradient = d_loss_e * step.gradient_porosity + d_loss_s * step.gradient_sigma
+        gradient = step.gradient_loss
         if settings.optimizer == "adam":
             updates, opt_state = optimizer.update(jnp.asarray(gradient), opt_state)
             proposal, step.kind = values + np.asarray(updates), "adam"
