@@ -179,6 +179,8 @@ class FitResult:
     steps: list[Step]
     status: str = "running"  # "converged", "undetermined", "unreachable", "not converged"
     message: str = ""
+    #: the free values' sampling error behind a "converged" or "undetermined" verdict
+    determination: Determination | None = None
 
     @property
     def fitted(self) -> dict[str, float]:
@@ -561,7 +563,9 @@ def fit(
                     )
                     probes.append(dataclasses.replace(evaluated(at), kind="jacobian probe"))
                 result.steps[-1:-1] = probes
-            result.status, result.message = _verdict(result.groups, step, targets, settings, result.steps)
+            result.status, result.message, result.determination = _verdict(
+                result.groups, step, targets, settings, result.steps
+            )
             break
         gradient = step.gradient_loss
         if settings.optimizer == "adam":
@@ -633,11 +637,12 @@ def _verdict(
     targets: Targets,
     settings: FitSettings,
     history: Sequence[Step] = (),
-) -> tuple[str, str]:
-    """Status and message of a step that meets its targets: "converged", or with several
-    free values "undetermined" when the targets leave a direction of them free within
-    the objective's sampling error (:func:`determination`, with the secant Jacobian of
-    ``history`` where the evaluated points span the free values, else the pathwise one)."""
+) -> tuple[str, str, Determination]:
+    """Status, message and determination of a step that meets its targets: "converged",
+    or with several free values "undetermined" when the targets leave a direction of them
+    free within the objective's sampling error (:func:`determination`, with the secant
+    Jacobian of ``history`` where the evaluated points span the free values, else the
+    pathwise one)."""
     secant = secant_jacobian(history, targets, settings)
     d = determination(step, targets, secant)
     source = " (secant Jacobian)" if secant is not None else " (pathwise Jacobian)"
@@ -647,23 +652,31 @@ def _verdict(
         met_ += f", sigma+ {float(np.mean(step.sigma_zz_plus)):.3f} ± {step.sigma_sem:.3f} p"
     along = ", ".join(f"{c:+.2f} {n}" for c, n in zip(d.direction, names, strict=True))
     if len(groups) > 1 and d.reason in ("fewer targets than free values", "singular"):
-        return "undetermined", (
-            f"targets met ({met_}), but {len(targets_of(targets))} target(s) cannot fix {names}: "
-            f"they do not change along ({along}); tie the values (--free mu_t,mu_n), fix one, or "
-            "add a target that separates them (--target-sigma-plus)"
+        return (
+            "undetermined",
+            (
+                f"targets met ({met_}), but {len(targets_of(targets))} target(s) cannot fix {names}: "
+                f"they do not change along ({along}); tie the values (--free mu_t,mu_n), fix one, or "
+                "add a target that separates them (--target-sigma-plus)"
+            ),
+            d,
         )
     if len(groups) > 1 and d.reason == "" and d.worst > settings.determined:
-        return "undetermined", (
-            f"targets met ({met_}), but they do not determine {names}: along the direction "
-            f"({along}) the objective's sampling error allows ±{d.worst:.2g}{source} (fit.determined = "
-            f"{settings.determined}); the fitted point is one of a ridge of equally good "
-            "values: average more deposits (fit.seeds) or add a target that separates them"
+        return (
+            "undetermined",
+            (
+                f"targets met ({met_}), but they do not determine {names}: along the direction "
+                f"({along}) the objective's sampling error allows ±{d.worst:.2g}{source} (fit.determined = "
+                f"{settings.determined}); the fitted point is one of a ridge of equally good "
+                "values: average more deposits (fit.seeds) or add a target that separates them"
+            ),
+            d,
         )
     if d.reason == "":
         errors = ", ".join(f"{n} ± {e:.2g}" for n, e in zip(names, d.sem, strict=True))
-        return "converged", f"target met: {met_}; fitted values {errors} (sampling error{source})"
+        return "converged", f"target met: {met_}; fitted values {errors} (sampling error{source})", d
     why = "with fewer than 2 deposits" if d.reason == "unknown" else "without a usable derivative"
-    return "converged", f"target met: {met_}; sampling error of the fitted values unknown ({why})"
+    return "converged", f"target met: {met_}; sampling error of the fitted values unknown ({why})", d
 
 
 def targets_of(targets: Targets) -> list[str]:
@@ -754,6 +767,8 @@ def save(path: str | Path, config: FitConfig, config_text: str, result: FitResul
         "target_sigma_zz_plus": np.nan if sigma is None else sigma,
         "simulations": result.simulations,
     }
+    if result.determination is not None:
+        attrs["fitted_sem"] = result.determination.sem
     datasets = {
         "seeds": config.scene.seed + np.arange(config.fit.seeds),
         "values": rows(lambda st: st.values, g),

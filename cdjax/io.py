@@ -720,12 +720,15 @@ def write_fit(
     file attributes as for a compaction file plus ``status`` ("running", "converged",
     "undetermined", "unreachable", "not converged", "interrupted"), ``message``, ``free`` (the groups, e.g.
     "mu_t" or "mu_t,mu_n", one string each), ``target_porosity``,
-    ``target_sigma_zz_plus`` (NaN if none), ``simulations``; datasets, one row per
+    ``target_sigma_zz_plus`` (NaN if none), ``simulations``, ``fitted_sem`` (G,) (the
+    last values' sampling error, once converged or undetermined); datasets, one row per
     iteration: ``values`` (n, G), ``porosity`` and ``sigma_zz_plus`` (n, S) per seed,
     ``porosity_mean``, ``porosity_sem``, ``loss``, ``wall_s`` (n,),
     ``gradient_porosity`` and ``gradient_sigma_zz_plus`` (n, G) (seed means, per unit
     of each free value), ``step_kind`` (n,) (the step taken from that row: adam,
-    newton, secant, bisection, capped, gauss-newton; empty on the last); ``seeds`` (S,).
+    newton, secant, bisection, capped, gauss-newton, secant gauss-newton; "jacobian probe"
+    for a point beside the fitted one, measured for the verdict; empty on the last, or
+    why the fit stopped: unreachable, saturated); ``seeds`` (S,).
     """
     with atomic_h5(path) as f:
         _write_header(f, config, config_text, status, FIT_FORMAT)

@@ -279,8 +279,7 @@ def _fit_stage(
         )
 
     result = fit.fit(config, groups, targets, start=None if start is None else np.array(start), on_step=show)
-    last = result.steps[-1]
-    d = fit.determination(last, targets)
+    d = result.determination
     return {
         "free": [",".join(g) for g in groups],
         "target_porosity": target,
@@ -288,7 +287,7 @@ def _fit_stage(
         "status": result.status,
         "message": result.message,
         "fitted": result.fitted,
-        "fitted_sem": d.sem.tolist(),
+        "fitted_sem": None if d is None else d.sem.tolist(),
         "simulations_used": result.simulations,
         "fit_wall_s": time.perf_counter() - t0,
         "trajectory": [_step_record(st) for st in result.steps],
@@ -304,6 +303,8 @@ def _step_record(st: fit.Step) -> dict:
         "porosity_sem": st.sem,
         "sigma_zz_plus_mean": sigma_mean,
         "sigma_zz_plus_sem": sigma_sem,
+        "porosity": st.porosity.tolist(),
+        "sigma_zz_plus": st.sigma_zz_plus.tolist(),
         "gradient_porosity": st.gradient_porosity.tolist(),
         "gradient_sigma_zz_plus": st.gradient_sigma.tolist(),
         "kind": st.kind,
@@ -348,9 +349,10 @@ def _pattern(n: int) -> np.ndarray:
 
 def fitted_error(entry: dict, config: fit.FitConfig) -> list[float] | None:
     """The fitted values' sampling error from a saved trajectory, as the fit computes it
-    now (:func:`cdjax.fit.determination` with the secant Jacobian of the trajectory):
-    each step rebuilt from its recorded mean and SEM (the per-deposit values were not
-    saved; for two targets their correlation is left out)."""
+    now (:func:`cdjax.fit.determination` with the secant Jacobian of the trajectory).
+    Each step from its per-deposit values where recorded, else rebuilt from its mean and
+    SEM (the first runs saved no per-deposit values; for two targets the targets'
+    correlation is then left out)."""
     if entry.get("status") not in ("converged", "undetermined"):
         return None
     n = config.fit.seeds
@@ -358,11 +360,13 @@ def fitted_error(entry: dict, config: fit.FitConfig) -> list[float] | None:
     steps = []
     for t in entry["trajectory"]:
         sem_s = t["sigma_zz_plus_sem"] if t["sigma_zz_plus_sem"] is not None else 0.0
+        porosity = t["porosity_mean"] + t["porosity_sem"] * np.sqrt(n) * _pattern(n)
+        sigma = t["sigma_zz_plus_mean"] + sem_s * np.sqrt(n) * _pattern(n)[::-1]
         steps.append(
             fit.Step(
                 values=np.array(t["values"]),
-                porosity=t["porosity_mean"] + t["porosity_sem"] * np.sqrt(n) * _pattern(n),
-                sigma_zz_plus=t["sigma_zz_plus_mean"] + sem_s * np.sqrt(n) * _pattern(n)[::-1],
+                porosity=np.array(t["porosity"]) if "porosity" in t else porosity,
+                sigma_zz_plus=np.array(t["sigma_zz_plus"]) if "sigma_zz_plus" in t else sigma,
                 gradient_porosity=np.array(t["gradient_porosity"]),
                 gradient_sigma=np.array(t.get("gradient_sigma_zz_plus", [np.nan] * len(t["values"]))),
                 loss=0.0,

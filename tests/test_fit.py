@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -244,7 +245,7 @@ def test_determination_maps_the_objectives_sampling_error_through_the_jacobian()
     assert d.reason == ""
     assert d.sem == pytest.approx([sem_e / 0.1, sem_s / 2.0])
     assert d.worst == pytest.approx(max(sem_e / 0.1, sem_s / 2.0))
-    status, message = fit._verdict((("mu_t",), ("mu_n",)), st, targets, settings)
+    status, message, _ = fit._verdict((("mu_t",), ("mu_n",)), st, targets, settings)
     assert status == "converged" and f"mu_t ± {sem_e / 0.1:.2g}" in message  # 0.035, 0.029 < 0.1
     # correlated scatter (the same deposits are loose in both): the error of a
     # combination that cancels it shrinks
@@ -253,21 +254,21 @@ def test_determination_maps_the_objectives_sampling_error_through_the_jacobian()
     # a ridge: σ⁺ changes along the same direction as E (rolling and torsion trade off)
     ridge = _two([0.1, 0.05], [1.0, 0.5])
     assert fit.determination(ridge, targets).reason == "singular"
-    status, message = fit._verdict((("mu_t",), ("mu_n",)), ridge, targets, settings)
+    status, message, _ = fit._verdict((("mu_t",), ("mu_n",)), ridge, targets, settings)
     assert status == "undetermined" and "cannot fix" in message and "--free mu_t,mu_n" in message
     # nearly a ridge: finite but large along the direction of equal E, ∝ (−0.05, 0.1)
     near = _two([0.1, 0.05], [1.0, 0.6])
     d = fit.determination(near, targets)
     assert 0.1 < d.worst < np.inf
     assert np.abs(d.direction) == pytest.approx(np.array([0.447, 0.894]), abs=0.05)
-    status, message = fit._verdict((("mu_t",), ("mu_n",)), near, targets, settings)
+    status, message, _ = fit._verdict((("mu_t",), ("mu_n",)), near, targets, settings)
     assert status == "undetermined" and "ridge" in message and "fit.seeds" in message
     # two free values, one target: never determined
     one = fit.Targets(porosity=0.78)
     assert fit.determination(st, one).reason == "fewer targets than free values"
     # one free value: converged with its error (SEM / slope) in the message
     single = dataclasses.replace(_step(0.2, 0.70, 0.5), porosity=0.70 + 0.01 * np.array([-1.0, 1.0]))
-    status, message = fit._verdict((("mu_t",),), single, fit.Targets(porosity=0.70), settings)
+    status, message, _ = fit._verdict((("mu_t",),), single, fit.Targets(porosity=0.70), settings)
     assert status == "converged" and f"mu_t ± {0.01 / 0.5:.2g} " in message
     # one deposit: the sampling error is unknown, not zero
     lone = dataclasses.replace(single, porosity=np.array([0.70]), sigma_zz_plus=np.zeros(1))
@@ -356,7 +357,7 @@ def test_secant_jacobian_measures_the_slope_of_the_seed_mean_objective() -> None
     true[:] = ridge
     skew = np.array([[0.1, 0.05], [-1.0, 0.9]])  # what the pathwise derivatives say
     hist = [at([0.5, 0.1], skew), at([0.3, 0.3], skew), at([0.25, 0.2], skew)]
-    status, message = fit._verdict((("mu_t",), ("mu_n",)), hist[-1], targets, settings, hist)
+    status, message, _ = fit._verdict((("mu_t",), ("mu_n",)), hist[-1], targets, settings, hist)
     assert status == "undetermined" and "cannot fix" in message
     # the pathwise Jacobian alone would have called the ridge point determined
     assert fit._verdict((("mu_t",), ("mu_n",)), hist[-1], targets, settings)[0] == "converged"
@@ -381,14 +382,16 @@ def test_one_value_fit_reports_its_error_from_the_secant() -> None:
     settings = fit.FitSettings(min_step=0.05)
     secant = fit.secant_jacobian(history, fit.Targets(porosity=0.72), settings)
     assert secant is not None and 0.4 < secant[0, 0] < 0.7
-    status, message = fit._verdict((("mu_t",),), history[-1], fit.Targets(porosity=0.72), settings, history)
+    status, message, _ = fit._verdict(
+        (("mu_t",),), history[-1], fit.Targets(porosity=0.72), settings, history
+    )
     assert status == "converged" and "secant Jacobian" in message
     error = float(message.split("mu_t ± ")[1].split(" ")[0])
     assert 0.004 < error < 0.012
 
 
 def test_two_target_fit_measures_its_jacobian_before_calling_the_point_determined(
-    monkeypatch: pytest.MonkeyPatch,
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
 ) -> None:
     """A linear objective over (μ_t, μ_n), met at the start: without a spanning secant the
     fit probes each value by min_step and judges from that.  A ridge (σ⁺ parallel to E),
@@ -412,7 +415,7 @@ def test_two_target_fit_measures_its_jacobian_before_calling_the_point_determine
 
         return prepared
 
-    config, _ = _config("fit.optimizer='gauss-newton'", "fit.min_step=0.05")
+    config, text = _config("fit.optimizer='gauss-newton'", "fit.min_step=0.05")
     start = np.array([0.36, 0.06])
     for true, status in (
         (np.array([[0.1, 0.05], [1.0, 0.5]]), "undetermined"),
@@ -426,3 +429,8 @@ def test_two_target_fit_measures_its_jacobian_before_calling_the_point_determine
         assert r.fitted == pytest.approx({"mu_t": 0.36, "mu_n": 0.06})
         assert r.simulations == 3 * 4
         assert "secant Jacobian" in r.message or "cannot fix" in r.message
+        # the verdict's determination is the result's (the fitted values' errors)
+        assert r.determination is not None
+        assert (r.determination.worst > config.fit.determined) == (status == "undetermined")
+        fit.save(tmp_path / "fit.h5", config, text, r)  # and the fit file records those errors
+        assert io.read_fit(tmp_path / "fit.h5")["fitted_sem"] == pytest.approx(r.determination.sem.tolist())
