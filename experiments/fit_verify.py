@@ -66,7 +66,9 @@ def _one_target_fits(mu_t: tuple[float, ...], mu_n: tuple[float, ...], tied: tup
 @dataclasses.dataclass(frozen=True)
 class Scene:
     """A fit scene: its config and overrides, fresh deposits per verification, where
-    its results go, its surrogate grid (a sweep file, or None) and its fits."""
+    its results go, its surrogate grid (a sweep file, or None) and its fits.
+    ``more_deposits``: the same grid on the next deposits (the objective's sampling error
+    with twice the deposits, in the scene check), or None."""
 
     config: str
     overrides: tuple[str, ...]
@@ -74,6 +76,7 @@ class Scene:
     out: Path
     grid: Path | None
     fits: dict[str, FitSpec]
+    more_deposits: Path | None = None
 
 
 SCENES = {
@@ -88,6 +91,8 @@ SCENES = {
         verify_seeds=16,
         out=RESULTS,
         grid=ROOT / "runs" / "fit" / "grid.h5",
+        # cdjax sweep configs/fit-grid.toml --set scene.seed=8 --out runs/fit/grid-seeds8-15.h5
+        more_deposits=ROOT / "runs" / "fit" / "grid-seeds8-15.h5",
         fits={
             **_one_target_fits(mu_t=(0.62, 0.72, 0.79), mu_n=(0.7, 0.78), tied=(0.78,)),
             "two_target": (["mu_t", "mu_n"], float("nan"), float("nan"), [], [0.5, 0.1]),
@@ -202,12 +207,9 @@ def one(name: str, scene: Scene, entry: dict, save: Callable[[dict], None], bise
 FIXED = {("mu_t",): {"mu_n": 0.0}, ("mu_n",): {"mu_t": 0.0}, ("mu_t", "mu_n"): {}}
 
 
-def _surrogate_stage(config: fit.FitConfig, group: tuple[str, ...], target: float, scene: Scene) -> dict:
-    """The grid's curve of ``group``, interpolated and confirmed on the objective's deposits.
-
-    The grid's cost is its share of the sweep: its scenes, and the sweep's wall time in
-    proportion of their steps (every scene of the batch ran in one program).  The grid
-    must hold the objective's deposits (same scene, first seed and number of seeds)."""
+def grid_data(scene: Scene, config: fit.FitConfig) -> report.SweepData:
+    """The scene's grid sweep; it must hold the objective's deposits (same scene, first
+    seed and number of seeds)."""
     data = report.load(scene.grid)
     stored = tomllib.loads(str(data.attrs["config"]))
     same = data.n_seeds == config.fit.seeds and all(
@@ -222,8 +224,23 @@ def _surrogate_stage(config: fit.FitConfig, group: tuple[str, ...], target: floa
             f"{stored['scene']}; the objective: {config.fit.seeds} seeds of {config.scene}): rerun "
             "cdjax sweep configs/fit-grid.toml with the fit's scene and sweep.seeds = fit.seeds"
         )
+    return data
+
+
+def grid_share_wall(data: report.SweepData, group: tuple[str, ...]) -> float:
+    """The wall time of ``group``'s curve in the grid sweep: the sweep's wall time in
+    proportion of its scenes' steps (every scene of the batch ran in one program)."""
     grid = surrogate.curve(data, group, FIXED[group])
-    grid_wall = float(np.sum(grid.steps) / np.sum(data.fields["steps"])) * float(data.attrs["wall_time_s"])
+    return float(np.sum(grid.steps) / np.sum(data.fields["steps"])) * float(data.attrs["wall_time_s"])
+
+
+def _surrogate_stage(config: fit.FitConfig, group: tuple[str, ...], target: float, scene: Scene) -> dict:
+    """The grid's curve of ``group``, interpolated and confirmed on the objective's deposits.
+
+    The grid's cost is its share of the sweep (:func:`grid_share_wall`)."""
+    data = grid_data(scene, config)
+    grid = surrogate.curve(data, group, FIXED[group])
+    grid_wall = grid_share_wall(data, group)
     name = ",".join(group)
     walls: list[float] = []
     blocked: list[bool] = []
@@ -334,6 +351,8 @@ SUMMARY_KEYS = (
     "surrogate_value",
     "surrogate_simulations",
     "surrogate_grid_simulations",
+    "surrogate_grid_wall_s",
+    "surrogate_confirm_wall_s",
     "surrogate_wall_s",
     "surrogate_verified_mean",
     "surrogate_verified_sem",
@@ -386,6 +405,11 @@ def report_files(scene_name: str, data: dict) -> None:
     scene = SCENES[scene_name]
     scene.out.mkdir(parents=True, exist_ok=True)
     names = [k for k in scene.fits if k in data]
+    meta = dict(data.get("meta", {}))
+    grid = None
+    if scene.grid is not None and scene.grid.exists():  # the grid's cost from the grid file now
+        grid = grid_data(scene, fit_config(scene, names[0]))
+        meta["grid"] = {"file": str(scene.grid.relative_to(ROOT)), "wall_s": float(grid.attrs["wall_time_s"])}
     fits = []
     for n in names:
         f = data[n]
@@ -393,20 +417,31 @@ def report_files(scene_name: str, data: dict) -> None:
         row = {"name": n, "scene": scene_name, "n_objective_seeds": config.fit.seeds}
         row |= {k: f.get(k) for k in SUMMARY_KEYS}
         row["wall_s"] = f.get("fit_wall_s")
+        if grid is not None and f.get("surrogate_confirm_wall_s") is not None:
+            row["surrogate_grid_wall_s"] = grid_share_wall(grid, tuple(f["free"][0].split(",")))
+            row["surrogate_wall_s"] = row["surrogate_grid_wall_s"] + f["surrogate_confirm_wall_s"]
         row["fitted_sem"] = fitted_error(f, config)  # (recomputed with the secant Jacobian)
         row["n_verify_seeds"] = scene.verify_seeds if f.get("verified_mean") is not None else None
         if f.get("verified_mean") is not None:
             row["within_tolerance"] = within_tolerance(f["verified_mean"], f["target_porosity"])
         fits.append(row)
-    benchlib.write_json(
-        scene.out / "summary.json", report.json_safe({"meta": data.get("meta", {}), "fits": fits})
-    )
+    benchlib.write_json(scene.out / "summary.json", report.json_safe({"meta": meta, "fits": fits}))
     fig, ax = plt.subplots(figsize=(6, 4))
     for name in names:
         traj = data[name]["trajectory"]
         ax.plot(range(1, len(traj) + 1), [t["porosity_mean"] for t in traj], "o-", label=name)
         ax.axhline(data[name]["target_porosity"], ls=":", lw=0.8, color=ax.lines[-1].get_color())
     _save(fig, ax, scene.out / "fits.png", "fit iteration", "mean porosity of the fit objective")
+    # the three methods' wall times side by side, per fit (a method that did not run: no bar)
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    x = np.arange(len(fits))
+    for k, (key, label) in enumerate(
+        (("wall_s", "gradient fit"), ("bisection_wall_s", "bisection"), ("surrogate_wall_s", "surrogate"))
+    ):
+        walls = [np.nan if row.get(key) is None else row[key] for row in fits]
+        ax.bar(x + (k - 1) * 0.27, walls, 0.27, label=label)
+    ax.set_xticks(x, [row["name"] for row in fits], rotation=30, ha="right", fontsize=8)
+    _save(fig, ax, scene.out / "costs.png", "", "wall time on 2 cores [s]")
 
 
 def _save(fig: object, ax: object, path: Path, xlabel: str, ylabel: str) -> None:
@@ -435,6 +470,7 @@ def scene_check(scene: Scene) -> dict:
     import matplotlib.pyplot as plt
 
     ours, paper = report.load(scene.grid), report.load(*FIG5_PARTS)
+    more = report.load(scene.more_deposits) if scene.more_deposits and scene.more_deposits.exists() else None
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     out: dict = {
         "fit_scene": {"grid": str(scene.grid.relative_to(ROOT)), "deposits": ours.n_seeds},
@@ -445,15 +481,23 @@ def scene_check(scene: Scene) -> dict:
         # (three of the paper scene's Fig. 5 scenes were cut at rest.max_time, at rest: kept)
         a = surrogate.curve(ours, group, FIXED[group])
         b = surrogate.curve(paper, group, FIXED[group], require_blocked=False)
+        both = (
+            None
+            if more is None
+            else np.hstack([a.porosity, surrogate.curve(more, group, FIXED[group]).porosity])
+        )
         rows = []
-        for x, m, e, spread in zip(a.values, a.mean, a.sem, np.std(a.porosity, axis=1, ddof=1), strict=True):
+        for i, (x, m, e) in enumerate(zip(a.values, a.mean, a.sem, strict=True)):
             hit = np.flatnonzero(np.isclose(b.values, x, **SAME_VALUE))
             row = {
                 "value": float(x),
                 "fit_scene": float(m),
                 "fit_scene_sem": float(e),
-                "fit_scene_std": float(spread),
+                "fit_scene_std": float(np.std(a.porosity[i], ddof=1)),
             }
+            if both is not None:  # twice the deposits: the objective's SEM at 16
+                m16, e16 = mean_sem(both[i])
+                row |= {"fit_scene_16": m16, "fit_scene_16_sem": e16}
             if len(hit):
                 k = int(hit[0])
                 diff, sem = float(m - b.mean[k]), float(np.hypot(e, b.sem[k]))
@@ -516,6 +560,11 @@ def scene_check(scene: Scene) -> dict:
     out["mean_difference"] = float(np.mean([r["difference"] for r in compared]))
     out["largest_abs_z"] = max(abs(r["z"]) for r in compared)
     out["n_compared"] = len(compared)
+    every = [r for c in out["curves"].values() for r in c]
+    out["largest_sem"] = max(r["fit_scene_sem"] for r in every)
+    if more is not None:
+        out["more_deposits"] = {"grid": str(scene.more_deposits.relative_to(ROOT)), "deposits": more.n_seeds}
+        out["largest_sem_16"] = max(r["fit_scene_16_sem"] for r in every)
     ax.set_xscale("symlog", linthresh=0.1)
     _save(
         fig,
