@@ -193,11 +193,12 @@ def one(name: str, scene: Scene, entry: dict, save: Callable[[dict], None], bise
     if one_value and scene.grid is not None and "surrogate_status" not in entry:
         entry.update(_surrogate_stage(config, groups[0], target, scene))
         save(entry)
-    if entry.get("surrogate_status") == "converged" and "surrogate_verified_mean" not in entry:
-        group = ",".join(groups[0])
-        entry.update(verified(config, {group: entry["surrogate_value"]}, scene, "surrogate_verified"))
-        entry["surrogate_within_tolerance"] = within_tolerance(entry["surrogate_verified_mean"], target)
-        save(entry)
+    for method in ("bisection", "surrogate"):  # the baselines' answers, on the same fresh deposits
+        value = entry.get(f"{method}_value")
+        if one_value and value is not None and f"{method}_verified_mean" not in entry:
+            entry.update(verified(config, {",".join(groups[0]): value}, scene, f"{method}_verified"))
+            entry[f"{method}_within_tolerance"] = within_tolerance(entry[f"{method}_verified_mean"], target)
+            save(entry)
     entry["complete"] = not one_value or "bisection_simulations" in entry
     save(entry)
     return entry
@@ -347,6 +348,9 @@ SUMMARY_KEYS = (
     "bisection_simulations",
     "bisection_value",
     "bisection_wall_s",
+    "bisection_verified_mean",
+    "bisection_verified_sem",
+    "bisection_within_tolerance",
     "surrogate_status",
     "surrogate_value",
     "surrogate_simulations",
@@ -643,9 +647,7 @@ def main() -> None:
             print(name, {k: v for k, v in checks[name].items() if k != "fresh_porosity"}, flush=True)
         return
     if not args.report:
-        for name in args.only or list(scene.fits):
-            if data.get(name, {}).get("complete"):
-                continue
+        for name in args.only or list(scene.fits):  # (every stage runs once: resumes)
 
             def save(entry: dict, name: str = name) -> None:
                 data[name] = entry
