@@ -433,7 +433,7 @@ def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitS
     not its slope).  The autodiff derivative J is credible when it is finite, nonzero, and
     — where there is a secant — of its sign and within a factor ``SECANT_RATIO`` of it
     (pathwise derivatives through a compaction overestimate the slope of the seed-mean
-    curve, by 10–40× on the 300-sphere fit scene).  The Newton step −r/J is taken when J
+    curve, by up to 40× on the 300-sphere fit scene).  The Newton step −r/J is taken when J
     is credible and the step lands inside the bracket (when there is one) within
     ``max_step``.  Otherwise: the bracket's midpoint, or the secant step (capped), or —
     with one point and no usable J — ``max_step`` in the direction the sign of J

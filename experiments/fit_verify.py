@@ -165,9 +165,10 @@ def verified(config: fit.FitConfig, fitted: dict[str, float], scene: Scene, pref
 
 
 def one(name: str, scene: Scene, entry: dict, save: Callable[[dict], None], bisection: bool = True) -> dict:
-    """Fit ``name``, verify it, run its baselines: stages saved (``save(entry)``) as they
-    finish, so that a stopped study resumes at the stage it was in.  A complete entry
-    has the key ``complete``; without ``bisection`` that stage is left for a later run."""
+    """Fit ``name``, run its baselines, verify every answer on the scene's fresh deposits:
+    each stage runs once and is saved (``save(entry)``) as it finishes, so that a stopped
+    study resumes at the stage it was in; without ``bisection`` that stage is left for a
+    later run."""
     free, target, sigma, _, start = scene.fits[name]
     config = fit_config(scene, name)
     groups = fit.parse_free(free)
@@ -175,10 +176,6 @@ def one(name: str, scene: Scene, entry: dict, save: Callable[[dict], None], bise
         entry.update(_fit_stage(name, config, groups, target, sigma, start))
         save(entry)
     target = entry["target_porosity"]
-    if entry["status"] in ("converged", "undetermined") and "verified_mean" not in entry:
-        entry.update(verified(config, entry["fitted"], scene))
-        entry["within_tolerance"] = within_tolerance(entry["verified_mean"], target)
-        save(entry)
     one_value = len(groups) == 1 and entry["target_sigma_zz_plus"] is None
     if one_value and "bisection_simulations" not in entry and bisection:
         t0 = time.perf_counter()
@@ -193,14 +190,19 @@ def one(name: str, scene: Scene, entry: dict, save: Callable[[dict], None], bise
     if one_value and scene.grid is not None and "surrogate_status" not in entry:
         entry.update(_surrogate_stage(config, groups[0], target, scene))
         save(entry)
-    for method in ("bisection", "surrogate"):  # the baselines' answers, on the same fresh deposits
-        value = entry.get(f"{method}_value")
-        if one_value and value is not None and f"{method}_verified_mean" not in entry:
-            entry.update(verified(config, {",".join(groups[0]): value}, scene, f"{method}_verified"))
-            entry[f"{method}_within_tolerance"] = within_tolerance(entry[f"{method}_verified_mean"], target)
+    group = ",".join(groups[0])
+    answers = {  # key prefix → the answer to verify (None: nothing to verify)
+        "": entry["fitted"] if entry["status"] in ("converged", "undetermined") else None,
+        "bisection_": None if entry.get("bisection_value") is None else {group: entry["bisection_value"]},
+        "surrogate_": {group: entry["surrogate_value"]}
+        if entry.get("surrogate_status") == "converged"
+        else None,
+    }
+    for prefix, answer in answers.items():
+        if answer is not None and f"{prefix}verified_mean" not in entry:
+            entry.update(verified(config, answer, scene, f"{prefix}verified"))
+            entry[f"{prefix}within_tolerance"] = within_tolerance(entry[f"{prefix}verified_mean"], target)
             save(entry)
-    entry["complete"] = not one_value or "bisection_simulations" in entry
-    save(entry)
     return entry
 
 
@@ -228,11 +230,36 @@ def grid_data(scene: Scene, config: fit.FitConfig) -> report.SweepData:
     return data
 
 
-def grid_share_wall(data: report.SweepData, group: tuple[str, ...]) -> float:
-    """The wall time of ``group``'s curve in the grid sweep: the sweep's wall time in
-    proportion of its scenes' steps (every scene of the batch ran in one program)."""
-    grid = surrogate.curve(data, group, FIXED[group])
-    return float(np.sum(grid.steps) / np.sum(data.fields["steps"])) * float(data.attrs["wall_time_s"])
+def grid_share_wall(data: report.SweepData, curve: surrogate.Curve) -> float:
+    """The wall time [s] of ``curve`` (one free value's scenes of the grid sweep ``data``):
+    the sweep's wall time in proportion of their steps (every scene of the batch ran in one
+    program)."""
+    return float(np.sum(curve.steps) / np.sum(data.fields["steps"])) * float(data.attrs["wall_time_s"])
+
+
+def refresh_grid_costs(scene: Scene, data: dict) -> None:
+    """Set the surrogate's grid costs in ``data`` (``partial.json``) from the scene's grid
+    file as it is now (a rerun of the grid on an idle machine updates them): the grid's
+    wall time in ``meta``, each fit's share and total.  Without the grid file the recorded
+    costs stay, and a warning says so."""
+    if scene.grid is None:
+        return
+    if not scene.grid.exists():
+        print(f"warning: {scene.grid} not found: surrogate costs as recorded in partial.json", flush=True)
+        return
+    fits = [n for n in scene.fits if "surrogate_confirm_wall_s" in data.get(n, {})]
+    if not fits:
+        return
+    grid = grid_data(scene, fit_config(scene, fits[0]))
+    data["meta"]["grid"] = {
+        "file": str(scene.grid.relative_to(ROOT)),
+        "wall_s": float(grid.attrs["wall_time_s"]),
+    }
+    for n in fits:
+        group = tuple(data[n]["free"][0].split(","))
+        share = grid_share_wall(grid, surrogate.curve(grid, group, FIXED[group]))
+        data[n]["surrogate_grid_wall_s"] = share
+        data[n]["surrogate_wall_s"] = share + data[n]["surrogate_confirm_wall_s"]
 
 
 def _surrogate_stage(config: fit.FitConfig, group: tuple[str, ...], target: float, scene: Scene) -> dict:
@@ -241,7 +268,7 @@ def _surrogate_stage(config: fit.FitConfig, group: tuple[str, ...], target: floa
     The grid's cost is its share of the sweep (:func:`grid_share_wall`)."""
     data = grid_data(scene, config)
     grid = surrogate.curve(data, group, FIXED[group])
-    grid_wall = grid_share_wall(data, group)
+    grid_wall = grid_share_wall(data, grid)
     name = ",".join(group)
     walls: list[float] = []
     blocked: list[bool] = []
@@ -409,11 +436,7 @@ def report_files(scene_name: str, data: dict) -> None:
     scene = SCENES[scene_name]
     scene.out.mkdir(parents=True, exist_ok=True)
     names = [k for k in scene.fits if k in data]
-    meta = dict(data.get("meta", {}))
-    grid = None
-    if scene.grid is not None and scene.grid.exists():  # the grid's cost from the grid file now
-        grid = grid_data(scene, fit_config(scene, names[0]))
-        meta["grid"] = {"file": str(scene.grid.relative_to(ROOT)), "wall_s": float(grid.attrs["wall_time_s"])}
+    meta = data.get("meta", {})
     fits = []
     for n in names:
         f = data[n]
@@ -421,9 +444,6 @@ def report_files(scene_name: str, data: dict) -> None:
         row = {"name": n, "scene": scene_name, "n_objective_seeds": config.fit.seeds}
         row |= {k: f.get(k) for k in SUMMARY_KEYS}
         row["wall_s"] = f.get("fit_wall_s")
-        if grid is not None and f.get("surrogate_confirm_wall_s") is not None:
-            row["surrogate_grid_wall_s"] = grid_share_wall(grid, tuple(f["free"][0].split(",")))
-            row["surrogate_wall_s"] = row["surrogate_grid_wall_s"] + f["surrogate_confirm_wall_s"]
         row["fitted_sem"] = fitted_error(f, config)  # (recomputed with the secant Jacobian)
         row["n_verify_seeds"] = scene.verify_seeds if f.get("verified_mean") is not None else None
         if f.get("verified_mean") is not None:
@@ -445,7 +465,8 @@ def report_files(scene_name: str, data: dict) -> None:
         walls = [np.nan if row.get(key) is None else row[key] for row in fits]
         ax.bar(x + (k - 1) * 0.27, walls, 0.27, label=label)
     ax.set_xticks(x, [row["name"] for row in fits], rotation=30, ha="right", fontsize=8)
-    _save(fig, ax, scene.out / "costs.png", "", "wall time on 2 cores [s]")
+    ax.set_title(f"{meta.get('machine', '')}, {meta.get('devices', '?')} XLA devices", fontsize=8)
+    _save(fig, ax, scene.out / "costs.png", "", "wall time [s]")
 
 
 def _save(fig: object, ax: object, path: Path, xlabel: str, ylabel: str) -> None:
@@ -474,7 +495,17 @@ def scene_check(scene: Scene) -> dict:
     import matplotlib.pyplot as plt
 
     ours, paper = report.load(scene.grid), report.load(*FIG5_PARTS)
-    more = report.load(scene.more_deposits) if scene.more_deposits and scene.more_deposits.exists() else None
+    more = None
+    if scene.more_deposits is not None and scene.more_deposits.exists():
+        more = report.load(scene.more_deposits)
+        a, b = (tomllib.loads(str(d.attrs["config"])) for d in (ours, more))
+        follows = b["scene"].pop("seed") == a["scene"].pop("seed") + ours.n_seeds
+        if not follows or a != b:
+            raise SystemExit(
+                f"{scene.more_deposits} is not {scene.grid}'s grid on the next {ours.n_seeds} deposits: "
+                f"rerun cdjax sweep configs/fit-grid.toml --set scene.seed={ours.n_seeds} "
+                f"--out {scene.more_deposits}"
+            )
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     out: dict = {
         "fit_scene": {"grid": str(scene.grid.relative_to(ROOT)), "deposits": ours.n_seeds},
@@ -660,6 +691,10 @@ def main() -> None:
                 f"surrogate {e.get('surrogate_status')} {e.get('surrogate_value')}",
                 flush=True,
             )
+    for entry in data.values():
+        entry.pop("complete", None)  # (a flag of earlier runs: every stage now says itself)
+    refresh_grid_costs(scene, data)
+    benchlib.write_json(partial, report.json_safe(data))
     report_files(args.scene, data)
 
 
