@@ -224,11 +224,9 @@ def evaluator(
     names = tuple(n for g in groups for n in g)
     column = np.array([k for k, g in enumerate(groups) for _ in g])
     n_steps = round(config.fit.horizon / config.solver.dt)
-    expand = jnp.asarray(np.eye(len(groups))[column])  # (P, G): names ← groups
+    tie = np.eye(len(groups))[column]  # (P, G): names ← groups
     if derivative:  # (one tangent per free value, not per name: μ̃ of μ_t = μ_n costs one)
-        g = derivatives.jacobian_function(
-            model, names, n_steps, config.piston.pressure, "forward", tie=np.eye(len(groups))[column]
-        )
+        g = derivatives.jacobian_function(model, names, n_steps, config.piston.pressure, "forward", tie=tie)
 
         def one(values: jax.Array, s: State) -> tuple[jax.Array, ...]:
             out, d, overflow = g(values, s)
@@ -238,7 +236,7 @@ def evaluator(
         f = derivatives.outcome_function(model, names, n_steps, config.piston.pressure)
 
         def one(values: jax.Array, s: State) -> tuple[jax.Array, ...]:
-            out, overflow = f(expand @ values, s)
+            out, overflow = f(jnp.asarray(tie, values.dtype) @ values, s)
             return out.porosity, out.sigma_zz_plus, overflow
 
     mesh = batch.scene_mesh() if mesh is None else mesh
@@ -329,6 +327,12 @@ def met(step: Step, targets: Targets, settings: FitSettings) -> bool:
     return bool(np.all(np.abs(r.residual) <= r.tolerance))
 
 
+def resolved(distance: np.ndarray | float, settings: FitSettings) -> np.ndarray | bool:
+    """Whether free values ``distance`` apart are resolved by the objective: at least
+    ``fit.min_step`` (a probe of exactly min_step counts, round-off aside)."""
+    return np.asarray(distance) >= settings.min_step * (1 - 1e-9)
+
+
 def secant_jacobian(history: Sequence[Step], targets: Targets, settings: FitSettings) -> np.ndarray | None:
     """The Jacobian (targets × free values) of the mean targets from the evaluated points:
     a least-squares plane through the last point and the others nearest to it — at least
@@ -347,7 +351,7 @@ def secant_jacobian(history: Sequence[Step], targets: Targets, settings: FitSett
     for k in range(len(near), len(xs) + 1):  # the fewest nearest points that span
         near = order[:k]
         spread = np.linalg.svd(xs[near] - xs[-1], compute_uv=False)[-1]
-        if len(near) > g and spread >= settings.min_step * (1 - 1e-9):  # (a probe of min_step spans)
+        if len(near) > g and resolved(spread, settings):
             break
     else:
         return None
@@ -463,7 +467,7 @@ def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitS
         a, b = min(pairs, key=lambda ab: abs(ab[0] - ab[1]))
         bracket = (min(a, b), max(a, b))
     secant = None
-    other = np.flatnonzero(np.abs(xs[:-1] - x) >= settings.min_step * (1 - 1e-9))
+    other = np.flatnonzero(resolved(np.abs(xs[:-1] - x), settings))
     if len(other):
         k = other[-1]
         secant = (r - rs[k]) / (x - xs[k])
