@@ -51,7 +51,7 @@ from cdjax.compaction import CompactionConfig, build, deposit
 from cdjax.errors import InputError
 from cdjax.model import Model, State
 from cdjax.params import AT_LEAST_ONE, POSITIVE, SEEDS, SMOOTHING, Param, Rows
-from cdjax.report import mean_sem
+from cdjax.statistics import mean_sem
 
 
 class Optimizer(enum.StrEnum):

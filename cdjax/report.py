@@ -26,6 +26,7 @@ import numpy as np
 from cdjax import io
 from cdjax.errors import FileFormatError, InputError
 from cdjax.params import SAME_VALUE
+from cdjax.statistics import mean_sem
 
 #: The paper's Table 1: (μ_t, μ_n) → (σ_zz, σ⁺_zz, σ⁻_zz) in units of p.
 PAPER_TABLE1: dict[tuple[float, float], tuple[float, float, float]] = {
@@ -185,16 +186,6 @@ def load(*paths: str | Path) -> SweepData:
         attrs["wall_time_s"] = float(sum(float(d.attrs.get("wall_time_s", np.nan)) for d in parts))
         attrs["files"] = [Path(p).name for p in paths]
     return SweepData(axes=first.axes, values=first.values, fields=fields, attrs=attrs)
-
-
-def mean_sem(values: np.ndarray | None) -> tuple[float | None, float | None]:
-    """Mean and standard error over the last axis (seeds)."""
-    if values is None:
-        return None, None
-    v = np.asarray(values, float)
-    n = v.shape[-1]
-    sem = float(np.std(v, ddof=1) / math.sqrt(n)) if n > 1 else float("nan")
-    return float(np.mean(v)), sem
 
 
 def _diff(data: SweepData, a: tuple[float, float], b: tuple[float, float]) -> np.ndarray | None:

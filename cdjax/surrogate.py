@@ -30,7 +30,8 @@ import numpy as np
 from cdjax.errors import InputError
 from cdjax.fit import Targets
 from cdjax.params import SAME_VALUE
-from cdjax.report import SweepData, mean_sem
+from cdjax.report import SweepData
+from cdjax.statistics import mean_sem
 
 
 @dataclasses.dataclass(frozen=True)

@@ -41,7 +41,7 @@ import numpy as np
 from cdjax import config as cfgmod
 from cdjax import fit, report, surrogate
 from cdjax.params import SAME_VALUE, use_precision
-from cdjax.report import mean_sem
+from cdjax.statistics import mean_sem
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results" / "fit"
