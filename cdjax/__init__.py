@@ -36,7 +36,6 @@ _EXPORTS = {
     "InputError": "cdjax.errors",
     "make_scene": "cdjax.scene",
     "advance": "cdjax.simulate",
-    "run_steps": "cdjax.simulate",
     "StepInfo": "cdjax.timestep",
     "step": "cdjax.timestep",
 }

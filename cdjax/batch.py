@@ -17,7 +17,7 @@ Layout of the compiled chunk (:func:`run_chunk`):
   backend (:func:`default_layout`):
 
   - :attr:`Layout.MAP` (CPU): ``lax.map`` runs the single-scene chunk
-    (:func:`cdjax.simulate.steps_chunk`) scene after scene, so one scene's K Jacobi
+    (:func:`steps_chunk`) scene after scene, so one scene's K Jacobi
     iterations run back to back on data that stays in cache — measured faster on a CPU
     than ``vmap`` (every op touching all scenes).  Every step runs under ``lax.cond``: a
     frozen scene (blocked, or its step budget spent) costs nothing;
@@ -48,8 +48,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from cdjax import buffers
 from cdjax.model import Model, State
-from cdjax.simulate import empty_info, steps_chunk
-from cdjax.timestep import StepInfo
+from cdjax.timestep import StepInfo, step
 
 T = TypeVar("T")
 
@@ -138,6 +137,77 @@ def on_mesh(tree: T, mesh: Mesh) -> T:
     return jax.device_put(tree, NamedSharding(mesh, PartitionSpec(AXIS)))
 
 
+def steps_chunk(
+    model: Model, state: State, length: int, n_steps: jax.Array | int
+) -> tuple[State, StepInfo, jax.Array]:
+    """Up to ``n_steps`` of ``length`` steps of one scene (not jitted: :func:`run_chunk` maps it
+    over the scenes of a batch).
+
+    Steps are taken under ``lax.cond``: once a step overflows or ``n_steps`` are done,
+    the remaining iterations of the scan cost nothing (outside ``vmap``, which turns the
+    condition into a select).  Skipped steps report an all-zero info.
+    """
+    _, info_shape = jax.eval_shape(step, model, state)
+    skipped = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), info_shape)
+    Carry = tuple[State, jax.Array]
+
+    def apply(current: State) -> tuple[State, StepInfo, jax.Array]:
+        new, info = step(model, current)
+        good = ~info.overflow
+        kept = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), new, current)
+        return kept, info, good
+
+    def hold(current: State) -> tuple[State, StepInfo, jax.Array]:
+        return current, skipped, jnp.asarray(False)
+
+    def body(carry: Carry, k: jax.Array) -> tuple[Carry, tuple[StepInfo, jax.Array]]:
+        current, ok = carry
+        go = ok & (k < n_steps)
+        current, info, good = jax.lax.cond(go, apply, hold, current)
+        applied = go & good
+        return (current, ok & (applied | ~go)), (info, applied)
+
+    (state, _), (info, applied) = jax.lax.scan(body, (state, jnp.asarray(True)), jnp.arange(length))
+    return state, info, applied
+
+
+def empty_info(model: Model, state: State) -> StepInfo:
+    """Step infos of zero steps (arrays of length 0), e.g. of a run that did not move."""
+    _, info = jax.eval_shape(step, model, state)
+    return jax.tree_util.tree_map(lambda s: np.zeros((0, *s.shape), s.dtype), info)
+
+
+def map_scenes(fn: Callable[..., T], mesh: Mesh, layout: Layout, n_shared: int = 0) -> Callable[..., T]:
+    """``fn`` of one scene, mapped over the scenes of stacked batches on ``mesh``.
+
+    The one place where scenes meet devices: ``shard_map`` splits the batch axis over the
+    mesh and each device runs its shard in ``layout`` (module docstring).  The mapped
+    function takes ``n_shared`` leading arguments given whole to every scene (e.g. the
+    free values of a fit) and then stacked batches whose size is a multiple of the mesh
+    size; it returns ``fn``'s outputs stacked along the batch axis.  Trace it under
+    :func:`jax.jit`.
+    """
+    scene = PartitionSpec(AXIS)
+
+    def shard(*args: object) -> T:
+        shared, scenes = args[:n_shared], args[n_shared:]
+
+        def one(*per_scene: object) -> T:
+            return fn(*shared, *per_scene)
+
+        if layout is Layout.VMAP:
+            return jax.vmap(one)(*scenes)
+        return jax.lax.map(lambda xs: one(*xs), scenes)
+
+    def mapped(*args: object) -> T:
+        specs = tuple(PartitionSpec() if k < n_shared else scene for k in range(len(args)))
+        # check_vma=False: constants built per scene (e.g. a skipped step's zero info) are
+        # not marked as varying over the scene axis; every output is per scene anyway.
+        return jax.shard_map(shard, mesh=mesh, in_specs=specs, out_specs=scene, check_vma=False)(*args)
+
+    return mapped
+
+
 @functools.partial(jax.jit, static_argnames=("length", "mesh", "layout"))
 def run_chunk(
     model: Model,
@@ -151,19 +221,10 @@ def run_chunk(
 
     ``model`` and ``state`` are stacked batches whose size is a multiple of the mesh
     size.  Returns the stacked states, infos (B, length) and ``applied`` (B, length),
-    with the semantics of :func:`cdjax.simulate.run_steps` per scene.
+    with the semantics of :func:`steps_chunk` per scene.
     """
-
-    def shard(m: Model, s: State, n: jax.Array) -> tuple[State, StepInfo, jax.Array]:
-        if layout is Layout.VMAP:
-            return jax.vmap(lambda a, b, c: steps_chunk(a, b, length, c))(m, s, n)
-        return jax.lax.map(lambda a: steps_chunk(a[0], a[1], length, a[2]), (m, s, n))
-
-    spec = PartitionSpec(AXIS)
-    # check_vma=False: the skipped-step branch builds constants that are not marked as
-    # varying over the scene axis; every value here is per scene anyway.
-    mapped = jax.shard_map(shard, mesh=mesh, in_specs=(spec, spec, spec), out_specs=spec, check_vma=False)
-    return mapped(model, state, n_steps)
+    chunk = functools.partial(steps_chunk, length=length)
+    return map_scenes(lambda m, s, n: chunk(m, s, n_steps=n), mesh, layout)(model, state, n_steps)
 
 
 def balance(active: np.ndarray, n_shards: int) -> np.ndarray:
@@ -244,7 +305,9 @@ def advance(
     n_dev = mesh.devices.size
     padded = n_dev * math.ceil(size / n_dev)
     models_p = pad(models, padded)
-    length = int(max(1, min(chunk, int(budget.max(initial=0)))))
+    # a MAP chunk skips the steps past a scene's budget at no cost, so every call can run
+    # one compiled length; under VMAP they would be computed and discarded
+    length = chunk if layout is Layout.MAP else int(max(1, min(chunk, int(budget.max(initial=0)))))
     done = np.zeros(size, np.int64)
     empty = empty_info(take(models, 0), take(states, 0))
     pieces: list[list[StepInfo]] = [[empty] for _ in range(size)]
@@ -284,7 +347,7 @@ def advance(
                 failed.append(jax.tree_util.tree_map(lambda a: a[k, n_ok[b]], host_info))  # noqa: B023
         done += n_ok
         if failed:
-            states = buffers.grow_shared(unstack(models), states, failed)
+            states = buffers.grow(unstack(models), states, failed)
         if callback is not None:
             callback(states, chunk_infos)
     return states, [_concat(p) for p in pieces]

@@ -4,7 +4,7 @@ JAX compiles for fixed shapes, so a scene's neighbour list (jax-md: pair capacit
 cell capacity, grid height) and its contact set (slots) have fixed sizes.  This module
 owns them for single runs, batches and differentiated runs: how many slots to allocate
 (:func:`contact_slots`), the first allocation (:func:`allocate`), growth after a step
-that overflowed one (:func:`grow`, :func:`grow_shared`), one size for every scene of a
+that overflowed one (:func:`grow`), one size for every scene of a
 batch (:func:`share`) and room for a whole compaction when nothing can be re-allocated
 (:func:`sized_for_compaction`).  Every function here runs on the host.
 
@@ -125,62 +125,38 @@ def allocate(model: Model, position: jax.Array, piston_height: jax.Array) -> tup
     return nbrs, empty_contact_set(slots, model.rows, position.dtype)
 
 
-def grow(model: Model, state: State, info: StepInfo | None = None) -> State:
-    """``state`` with the buffers grown that the step of ``info`` overflowed.
-
-    ``info`` is the failed step's info; without it, both buffers are checked against
-    ``state``'s configuration.  The neighbour list is rebuilt at ``state``'s positions
-    with ``NEIGHBOR_GROWTH`` times its capacity, and the contact set grows to hold the
-    contacts found (:func:`contact_slots`).
-    """
-    nbr_overflow = (
-        bool(state.neighbors.update(state.position).did_buffer_overflow)
-        if info is None
-        else bool(info.neighbor_overflow)
-    )
-    if nbr_overflow:
-        nbrs = allocate_neighbors(
-            model,
-            state.position,
-            state.piston_height,
-            min_capacity=math.ceil(NEIGHBOR_GROWTH * state.neighbors.idx.shape[1]),
-        )
-        state = replace(state, neighbors=nbrs)
-    needed = count_contacts(model, state.position, state.piston_height, state.neighbors)
-    if info is not None:
-        needed = max(needed, int(info.n_contacts))
-    if needed > state.contacts.capacity:
-        capacity = contact_slots(needed, model.n_spheres, state.contacts.capacity)
-        state = replace(state, contacts=resize_contacts(state.contacts, capacity))
-    return state
-
-
 def share(
     models: Sequence[Model],
     states: Sequence[State],
     *,
     min_neighbor_capacity: int = 0,
     min_contact_capacity: int = 0,
+    rebuild: bool = False,
 ) -> list[State]:
     """Give every scene of a batch the same neighbour-list spec and contact capacity.
 
-    Each scene's list is allocated at its own positions; the batch takes the largest
-    pair capacity, cell capacity and grid height, and every scene is re-allocated with
-    those.  The contact buffer holds the most contacts any scene has, with head room
+    The batch takes the largest pair capacity, cell capacity and grid height of the
+    scenes' lists (their own, built at their positions by :func:`allocate`, or with
+    ``rebuild`` lists built afresh at the current positions, e.g. after an overflow).  A
+    list whose grid already has that height only gets its new empty slots
+    (:func:`cdjax.neighbors.resized`); the others are built again with the shared spec.
+    The contact buffer holds the most contacts any scene has, with head room
     (:func:`contact_slots`, as for a single run).  The contact sets are kept (sorted by
     key), so warm starts survive.
     """
     pairs = list(zip(models, states, strict=True))
-    fresh = [allocate_neighbors(m, s.position, s.piston_height) for m, s in pairs]
-    capacity = max(min_neighbor_capacity, *(nb.spec.capacity for nb in fresh))
-    cells = [nb.spec.cell_capacity for nb in fresh if nb.spec.cell_capacity is not None]
+    own = [allocate_neighbors(m, s.position, s.piston_height) if rebuild else s.neighbors for m, s in pairs]
+    capacity = max(min_neighbor_capacity, *(nb.spec.capacity for nb in own))
+    cells = [nb.spec.cell_capacity for nb in own if nb.spec.cell_capacity is not None]
     cell_capacity = max(cells) if cells else None
-    z_extent = max(nb.spec.z_extent for nb in fresh)
+    z_extent = max(nb.spec.z_extent for nb in own)
     shared = [
-        allocate_neighbors(
+        neighbors.resized(nb, capacity, cell_capacity)
+        if nb.spec.z_extent == z_extent
+        else allocate_neighbors(
             m, s.position, s.piston_height, capacity=capacity, z_extent=z_extent, cell_capacity=cell_capacity
         )
-        for m, s in pairs
+        for (m, s), nb in zip(pairs, own, strict=True)
     ]
     # (counted on the shared lists: one array shape for every scene, so the count's
     # operations compile once, not once per scene's own capacity)
@@ -198,19 +174,20 @@ def share(
     ]
 
 
-def grow_shared(models: Sequence[Model], states: State, infos: Sequence[StepInfo]) -> State:
-    """:func:`grow` for a batch with shared buffers: ``states`` stacked (leading scene
-    axis), ``models`` its scenes' models, ``infos`` the failed steps' infos.
+def grow(models: Sequence[Model], states: State, infos: Sequence[StepInfo]) -> State:
+    """``states`` (a stacked batch with shared buffers; ``models`` its scenes' models) with
+    the buffers grown that the failed steps of ``infos`` overflowed.
 
-    The two buffers independently: the neighbour lists are re-allocated (every scene's,
-    :func:`share`) only when one overflowed, and the contact sets are padded in place
-    (on the stacked arrays) when the contacts outgrew them — the common case in a
-    compaction, which then costs no neighbour-list work and no unstacking.
+    The two buffers independently: the neighbour lists are rebuilt (every scene's,
+    :func:`share`, with ``NEIGHBOR_GROWTH`` times the pair capacity) only when one
+    overflowed, and the contact sets are padded in place (on the stacked arrays) when the
+    contacts outgrew them (:func:`contact_slots`) — the common case in a compaction,
+    which then costs no neighbour-list work and no unstacking.
     """
     if any(bool(i.neighbor_overflow) for i in infos):
         scenes = [jax.tree_util.tree_map(lambda a, k=k: a[k], states) for k in range(len(models))]
         grown = math.ceil(NEIGHBOR_GROWTH * scenes[0].neighbors.spec.capacity)
-        shared = share(models, scenes, min_neighbor_capacity=grown)
+        shared = share(models, scenes, min_neighbor_capacity=grown, rebuild=True)
         states = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *shared)
     needed = max(int(i.n_contacts) for i in infos)
     capacity = states.contacts.capacity
@@ -234,10 +211,10 @@ def sized_for_compaction(
     from a loose deposit) and at least ``contacts_per_sphere``·N contact slots.  Too
     small shows as an overflow, which the differentiated run reports.
     """
-    shared = share(models, states)
+    needed = max(s.neighbors.spec.capacity for s in states)
     return share(
         models,
-        shared,
-        min_neighbor_capacity=math.ceil(neighbor_factor * shared[0].neighbors.idx.shape[1]),
+        states,
+        min_neighbor_capacity=math.ceil(neighbor_factor * needed),
         min_contact_capacity=contacts_per_sphere * models[0].n_spheres,
     )

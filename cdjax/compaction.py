@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cdjax import buffers, driver, io
+from cdjax import batch, buffers, driver, io
 from cdjax._pytree import replace
 from cdjax.deposit import ballistic_deposit
 from cdjax.driver import Progress, Series
@@ -216,19 +216,24 @@ def run(
     again with the checkpointed state and progress (bitwise the same result).
     """
     out = config.output
-    state, _ = driver.run(
-        driver.SingleScene(model),
-        state,
+
+    def one(states: State) -> State:
+        return batch.take(states, 0)
+
+    states, _ = driver.run(
+        batch.stack([model]),
+        batch.stack([state]),
         driver.scenes_of([progress]),
         config.rest,
         chunk=out.chunk,
         series_every=out.series_every,
         checkpoint_minutes=out.checkpoint_minutes,
-        on_chunk=None if on_chunk is None else (lambda s, r, rate: on_chunk(s, r.scenes[0], rate)),
-        checkpoint=None if checkpoint is None else (lambda s, r: checkpoint(s, r.scenes[0])),
+        mesh=batch.scene_mesh(jax.devices()[:1]),
+        on_chunk=None if on_chunk is None else (lambda s, r, rate: on_chunk(one(s), r.scenes[0], rate)),
+        checkpoint=None if checkpoint is None else (lambda s, r: checkpoint(one(s), r.scenes[0])),
         stop=stop,
     )
-    return state, progress
+    return one(states), progress
 
 
 # --- saving a run, and rebuilding one from its file -------------------------------------

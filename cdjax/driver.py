@@ -8,9 +8,8 @@ is written every few minutes of wall time or when the caller asks the run to sto
 Resuming is calling :func:`run` again with the checkpointed states and progress; the
 result is bitwise that of an uninterrupted run.
 
-What differs between one scene and a batch is only how the steps are taken: a
-:class:`Runner` (:class:`SingleScene`: :func:`cdjax.simulate.advance`;
-:class:`Batch`: :func:`cdjax.batch.advance`, sharded).  Time is the step count times
+One scene is a batch of one: every run takes its steps with :func:`cdjax.batch.advance`
+(sharded over the devices of a mesh, in the backend's layout).  Time is the step count times
 the scene's own ``model.solver.dt`` (the value the step uses, in its dtype), porosity comes from
 :func:`cdjax.measure.porosity_of_height`.
 """
@@ -22,12 +21,11 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from types import SimpleNamespace
-from typing import Any, Protocol
 
 import jax
 import numpy as np
 
-from cdjax import batch, simulate
+from cdjax import batch
 from cdjax.measure import porosity_of_height
 from cdjax.model import Model, State
 from cdjax.rest import ContactSnapshot, RestConfig, RestMonitor, Verdict
@@ -107,66 +105,18 @@ class RunProgress:
         return sum(p.finished for p in self.scenes)
 
 
-class Runner(Protocol):
-    """How a run takes its steps: one scene or a stacked batch."""
-
-    def models(self) -> list[Model]:
-        """The scenes' models (one each, unstacked)."""
-        ...
-
-    def advance(self, states: Any, budgets: np.ndarray, chunk: int) -> tuple[Any, list[StepInfo]]:
-        """Advance scene b by exactly ``budgets[b]`` steps; per scene, the infos."""
-        ...
-
-    def scene_states(self, states: Any) -> list[Any]:
-        """Each scene's contacts and velocities (a :class:`State` or host copies of its
-        ``contacts``, ``velocity`` and ``angular_velocity``)."""
-        ...
-
-
-@dataclasses.dataclass(frozen=True)
-class SingleScene:
-    """One scene, stepped by :func:`cdjax.simulate.advance`."""
-
-    model: Model
-
-    def models(self) -> list[Model]:
-        return [self.model]
-
-    def advance(self, states: State, budgets: np.ndarray, chunk: int) -> tuple[State, list[StepInfo]]:
-        state, info = simulate.advance(self.model, states, int(budgets[0]), chunk=chunk)
-        return state, [info]
-
-    def scene_states(self, states: State) -> list[State]:
-        return [states]
-
-
-@dataclasses.dataclass(frozen=True)
-class Batch:
-    """A stacked batch, stepped by :func:`cdjax.batch.advance` on ``mesh`` in ``layout``
-    (default: the backend's, :func:`cdjax.batch.default_layout`)."""
-
-    stacked: Model
-    mesh: jax.sharding.Mesh | None = None
-    layout: batch.Layout | None = None
-
-    def models(self) -> list[Model]:
-        return batch.unstack(self.stacked)
-
-    def advance(self, states: State, budgets: np.ndarray, chunk: int) -> tuple[State, list[StepInfo]]:
-        return batch.advance(self.stacked, states, budgets, chunk=chunk, mesh=self.mesh, layout=self.layout)
-
-    def scene_states(self, states: State) -> list[Any]:
-        # only what the monitor reads, one transfer for the whole batch
-        contacts, v, w = jax.device_get((states.contacts, states.velocity, states.angular_velocity))
-        return [
-            SimpleNamespace(
-                contacts=jax.tree_util.tree_map(lambda a: a[k], contacts),  # noqa: B023
-                velocity=v[k],
-                angular_velocity=w[k],
-            )
-            for k in range(len(v))
-        ]
+def _monitored(states: State) -> list[SimpleNamespace]:
+    """What the rest monitor reads of each scene of a stacked batch (its contacts and
+    velocities), in one transfer for the whole batch."""
+    contacts, v, w = jax.device_get((states.contacts, states.velocity, states.angular_velocity))
+    return [
+        SimpleNamespace(
+            contacts=jax.tree_util.tree_map(lambda a: a[k], contacts),  # noqa: B023
+            velocity=v[k],
+            angular_velocity=w[k],
+        )
+        for k in range(len(v))
+    ]
 
 
 def max_steps(model: Model, rest: RestConfig) -> int:
@@ -175,29 +125,33 @@ def max_steps(model: Model, rest: RestConfig) -> int:
 
 
 def run(
-    runner: Runner,
-    states: Any,
+    models: Model,
+    states: State,
     progress: RunProgress,
     rest: RestConfig,
     *,
     chunk: int,
     series_every: int,
     checkpoint_minutes: float,
-    on_chunk: Callable[[Any, RunProgress, float], None] | None = None,
-    checkpoint: Callable[[Any, RunProgress], None] | None = None,
+    mesh: jax.sharding.Mesh | None = None,
+    layout: batch.Layout | None = None,
+    on_chunk: Callable[[State, RunProgress, float], None] | None = None,
+    checkpoint: Callable[[State, RunProgress], None] | None = None,
     stop: Callable[[], bool] | None = None,
-) -> tuple[Any, RunProgress]:
-    """Advance every unfinished scene, ``chunk`` steps at a time, until each is blocked
-    or at ``rest.max_time``.
+) -> tuple[State, RunProgress]:
+    """Advance every unfinished scene of the stacked batch ``models``, ``states``
+    (:func:`cdjax.batch.stack`; one scene is a batch of one), ``chunk`` steps at a time,
+    until each is blocked or at ``rest.max_time``, with :func:`cdjax.batch.advance` on
+    ``mesh`` in ``layout`` (defaults: every device, the backend's layout).
 
     After every chunk: ``on_chunk(states, progress, steps_per_second)`` (the rate counts
     the steps of all scenes); ``checkpoint(states, progress)`` every
     ``checkpoint_minutes`` of wall time; and if ``stop()`` is true, a checkpoint and an
     early return with ``progress.finished == False`` (e.g. on Ctrl-C).
     """
-    models = runner.models()
-    limits = [max_steps(m, rest) for m in models]
-    for model, p, s in zip(models, progress.scenes, runner.scene_states(states), strict=True):
+    scenes = batch.unstack(models)
+    limits = [max_steps(m, rest) for m in scenes]
+    for model, p, s in zip(scenes, progress.scenes, _monitored(states), strict=True):
         if p.monitor is None:
             p.monitor = RestMonitor.for_model(rest, model)
         if not p.monitor.snapshots:
@@ -211,15 +165,15 @@ def run(
             ]
         )
         t0 = time.perf_counter()
-        states, infos = runner.advance(states, budgets, chunk)
+        states, infos = batch.advance(models, states, budgets, chunk=chunk, mesh=mesh, layout=layout)
         jax.block_until_ready(states)
         elapsed = time.perf_counter() - t0
         progress.wall_time += elapsed
-        scene_states = runner.scene_states(states)
+        scene_states = _monitored(states)
         for k, (p, n) in enumerate(zip(progress.scenes, budgets, strict=True)):
             if n:
                 p.wall_time += elapsed
-                _record(p, models[k], infos[k], scene_states[k], int(n), series_every, limits[k])
+                _record(p, scenes[k], infos[k], scene_states[k], int(n), series_every, limits[k])
         if on_chunk is not None:
             on_chunk(states, progress, float(budgets.sum()) / max(elapsed, 1e-9))
         if progress.finished:

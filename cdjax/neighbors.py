@@ -154,6 +154,29 @@ def allocate(
     return Neighbors(nl.idx, nl.reference_position, nl.error.code, spec)
 
 
+def resized(nbrs: Neighbors, capacity: int, cell_capacity: int | None = None) -> Neighbors:
+    """``nbrs`` with ``capacity`` pair slots (at least its own; the new ones empty) and at
+    least ``cell_capacity`` slots per cell of its cell list, without rebuilding it: a
+    batch's shared sizes for a list already built at the scene's positions (the same
+    list :func:`allocate` would give with those sizes)."""
+    spec = nbrs.spec
+    if capacity < spec.capacity:
+        raise ValueError(f"cannot shrink a neighbour list from {spec.capacity} to {capacity} pair slots")
+    cells = spec.cell_capacity
+    if cells is not None and cell_capacity is not None:
+        cells = max(cells, cell_capacity)
+    new_spec = dataclasses.replace(spec, capacity=capacity, cell_capacity=cells)
+    if new_spec == spec:
+        return nbrs
+    n = nbrs.reference_position.shape[0]
+    idx = jnp.concatenate([nbrs.idx, jnp.full((2, capacity - spec.capacity), n, nbrs.idx.dtype)], axis=1)
+    template = jmd_dataclasses.replace(
+        _TEMPLATES[spec], idx=idx, max_occupancy=capacity, cell_list_capacity=cells
+    )
+    _TEMPLATES.setdefault(new_spec, template)
+    return Neighbors(idx, nbrs.reference_position, nbrs.error, new_spec)
+
+
 def z_extent_of(position: np.ndarray, radius: float, piston_height: float | None) -> float:
     """Height the cell grid must cover: top of the spheres or the piston."""
     top = float(np.max(position[:, 2])) + radius

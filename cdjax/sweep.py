@@ -339,13 +339,15 @@ def run(
     """
     out = config.output
     return driver.run(
-        driver.Batch(models, mesh, layout),
+        models,
         states,
         progress,
         config.rest,
         chunk=out.chunk,
         series_every=out.series_every,
         checkpoint_minutes=out.checkpoint_minutes,
+        mesh=mesh,
+        layout=layout,
         on_chunk=on_chunk,
         checkpoint=checkpoint,
         stop=stop,
@@ -477,7 +479,10 @@ def restore_scenes(
         wall_time=stored.wall_time,
     )
     shared = buffers.share(
-        batch.unstack(models), batch.unstack(states), min_neighbor_capacity=stored.state.neighbor_capacity
+        batch.unstack(models),
+        batch.unstack(states),
+        min_neighbor_capacity=stored.state.neighbor_capacity,
+        rebuild=True,
     )
     return batch.stack(shared), progress
 

@@ -206,7 +206,7 @@ def stage_cut(summary: dict) -> None:
     out = sweep_config.output
     t0 = time.perf_counter()
     states, progress = driver.run(
-        driver.Batch(stacked),
+        stacked,
         states,
         progress,
         sweep_config.rest,

@@ -11,7 +11,7 @@ import pytest
 from scenes import INERTIA, MASS, TWIST_ARM_DT, TWIST_ARM_LAW, twist_arm
 
 import cdjax
-from cdjax import compaction, driver
+from cdjax import batch, compaction, driver
 from cdjax import config as cfgmod
 from cdjax.measure import porosity_of_height
 from cdjax.params import checked
@@ -196,7 +196,13 @@ def test_bad_thresholds_are_rejected():
 def _run(model, state, rest: RestConfig, chunk: int = 250):
     progress = driver.scenes_of([driver.Progress()])
     _, progress = driver.run(
-        driver.SingleScene(model), state, progress, rest, chunk=chunk, series_every=10, checkpoint_minutes=60
+        batch.stack([model]),
+        batch.stack([state]),
+        progress,
+        rest,
+        chunk=chunk,
+        series_every=10,
+        checkpoint_minutes=60,
     )
     return progress.scenes[0]
 

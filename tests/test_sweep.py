@@ -261,7 +261,7 @@ def test_mixed_scenes_checkpoint_resumes_bitwise(tmp_path):
 
     def run(models, states, progress, stop=None, checkpoint=None):
         return driver.run(
-            driver.Batch(models),
+            models,
             states,
             progress,
             base.rest,
