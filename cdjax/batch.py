@@ -208,6 +208,15 @@ def map_scenes(fn: Callable[..., T], mesh: Mesh, layout: Layout, n_shared: int =
     return mapped
 
 
+def map_padded(mapped: Callable[..., T], shared: tuple, scenes: tuple, mesh: Mesh) -> T:
+    """``mapped(*shared, *scenes)`` (a compiled :func:`map_scenes` function) for stacked
+    batches ``scenes`` of any size: padded with copies of their last scene to a multiple
+    of the mesh size, and the outputs cut back to the batch's scenes."""
+    n = batch_size(scenes)
+    out = mapped(*shared, *pad(scenes, mesh.size * math.ceil(n / mesh.size)))
+    return jax.tree_util.tree_map(lambda a: a[:n], out)
+
+
 @functools.partial(jax.jit, static_argnames=("length", "mesh", "layout"))
 def run_chunk(
     model: Model,

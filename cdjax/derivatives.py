@@ -38,7 +38,9 @@ from collections.abc import Callable, Mapping, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh
 
+from cdjax import batch
 from cdjax._pytree import pytree_dataclass, replace
 from cdjax.errors import InputError
 from cdjax.measure import porosity, stress
@@ -70,8 +72,20 @@ class Outcome:
     sigma_zz_minus: Array
 
 
-def outcome(model: Model, state: State, pressure: Array | float) -> Outcome:
-    """The :class:`Outcome` of ``state`` (``pressure`` p in F_coh/R²).  Differentiable."""
+def piston_pressure(model: Model) -> Array:
+    """The pressure p = F/(Lx·Ly) of the model's piston load, in F_coh/R²."""
+    return model.piston_load / (model.box[0] * model.box[1])
+
+
+def outcome(model: Model, state: State) -> Outcome:
+    """The :class:`Outcome` of ``state``, stresses in units of the model's own piston
+    pressure (:func:`piston_pressure`: each scene of a batch of loads its own).
+    Differentiable."""
+    if not model.piston:
+        raise InputError(
+            "the outcome's stresses are in units of the piston pressure: the scene needs a piston."
+        )
+    pressure = piston_pressure(model)
     s = stress(model, state)
     return Outcome(
         porosity=porosity(model, state),
@@ -155,25 +169,27 @@ def rollout(
 
 
 def outcome_function(
-    model: Model,
     names: Sequence[str],
     n_steps: int,
-    pressure: float,
     checkpoint_every: int | None = None,
     every: int | None = None,
-) -> Callable[[Array, State], tuple[Outcome, Array]]:
-    """f(values (P,), initial state) → (outcome after ``n_steps``, overflow flag).
+) -> Callable[[Model, Array, State], tuple[Outcome, Array]]:
+    """f(model, values (P,), initial state) → (outcome after ``n_steps``, overflow flag);
+    ``values`` replace the model's law parameters ``names``.
 
-    With ``every``: the outcome after every ``every`` steps instead (fields of shape
-    (n_steps/every,)): one run gives the derivative at every horizon.
+    The model is an argument (as MJX's ``step(m, d)``), not a constant of the compiled
+    program: one compilation serves every scene of the same structure, and a batch maps
+    over models as over states.  With ``every``: the outcome after every ``every`` steps
+    instead (fields of shape (n_steps/every,)): one run gives the derivative at every
+    horizon.
     """
     names = check_names(names)
 
-    def f(values: Array, state: State) -> tuple[Outcome, Array]:
+    def f(model: Model, values: Array, state: State) -> tuple[Outcome, Array]:
         m = with_parameters(model, names, values)
 
         def measure(s: State) -> Outcome:
-            return outcome(m, s, pressure)
+            return outcome(m, s)
 
         segment = every or checkpoint_every or n_steps
         _, overflow, series = rollout(m, state, n_steps, checkpoint_every, measure, segment)
@@ -183,16 +199,15 @@ def outcome_function(
 
 
 def jacobian_function(
-    model: Model,
     names: Sequence[str],
     n_steps: int,
-    pressure: float,
     mode: str = "forward",
     checkpoint_every: int | None = None,
     every: int | None = None,
     tie: np.ndarray | None = None,
-) -> Callable[[Array, State], tuple[Outcome, Outcome, Array]]:
-    """f(values, state) → (outcome, its Jacobian (fields (..., P)), overflow); jittable.
+) -> Callable[[Model, Array, State], tuple[Outcome, Outcome, Array]]:
+    """f(model, values, state) → (outcome, its Jacobian by ``values`` (fields (..., P)),
+    overflow); jittable (see :func:`outcome_function`).
 
     ``tie`` (P, G): the function takes G values, the names' values being ``tie @ values``
     (e.g. μ_t = μ_n = μ̃: a column of ones), and the Jacobian is by those G values — one
@@ -212,18 +227,18 @@ def jacobian_function(
             checkpoint_every = _divisor_near_sqrt(n_steps)
     else:
         checkpoint_every = None
-    f = outcome_function(model, names, n_steps, pressure, checkpoint_every, every)
+    f = outcome_function(names, n_steps, checkpoint_every, every)
 
     matrix = None if tie is None else jnp.asarray(tie)
 
-    def with_aux(values: Array, state: State) -> tuple[Outcome, tuple[Outcome, Array]]:
-        out, overflow = f(values if matrix is None else matrix.astype(values.dtype) @ values, state)
+    def with_aux(values: Array, model: Model, state: State) -> tuple[Outcome, tuple[Outcome, Array]]:
+        out, overflow = f(model, values if matrix is None else matrix.astype(values.dtype) @ values, state)
         return out, (out, overflow)
 
     jac = jax.jacfwd if mode == "forward" else jax.jacrev
 
-    def g(values: Array, state: State) -> tuple[Outcome, Outcome, Array]:
-        d, (out, overflow) = jac(with_aux, has_aux=True)(values, state)
+    def g(model: Model, values: Array, state: State) -> tuple[Outcome, Outcome, Array]:
+        d, (out, overflow) = jac(with_aux, has_aux=True)(values, model, state)
         return out, d, overflow
 
     return g
@@ -242,28 +257,31 @@ def derivatives(
     state: State,
     parameters: Mapping[str, float],
     n_steps: int,
-    pressure: float,
     mode: str = "forward",
     checkpoint_every: int | None = None,
     every: int | None = None,
+    *,
+    mesh: Mesh | None = None,
+    layout: batch.Layout | None = None,
 ) -> tuple[Outcome, dict[str, Outcome]]:
     """The outcome after ``n_steps`` and its derivative with respect to ``parameters``.
 
     Args:
       model, state: the scene (rows for every free parameter, buffers from
-        :func:`cdjax.buffers.sized_for_compaction`); ``state`` may be a batch (leading axis) of deposits,
-        which are run one after another with ``lax.map``.
+        :func:`cdjax.buffers.sized_for_compaction`); ``state`` may be a batch (leading
+        axis) of deposits of this model, run over the devices of ``mesh`` in ``layout``
+        (:func:`cdjax.batch.map_scenes`; defaults: every device, the backend's layout).
       parameters: name → value at which to differentiate (names from
         :data:`PARAMETERS`).
       n_steps: the horizon, in steps of ``model.solver.dt``.
-      pressure: piston pressure p (F_coh/R²), the unit of the stresses.
       mode: ``"forward"`` or ``"reverse"``.
       checkpoint_every: reverse mode's segment length (default ≈ √n_steps).
       every: also the outcome and derivatives after every ``every`` steps (forward
         mode): each field gets a trailing axis of n_steps/every horizons.
 
     Returns:
-      ``(outcome, {name: d outcome / d name})`` (batched like ``state``).
+      ``(outcome, {name: d outcome / d name})`` (batched like ``state``); stresses in
+      units of the piston pressure p.
 
     Raises:
       InputError: if a buffer overflowed during the run (the derivative would be of
@@ -271,12 +289,15 @@ def derivatives(
     """
     names = check_names(list(parameters))
     values = jnp.asarray([parameters[n] for n in names], model.solver.dt.dtype)
-    g = jacobian_function(model, names, n_steps, pressure, mode, checkpoint_every, every)
-    batched = state.position.ndim == 3
-    if batched:
-        out, d, overflow = jax.jit(lambda v, s: jax.lax.map(lambda x: g(v, x), s))(values, state)
+    g = jacobian_function(names, n_steps, mode, checkpoint_every, every)
+    if state.position.ndim == 3:
+        mesh = batch.scene_mesh() if mesh is None else mesh
+        layout = batch.default_layout(mesh) if layout is None else layout
+        out, d, overflow = batch.map_padded(
+            jax.jit(batch.map_scenes(g, mesh, layout, 2)), (model, values), (state,), mesh
+        )
     else:
-        out, d, overflow = jax.jit(g)(values, state)
+        out, d, overflow = jax.jit(g)(model, values, state)
     if bool(np.any(np.asarray(overflow))):
         raise InputError(
             "a neighbour-list or contact buffer overflowed during the differentiated run; "
@@ -296,6 +317,7 @@ __all__ = [
     "jacobian_function",
     "outcome",
     "outcome_function",
+    "piston_pressure",
     "rollout",
     "smoothed",
     "with_parameters",

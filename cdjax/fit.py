@@ -35,16 +35,16 @@ from __future__ import annotations
 import dataclasses
 import enum
 import functools
-import math
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from jax.sharding import Mesh, PartitionSpec
+from jax.sharding import Mesh
 
 from cdjax import batch, buffers, derivatives, io, sweep
 from cdjax.compaction import CompactionConfig, build, deposit
@@ -192,84 +192,83 @@ class FitResult:
         return sum(len(s.porosity) for s in self.steps)
 
 
-def build_batch(config: FitConfig) -> tuple[Model, State]:
-    """The model (smoothed, every row) and the stacked deposits of the fit's seeds."""
+class Scenes(NamedTuple):
+    """The scenes a fit's objective runs: stacked models and their initial states."""
+
+    models: Model
+    states: State
+
+
+def build_batch(config: FitConfig) -> Scenes:
+    """The scenes of the fit's seeds: models with every row and the laws of temperature
+    ``fit.smoothing``, and their deposits with buffers for the whole horizon."""
     models, states = [], []
     for k in range(config.fit.seeds):
         scene = dataclasses.replace(config.scene, seed=config.scene.seed + k)
         c = dataclasses.replace(config, scene=scene)
         m, s = build(c, deposit(c), rows=Rows())
-        models.append(m)
+        models.append(derivatives.smoothed(m, config.fit.smoothing))
         states.append(s)
     states = buffers.sized_for_compaction(models, states, config.fit.neighbor_factor)
-    return derivatives.smoothed(models[0], config.fit.smoothing), batch.stack(states)
+    return Scenes(batch.stack(models), batch.stack(states))
 
 
 def evaluator(
     config: FitConfig,
-    model: Model,
     groups: tuple[tuple[str, ...], ...],
     derivative: bool = True,
     mesh: Mesh | None = None,
-) -> Callable[[np.ndarray, State], tuple[np.ndarray, ...]]:
-    """values (G,) → per-seed porosity and σ⁺_zz (S,), and (``derivative``) their
-    Jacobians (S, G).
+    layout: batch.Layout | None = None,
+) -> Callable[[np.ndarray, Scenes], tuple[np.ndarray, ...]]:
+    """(values (G,), :class:`Scenes`) → per-scene porosity and σ⁺_zz (S,),
+    and (``derivative``) their Jacobians (S, G).
 
-    Compiled once.  The seeds are split over the devices of ``mesh`` (default
-    :func:`cdjax.batch.scene_mesh`: every device, one XLA CPU device per core) and run
-    one after another on each (``lax.map``).
-    Without ``derivative`` the run carries no tangents: the objective alone, at the cost
-    of one plain simulation per seed (the derivative-free baselines use it).
+    Compiled once per buffer size; the models are arguments, so scenes may differ in any
+    array parameter (their loads, say).  The scenes are split over the devices of ``mesh``
+    and run in ``layout`` (:func:`cdjax.batch.map_scenes`; defaults: every device — one
+    XLA CPU device per core — and the backend's layout).  Without ``derivative`` the run
+    carries no tangents: the objective alone, at the cost of one plain simulation per
+    scene (the derivative-free baselines use it).
     """
     names = tuple(n for g in groups for n in g)
     column = np.array([k for k, g in enumerate(groups) for _ in g])
     n_steps = round(config.fit.horizon / config.solver.dt)
     tie = np.eye(len(groups))[column]  # (P, G): names ← groups
     if derivative:  # (one tangent per free value, not per name: μ̃ of μ_t = μ_n costs one)
-        g = derivatives.jacobian_function(model, names, n_steps, config.piston.pressure, "forward", tie=tie)
+        g = derivatives.jacobian_function(names, n_steps, "forward", tie=tie)
 
-        def one(values: jax.Array, s: State) -> tuple[jax.Array, ...]:
-            out, d, overflow = g(values, s)
+        def one(values: jax.Array, m: Model, s: State) -> tuple[jax.Array, ...]:
+            out, d, overflow = g(m, values, s)
             return out.porosity, out.sigma_zz_plus, d.porosity, d.sigma_zz_plus, overflow
 
     else:
-        f = derivatives.outcome_function(model, names, n_steps, config.piston.pressure)
+        f = derivatives.outcome_function(names, n_steps)
 
-        def one(values: jax.Array, s: State) -> tuple[jax.Array, ...]:
-            out, overflow = f(jnp.asarray(tie, values.dtype) @ values, s)
+        def one(values: jax.Array, m: Model, s: State) -> tuple[jax.Array, ...]:
+            out, overflow = f(m, jnp.asarray(tie, values.dtype) @ values, s)
             return out.porosity, out.sigma_zz_plus, overflow
 
     mesh = batch.scene_mesh() if mesh is None else mesh
-    spec = PartitionSpec(batch.AXIS)
+    layout = batch.default_layout(mesh) if layout is None else batch.Layout(layout)
+    run = jax.jit(batch.map_scenes(one, mesh, layout, n_shared=1))
 
-    @jax.jit
-    def run(values: jax.Array, states: State) -> tuple[jax.Array, ...]:
-        def shard(v: jax.Array, s: State) -> tuple[jax.Array, ...]:
-            return jax.lax.map(lambda x: one(v, x), s)
-
-        mapped = jax.shard_map(
-            shard, mesh=mesh, in_specs=(PartitionSpec(), spec), out_specs=spec, check_vma=False
-        )
-        return mapped(values, states)
-
-    def evaluate(values: np.ndarray, states: State) -> tuple[np.ndarray, ...]:
-        n = batch.batch_size(states)
-        padded = batch.pad(states, mesh.size * math.ceil(n / mesh.size))
-        *outs, overflow = run(jnp.asarray(values, model.solver.dt.dtype), padded)
-        if bool(np.any(np.asarray(overflow)[:n])):
+    def evaluate(values: np.ndarray, scenes: Scenes) -> tuple[np.ndarray, ...]:
+        dtype = scenes.models.solver.dt.dtype
+        *outs, overflow = batch.map_padded(run, (jnp.asarray(values, dtype),), tuple(scenes), mesh)
+        if bool(np.any(np.asarray(overflow))):
             raise InputError(
                 "a buffer overflowed in a fit run: raise fit.neighbor_factor (now "
                 f"{config.fit.neighbor_factor}) in the config."
             )
-        return tuple(np.asarray(a, np.float64)[:n] for a in outs)
+        return tuple(np.asarray(a, np.float64) for a in outs)
 
     return evaluate
 
 
 def prepared(
     config: FitConfig, groups: tuple[tuple[str, ...], ...], derivative: bool = True
-) -> tuple[Callable, State]:
-    """The compiled :func:`evaluator` and the deposits of a fit, shared by fits whose
+) -> tuple[Callable, Scenes]:
+    """The compiled :func:`evaluator` and the scenes of a fit, shared by fits whose
     simulations are the same (they differ only in targets or optimizer settings)."""
     f = config.fit
     simulation = dataclasses.replace(
@@ -284,9 +283,8 @@ def prepared(
 @functools.lru_cache(maxsize=4)
 def _prepared(
     config: FitConfig, groups: tuple[tuple[str, ...], ...], derivative: bool
-) -> tuple[Callable, State]:
-    model, states = build_batch(config)
-    return evaluator(config, model, groups, derivative), states
+) -> tuple[Callable, Scenes]:
+    return evaluator(config, groups, derivative), build_batch(config)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -36,17 +36,16 @@ def measure(mode: str, steps: int, params: list[str]) -> dict:
     config, _ = cfgmod.load(compaction.CompactionConfig, str(ROOT / "configs" / "paper.toml"), [])
     model, state = compaction.build(config, rows=Rows())
     state = buffers.sized_for_compaction([model], [state])[0]
-    p = config.piston.pressure
     values = {name: float(getattr(config.law, name)) for name in params}
 
     def run(n: int) -> float:
         t0 = time.perf_counter()
         if mode == "none":
-            f = derivatives.outcome_function(model, params, n, p)
-            out, _ = jax.jit(f)(jax.numpy.asarray(list(values.values())), state)
+            f = derivatives.outcome_function(params, n)
+            out, _ = jax.jit(f)(model, jax.numpy.asarray(list(values.values())), state)
             jax.block_until_ready(out.porosity)
         else:
-            derivatives.derivatives(model, state, values, n, p, mode=mode)
+            derivatives.derivatives(model, state, values, n, mode=mode)
         return time.perf_counter() - t0
 
     short = run(10)

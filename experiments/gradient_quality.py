@@ -27,8 +27,8 @@ import benchlib  # (first: XLA CPU devices)
 import jax
 import numpy as np
 
+from cdjax import batch, derivatives, fit
 from cdjax import config as cfgmod
-from cdjax import derivatives, fit
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "experiments" / "results" / "gradients"
@@ -54,6 +54,7 @@ def run(scene: str, seeds: int) -> dict:
         [*SCENES[scene], f"fit.seeds={seeds}", "fit.smoothing=0.0"],
     )
     exact, states = fit.build_batch(config)  # the exact laws; smoothed copies below
+    mesh = batch.scene_mesh()
     data = benchlib.read_json(PARTIAL, {})
     data.setdefault(
         "meta",
@@ -66,17 +67,17 @@ def run(scene: str, seeds: int) -> dict:
             "dtype": config.solver.dtype,
         },
     )
-    p = config.piston.pressure
     compiled: dict[tuple[str, float], object] = {}
 
     def program(kind: str, s: float):  # one compiled program per kind and smoothing
         if (kind, s) not in compiled:
-            model = derivatives.smoothed(exact, s)
+            models = derivatives.smoothed(exact, s)
             if kind == "ad":
-                f = derivatives.jacobian_function(model, ["mu_t"], HORIZON_STEPS, p, "forward", every=EVERY)
+                f = derivatives.jacobian_function(["mu_t"], HORIZON_STEPS, "forward", every=EVERY)
             else:
-                f = derivatives.outcome_function(model, ["mu_t"], HORIZON_STEPS, p, every=EVERY)
-            compiled[kind, s] = jax.jit(lambda v, st: jax.lax.map(lambda x: f(v, x), st))
+                f = derivatives.outcome_function(["mu_t"], HORIZON_STEPS, every=EVERY)
+            run = jax.jit(batch.map_scenes(lambda v, m, st: f(m, v, st), mesh, batch.default_layout(mesh), 1))
+            compiled[kind, s] = lambda v, st: batch.map_padded(run, (v,), (models, st), mesh)
         return compiled[kind, s]
 
     def ad(mu_t: float, s: float) -> None:

@@ -3,6 +3,8 @@ differences, forward = reverse mode, no NaN at the laws' kinks, clear errors."""
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -143,8 +145,8 @@ def test_no_nan_in_derivatives_at_kinks() -> None:
     for smoothing, modes in ((0.0, ("forward", "reverse")), (0.1, ("reverse",))):
         m = derivatives.smoothed(model, smoothing)
         for mode in modes:
-            fn = derivatives.jacobian_function(m, derivatives.PARAMETERS, 20, 0.005, mode)
-            out, d, overflow = jax.jit(fn)(values, state)
+            fn = derivatives.jacobian_function(derivatives.PARAMETERS, 20, mode)
+            out, d, overflow = jax.jit(fn)(m, values, state)
             leaves = jax.tree_util.tree_leaves((out, d))
             assert not bool(overflow)
             assert all(np.all(np.isfinite(np.asarray(a))) for a in leaves), d
@@ -175,16 +177,14 @@ def _small_deposit(seed: int = 0):
 
 @pytest.mark.slow
 def test_forward_and_reverse_mode_agree_with_finite_differences_on_a_deposit() -> None:
-    config, model, state = _small_deposit()
+    _, model, state = _small_deposit()
     model = derivatives.smoothed(model, 0.1)
     params = {"mu": 0.3, "mu_t": 0.3, "mu_n": 0.3, "f_coh": 1.0, "d_coh": 0.05}
-    n_steps, p = 100, config.piston.pressure
-    out, d = derivatives.derivatives(model, state, params, n_steps, p, mode="forward")
-    out_r, d_r = derivatives.derivatives(
-        model, state, params, n_steps, p, mode="reverse", checkpoint_every=10
-    )
+    n_steps = 100
+    out, d = derivatives.derivatives(model, state, params, n_steps, mode="forward")
+    out_r, d_r = derivatives.derivatives(model, state, params, n_steps, mode="reverse", checkpoint_every=10)
     assert float(out_r.porosity) == float(out.porosity)
-    f = jax.jit(derivatives.outcome_function(model, list(params), n_steps, p))
+    f = jax.jit(functools.partial(derivatives.outcome_function(list(params), n_steps), model))
     values = jnp.asarray(list(params.values()))
     for k, name in enumerate(params):
         assert float(d_r[name].porosity) == pytest.approx(float(d[name].porosity), rel=1e-8, abs=1e-14)
@@ -205,12 +205,12 @@ def test_batched_derivatives_equal_single_runs() -> None:
     states = buffers.sized_for_compaction([m for m, _ in built], [s for _, s in built])
     params = {"mu_t": 0.2}
     # batched, and at every horizon (25, 50 steps) in one run
-    out, d = derivatives.derivatives(model, batch.stack(states), params, 50, 0.0025, every=25)
+    out, d = derivatives.derivatives(model, batch.stack(states), params, 50, every=25)
     assert out.porosity.shape == (2, 2)
     assert float(out.porosity[0, 1]) != float(out.porosity[1, 1])  # two different deposits
     for k, s in enumerate(states):
         for h, n_steps in enumerate((25, 50)):
-            o, dk = derivatives.derivatives(model, s, params, n_steps, 0.0025)
+            o, dk = derivatives.derivatives(model, s, params, n_steps)
             assert float(out.porosity[k, h]) == pytest.approx(float(o.porosity), rel=1e-12)
             got, want = float(d["mu_t"].porosity[k, h]), float(dk["mu_t"].porosity)
             assert got == pytest.approx(want, rel=1e-9, abs=1e-15)
@@ -220,26 +220,26 @@ def test_batched_derivatives_equal_single_runs() -> None:
 def test_overflow_and_bad_parameters_raise_clear_errors() -> None:
     _, model, state = _small_deposit()
     with pytest.raises(InputError, match="distinct names"):
-        derivatives.derivatives(model, state, {"mu_x": 0.1}, 10, 0.0025)
+        derivatives.derivatives(model, state, {"mu_x": 0.1}, 10)
     with pytest.raises(InputError, match="rows"):
         m0, s0 = make_scene([[3.0, 3.0, 1.0]], box=(10.0, 10.0), law=ContactLaw(mu_t=0.0))
-        derivatives.derivatives(m0, s0, {"mu_t": 0.1}, 10, 0.0025)
+        derivatives.derivatives(m0, s0, {"mu_t": 0.1}, 10)
     with pytest.raises(InputError, match="smoothing"):
         derivatives.smoothed(model, -1.0)
     tiny = replace(state, contacts=empty_contact_set(8, model.rows, state.position.dtype))
     with pytest.raises(InputError, match="overflowed"):
-        derivatives.derivatives(model, tiny, {"mu_t": 0.1}, 5, 0.0025)
+        derivatives.derivatives(model, tiny, {"mu_t": 0.1}, 5)
 
 
 @pytest.mark.slow
 def test_tied_values_take_one_tangent_and_the_chain_rule() -> None:
     """μ_t = μ_n = μ̃ (tie = a column of ones): dE/dμ̃ = ∂E/∂μ_t + ∂E/∂μ_n, from one tangent."""
-    config, model, state = _small_deposit()
-    n_steps, p = 60, config.piston.pressure
-    both = jax.jit(derivatives.jacobian_function(model, ["mu_t", "mu_n"], n_steps, p))
-    tied = jax.jit(derivatives.jacobian_function(model, ["mu_t", "mu_n"], n_steps, p, tie=np.ones((2, 1))))
-    out, d, _ = both(jnp.array([0.3, 0.3]), state)
-    out_t, d_t, _ = tied(jnp.array([0.3]), state)
+    _, model, state = _small_deposit()
+    n_steps = 60
+    both = jax.jit(derivatives.jacobian_function(["mu_t", "mu_n"], n_steps))
+    tied = jax.jit(derivatives.jacobian_function(["mu_t", "mu_n"], n_steps, tie=np.ones((2, 1))))
+    out, d, _ = both(model, jnp.array([0.3, 0.3]), state)
+    out_t, d_t, _ = tied(model, jnp.array([0.3]), state)
     assert float(out_t.porosity) == pytest.approx(float(out.porosity), abs=1e-12)
     assert d_t.porosity.shape == (1,) and d_t.sigma_zz_plus.shape == (1,)
     assert float(d_t.porosity[0]) == pytest.approx(float(np.sum(d.porosity)), rel=1e-8, abs=1e-12)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from multidevice import run_on_cpu_devices
 
-from cdjax import InputError, fit, io
+from cdjax import InputError, batch, fit, io
 from cdjax import config as cfgmod
 from cdjax.cli import main
 
@@ -286,12 +286,12 @@ SHARDED_FIT = textwrap.dedent(
     from cdjax import config as cfgmod
     extra = ["fit.seeds=3", "fit.horizon=20.0"]
     config, _ = cfgmod.load(fit.FitConfig, "configs/fit-small.toml", {small!r} + extra)
-    model, states = fit.build_batch(config)
+    scenes = fit.build_batch(config)
     groups = (("mu_t",),)
     x = np.array([0.2])
-    two = fit.evaluator(config, model, groups)(x, states)
-    one = fit.evaluator(config, model, groups, mesh=batch.scene_mesh(jax.devices()[:1]))(x, states)
-    plain = fit.evaluator(config, model, groups, derivative=False)(x, states)
+    two = fit.evaluator(config, groups)(x, scenes)
+    one = fit.evaluator(config, groups, mesh=batch.scene_mesh(jax.devices()[:1]))(x, scenes)
+    plain = fit.evaluator(config, groups, derivative=False)(x, scenes)
     print(json.dumps({{
         "devices": len(jax.devices()),
         "shapes": [list(a.shape) for a in two],
@@ -313,6 +313,20 @@ def test_fit_deposits_split_over_two_devices_equal_one_device() -> None:
     assert result["spread"] > 1e-4  # three different deposits
     assert result["max_diff"] < 1e-10
     assert result["plain_diff"] < 1e-10
+
+
+def test_fit_objective_is_the_same_under_vmap_as_under_lax_map() -> None:
+    """The accelerator layout (every kernel over all deposits at once) computes the same
+    objective and pathwise Jacobian as the CPU one (deposit after deposit), on CPU."""
+    config, _ = _config("fit.seeds=2", "fit.horizon=5.0")
+    scenes = fit.build_batch(config)
+    x = np.array([0.2])
+    mapped = fit.evaluator(config, (("mu_t",),), layout=batch.Layout.MAP)(x, scenes)
+    vmapped = fit.evaluator(config, (("mu_t",),), layout=batch.Layout.VMAP)(x, scenes)
+    assert mapped[0].shape == (2,) and mapped[2].shape == (2, 1)
+    assert float(np.ptp(mapped[0])) > 1e-4  # two different deposits
+    for a, b in zip(mapped, vmapped, strict=True):
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
 
 
 def test_secant_jacobian_measures_the_slope_of_the_seed_mean_objective() -> None:
