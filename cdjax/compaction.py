@@ -22,6 +22,7 @@ from cdjax._pytree import replace
 from cdjax.deposit import ballistic_deposit
 from cdjax.driver import Progress, Series
 from cdjax.errors import InputError
+from cdjax.geometry import deposit_porosity  # noqa: F401 (re-exported: the CLI and studies call it here)
 from cdjax.measure import Stress, branch_vectors, contact_forces, contact_statistics, porosity, stress
 from cdjax.model import ContactSet, Model, State
 from cdjax.params import (
@@ -129,12 +130,6 @@ def deposit(config: CompactionConfig) -> np.ndarray:
     key = jax.random.PRNGKey(config.scene.seed)
     x = ballistic_deposit(key, config.scene.n_particles, config.scene.box, config.deposit.capture_radius)
     return np.asarray(x, dtype=np.float64)
-
-
-def deposit_porosity(positions: np.ndarray, box: tuple[float, float], radius: float = 1.0) -> float:
-    """Porosity of a deposit measured up to its highest sphere's top."""
-    height = float(np.max(positions[:, 2])) + radius
-    return 1.0 - len(positions) * 4.0 / 3.0 * np.pi * radius**3 / (box[0] * box[1] * height)
 
 
 def build(

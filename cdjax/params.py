@@ -34,6 +34,7 @@ import numpy as np
 
 from cdjax._pytree import pytree_dataclass
 from cdjax.errors import InputError
+from cdjax.tolerances import SAME_VALUE  # noqa: F401 (re-exported beside the parameters it compares)
 
 T = TypeVar("T")
 
@@ -493,10 +494,6 @@ def check_governor(max_speed: float, load: float, mass: float, dt: float) -> Non
             f"piston.max_speed ({max_speed} R/τ) must exceed the velocity the load adds in one "
             f"step, dt·F/M = {gain:.3g} R/τ, or the load never acts in full (0: no cap)."
         )
-
-
-#: Two grid values closer than this (``numpy.isclose`` tolerances) are the same value.
-SAME_VALUE = {"rtol": 1e-9, "atol": 1e-12}
 
 
 def use_precision(precision: Precision | str) -> jnp.dtype:

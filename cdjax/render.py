@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from cdjax import io
-from cdjax.compaction import deposit_porosity
+from cdjax.geometry import deposit_porosity
 
 PLANES = {"xz": (0, 2, 1), "yz": (1, 2, 0)}  # plane → (horizontal axis, vertical axis, depth axis)
 COMPRESSIVE = "tab:blue"

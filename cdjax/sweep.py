@@ -39,18 +39,17 @@ from cdjax.compaction import (
     build,
     check_consistency,
     deposit,
-    deposit_porosity,
     measurements,
     restore_progress,
     restore_state,
 )
 from cdjax.driver import Progress, RunProgress
 from cdjax.errors import InputError
+from cdjax.geometry import deposit_porosity
 from cdjax.model import Model, State
 from cdjax.params import (
     ANY_LENGTH,
     LAW_PARAMETERS,
-    SAME_VALUE,
     SEEDS,
     ContactLaw,
     Param,
@@ -59,6 +58,7 @@ from cdjax.params import (
     params_of,
 )
 from cdjax.rest import RestConfig
+from cdjax.tolerances import SAME_VALUE
 
 #: The parameters a sweep can grid over, in axis order: name → the config section
 #: (a field of :class:`cdjax.compaction.CompactionConfig`) that holds it.  All are array
