@@ -251,10 +251,6 @@ def save(
     """
     p = config.piston.pressure
     results = measurements(model, state, p, progress)
-    forces = contact_forces(model, state)
-    valid = np.asarray(forces.valid)
-    contacts = {name: np.asarray(getattr(forces, name))[valid] for name in CONTACT_FIELDS}
-    contacts["branch"] = np.asarray(branch_vectors(model, state, forces))[valid]
     s = state_stress(model, state, progress)
     sigma = {"sigma": s.total, "sigma_plus": s.plus, "sigma_minus": s.minus}
     io.write_run(
@@ -266,9 +262,28 @@ def save(
         progress,
         measurements=results,
         stress={k: np.asarray(v) / p for k, v in sigma.items()},
-        contacts=contacts,
+        contacts=final_contacts(model, state),
     )
     return results
+
+
+def final_contacts(model: Model, state: State) -> dict[str, np.ndarray]:
+    """The contacts of ``state`` as a compaction file stores them (``final/contacts/``):
+    the valid contacts' :data:`CONTACT_FIELDS` (forces in F_coh, lengths in R) and their
+    branch vectors (C, 3) [R] (:func:`cdjax.measure.branch_vectors`)."""
+    forces = contact_forces(model, state)
+    valid = np.asarray(forces.valid)
+    contacts = {name: np.asarray(getattr(forces, name))[valid] for name in CONTACT_FIELDS}
+    contacts["branch"] = np.asarray(branch_vectors(model, state, forces))[valid]
+    return contacts
+
+
+def recompute_contacts(path: str | Path) -> dict[str, np.ndarray]:
+    """:func:`final_contacts` of the state checkpointed in the compaction file ``path``,
+    for a file from a cdjax that did not store them (rebuilds the scene: :func:`resume`'s
+    errors)."""
+    _, _, model, _, state, _ = resume(path)
+    return final_contacts(model, state)
 
 
 def read_config(path: str | Path, reader: str | None = None) -> tuple[CompactionConfig, str]:

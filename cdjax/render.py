@@ -324,41 +324,39 @@ def _piston(ax: Any, width: float, height: float, top: float) -> None:
 
 def _read(path: str | Path) -> dict[str, Any]:
     """What the pictures need from a compaction file (positions in R, forces in F_coh)."""
-    with io.open_file(path, "compaction", "`cdjax render`") as f:
-        cfg = f["config"].attrs
-        data: dict[str, Any] = {
-            "initial": np.asarray(f["initial/positions"], np.float64),
-            "final": np.asarray(f["final/positions"], np.float64),
-            "h_final": float(f["final"].attrs["piston_height"]),
-            "time": float(f["final"].attrs["time"]),
-            "box": (float(cfg["scene.box"][0]), float(cfg["scene.box"][1])),
-            "porosity": float(f["results"].attrs["porosity"]),
-            "status": str(f.attrs["status"]),
-            "mu_t": float(cfg["law.mu_t"]),
-            "mu_n": float(cfg["law.mu_n"]),
-            "pressure": float(cfg["piston.pressure"]),
-            "sigma_plus": float(f["results"].attrs.get("sigma_zz_plus", np.nan)),
-            "sigma_minus": float(f["results"].attrs.get("sigma_zz_minus", np.nan)),
-        }
-        if "contacts/branch" in f["final"]:
-            # written by cdjax.compaction.save from measure.contact_forces / measure.branch_vectors
-            c = f["final/contacts"]
-            for name in ("i", "j", "normal", "normal_force", "force", "branch"):
-                data[name] = np.asarray(c[name])
-    if "branch" not in data:  # an older file: recompute them from the stored state
-        from cdjax.compaction import resume
-        from cdjax.measure import branch_vectors, contact_forces
-
-        _, _, model, _, state, _ = resume(path)
-        forces = contact_forces(model, state)
-        valid = np.asarray(forces.valid)
-        for name in ("i", "j", "normal", "normal_force", "force"):
-            data[name] = np.asarray(getattr(forces, name))[valid]
-        data["branch"] = np.asarray(branch_vectors(model, state, forces))[valid]
+    run = io.read_run(path, "`cdjax render`")
+    cfg = run.config
+    data: dict[str, Any] = {
+        "initial": np.asarray(run.initial, np.float64),
+        "final": np.asarray(run.final, np.float64),
+        "h_final": float(run.final_attrs["piston_height"]),
+        "time": float(run.final_attrs["time"]),
+        "box": (float(cfg["scene.box"][0]), float(cfg["scene.box"][1])),
+        "porosity": float(run.results["porosity"]),
+        "status": str(run.attrs["status"]),
+        "mu_t": float(cfg["law.mu_t"]),
+        "mu_n": float(cfg["law.mu_n"]),
+        "pressure": float(cfg["piston.pressure"]),
+        "sigma_plus": float(run.results.get("sigma_zz_plus", np.nan)),
+        "sigma_minus": float(run.results.get("sigma_zz_minus", np.nan)),
+    }
+    contacts = run.contacts if run.contacts is not None else _recomputed_contacts(path)
+    for name in ("i", "j", "normal", "normal_force", "force", "branch"):
+        data[name] = contacts[name]
     tangential = data["force"] - data["normal_force"][:, None] * data["normal"]
     # force-carrying contacts, as measure.contact_statistics counts them
     data["carrying"] = (data["normal_force"] != 0) | (np.sum(tangential**2, -1) > 0)
     return data
+
+
+def _recomputed_contacts(path: str | Path) -> dict[str, np.ndarray]:
+    """The final contacts of a compaction file from a cdjax that did not store them,
+    recomputed from its checkpointed state (:func:`cdjax.compaction.recompute_contacts`).
+    The one path of render that needs JAX and the scene builder: imported here only, so
+    that drawing a current file imports neither."""
+    from cdjax.compaction import recompute_contacts
+
+    return recompute_contacts(path)
 
 
 def configurations_figure(data: dict[str, Any]) -> Any:

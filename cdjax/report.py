@@ -10,8 +10,6 @@ point uses the same deposits, so the pairing removes most of the deposit noise.
 
 from __future__ import annotations
 
-import dataclasses
-import functools
 import itertools
 import json
 import math
@@ -20,12 +18,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import h5py
 import numpy as np
 
 from cdjax import io
-from cdjax.errors import FileFormatError, InputError
-from cdjax.params import SAME_VALUE
+from cdjax.io import SweepData
 from cdjax.statistics import mean_sem
 
 #: The paper's Table 1: (μ_t, μ_n) → (σ_zz, σ⁺_zz, σ⁻_zz) in units of p.
@@ -48,144 +44,11 @@ PAPER = {"E_00": 0.54, "E_11": 0.82, "E1_10": 0.18, "E1_01": 0.08, "ratio_rollin
 TORQUES = ("mu_t", "mu_n")
 
 
-@dataclasses.dataclass(frozen=True)
-class SweepData:
-    """The arrays of a sweep file: its grid ``axes`` (each a tuple of parameter names),
-    each gridded parameter's ``values`` along its axis, the result ``fields`` of shape
-    (axis lengths …, n_seeds) and the file's attributes."""
-
-    axes: tuple[tuple[str, ...], ...]
-    values: dict[str, np.ndarray]
-    fields: dict[str, np.ndarray]
-    attrs: dict[str, Any]
-
-    @property
-    def parameters(self) -> tuple[str, ...]:
-        return tuple(n for a in self.axes for n in a)
-
-    @property
-    def n_seeds(self) -> int:
-        return int(self.fields["porosity"].shape[-1])
-
-    def grid(self) -> list[tuple[tuple[int, ...], dict[str, float]]]:
-        """(index, parameter values) of every grid point, in C order."""
-        shape = self.fields["porosity"].shape[:-1]
-        return [
-            (idx, {n: float(self.values[n][i]) for axis, i in zip(self.axes, idx, strict=True) for n in axis})
-            for idx in np.ndindex(*shape)
-        ]
-
-    def index(self, **where: float) -> tuple[int, ...] | None:
-        """Grid index of the one point at which every named parameter has the given value
-        (a parameter off the grid: its value in the stored config must match), or None if
-        the grid has no such point or several (an axis the names do not fix has more than
-        one point)."""
-        off = {k: v for k, v in where.items() if k not in self.parameters}
-        fixed = self.off_grid
-        if any(k not in fixed or not np.isclose(fixed[k], v, **SAME_VALUE) for k, v in off.items()):
-            return None
-        idx = []
-        for axis in self.axes:
-            hits = np.ones(len(self.values[axis[0]]), bool)
-            for n in axis:
-                if n in where:
-                    hits &= np.isclose(self.values[n], where[n], **SAME_VALUE)
-            if np.sum(hits) != 1:
-                return None
-            idx.append(int(np.flatnonzero(hits)[0]))
-        return tuple(idx)
-
-    @functools.cached_property
-    def off_grid(self) -> dict[str, float]:
-        """The numeric [law], [piston] and [solver] values of the stored config (the
-        values of parameters that are not on the grid)."""
-        config = tomllib.loads(str(self.attrs.get("config", "")))
-        return {
-            k: float(v)
-            for section in ("law", "piston", "solver")
-            for k, v in config.get(section, {}).items()
-            if isinstance(v, int | float) and not isinstance(v, bool)
-        }
-
-    def at(self, name: str, **where: float) -> np.ndarray | None:
-        """Per-seed values of field ``name`` at the point :meth:`index` finds."""
-        idx = self.index(**where)
-        return None if idx is None else self.fields[name][idx]
-
-
-def _load_one(path: str | Path) -> SweepData:
-    with io.open_file(path, "sweep", "`cdjax report`") as f:
-        axes = tuple(io.sweep_axes(f))
-        values = {n: np.asarray(io.require(f, n, "sweep")) for a in axes for n in a}
-        shape = io.require(f, "porosity", "sweep").shape
-        if shape[:-1] != tuple(len(values[a[0]]) for a in axes):
-            raise FileFormatError(
-                f"{path}: its porosity has shape {shape}, not (axis lengths …, seeds) of its axes "
-                f"{[','.join(a) for a in axes]}: not a complete cdjax sweep file."
-            )
-        grid = {*values, "seeds"}
-        names = [k for k in f if isinstance(f[k], h5py.Dataset) and f[k].shape == shape and k not in grid]
-        return SweepData(
-            axes=axes,
-            values=values,
-            fields={k: np.asarray(f[k]) for k in names},
-            attrs={k: _plain(v) for k, v in f.attrs.items()},
-        )
-
-
-def _plain(value: Any) -> Any:
-    """An HDF5 attribute as a Python value (scalars, lists for arrays, e.g. a merged
-    file's ``parts``)."""
-    if isinstance(value, np.ndarray):
-        return value.tolist() if value.ndim else value.item()
-    return value.item() if isinstance(value, np.generic) else value
-
-
 def load(*paths: str | Path) -> SweepData:
-    """The seeds of a sweep that are held at every grid point.
-
-    One file (a whole sweep, or one part of a split sweep: its seeds), or several part
-    files of one sweep (same config; e.g. the parts finished so far): each seed is taken
-    from the file that holds it at every grid point.  ``wall_time_s`` is then the sum of
-    the files' and attribute ``files`` names them.
-
-    Raises :class:`~cdjax.errors.FileFormatError` if a path is not a sweep file
-    (:func:`cdjax.io.open_file`), :class:`~cdjax.errors.InputError` if the files are not
-    parts of one sweep, hold a seed twice, or no seed at every grid point.
-    """
-    if not paths:
-        raise InputError("load needs at least one sweep file.")
-    parts = [_load_one(p) for p in paths]
-    first = parts[0]
-    if len(parts) > 1:
-        # the stored effective configs, compared as values (the TOML the files were given
-        # with, comments included, may differ)
-        config = tomllib.loads(str(first.attrs["config"]))
-        for path, d in zip(paths[1:], parts[1:], strict=True):
-            if tomllib.loads(str(d.attrs["config"])) != config:
-                raise InputError(f"{path} holds another config than {paths[0]}: not parts of one sweep.")
-    for path, d in zip(paths, parts, strict=True):
-        if "steps" not in d.fields:
-            raise FileFormatError(f"{path} has no 'steps': not a complete cdjax sweep file.")
-    # a part of a split sweep holds only some seeds (the others: steps −1)
-    held = [np.all(d.fields["steps"] >= 0, axis=tuple(range(len(d.axes)))) for d in parts]
-    if any(np.any(a & b) for k, a in enumerate(held) for b in held[k + 1 :]):
-        raise InputError(f"the files {[str(p) for p in paths]} hold the same seed twice.")
-    owner = np.full(held[0].shape, -1)
-    for k, h in enumerate(held):
-        owner[h] = k
-    keep = np.flatnonzero(owner >= 0)
-    if not len(keep):
-        names = ", ".join(map(str, paths))
-        raise InputError(f"{names}: no seed is held at every grid point: nothing to report.")
-    fields = {
-        name: np.stack([parts[owner[s]].fields[name][..., s] for s in keep], axis=-1) for name in first.fields
-    }
-    attrs = dict(first.attrs)
-    if len(parts) > 1:
-        attrs["wall_time_s"] = float(sum(float(d.attrs.get("wall_time_s", np.nan)) for d in parts))
-        attrs["files"] = [Path(p).name for p in paths]
-    return SweepData(axes=first.axes, values=first.values, fields=fields, attrs=attrs)
+    """The seeds of a sweep that are held at every grid point, of one sweep file or of
+    several part files of one sweep (:func:`cdjax.io.read_sweep`, its errors naming
+    `cdjax report`)."""
+    return io.read_sweep(*paths, reader="`cdjax report`")
 
 
 def _diff(data: SweepData, a: tuple[float, float], b: tuple[float, float]) -> np.ndarray | None:
@@ -341,7 +204,6 @@ def summary(data: SweepData) -> dict[str, Any]:
 
 
 def _n_particles(data: SweepData) -> int:
-    import tomllib
 
     return int(tomllib.loads(str(data.attrs["config"]))["scene"]["n_particles"])
 

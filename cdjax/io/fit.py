@@ -1,0 +1,58 @@
+"""Fit files (``cdjax fit``): a fit's whole trajectory, one row per iteration.  Layout in
+:func:`write_fit`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from cdjax.io.common import FIT_FORMAT, atomic_h5, open_file, write_header
+
+
+def write_fit(
+    path: str | Path,
+    config: Any,
+    config_text: str,
+    status: str,
+    attrs: dict[str, Any],
+    datasets: dict[str, np.ndarray],
+) -> None:
+    """A fit's whole trajectory (atomic); :func:`cdjax.fit.save` gathers ``attrs`` and
+    ``datasets`` (arrays of strings are stored as HDF5 strings).  Layout (public; see the
+    README):
+
+    file attributes as for a compaction file plus ``status`` ("running", "converged",
+    "undetermined", "unreachable", "not converged", "interrupted"), ``message``, ``free`` (the groups, e.g.
+    "mu_t" or "mu_t,mu_n", one string each), ``target_porosity``,
+    ``target_sigma_zz_plus`` (NaN if none), ``simulations``, ``fitted_sem`` (G,) (the
+    last values' sampling error, once converged or undetermined); datasets, one row per
+    iteration: ``values`` (n, G), ``porosity`` and ``sigma_zz_plus`` (n, S) per seed,
+    ``porosity_mean``, ``porosity_sem``, ``loss``, ``wall_s`` (n,),
+    ``gradient_porosity`` and ``gradient_sigma_zz_plus`` (n, G) (seed means, per unit
+    of each free value), ``step_kind`` (n,) (the step taken from that row: adam,
+    newton, secant, bisection, capped, gauss-newton, secant gauss-newton; "jacobian probe"
+    for a point beside the fitted one, measured for the verdict; empty on the last, or
+    why the fit stopped: unreachable, saturated); ``seeds`` (S,).
+    """
+    with atomic_h5(path) as f:
+        write_header(f, config, config_text, status, FIT_FORMAT)
+        f.attrs.update(attrs)
+        for name, data in datasets.items():
+            data = np.asarray(data)
+            if data.dtype.kind == "U":
+                f.create_dataset(name, data=data.astype(object), dtype=h5py.string_dtype())
+            else:
+                f.create_dataset(name, data=data)
+
+
+def read_fit(path: str | Path) -> dict[str, Any]:
+    """The datasets and attributes of a fit file, as NumPy arrays and Python values
+    (:func:`open_file`'s errors)."""
+    with open_file(path, "fit") as f:
+        out: dict[str, Any] = {k: np.asarray(v) for k, v in f.items() if isinstance(v, h5py.Dataset)}
+        out.update({k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in f.attrs.items()})
+    return out
