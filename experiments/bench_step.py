@@ -35,12 +35,11 @@ import time
 import tomllib
 from pathlib import Path
 
-import h5py
 import jax
 import numpy as np
 from benchlib import machine, median_time, profile_step, scenes, write_json
 
-from cdjax import batch, buffers, compaction, sweep
+from cdjax import batch, buffers, compaction, io, sweep
 from cdjax import config as cfgmod
 from cdjax import measure as cdjax_measure
 from cdjax.params import use_precision
@@ -111,10 +110,10 @@ def buffer_model(parts: list[str], prof: dict, n_devices: int) -> dict:
     per_slot = prof["jacobi_iteration_s"] / prof["contact_slots"]
     out = []
     for name in parts:
-        with h5py.File(name) as f:
-            series = [(np.asarray(g["time"]), np.asarray(g["n_contacts"])) for g in f["series"].values()]
-            wall = float(f.attrs["wall_time_s"])
-            n_spheres = int(tomllib.loads(str(f.attrs["config"]))["scene"]["n_particles"])
+        stored = io.read_sweep_series(name, ("time", "n_contacts"))
+        series = [(s.arrays["time"], s.arrays["n_contacts"]) for s in stored.scenes.values()]
+        wall = float(stored.attrs["wall_time_s"])
+        n_spheres = int(tomllib.loads(str(stored.attrs["config"]))["scene"]["n_particles"])
         grid = np.unique(np.concatenate([t for t, _ in series]))
         # per sample time: active scenes and the most contacts any scene has had
         active = np.array([sum(t[-1] >= tt for t, _ in series) for tt in grid])

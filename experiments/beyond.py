@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cdjax import report
+from cdjax import io, report
 
 ROOT = Path(__file__).resolve().parent.parent
 RUNS = ROOT / "runs" / "beyond"
@@ -263,16 +263,14 @@ def increment_slope(cohesion: np.ndarray, e1: np.ndarray) -> dict:
 
 def overlaps(path: Path, data: report.SweepData) -> list[dict]:
     """Per pressure: the largest overlap [R] in any scene's series, over the run and at its end."""
-    import h5py
-
     kp = axis_of(data, "pressure")
-    with h5py.File(path) as f:
-        shape = f["porosity"].shape  # the file's scenes (report.load may drop seeds)
-        during, end = np.full(shape, np.nan), np.full(shape, np.nan)
-        for b, idx in enumerate(np.ndindex(*shape)):
-            g = f[f"series/scene_{b:03d}/max_overlap"][()]
-            if len(g):
-                during[idx], end[idx] = np.max(g), g[-1]
+    stored = io.read_sweep_series(path, ("max_overlap",))
+    shape = stored.shape  # the file's scenes (report.load may drop seeds)
+    during, end = np.full(shape, np.nan), np.full(shape, np.nan)
+    for b, idx in enumerate(np.ndindex(*shape)):
+        g = stored.scenes[b].arrays["max_overlap"]
+        if len(g):
+            during[idx], end[idx] = np.max(g), g[-1]
     move = lambda a: np.moveaxis(a, kp, 0).reshape(shape[kp], -1)  # noqa: E731
     return [
         {
@@ -295,36 +293,33 @@ def unblocked(path: Path, data: report.SweepData) -> tuple[list[dict], np.ndarra
     its change over the last FROZEN_WINDOW τ, the piston's height range over that window.
     Also the porosity array with these scenes' last porosity where they are frozen
     (blocked scenes as they are, NaN elsewhere)."""
-    import h5py
-
     e = blocked_porosity(data)
     rows = []
-    with h5py.File(path) as f:
-        shape = f["porosity"].shape
-        for b, idx in enumerate(np.ndindex(*shape)):
-            if data.fields["blocked"][idx]:
-                continue
-            g = f[f"series/scene_{b:03d}"]
-            t, por, h = g["time"][()], g["porosity"][()], g["piston_height"][()]
-            window = min(FROZEN_WINDOW, 0.5 * (t[-1] - t[0]))
-            late = t >= t[-1] - window
-            change = float(por[-1] - por[late][0])
-            frozen = abs(change) < FROZEN_CHANGE
-            point = {n: float(data.values[n][idx[k]]) for k, axis in enumerate(data.axes) for n in axis}
-            rows.append(
-                {
-                    **point,
-                    "seed": idx[-1],
-                    "time": float(t[-1]),
-                    "porosity": float(por[-1]),
-                    "porosity_change": change,
-                    "window": float(window),
-                    "piston_range_R": float(np.ptp(h[late])),
-                    "frozen": bool(frozen),
-                }
-            )
-            if frozen:
-                e[idx] = por[-1]
+    stored = io.read_sweep_series(path, ("time", "porosity", "piston_height"))
+    for b, idx in enumerate(np.ndindex(*stored.shape)):
+        if data.fields["blocked"][idx]:
+            continue
+        g = stored.scenes[b].arrays
+        t, por, h = g["time"], g["porosity"], g["piston_height"]
+        window = min(FROZEN_WINDOW, 0.5 * (t[-1] - t[0]))
+        late = t >= t[-1] - window
+        change = float(por[-1] - por[late][0])
+        frozen = abs(change) < FROZEN_CHANGE
+        point = {n: float(data.values[n][idx[k]]) for k, axis in enumerate(data.axes) for n in axis}
+        rows.append(
+            {
+                **point,
+                "seed": idx[-1],
+                "time": float(t[-1]),
+                "porosity": float(por[-1]),
+                "porosity_change": change,
+                "window": float(window),
+                "piston_range_R": float(np.ptp(h[late])),
+                "frozen": bool(frozen),
+            }
+        )
+        if frozen:
+            e[idx] = por[-1]
     return rows, e
 
 

@@ -18,10 +18,9 @@ import sys
 import time
 from pathlib import Path
 
-import h5py
 import jax
 
-from cdjax import compaction
+from cdjax import compaction, io
 from cdjax import config as cfgmod
 from cdjax.params import use_precision
 
@@ -57,11 +56,9 @@ for tag, law in TORQUES.items():
 def run_variant(name: str, overrides: list[str], runs: Path) -> dict:
     path = runs / f"{name}.h5"
     if path.exists():
-        with h5py.File(path) as f:
-            status = str(f.attrs["status"])
+        status = io.read_status(path, "compaction")
         if status in ("blocked", "not blocked"):
-            with h5py.File(path) as f:
-                return {"status": status, **{k: _py(v) for k, v in f["results"].attrs.items()}}
+            return {"status": status, **io.read_run(path).results}
         config, text, model, initial, state, progress = compaction.resume(path)
         print(f"[{name}] resuming at step {progress.steps}", flush=True)
     else:
@@ -102,10 +99,6 @@ def run_variant(name: str, overrides: list[str], runs: Path) -> dict:
     return out
 
 
-def _py(v):
-    return v.item() if hasattr(v, "item") else v
-
-
 PAPER = {"00": (0.54, 1.0, 2.2, -1.2), "11": (0.82, 1.0, 1.1, -0.1)}
 
 
@@ -116,21 +109,17 @@ def report(runs: Path, results_dir: Path) -> None:
         path = runs / f"{name}.h5"
         if not path.exists():
             continue
-        with h5py.File(path) as f:
-            status = str(f.attrs["status"])
-            r = {k: _py(v) for k, v in f["results"].attrs.items()}
-            if status not in ("blocked", "not blocked"):
-                status = f"cut at {r['sim_time']:.0f} τ, not blocked"
-            initial = f["initial/positions"][:]
-            box = tuple(f["config"].attrs["scene.box"])
-            device = str(f.attrs["device"])
-            dtype = str(f.attrs["dtype"])
+        run = io.read_run(path)
+        status = str(run.attrs["status"])
+        r = dict(run.results)
+        if status not in ("blocked", "not blocked"):
+            status = f"cut at {r['sim_time']:.0f} τ, not blocked"
         r.update(
             status=status,
             overrides=VARIANTS[name],
-            device=device,
-            dtype=dtype,
-            initial_porosity=compaction.deposit_porosity(initial, box),
+            device=str(run.attrs["device"]),
+            dtype=str(run.attrs["dtype"]),
+            initial_porosity=compaction.deposit_porosity(run.initial, tuple(run.config["scene.box"])),
         )
         rows[name] = r
     summary = {

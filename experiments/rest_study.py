@@ -39,7 +39,7 @@ import benchlib  # (first: XLA CPU devices)
 import jax
 import numpy as np
 
-from cdjax import batch, buffers, compaction, driver, sweep
+from cdjax import batch, buffers, compaction, driver, io, sweep
 from cdjax import config as cfgmod
 from cdjax.measure import porosity_of_height
 from cdjax.params import use_precision
@@ -278,7 +278,6 @@ FORMER = ROOT / "experiments" / "results" / "fig5" / "parts" / "fig5.part0of4.h5
 def stage_figure(summary: dict) -> None:
     """stop − freeze per scene, former criterion (the committed seed-0 sweep) against this
     one; and the seed-0 sweep's porosity traces near their stops."""
-    import h5py
     import matplotlib
 
     matplotlib.use("Agg")
@@ -286,14 +285,12 @@ def stage_figure(summary: dict) -> None:
 
     new = {(s["mu_t"], s["mu_n"]): s for s in summary["sweep"]["scenes"]}
     former, former_e = {}, {}
-    with h5py.File(FORMER) as f:
-        for g in f["series"].values():
-            t, e = g["time"][()], g["porosity"][()]
-            former[(float(g.attrs["mu_t"]), float(g.attrs["mu_n"]))] = (t, e)
-        mu_t, mu_n, porosity = f["mu_t"][()], f["mu_n"][()], f["porosity"][()]
-        for a, x in enumerate(mu_t):
-            for b, y in enumerate(mu_n):
-                former_e[(float(x), float(y))] = float(porosity[a, b, 0])
+    for g in io.read_sweep_series(FORMER, ("time", "porosity")).scenes.values():
+        former[(float(g.attrs["mu_t"]), float(g.attrs["mu_n"]))] = (g.arrays["time"], g.arrays["porosity"])
+    grid = io.read_sweep_results(FORMER, ("mu_t", "mu_n", "porosity")).arrays
+    for a, x in enumerate(grid["mu_t"]):
+        for b, y in enumerate(grid["mu_n"]):
+            former_e[(float(x), float(y))] = float(grid["porosity"][a, b, 0])
     diff = [new[k]["porosity"] - former_e[k] for k in new]
     summary["sweep"]["porosity_minus_former"] = {
         "mean": float(np.mean(diff)),
@@ -318,10 +315,9 @@ def stage_figure(summary: dict) -> None:
     ax[0].set_xlabel("(μ_t, μ_n), seed 0, by stop time")
     ax[0].set_ylabel("stop − porosity freeze [τ]")
     ax[0].legend(fontsize=7)
-    with h5py.File(SWEEP) as f:
-        for g in f["series"].values():
-            t, e = g["time"][()], g["porosity"][()]
-            ax[1].plot(t - t[-1], e - e[-1], lw=0.6)
+    for g in io.read_sweep_series(SWEEP, ("time", "porosity")).scenes.values():
+        t, e = g.arrays["time"], g.arrays["porosity"]
+        ax[1].plot(t - t[-1], e - e[-1], lw=0.6)
     ax[1].axhspan(-TOL_E, TOL_E, color="0.85")
     ax[1].set_xlim(-300, 0)
     ax[1].set_ylim(-1e-3, 5e-3)

@@ -32,12 +32,11 @@ import time
 from pathlib import Path
 
 import benchlib
-import h5py
 import jax
 import numpy as np
 
 import cdjax
-from cdjax import batch, compaction, sweep
+from cdjax import batch, compaction, io, sweep
 from cdjax import config as cfgmod
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -141,8 +140,7 @@ def run_variant(scene: str, name: str, v: dict, seeds: int) -> dict:
     RUNS.mkdir(parents=True, exist_ok=True)
     path = RUNS / f"{scene}_{name}.h5"
     if path.exists():
-        with h5py.File(path) as f:
-            done = str(f.attrs["status"]) == "finished"
+        done = io.read_status(path, "sweep") == "finished"
     else:
         done = False
     if not done:
@@ -162,15 +160,12 @@ def run_variant(scene: str, name: str, v: dict, seeds: int) -> dict:
         states, progress = sweep.run(config, models, states, progress, checkpoint=checkpoint)
         sweep.save(path, config, text, models, states, progress, initial)
         print(f"{scene} {name}: {time.perf_counter() - t0:.0f} s", flush=True)
-    with h5py.File(path) as f:
-        res = {k: np.asarray(f[k]).ravel().tolist() for k in sweep.GRID_FIELDS}
-        res["wall_time_s"] = float(f.attrs["wall_time_s"])
-        overlap, residual = [], []
-        for g in f["series"].values():
-            overlap.append(float(np.max(g["max_overlap"])))
-            residual.append(float(np.mean(g["residual_max"])))
-        res["max_overlap"] = overlap
-        res["mean_residual"] = residual
+    stored = io.read_sweep_results(path, sweep.GRID_FIELDS)
+    res = {k: v.ravel().tolist() for k, v in stored.arrays.items()}
+    res["wall_time_s"] = stored.wall_time
+    series = io.read_sweep_series(path, ("max_overlap", "residual_max")).scenes.values()
+    res["max_overlap"] = [float(np.max(g.arrays["max_overlap"])) for g in series]
+    res["mean_residual"] = [float(np.mean(g.arrays["residual_max"])) for g in series]
     return {"scene": scene, "name": name, **v, **res}
 
 
