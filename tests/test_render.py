@@ -3,6 +3,8 @@ network with its colours, widths and periodic cuts, and the CLI end to end on a 
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import h5py
@@ -19,6 +21,21 @@ from cdjax.cli import main  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 BOX = (10.0, 10.0)
+
+
+def test_reading_and_drawing_import_neither_jax_nor_matplotlib():
+    """In a fresh interpreter, importing the file readers (cdjax.io), the pictures
+    (cdjax.render), the report and the seed statistics imports no JAX (reading and drawing
+    a file need no scene), and matplotlib only once a figure is drawn."""
+    code = (
+        "import sys, cdjax.render, cdjax.io\n"
+        "assert 'jax' not in sys.modules, 'cdjax.render or cdjax.io imports JAX'\n"
+        "import cdjax.report, cdjax.statistics\n"
+        "assert 'jax' not in sys.modules, 'cdjax.report or cdjax.statistics imports JAX'\n"
+        "assert 'matplotlib' not in sys.modules, 'importing the modules imports matplotlib'\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
 
 
 def circles(collection) -> tuple[np.ndarray, np.ndarray]:

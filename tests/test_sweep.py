@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scenes import TINY_COMPACTION
 
-from cdjax import batch, compaction, sweep
+from cdjax import batch, compaction, io, sweep
 from cdjax import config as cfgmod
 from cdjax.params import InputError
 
@@ -127,6 +127,12 @@ def test_resume_is_bitwise_and_file_layout(tmp_path):
         for name in ("config", "cdjax_version", "wall_time_s", "device", "dtype"):
             assert name in f.attrs
         assert f.attrs["status"] == "finished"
+    # the scenes' series as the studies read them (io.read_sweep_series), scene b at b
+    stored = io.read_sweep_series(path, ("porosity",))
+    assert stored.shape == (2, 1, 2) and list(stored.scenes) == [0, 1, 2, 3]
+    for scene, p in zip(stored.scenes.values(), progress2.scenes, strict=True):
+        np.testing.assert_array_equal(scene.arrays["porosity"], p.series.porosity)
+    assert io.read_status(path, "sweep") == "finished"
     # physics: a finished scene's packing carries the load (σ_zz = p within the rest
     # criterion's 1%, up to the inertia left), and compaction lowered the porosity
     done = res["blocked"]
