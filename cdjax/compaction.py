@@ -241,7 +241,7 @@ def save(
     state: State,
     progress: Progress,
 ) -> dict[str, float]:
-    """Write the run to the compaction file ``path`` (atomic; layout in :mod:`cdjax.io`):
+    """Write the run to the compaction file ``path`` (atomic; layout in :mod:`cdjax.io.run`):
     its final results if finished, else what it has so far, and the checkpoint that
     :func:`resume` continues.  Returns the :func:`measurements` (stresses in units of p).
 
