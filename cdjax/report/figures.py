@@ -28,6 +28,13 @@ def _pyplot() -> Any:
     return plt
 
 
+def _save(plt: Any, fig: Any, path: Path) -> None:
+    """Write ``fig`` to ``path`` (PNG, 120 dpi, laid out tight) and close it."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def figure(data: SweepData, path: Path) -> None:
     """fig5.png: the porosity map over (μ_t, μ_n) and the curves E(μ̃, 0), E(0, μ̃)."""
     plt = _pyplot()
@@ -82,9 +89,7 @@ def figure(data: SweepData, path: Path) -> None:
     ax_cut.set_title(f"N = {n_particles(data)}, error bars: SEM over seeds", fontsize=10)
     ax_cut.legend(fontsize=8)
     ax_cut.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def _x_axis(data: SweepData) -> int:
@@ -129,6 +134,4 @@ def grid_figure(data: SweepData, path: Path) -> None:
     ax.grid(alpha=0.3)
     if others:
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(plt, fig, path)
