@@ -22,6 +22,7 @@ from cdjax._pytree import replace
 from cdjax.deposit import ballistic_deposit
 from cdjax.driver import Progress, Series
 from cdjax.errors import InputError
+from cdjax.geometry import deposit_porosity  # noqa: F401 (re-exported: the CLI and studies call it here)
 from cdjax.measure import Stress, branch_vectors, contact_forces, contact_statistics, porosity, stress
 from cdjax.model import ContactSet, Model, State
 from cdjax.params import (
@@ -129,12 +130,6 @@ def deposit(config: CompactionConfig) -> np.ndarray:
     key = jax.random.PRNGKey(config.scene.seed)
     x = ballistic_deposit(key, config.scene.n_particles, config.scene.box, config.deposit.capture_radius)
     return np.asarray(x, dtype=np.float64)
-
-
-def deposit_porosity(positions: np.ndarray, box: tuple[float, float], radius: float = 1.0) -> float:
-    """Porosity of a deposit measured up to its highest sphere's top."""
-    height = float(np.max(positions[:, 2])) + radius
-    return 1.0 - len(positions) * 4.0 / 3.0 * np.pi * radius**3 / (box[0] * box[1] * height)
 
 
 def build(
@@ -251,7 +246,7 @@ def save(
     state: State,
     progress: Progress,
 ) -> dict[str, float]:
-    """Write the run to the compaction file ``path`` (atomic; layout in :mod:`cdjax.io`):
+    """Write the run to the compaction file ``path`` (atomic; layout in :mod:`cdjax.io.run`):
     its final results if finished, else what it has so far, and the checkpoint that
     :func:`resume` continues.  Returns the :func:`measurements` (stresses in units of p).
 
@@ -261,10 +256,6 @@ def save(
     """
     p = config.piston.pressure
     results = measurements(model, state, p, progress)
-    forces = contact_forces(model, state)
-    valid = np.asarray(forces.valid)
-    contacts = {name: np.asarray(getattr(forces, name))[valid] for name in CONTACT_FIELDS}
-    contacts["branch"] = np.asarray(branch_vectors(model, state, forces))[valid]
     s = state_stress(model, state, progress)
     sigma = {"sigma": s.total, "sigma_plus": s.plus, "sigma_minus": s.minus}
     io.write_run(
@@ -276,9 +267,28 @@ def save(
         progress,
         measurements=results,
         stress={k: np.asarray(v) / p for k, v in sigma.items()},
-        contacts=contacts,
+        contacts=final_contacts(model, state),
     )
     return results
+
+
+def final_contacts(model: Model, state: State) -> dict[str, np.ndarray]:
+    """The contacts of ``state`` as a compaction file stores them (``final/contacts/``):
+    the valid contacts' :data:`CONTACT_FIELDS` (forces in F_coh, lengths in R) and their
+    branch vectors (C, 3) [R] (:func:`cdjax.measure.branch_vectors`)."""
+    forces = contact_forces(model, state)
+    valid = np.asarray(forces.valid)
+    contacts = {name: np.asarray(getattr(forces, name))[valid] for name in CONTACT_FIELDS}
+    contacts["branch"] = np.asarray(branch_vectors(model, state, forces))[valid]
+    return contacts
+
+
+def recompute_contacts(path: str | Path) -> dict[str, np.ndarray]:
+    """:func:`final_contacts` of the state checkpointed in the compaction file ``path``,
+    for a file from a cdjax that did not store them (rebuilds the scene: :func:`resume`'s
+    errors)."""
+    _, _, model, _, state, _ = resume(path)
+    return final_contacts(model, state)
 
 
 def read_config(path: str | Path, reader: str | None = None) -> tuple[CompactionConfig, str]:
