@@ -15,110 +15,80 @@ unwritable output path) ends in one line ``cdjax: error: …`` and exit status 2
 from __future__ import annotations
 
 import argparse
-import contextlib
-import os
-import signal
 import sys
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from cdjax.errors import InputError
+from cdjax.hostdevices import DEVICE_FLAG, use_cpu_devices
 from cdjax.params import use_precision
 
 if TYPE_CHECKING:  # the commands import JAX's modules lazily (XLA_FLAGS, jax.distributed)
     import numpy as np
 
-    from cdjax.model import Model, State
+    from cdjax import study
+    from cdjax.driver import RunProgress
+    from cdjax.model import State
     from cdjax.sweep import SweepConfig, SweepProgress
-
-
-@contextlib.contextmanager
-def _interruptible() -> Iterator[Callable[[], bool]]:
-    """While inside, the first Ctrl-C only sets a flag (the run checkpoints and stops at
-    the end of its chunk); a second one aborts.  Yields the flag's reader."""
-    flag = {"set": False}
-
-    def on_sigint(signum: int, frame: object) -> None:
-        if flag["set"]:
-            raise KeyboardInterrupt
-        flag["set"] = True
-        print("\ninterrupt: finishing the current chunk and writing a checkpoint (Ctrl-C again to abort)")
-
-    previous = signal.signal(signal.SIGINT, on_sigint)
-    try:
-        yield lambda: flag["set"]
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 def _compact(args: argparse.Namespace) -> int:
     import jax
 
-    from cdjax import compaction, io
+    from cdjax import compaction, io, study
     from cdjax import config as cfgmod
 
     if args.resume:
         if args.config or args.set:
             raise InputError("--resume continues a run with its stored config: give no CONFIG or --set.")
         use_precision(compaction.read_config(args.resume, "`cdjax compact --resume`")[0].solver.dtype)
-        out = args.out or args.resume
-        io.check_writable(out)
-        config, text, model, initial, state, progress = compaction.resume(args.resume)
-        print(
-            f"resuming {args.resume} at step {progress.steps} "
-            f"(t = {progress.steps * float(model.solver.dt):.1f} τ)"
-        )
+        io.check_writable(args.out or args.resume)
+        run = study.resume(args.resume, study.Kind.COMPACTION)
+        run.path = Path(args.out or args.resume)
+        steps = run.progress.scenes[0].steps
+        print(f"resuming {args.resume} at step {steps} (t = {steps * run.config.solver.dt:.1f} τ)")
     else:
         if not args.config or not args.out:
             raise InputError("give a CONFIG and --out FILE.h5 (or --resume FILE.h5).")
         config, text = cfgmod.load(compaction.CompactionConfig, args.config, args.set)
-        out = args.out
-        io.check_writable(out)
+        io.check_writable(args.out)
         use_precision(config.solver.dtype)
-        initial = compaction.deposit(config)
-        model, state = compaction.build(config, initial)
-        progress = compaction.Progress()
-    c = config
+        run = study.new_compaction(config, text, args.out)
+    c = run.config
     print(
         f"cdjax compact: N = {c.scene.n_particles}, box {c.scene.box[0]}x{c.scene.box[1]} R, "
         f"mu = {c.law.mu}, mu_t = {c.law.mu_t}, mu_n = {c.law.mu_n}, d_coh = {c.law.d_coh} R, "
         f"p = {c.piston.pressure:g} F_coh/R², dt = {c.solver.dt} τ, K = {c.solver.iterations}, "
-        f"{c.solver.dtype}, initial porosity {compaction.deposit_porosity(initial, c.scene.box):.4f}, "
+        f"{c.solver.dtype}, initial porosity {compaction.deposit_porosity(run.initial[0], c.scene.box):.4f}, "
         f"device {jax.devices()[0].device_kind}",
         flush=True,
     )
 
-    def checkpoint(st: object, pr: compaction.Progress) -> None:
-        compaction.save(out, config, text, model, initial, st, pr)
-
-    def show(st: object, pr: compaction.Progress, rate: float) -> None:
-        h = pr.series.piston_height[-1]
+    def show(st: State, runs: RunProgress, rate: float) -> None:
+        pr = runs.scenes[0]
+        s = pr.series
         print(
-            f"  t = {pr.series.time[-1]:9.1f} τ  h = {h:8.3f} R  E = {pr.series.porosity[-1]:.4f}  "
-            f"v_p = {pr.series.piston_velocity[-1]:+.2e}  E_kin = {pr.series.kinetic_energy[-1]:.2e}  "
-            f"contacts = {pr.series.n_contacts[-1]:5d}  {rate:6.0f} steps/s  {_rest_state(pr, c.rest)}",
+            f"  t = {s.time[-1]:9.1f} τ  h = {s.piston_height[-1]:8.3f} R  E = {s.porosity[-1]:.4f}  "
+            f"v_p = {s.piston_velocity[-1]:+.2e}  E_kin = {s.kinetic_energy[-1]:.2e}  "
+            f"contacts = {s.n_contacts[-1]:5d}  {rate:6.0f} steps/s  {_rest_state(pr, c.rest)}",
             flush=True,
         )
 
-    with _interruptible() as interrupted:
-        checkpoint(state, progress)
-        state, progress = compaction.run(
-            config, model, state, progress, on_chunk=show, checkpoint=checkpoint, stop=interrupted
-        )
-    results = compaction.save(out, config, text, model, initial, state, progress)
+    results = study.advance(run, on_chunk=show)
+    progress = run.progress.scenes[0]
     if not progress.finished:
-        t_now = progress.steps * float(model.solver.dt)
-        print(f"interrupted at t = {t_now:.1f} τ; resume with: cdjax compact --resume {out}")
+        t_now = progress.steps * float(c.solver.dt)
+        print(f"interrupted at t = {t_now:.1f} τ; resume with: cdjax compact --resume {run.path}")
         return 130
     status = "blocked" if progress.blocked else "NOT BLOCKED (max_time reached; not a result)"
     if progress.verdict is not None:
-        print(f"rest criterion at t = {progress.verdict.time:.1f} τ: {progress.verdict.summary(config.rest)}")
+        print(f"rest criterion at t = {progress.verdict.time:.1f} τ: {progress.verdict.summary(c.rest)}")
     print(
         f"{status}: porosity {results['porosity']:.4f}, sigma_zz/p {results['sigma_zz']:.3f} "
         f"(+ {results['sigma_zz_plus']:.3f}, - {results['sigma_zz_minus']:.3f}), coordination "
         f"{results['coordination']:.3f}, t = {results['sim_time']:.1f} τ, {progress.steps} steps, "
-        f"wall {progress.wall_time:.1f} s -> {out}"
+        f"wall {progress.wall_time:.1f} s -> {run.path}"
     )
     return 0 if progress.blocked else 3
 
@@ -131,23 +101,9 @@ def _rest_state(progress: object, rest: object) -> str:
     return "blocked" if v.blocked else "; ".join(v.failed(rest))
 
 
-DEVICE_FLAG = "--xla_force_host_platform_device_count"
-
-
 CPU_DEVICES_HELP = (
     f"CPU devices for the batch (default: one per core; ignored if XLA_FLAGS has {DEVICE_FLAG})"
 )
-
-
-def _use_cpu_devices(n_devices: int) -> None:
-    """One XLA CPU device per core (``XLA_FLAGS``), unless the user set the flag.
-
-    Must run before JAX starts its backend (importing jax-md does; ``import cdjax`` does
-    not, its names load lazily).
-    """
-    flags = os.environ.get("XLA_FLAGS", "")
-    if DEVICE_FLAG not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} {DEVICE_FLAG}={n_devices}".strip()
 
 
 def _part_path(path: str, process: int, n_processes: int) -> str:
@@ -177,29 +133,26 @@ def _start_processes(args: argparse.Namespace) -> bool:
     return together
 
 
-def _sweep_inputs(
-    args: argparse.Namespace, out: str
-) -> tuple[SweepConfig, str, Model, State, SweepProgress, list[np.ndarray]]:
-    """(config, text, models, states, progress, deposits) of a new or resumed sweep part."""
+def _sweep_run(args: argparse.Namespace, out: str) -> study.Run:
+    """The new or resumed sweep part this process runs."""
     from cdjax import config as cfgmod
-    from cdjax import io, sweep
+    from cdjax import io, study, sweep
 
     if args.resume:
         if args.config or args.set:
             raise InputError("--resume continues a sweep with its stored config: give no CONFIG or --set.")
         io.check_writable(out)
         use_precision(sweep.read_config(out, "`cdjax sweep --resume`")[0].solver.dtype)
-        config, text, models, states, progress, initial = sweep.resume(out)
-        print(f"resuming {out}: {progress.n_finished}/{len(progress.scenes)} scenes finished")
-        return config, text, models, states, progress, initial
+        run = study.resume(out, study.Kind.SWEEP)
+        print(f"resuming {out}: {run.progress.n_finished}/{len(run.progress.scenes)} scenes finished")
+        return run
     if not args.config:
         raise InputError("give a CONFIG and --out FILE.h5 (or --resume FILE.h5).")
     config, text = cfgmod.load(sweep.SweepConfig, args.config, args.set)
     use_precision(config.solver.dtype)
     scenes = sweep.owned(config, args.process_id, args.num_processes)
     io.check_writable(out)
-    models, states, initial = sweep.build_sweep(config, scenes=scenes)
-    return config, text, models, states, sweep.new_progress(config, scenes), initial
+    return study.new_sweep(config, text, out, scenes)
 
 
 def _sweep_monitor(config: SweepConfig) -> Callable[[State, SweepProgress, float], None]:
@@ -264,42 +217,27 @@ def _sweep(args: argparse.Namespace) -> int:
     n_proc, proc = args.num_processes, args.process_id
     together = _start_processes(args)
 
-    from cdjax import batch, sweep
+    from cdjax import batch, study, sweep
 
     combined = args.out or args.resume
     if not combined:
         raise InputError("give a CONFIG and --out FILE.h5 (or --resume FILE.h5).")
     out = _part_path(combined, proc, n_proc)
-    config, text, models, states, progress, initial = _sweep_inputs(args, out)
-    c, g = config, config.sweep
+    run = _sweep_run(args, out)
+    c, g = run.config, run.config.sweep
     mesh = batch.scene_mesh(jax.local_devices())
     if n_proc > 1:
-        print(f"process {proc} of {n_proc}: {len(progress.scenes)} scenes -> {out}")
+        print(f"process {proc} of {n_proc}: {len(run.progress.scenes)} scenes -> {out}")
     print(
         f"cdjax sweep: {c.n_scenes} scenes = {' x '.join(f'{len(a)} {a.label}' for a in g.axes)}"
         f"{' x ' if g.axes else ''}{g.seeds} seeds, "
         f"N = {c.scene.n_particles}, box {c.scene.box[0]}x{c.scene.box[1]} R, dt = {c.solver.dt} τ, "
         f"K = {c.solver.iterations}, {c.solver.dtype}, {mesh.devices.size} device(s) "
-        f"{jax.devices()[0].device_kind}, contact slots {states.contacts.capacity}",
+        f"{jax.devices()[0].device_kind}, contact slots {run.states.contacts.capacity}",
         flush=True,
     )
-
-    def checkpoint(st: object, pr: sweep.SweepProgress) -> None:
-        sweep.save(out, config, text, models, st, pr, initial)
-
-    with _interruptible() as interrupted:
-        checkpoint(states, progress)
-        states, progress = sweep.run(
-            config,
-            models,
-            states,
-            progress,
-            mesh=mesh,
-            on_chunk=_sweep_monitor(config),
-            checkpoint=checkpoint,
-            stop=interrupted,
-        )
-    res = sweep.save(out, config, text, models, states, progress, initial)
+    res = study.advance(run, mesh=mesh, on_chunk=_sweep_monitor(c))
+    progress = run.progress
     if n_proc > 1 and not together:
         part = f"--num-processes {n_proc} --process-id {proc}"
         if not progress.finished:
@@ -311,7 +249,7 @@ def _sweep(args: argparse.Namespace) -> int:
         )
         return 0
     if together:
-        res = _gather_parts(config, text, res, progress.wall_time, combined, n_proc)
+        res = _gather_parts(c, run.text, res, progress.wall_time, combined, n_proc)
     if not progress.finished:
         print(f"interrupted; resume with: cdjax sweep --resume {combined}")
         return 130
@@ -359,7 +297,7 @@ def _fit(args: argparse.Namespace) -> int:
     import jax
 
     from cdjax import config as cfgmod
-    from cdjax import fit, io
+    from cdjax import fit, io, study
 
     config, text = cfgmod.load(fit.FitConfig, args.config, args.set)
     groups = fit.parse_free(args.free)
@@ -388,7 +326,7 @@ def _fit(args: argparse.Namespace) -> int:
             flush=True,
         )
 
-    with _interruptible() as interrupted:
+    with study.interruptible() as interrupted:
         result = fit.fit(config, groups, targets, on_step=on_step, stop=interrupted)
     print(f"{result.status}: {result.message}; {result.simulations} simulations -> {args.out}")
     return 0 if result.status == "converged" else 4
@@ -483,7 +421,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     rend.set_defaults(func=_render)
     args = parser.parse_args(argv)
     if args.command in ("sweep", "fit"):  # the batch (a fit's deposits) is split over the cores
-        _use_cpu_devices(args.cpu_devices or os.cpu_count() or 1)
+        use_cpu_devices(args.cpu_devices or None)
     try:
         return args.func(args)
     except InputError as err:  # FileFormatError included

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cdjax import batch, buffers, driver, io
+from cdjax import batch, driver, io
 from cdjax._pytree import replace
 from cdjax.deposit import ballistic_deposit
 from cdjax.driver import Progress, Series
@@ -283,14 +283,6 @@ def final_contacts(model: Model, state: State) -> dict[str, np.ndarray]:
     return contacts
 
 
-def recompute_contacts(path: str | Path) -> dict[str, np.ndarray]:
-    """:func:`final_contacts` of the state checkpointed in the compaction file ``path``,
-    for a file from a cdjax that did not store them (rebuilds the scene: :func:`resume`'s
-    errors)."""
-    _, _, model, _, state, _ = resume(path)
-    return final_contacts(model, state)
-
-
 def read_config(path: str | Path, reader: str | None = None) -> tuple[CompactionConfig, str]:
     """The config stored in the compaction file ``path`` and its TOML text
     (:func:`cdjax.io.open_file`'s errors, naming ``reader``)."""
@@ -331,27 +323,3 @@ def restore_progress(stored: io.StoredProgress, model: Model, rest: RestConfig) 
     if stored.verdict is not None:
         progress.verdict = Verdict(**stored.verdict)
     return progress
-
-
-def resume(path: str | Path) -> tuple[CompactionConfig, str, Model, np.ndarray, State, Progress]:
-    """Everything needed to continue the run stored in the compaction file ``path``:
-    its config and TOML text, the model, the deposit (N, 3) [R], the state and the
-    progress; :func:`run` on them gives bitwise the uninterrupted run's result.
-
-    The model is rebuilt from the stored config (the deposit is deterministic in the
-    seed); the state, buffers and the rest monitor are restored exactly.  Raises
-    :class:`~cdjax.errors.FileFormatError` if ``path`` is missing, not HDF5, not a
-    compaction file, or holds no usable checkpoint.
-    """
-    stored = io.read_run_checkpoint(path, "`cdjax compact --resume`")
-    config = io.config_from_text(stored.config_text, CompactionConfig, path)
-    model, fresh = build(config, stored.initial)
-    state = restore_state(stored.state, fresh)
-    progress = restore_progress(stored.scenes[0], model, config.rest)
-    state = replace(
-        state,
-        neighbors=buffers.allocate_neighbors(
-            model, state.position, state.piston_height, capacity=stored.state.neighbor_capacity
-        ),
-    )
-    return config, stored.config_text, model, stored.initial, state, progress

@@ -351,10 +351,10 @@ def _read(path: str | Path) -> dict[str, Any]:
 
 def _recomputed_contacts(path: str | Path) -> dict[str, np.ndarray]:
     """The final contacts of a compaction file from a cdjax that did not store them,
-    recomputed from its checkpointed state (:func:`cdjax.compaction.recompute_contacts`).
+    recomputed from its checkpointed state (:func:`cdjax.study.recompute_contacts`).
     The one path of render that needs JAX and the scene builder: imported here only, so
     that drawing a current file imports neither."""
-    from cdjax.compaction import recompute_contacts
+    from cdjax.study import recompute_contacts
 
     return recompute_contacts(path)
 

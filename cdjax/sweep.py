@@ -40,8 +40,6 @@ from cdjax.compaction import (
     check_consistency,
     deposit,
     measurements,
-    restore_progress,
-    restore_state,
 )
 from cdjax.driver import Progress, RunProgress
 from cdjax.errors import InputError
@@ -57,7 +55,6 @@ from cdjax.params import (
     SolverOptions,
     params_of,
 )
-from cdjax.rest import RestConfig
 from cdjax.tolerances import SAME_VALUE
 
 #: The parameters a sweep can grid over, in axis order: name → the config section
@@ -445,46 +442,6 @@ def read_config(path: str | Path, reader: str | None = None) -> tuple[SweepConfi
     """The config stored in the sweep file ``path`` and its TOML text
     (:func:`cdjax.io.open_file`'s errors, naming ``reader``)."""
     return io.read_config(path, "sweep", SweepConfig, reader)
-
-
-def resume(path: str | Path) -> tuple[SweepConfig, str, Model, State, SweepProgress, list[np.ndarray]]:
-    """Everything needed to continue the sweep stored in ``path`` (a whole sweep or one
-    part of a split one): config and TOML text, stacked models and states, progress and
-    deposits (N, 3) [R]; :func:`run` on them gives bitwise the uninterrupted sweep.
-
-    Raises :class:`~cdjax.errors.FileFormatError` if ``path`` is missing, not HDF5, not a
-    sweep file, a results-only copy, or incomplete.
-    """
-    stored = io.read_sweep_checkpoint(path, "`cdjax sweep --resume`")
-    config = io.config_from_text(stored.config_text, SweepConfig, path)
-    initial = list(stored.initial)
-    indices = list(range(config.n_scenes)) if stored.indices is None else stored.indices
-    labels = points(config)
-    seeds = {labels[b].seed: x for b, x in zip(indices, initial, strict=True)}
-    models, fresh, _ = build_sweep(config, seeds, indices)
-    states, progress = restore_scenes(stored, models, fresh, config.rest)
-    return config, stored.config_text, models, states, progress, initial
-
-
-def restore_scenes(
-    stored: io.Checkpoint, models: Model, fresh: State, rest: RestConfig
-) -> tuple[State, RunProgress]:
-    """The stacked states and the progress of a checkpointed batch: ``fresh`` (the
-    batch's states as built, in the stored scenes' order) with the stored arrays and
-    buffers at least as large as the stored ones."""
-    states = restore_state(stored.state, fresh)
-    progress = RunProgress(
-        scenes=[restore_progress(p, batch.take(models, b), rest) for b, p in enumerate(stored.scenes)],
-        indices=list(range(len(stored.scenes))) if stored.indices is None else stored.indices,
-        wall_time=stored.wall_time,
-    )
-    shared = buffers.share(
-        batch.unstack(models),
-        batch.unstack(states),
-        min_neighbor_capacity=stored.state.neighbor_capacity,
-        rebuild=True,
-    )
-    return batch.stack(shared), progress
 
 
 def merge_files(path: str | Path, parts: list[str | Path]) -> dict[str, np.ndarray]:

@@ -13,10 +13,10 @@ import platform
 import time
 from pathlib import Path
 
-if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={os.cpu_count()}"
-    ).strip()
+from cdjax import hostdevices
+
+if hostdevices.DEVICE_FLAG not in os.environ.get("XLA_FLAGS", ""):
+    hostdevices.use_cpu_devices()
 
 import jax
 import jax.numpy as jnp

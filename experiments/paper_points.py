@@ -20,7 +20,7 @@ from pathlib import Path
 
 import jax
 
-from cdjax import compaction, io
+from cdjax import compaction, io, study
 from cdjax import config as cfgmod
 from cdjax.params import use_precision
 
@@ -59,16 +59,16 @@ def run_variant(name: str, overrides: list[str], runs: Path) -> dict:
         status = io.read_status(path, "compaction")
         if status in ("blocked", "not blocked"):
             return {"status": status, **io.read_run(path).results}
-        config, text, model, initial, state, progress = compaction.resume(path)
-        print(f"[{name}] resuming at step {progress.steps}", flush=True)
+        run = study.resume(path, study.Kind.COMPACTION)
+        print(f"[{name}] resuming at step {run.progress.scenes[0].steps}", flush=True)
     else:
         config, text = cfgmod.load(compaction.CompactionConfig, ROOT / "configs" / "paper.toml", overrides)
         use_precision(config.solver.dtype)
-        initial = compaction.deposit(config)
-        model, state = compaction.build(config, initial)
-        progress = compaction.Progress()
+        run = study.new_compaction(config, text, path)
+    config, initial = run.config, run.initial[0]
 
-    def show(st, pr, rate):
+    def show(st, runs, rate):
+        pr = runs.scenes[0]
         if (pr.steps // config.output.chunk) % 10 == 0:
             s = pr.series
             print(
@@ -77,11 +77,8 @@ def run_variant(name: str, overrides: list[str], runs: Path) -> dict:
                 flush=True,
             )
 
-    def checkpoint(st, pr):
-        compaction.save(path, config, text, model, initial, st, pr)
-
-    state, progress = compaction.run(config, model, state, progress, on_chunk=show, checkpoint=checkpoint)
-    results = compaction.save(path, config, text, model, initial, state, progress)
+    results = study.advance(run, on_chunk=show)
+    progress = run.progress.scenes[0]
     status = "blocked" if progress.blocked else "not blocked"
     out = {
         "status": status,

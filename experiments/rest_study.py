@@ -39,7 +39,7 @@ import benchlib  # (first: XLA CPU devices)
 import jax
 import numpy as np
 
-from cdjax import batch, buffers, compaction, driver, io, sweep
+from cdjax import batch, buffers, compaction, driver, io, study, sweep
 from cdjax import config as cfgmod
 from cdjax.measure import porosity_of_height
 from cdjax.params import use_precision
@@ -170,7 +170,8 @@ def scene_record(config, p, label, e_stop: float) -> dict:
 def stage_sweep(summary: dict) -> None:
     if not SWEEP.exists():
         raise SystemExit(f"{SWEEP} missing: run the sweep first (module docstring).")
-    config, _, models, _, progress, _ = sweep.resume(SWEEP)
+    stored = study.resume(SWEEP, study.Kind.SWEEP)
+    config, models, progress = stored.config, stored.models, stored.progress
     if not progress.finished:
         raise SystemExit(f"{SWEEP} is not finished: cdjax sweep --resume {SWEEP}")
     labels = sweep.points(config)
@@ -228,7 +229,8 @@ _CACHE: dict[str, tuple] = {}
 
 
 def stage_continuation(summary: dict) -> None:
-    config, _, models, states, progress, _ = sweep.resume(SWEEP)
+    stored = study.resume(SWEEP, study.Kind.SWEEP)
+    config, models, states, progress = stored.config, stored.models, stored.states, stored.progress
     labels = sweep.points(config)
     wanted = [(t, 0.0) for t in config.sweep.mu_t] + list(MORE)
     picks = [

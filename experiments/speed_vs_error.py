@@ -36,7 +36,7 @@ import jax
 import numpy as np
 
 import cdjax
-from cdjax import batch, compaction, io, sweep
+from cdjax import batch, compaction, io, study, sweep
 from cdjax import config as cfgmod
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -145,20 +145,14 @@ def run_variant(scene: str, name: str, v: dict, seeds: int) -> dict:
         done = False
     if not done:
         if path.exists():
-            config, text, models, states, progress, initial = sweep.resume(path)
+            run = study.resume(path, study.Kind.SWEEP)
         else:
             config, text = cfgmod.load(
                 sweep.SweepConfig, ROOT / SCENES[scene]["config"], overrides(scene, v, seeds)
             )
-            models, states, initial = sweep.build_sweep(config)
-            progress = sweep.new_progress(config)
-
-        def checkpoint(st, pr) -> None:
-            sweep.save(path, config, text, models, st, pr, initial)
-
+            run = study.new_sweep(config, text, path)
         t0 = time.perf_counter()
-        states, progress = sweep.run(config, models, states, progress, checkpoint=checkpoint)
-        sweep.save(path, config, text, models, states, progress, initial)
+        study.advance(run)
         print(f"{scene} {name}: {time.perf_counter() - t0:.0f} s", flush=True)
     stored = io.read_sweep_results(path, sweep.GRID_FIELDS)
     res = {k: v.ravel().tolist() for k, v in stored.arrays.items()}
@@ -175,14 +169,14 @@ def cut_variant(scene: str, name: str) -> None:
     been at rest but whose rest criterion cannot fire (the μ_n = 0 twist mode, README),
     when waiting for its cut at ``rest.max_time`` is not affordable."""
     path = RUNS / f"{scene}_{name}.h5"
-    config, text, models, states, progress, initial = sweep.resume(path)
-    if progress.finished:
+    run = study.resume(path, study.Kind.SWEEP)
+    if run.finished:
         raise SystemExit(f"{path} is finished already")
-    for p in progress.scenes:
+    for p in run.progress.scenes:
         p.finished = True
-    t = float(np.max(np.asarray(states.time)))
-    text += f"\n# cut by hand at t = {t:g} τ (experiments/speed_vs_error.py --cut)\n"
-    sweep.save(path, config, text, models, states, progress, initial)
+    t = float(np.max(np.asarray(run.states.time)))
+    run.text += f"\n# cut by hand at t = {t:g} τ (experiments/speed_vs_error.py --cut)\n"
+    run.save()
     print(f"{path}: cut at t = {t:g} τ")
 
 
@@ -218,8 +212,9 @@ def gs_check(scene: str, ks: tuple[int, ...] = (20, 50, 200, 1000), mid_steps: i
     sys.path.insert(0, str(ROOT / "tests"))
     from gs_compare import jacobi_errors, reference_of
 
-    config, _, models, states, _, initial = sweep.resume(RUNS / f"{scene}_reference.h5")
-    final_model, final = batch.take(models, 0), batch.take(states, 0)
+    reference = study.resume(RUNS / f"{scene}_reference.h5", study.Kind.SWEEP)
+    config, initial = reference.config, reference.initial
+    final_model, final = study.scene(reference)
     single = sweep.scene_configs(config)[0]
     model, state = compaction.build(single, initial[0], rows=sweep.rows_of(config))
     mid, _ = cdjax.advance(model, state, mid_steps)

@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import signal
 import sys
 import time
 from pathlib import Path
@@ -32,8 +31,9 @@ import benchlib
 import jax
 import numpy as np
 
-from cdjax import batch, compaction, driver, io, sweep
+from cdjax import batch, compaction, driver
 from cdjax import config as cfgmod
+from cdjax import study as cdjax_study
 from cdjax.params import use_precision
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -204,22 +204,11 @@ def run_stage(study: Study, name: str) -> None:
         return cache[key]
 
     positions = [deposit(c) for c in configs]
-    first = configs[0]
-    models, states = sweep.build_scenes(configs, positions)
     ckpt = study.runs / f"{name}.h5"
-    if ckpt.exists():
-        stored_labels, stored = io.read_batch(ckpt)
-        if stored_labels != labels:
-            raise SystemExit(f"{ckpt} holds other scenes than stage {name!r}: delete it to start again.")
-        states, progress = sweep.restore_scenes(stored, models, states, first.rest)
-        print(f"[{name}] resumed {ckpt}: {progress.n_finished}/{len(labels)} finished")
-    else:
-        progress = driver.scenes_of([driver.Progress() for _ in labels])
     study.runs.mkdir(parents=True, exist_ok=True)
-    mesh = batch.scene_mesh()
-    stopping = {"now": False}
-    signal.signal(signal.SIGINT, lambda *_: stopping.update(now=True))
-    signal.signal(signal.SIGTERM, lambda *_: stopping.update(now=True))
+    run = cdjax_study.batch_of(labels, configs, positions, ckpt)
+    if run.progress.n_finished or any(p.steps for p in run.progress.scenes):
+        print(f"[{name}] resumed {ckpt}: {run.progress.n_finished}/{len(labels)} finished")
     t0 = time.time()
 
     def on_chunk(st: object, pr: driver.RunProgress, rate: float) -> None:
@@ -231,19 +220,8 @@ def run_stage(study: Study, name: str) -> None:
             flush=True,
         )
 
-    def checkpoint(st: object, pr: driver.RunProgress) -> None:
-        io.write_batch(ckpt, labels, st, pr, positions)
-
-    states, progress = sweep.run(
-        first,
-        models,
-        states,
-        progress,
-        mesh=mesh,
-        on_chunk=on_chunk,
-        checkpoint=checkpoint,
-        stop=lambda: stopping["now"],
-    )
+    cdjax_study.advance(run, on_chunk=on_chunk)
+    models, states, progress = run.models, run.states, run.progress
     if not progress.finished:
         print(f"[{name}] interrupted: checkpoint {ckpt}")
         raise SystemExit(130)

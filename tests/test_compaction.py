@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import cdjax
-from cdjax import compaction, io
+from cdjax import compaction, io, study
 from cdjax import config as cfgmod
 from cdjax.cli import main
 
@@ -94,8 +94,9 @@ def test_interrupted_and_resumed_run_is_bitwise_identical(blocked_run, tmp_path:
     with h5py.File(path) as f:
         assert f.attrs["status"] == "interrupted"
     # a fresh process would do exactly this:
-    config2, _, model2, initial2, state2, progress2 = compaction.resume(path)
-    assert config2 == config and np.array_equal(initial2, initial)
+    stored = study.resume(path, study.Kind.COMPACTION)
+    config2, (model2, state2), progress2 = stored.config, study.scene(stored), stored.progress.scenes[0]
+    assert config2 == config and np.array_equal(stored.initial[0], initial)
     state2, progress2 = compaction.run(config2, model2, state2, progress2)
     assert progress2.blocked and progress2.steps == ref_progress.steps
     for name in ("position", "velocity", "angular_velocity", "piston_height"):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scenes import TINY_COMPACTION
 
-from cdjax import batch, compaction, io, sweep
+from cdjax import batch, compaction, io, study, sweep
 from cdjax import config as cfgmod
 from cdjax.params import InputError
 
@@ -100,12 +100,13 @@ def test_resume_is_bitwise_and_file_layout(tmp_path):
     with h5py.File(old, "a") as f:
         f.attrs["format"] = "cdjax.sweep"
         del f.attrs["axes"]
-    config1, _, models1, states1, progress1, _ = sweep.resume(old)
-    states1, _ = sweep.run(config1, models1, states1, progress1)
+    r1 = study.resume(old, study.Kind.SWEEP)
+    states1, _ = sweep.run(r1.config, r1.models, r1.states, r1.progress)
     np.testing.assert_array_equal(np.asarray(states1.position), np.asarray(ref_states.position))
-    config2, _, models2, states2, progress2, _ = sweep.resume(path)
-    assert config2 == config
-    states2, progress2 = sweep.run(config2, models2, states2, progress2)
+    r2 = study.resume(path, study.Kind.SWEEP)
+    assert r2.config == config
+    models2 = r2.models
+    states2, progress2 = sweep.run(r2.config, models2, r2.states, r2.progress)
     np.testing.assert_array_equal(np.asarray(states2.position), np.asarray(ref_states.position))
     assert [p.steps for p in progress2.scenes] == [p.steps for p in ref.scenes]
     assert [p.series.porosity for p in progress2.scenes] == [p.series.porosity for p in ref.scenes]
@@ -208,7 +209,7 @@ def test_parts_without_coordinator_merge_to_the_one_program_result(tmp_path, cap
         for name in ("porosity", "sigma_zz_plus", "steps", "blocked", "initial_porosity"):
             np.testing.assert_allclose(f[name][:], one[name], atol=1e-10, err_msg=name)
     # a part file loads for a resume (its series are named by global scene number)
-    _, _, _, _, progress1, _ = sweep.resume(tmp_path / "split.part1of2.h5")
+    progress1 = study.resume(tmp_path / "split.part1of2.h5", study.Kind.SWEEP).progress
     assert progress1.indices == [1, 3] and progress1.finished
     assert progress1.scenes[1].steps == int(one["steps"].ravel()[3])
     # a part alone reports the seeds it holds (here: part p = the deposit seed p)
@@ -236,7 +237,7 @@ def test_parts_without_coordinator_merge_to_the_one_program_result(tmp_path, cap
         name = f"split.part{p}of2.h5"
         assert cli.main(["slim", str(tmp_path / name), "--out", str(slim / name)]) == 0
     with pytest.raises(InputError, match="cannot be resumed"):
-        sweep.resume(slim / "split.part0of2.h5")
+        study.resume(slim / "split.part0of2.h5", study.Kind.SWEEP)
     again = tmp_path / "again.h5"
     for p in (0, 1):
         (slim / f"split.part{p}of2.h5").rename(slim / f"again.part{p}of2.h5")
@@ -248,10 +249,9 @@ def test_parts_without_coordinator_merge_to_the_one_program_result(tmp_path, cap
 
 def test_mixed_scenes_checkpoint_resumes_bitwise(tmp_path):
     """Scenes that differ in law, load protocol and time step run as one batch
-    (:func:`cdjax.sweep.build_scenes`); a checkpoint written after the first chunk
-    (:func:`cdjax.io.write_batch`) and resumed (:func:`cdjax.sweep.restore_scenes`)
-    continues bitwise like the uninterrupted run."""
-    from cdjax import driver, io
+    (:func:`cdjax.study.batch_of`); a run stopped after its first chunk and resumed
+    from its batch file continues bitwise like the uninterrupted run."""
+    from cdjax import io, study
 
     base, _ = tiny(**{"rest.max_time": "30.0", "output.chunk": "50"})
     configs = [
@@ -260,45 +260,29 @@ def test_mixed_scenes_checkpoint_resumes_bitwise(tmp_path):
         sweep.scene_config(base, {"mu_t": 0.0, "mu_n": 0.0, "dt": 0.05}, 4),
     ]
     positions = [compaction.deposit(c) for c in configs]
-
-    def fresh():
-        models, states = sweep.build_scenes(configs, positions)
-        return models, states, driver.scenes_of([driver.Progress() for _ in configs])
-
-    def run(models, states, progress, stop=None, checkpoint=None):
-        return driver.run(
-            models,
-            states,
-            progress,
-            base.rest,
-            chunk=50,
-            series_every=10,
-            checkpoint_minutes=60.0,
-            stop=stop,
-            checkpoint=checkpoint,
-        )
-
-    models, states, progress = fresh()
-    assert models.rows.rolling and not models.rows.torsion  # the union of the scenes' rows
-    whole_states, whole = run(models, states, progress)
-    path = tmp_path / "batch.h5"
     labels = ["a", "b", "c"]
-    models, states, progress = fresh()
-    run(
-        models,
-        states,
-        progress,
-        stop=lambda: True,
-        checkpoint=lambda s, p: io.write_batch(path, labels, s, p, positions),
-    )
-    stored_labels, stored = io.read_batch(path)
+    whole = study.batch_of(labels, configs, positions, tmp_path / "whole.h5")
+    assert whole.models.rows.rolling and not whole.models.rows.torsion  # the union of the scenes' rows
+    study.advance(whole)
+    path = tmp_path / "batch.h5"
+    cut = study.batch_of(labels, configs, positions, path)
+    study.advance(cut, stop=lambda: True)
+    assert not cut.finished
+    stored_labels, _ = io.read_batch(path)
     assert stored_labels == labels
-    models, states, _ = fresh()
-    states, progress = sweep.restore_scenes(stored, models, states, base.rest)
-    assert [p.steps for p in progress.scenes] == [50, 50, 50]
-    states, resumed = run(models, states, progress)
-    assert [p.steps for p in resumed.scenes] == [p.steps for p in whole.scenes] == [300, 300, 600]
-    np.testing.assert_array_equal(np.asarray(states.position), np.asarray(whole_states.position))
-    np.testing.assert_array_equal(np.asarray(states.piston_height), np.asarray(whole_states.piston_height))
+    resumed = study.batch_of(labels, configs, positions, path)
+    assert [p.steps for p in resumed.progress.scenes] == [50, 50, 50]
+    study.advance(resumed)
+    assert (
+        [p.steps for p in resumed.progress.scenes]
+        == [p.steps for p in whole.progress.scenes]
+        == [300, 300, 600]
+    )
+    for name in ("position", "piston_height"):
+        np.testing.assert_array_equal(
+            np.asarray(getattr(resumed.states, name)), np.asarray(getattr(whole.states, name)), err_msg=name
+        )
+    with pytest.raises(InputError, match="other scenes"):
+        study.batch_of(["x", "y", "z"], configs, positions, path)
     with pytest.raises(io.FileFormatError, match="batch"):
         compaction.read_config(path)

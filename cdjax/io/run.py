@@ -144,7 +144,7 @@ class RunData:
     attributes (stresses in units of p); ``attrs``: the file's attributes (``status``,
     ``device``, ``dtype`` …); ``contacts``: the ``final/contacts/`` datasets (forces in
     F_coh, lengths in R), or None for a file from a cdjax that did not store them (no
-    ``branch``): :func:`cdjax.compaction.recompute_contacts` recomputes them from the
+    ``branch``): :func:`cdjax.study.recompute_contacts` recomputes them from the
     checkpoint.
     """
 
