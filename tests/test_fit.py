@@ -210,7 +210,7 @@ def test_bisection_counts_simulations_and_detects_unreachable(monkeypatch: pytes
 
         return evaluate, None
 
-    monkeypatch.setattr(fit, "prepared", prepared)
+    monkeypatch.setattr(fit.objective, "prepared", prepared)
     config, _ = _config("fit.tolerance=0.001", "fit.upper=1.0")
     value, sims, history = fit.bisection(config, ("mu_t",), fit.Targets(porosity=0.7))
     assert value == pytest.approx(0.5, abs=0.005)
@@ -245,7 +245,7 @@ def test_determination_maps_the_objectives_sampling_error_through_the_jacobian()
     assert d.reason == ""
     assert d.sem == pytest.approx([sem_e / 0.1, sem_s / 2.0])
     assert d.worst == pytest.approx(max(sem_e / 0.1, sem_s / 2.0))
-    status, message, _ = fit._verdict((("mu_t",), ("mu_n",)), st, targets, settings)
+    status, message, _ = fit.loop._verdict((("mu_t",), ("mu_n",)), st, targets, settings)
     assert status == "converged" and f"mu_t ± {sem_e / 0.1:.2g}" in message  # 0.035, 0.029 < 0.1
     # correlated scatter (the same deposits are loose in both): the error of a
     # combination that cancels it shrinks
@@ -254,26 +254,26 @@ def test_determination_maps_the_objectives_sampling_error_through_the_jacobian()
     # a ridge: σ⁺ changes along the same direction as E (rolling and torsion trade off)
     ridge = _two([0.1, 0.05], [1.0, 0.5])
     assert fit.determination(ridge, targets).reason == "singular"
-    status, message, _ = fit._verdict((("mu_t",), ("mu_n",)), ridge, targets, settings)
+    status, message, _ = fit.loop._verdict((("mu_t",), ("mu_n",)), ridge, targets, settings)
     assert status == "undetermined" and "cannot fix" in message and "--free mu_t,mu_n" in message
     # nearly a ridge: finite but large along the direction of equal E, ∝ (−0.05, 0.1)
     near = _two([0.1, 0.05], [1.0, 0.6])
     d = fit.determination(near, targets)
     assert 0.1 < d.worst < np.inf
     assert np.abs(d.direction) == pytest.approx(np.array([0.447, 0.894]), abs=0.05)
-    status, message, _ = fit._verdict((("mu_t",), ("mu_n",)), near, targets, settings)
+    status, message, _ = fit.loop._verdict((("mu_t",), ("mu_n",)), near, targets, settings)
     assert status == "undetermined" and "ridge" in message and "fit.seeds" in message
     # two free values, one target: never determined
     one = fit.Targets(porosity=0.78)
     assert fit.determination(st, one).reason == "fewer targets than free values"
     # one free value: converged with its error (SEM / slope) in the message
     single = dataclasses.replace(_step(0.2, 0.70, 0.5), porosity=0.70 + 0.01 * np.array([-1.0, 1.0]))
-    status, message, _ = fit._verdict((("mu_t",),), single, fit.Targets(porosity=0.70), settings)
+    status, message, _ = fit.loop._verdict((("mu_t",),), single, fit.Targets(porosity=0.70), settings)
     assert status == "converged" and f"mu_t ± {0.01 / 0.5:.2g} " in message
     # one deposit: the sampling error is unknown, not zero
     lone = dataclasses.replace(single, porosity=np.array([0.70]), sigma_zz_plus=np.zeros(1))
     assert fit.determination(lone, fit.Targets(porosity=0.70)).reason == "unknown"
-    assert "unknown" in fit._verdict((("mu_t",),), lone, fit.Targets(porosity=0.70), settings)[1]
+    assert "unknown" in fit.loop._verdict((("mu_t",),), lone, fit.Targets(porosity=0.70), settings)[1]
 
 
 SHARDED_FIT = textwrap.dedent(
@@ -357,10 +357,10 @@ def test_secant_jacobian_measures_the_slope_of_the_seed_mean_objective() -> None
     true[:] = ridge
     skew = np.array([[0.1, 0.05], [-1.0, 0.9]])  # what the pathwise derivatives say
     hist = [at([0.5, 0.1], skew), at([0.3, 0.3], skew), at([0.25, 0.2], skew)]
-    status, message, _ = fit._verdict((("mu_t",), ("mu_n",)), hist[-1], targets, settings, hist)
+    status, message, _ = fit.loop._verdict((("mu_t",), ("mu_n",)), hist[-1], targets, settings, hist)
     assert status == "undetermined" and "cannot fix" in message
     # the pathwise Jacobian alone would have called the ridge point determined
-    assert fit._verdict((("mu_t",), ("mu_n",)), hist[-1], targets, settings)[0] == "converged"
+    assert fit.loop._verdict((("mu_t",), ("mu_n",)), hist[-1], targets, settings)[0] == "converged"
 
 
 def test_one_value_fit_reports_its_error_from_the_secant() -> None:
@@ -382,7 +382,7 @@ def test_one_value_fit_reports_its_error_from_the_secant() -> None:
     settings = fit.FitSettings(min_step=0.05)
     secant = fit.secant_jacobian(history, fit.Targets(porosity=0.72), settings)
     assert secant is not None and 0.4 < secant[0, 0] < 0.7
-    status, message, _ = fit._verdict(
+    status, message, _ = fit.loop._verdict(
         (("mu_t",),), history[-1], fit.Targets(porosity=0.72), settings, history
     )
     assert status == "converged" and "secant Jacobian" in message
@@ -421,7 +421,7 @@ def test_two_target_fit_measures_its_jacobian_before_calling_the_point_determine
         (np.array([[0.1, 0.05], [1.0, 0.5]]), "undetermined"),
         (np.array([[0.1, 0.05], [-0.5, 0.8]]), "converged"),
     ):
-        monkeypatch.setattr(fit, "prepared", objective(true))
+        monkeypatch.setattr(fit.objective, "prepared", objective(true))
         e0, s0 = 0.7 + true[0] @ start, 1.4 + true[1] @ start
         r = fit.fit(config, (("mu_t",), ("mu_n",)), fit.Targets(porosity=e0, sigma_zz_plus=s0), start=start)
         assert r.status == status, r.message

@@ -1,0 +1,74 @@
+"""Fitting contact parameters to a target porosity (and σ⁺_zz) with optax.
+
+The inverse of Fig. 5: which μ_t, μ_n (or μ, F_coh, d_coh) give a measured porosity?
+
+**Objective.** Each iteration is one batched simulation of ``fit.seeds`` deposits (the same
+deposits every iteration: common random numbers, so the objective is a deterministic
+function of the parameters) over a fixed horizon (:mod:`cdjax.derivatives`), with the
+outcome's forward-mode derivative combined over the seeds (``fit.seed_average``: the
+median by default — pathwise derivatives through a compaction are heavy-tailed, one
+seed's can be 10⁵ times the slope of the seed-averaged curve, see
+``experiments/gradient_quality.py``).  The runs use the laws of temperature
+``fit.smoothing`` (default 0: the exact laws; smoothing the friction laws makes the
+pathwise derivatives worse, not better); a fitted value is verified with the exact laws
+to the blocked state on fresh seeds (:func:`verify`, ``experiments/fit_verify.py``).
+
+**Free values and loss.** Free parameters are groups of law parameters that share one
+value (``"mu_t"``, or ``"mu_t,mu_n"`` for μ_t = μ_n = μ̃), kept in [0, ``fit.upper``] by
+projection after each step.  The loss is ((Ē − E*)/tol_E)² [+ ((σ̄⁺ − σ⁺*)/tol_σ)²].
+
+**Step.** optax's ``adam`` (default) or a Gauss–Newton step (``fit.optimizer =
+"gauss-newton"``, capped at ``fit.max_step``) from the Jacobian — the secant one through
+the evaluated points once they span the free values (:func:`secant_jacobian`), the
+pathwise one before; for one free value and a porosity target it is safeguarded:
+:func:`safeguarded_newton`.
+
+**Stop.** A fit stops when every target is met within its tolerance ("converged"), when
+a parameter sits on a bound and the step points outwards (confirmed by a secant for one
+free value, twice in a row for several; "unreachable", with the porosity at the bound),
+or after ``fit.max_iterations`` ("not converged").  Several free values that meet their
+targets but are not pinned down by them within the objective's sampling error
+(``fit.determined``, :func:`determination`, with the secant Jacobian of the evaluated
+points — where they do not span the free values yet, each value is first probed by
+``fit.min_step``) end "undetermined": the fit names the ridge direction instead of
+returning one point of it as the answer.
+
+**Modules.** :mod:`~cdjax.fit.settings` (the ``[fit]`` parameters and the targets),
+:mod:`~cdjax.fit.objective` (the compiled simulation), :mod:`~cdjax.fit.residuals` (what
+a step says about the targets), :mod:`~cdjax.fit.steps` (the step rules),
+:mod:`~cdjax.fit.loop` (:func:`fit` and its verdict), :mod:`~cdjax.fit.results` (the
+result and its file), :mod:`~cdjax.fit.baselines` (bisection, verification).
+"""
+
+from __future__ import annotations
+
+from cdjax.fit.baselines import bisection, verify
+from cdjax.fit.loop import fit
+from cdjax.fit.objective import build_batch, evaluator, prepared
+from cdjax.fit.residuals import Determination, Step, determination, secant_jacobian
+from cdjax.fit.results import FitResult, save
+from cdjax.fit.settings import FitConfig, FitSettings, Optimizer, SeedAverage, Targets, parse_free
+from cdjax.fit.steps import gauss_newton, safeguarded_newton
+
+__all__ = [
+    "Determination",
+    "FitConfig",
+    "FitResult",
+    "FitSettings",
+    "Optimizer",
+    "SeedAverage",
+    "Step",
+    "Targets",
+    "bisection",
+    "build_batch",
+    "determination",
+    "evaluator",
+    "fit",
+    "gauss_newton",
+    "parse_free",
+    "prepared",
+    "safeguarded_newton",
+    "save",
+    "secant_jacobian",
+    "verify",
+]

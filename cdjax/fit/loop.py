@@ -1,0 +1,195 @@
+"""The fit loop: evaluate, judge, step, until the targets are met or cannot be."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Sequence
+
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from cdjax.fit import objective
+from cdjax.fit.residuals import Determination, Step, determination, loss, met, secant_jacobian
+from cdjax.fit.results import FitResult
+from cdjax.fit.settings import FitConfig, FitSettings, Targets, targets_of
+from cdjax.fit.steps import gauss_newton, safeguarded_newton
+
+
+def fit(
+    config: FitConfig,
+    groups: tuple[tuple[str, ...], ...],
+    targets: Targets,
+    start: np.ndarray | None = None,
+    on_step: Callable[[FitResult], None] | None = None,
+    stop: Callable[[], bool] | None = None,
+) -> FitResult:
+    """Fit the free ``groups`` to ``targets`` (module docstring).
+
+    ``start``: the free values to start from (default: the config's law, the first
+    name of each group).  ``on_step`` is called after every iteration (progress,
+    writing the result file); the fit ends ("interrupted") when ``stop()`` is true.
+    """
+    targets.validate()
+    settings = config.fit
+    evaluate, states = objective.prepared(config, groups)
+    values = np.array(
+        [getattr(config.law, g[0]) for g in groups] if start is None else start, dtype=np.float64
+    )
+    values = np.clip(values, 0.0, settings.upper)
+    result = FitResult(groups=groups, targets=targets, steps=[])
+    optimizer = optax.adam(settings.learning_rate)
+    opt_state = optimizer.init(jnp.asarray(values))
+    outward = 0
+    average = np.median if settings.seed_average == "median" else np.mean
+
+    def evaluated(at: np.ndarray) -> Step:
+        t0 = time.perf_counter()
+        e, s, de, ds = evaluate(at, states)
+        step = Step(
+            values=at.copy(),
+            porosity=e,
+            sigma_zz_plus=s,
+            gradient_porosity=average(de, axis=0),
+            gradient_sigma=average(ds, axis=0),
+            loss=0.0,
+            wall_s=time.perf_counter() - t0,
+        )
+        step.loss, step.gradient_loss = loss(step, targets, settings)
+        return step
+
+    for _ in range(settings.max_iterations):
+        step = evaluated(values)
+        result.steps.append(step)
+        if met(step, targets, settings):
+            if len(groups) > 1 and secant_jacobian(result.steps, targets, settings) is None:
+                # the verdict needs a measured Jacobian: probe each value by min_step (inwards
+                # at a bound); the probes go before the fitted point, which stays the last step
+                probes = []
+                for i in range(len(groups)):
+                    at = values.copy()
+                    at[i] += (
+                        settings.min_step
+                        if values[i] + settings.min_step <= settings.upper
+                        else -settings.min_step
+                    )
+                    probes.append(dataclasses.replace(evaluated(at), kind="jacobian probe"))
+                result.steps[-1:-1] = probes
+            result.status, result.message, result.determination = _verdict(
+                result.groups, step, targets, settings, result.steps
+            )
+            break
+        gradient = step.gradient_loss
+        if settings.optimizer == "adam":
+            updates, opt_state = optimizer.update(jnp.asarray(gradient), opt_state)
+            proposal, step.kind = values + np.asarray(updates), "adam"
+        elif len(groups) == 1 and targets.sigma_zz_plus is None:
+            delta, step.kind = safeguarded_newton(result.steps, targets, settings)
+            if step.kind == "unreachable":
+                side = "lower" if values[0] <= 0.0 else "upper"
+                result.status = "unreachable"
+                result.message = (
+                    f"cannot reach the target: {','.join(groups[0])} at its {side} bound "
+                    f"{values[0]:g} gives mean porosity {step.mean:.4f} ± {step.sem:.4f}, and moving "
+                    f"into [0, {settings.upper}] takes it further from {targets.porosity}"
+                )
+                break
+            if step.kind == "saturated":
+                best = min(result.steps, key=lambda st: abs(st.mean - targets.porosity))
+                tried = sorted({round(float(st.values[0]), 4) for st in result.steps})
+                result.status = "unreachable"
+                result.message = (
+                    f"cannot reach the target: the mean porosity saturates at {best.mean:.4f} ± "
+                    f"{best.sem:.4f} ({','.join(groups[0])} = {best.values[0]:.4g}) short of "
+                    f"{targets.porosity}; no value tried in [0, {settings.upper}] ({tried}) "
+                    f"comes closer"
+                )
+                break
+            proposal = values + delta
+        else:
+            secant = secant_jacobian(result.steps, targets, settings) if len(groups) > 1 else None
+            proposal = values + gauss_newton(step, targets, settings, secant)
+            step.kind = "gauss-newton" if secant is None else "secant gauss-newton"
+        at_bound = ((values <= 0.0) & (proposal < 0.0)) | (
+            (values >= settings.upper) & (proposal > settings.upper)
+        )
+        outward = outward + 1 if np.any(at_bound) else 0
+        if outward >= 2:
+            which = [",".join(g) for g, b in zip(groups, at_bound, strict=True) if b]
+            result.status = "unreachable"
+            result.message = (
+                f"cannot reach the target: {which} at its bound {values[at_bound].tolist()} gives "
+                f"mean porosity {step.mean:.4f} ± {step.sem:.4f} and the gradient still points out "
+                f"of the range [0, {settings.upper}]"
+            )
+            break
+        values = np.clip(proposal, 0.0, settings.upper)
+        if on_step is not None:
+            on_step(result)
+        if stop is not None and stop():
+            result.status = "interrupted"
+            result.message = (
+                f"interrupted after {len(result.steps)} iterations (restart from the last values)"
+            )
+            break
+    else:
+        result.status = "not converged"
+        last = result.steps[-1]
+        result.message = (
+            f"no convergence in {settings.max_iterations} iterations: mean porosity {last.mean:.4f}"
+        )
+    if on_step is not None:
+        on_step(result)
+    return result
+
+
+def _verdict(
+    groups: tuple[tuple[str, ...], ...],
+    step: Step,
+    targets: Targets,
+    settings: FitSettings,
+    history: Sequence[Step] = (),
+) -> tuple[str, str, Determination]:
+    """Status, message and determination of a step that meets its targets: "converged",
+    or with several free values "undetermined" when the targets leave a direction of them
+    free within the objective's sampling error (:func:`determination`, with the secant
+    Jacobian of ``history`` where the evaluated points span the free values, else the
+    pathwise one)."""
+    secant = secant_jacobian(history, targets, settings)
+    d = determination(step, targets, secant)
+    source = " (secant Jacobian)" if secant is not None else " (pathwise Jacobian)"
+    names = [",".join(g) for g in groups]
+    met_ = f"mean porosity {step.mean:.4f} ± {step.sem:.4f} (sem)"
+    if targets.sigma_zz_plus is not None:
+        met_ += f", sigma+ {float(np.mean(step.sigma_zz_plus)):.3f} ± {step.sigma_sem:.3f} p"
+    along = ", ".join(f"{c:+.2f} {n}" for c, n in zip(d.direction, names, strict=True))
+    if len(groups) > 1 and d.reason in ("fewer targets than free values", "singular"):
+        return (
+            "undetermined",
+            (
+                f"targets met ({met_}), but {len(targets_of(targets))} target(s) cannot fix {names}: "
+                f"they do not change along ({along}); tie the values (--free mu_t,mu_n), fix one, or "
+                "add a target that separates them (--target-sigma-plus)"
+            ),
+            d,
+        )
+    if len(groups) > 1 and d.reason == "" and d.worst > settings.determined:
+        return (
+            "undetermined",
+            (
+                f"targets met ({met_}), but they do not determine {names}: along the direction "
+                f"({along}) the objective's sampling error allows ±{d.worst:.2g}{source} (fit.determined = "
+                f"{settings.determined}); the fitted point is one of a ridge of equally good "
+                "values: average more deposits (fit.seeds) or add a target that separates them"
+            ),
+            d,
+        )
+    if d.reason == "":
+        errors = ", ".join(f"{n} ± {e:.2g}" for n, e in zip(names, d.sem, strict=True))
+        return "converged", f"target met: {met_}; fitted values {errors} (sampling error{source})", d
+    why = "with fewer than 2 deposits" if d.reason == "unknown" else "without a usable derivative"
+    return "converged", f"target met: {met_}; sampling error of the fitted values unknown ({why})", d
+
+
+__all__ = ["fit"]

@@ -1,0 +1,174 @@
+"""What an evaluated point says about the targets: the :class:`Step` (the seeds' outcomes
+and derivatives at one set of free values), its residuals, loss and verdict (met), the
+secant Jacobian through several steps, and how well the targets determine the values."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+
+from cdjax.fit.settings import FitSettings, Targets
+from cdjax.statistics import mean_sem
+
+
+@dataclasses.dataclass
+class Step:
+    """One iteration of a fit (means over the seeds; per-seed values alongside)."""
+
+    values: np.ndarray  # (G,) free values
+    porosity: np.ndarray  # (S,)
+    sigma_zz_plus: np.ndarray  # (S,) [p]
+    gradient_porosity: np.ndarray  # (G,) dE/d value, median (or mean) over the seeds
+    gradient_sigma: np.ndarray  # (G,)
+    loss: float
+    wall_s: float
+    gradient_loss: np.ndarray | None = None  # (G,) d loss / d values, pathwise
+    kind: str = ""  # step from here: adam, newton, secant, bisection, capped, probe, gauss-newton,
+    # secant gauss-newton; "jacobian probe": a point beside the fitted one, for the verdict
+    # (or why the fit stopped: unreachable, saturated)
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.porosity))
+
+    @property
+    def sem(self) -> float:
+        return mean_sem(self.porosity)[1]
+
+    @property
+    def sigma_sem(self) -> float:
+        return mean_sem(self.sigma_zz_plus)[1]
+
+
+@dataclasses.dataclass(frozen=True)
+class Residuals:
+    """The targets of a step, one row each (porosity, then σ⁺_zz if it is a target):
+    ``residual`` (T,) mean − target, ``tolerance`` (T,), ``jacobian`` (T, G) the
+    seed-combined derivatives, ``per_seed`` (T, S) the seeds' values."""
+
+    residual: np.ndarray
+    tolerance: np.ndarray
+    jacobian: np.ndarray
+    per_seed: np.ndarray
+
+
+def residuals(step: Step, targets: Targets, settings: FitSettings) -> Residuals:
+    rows = [(step.porosity, targets.porosity, settings.tolerance, step.gradient_porosity)]
+    if targets.sigma_zz_plus is not None:
+        sigma = (step.sigma_zz_plus, targets.sigma_zz_plus, settings.sigma_tolerance, step.gradient_sigma)
+        rows.append(sigma)
+    return Residuals(
+        residual=np.array([float(np.mean(v)) - t for v, t, _, _ in rows]),
+        tolerance=np.array([tol for _, _, tol, _ in rows]),
+        jacobian=np.array([d for _, _, _, d in rows], dtype=np.float64),
+        per_seed=np.array([v for v, _, _, _ in rows], dtype=np.float64),
+    )
+
+
+def loss(step: Step, targets: Targets, settings: FitSettings) -> tuple[float, np.ndarray]:
+    """The loss Σ ((mean − target)/tolerance)² over the targets, and its gradient in the
+    free values through the step's seed-combined Jacobian."""
+    r = residuals(step, targets, settings)
+    scaled = r.residual / r.tolerance
+    return float(scaled @ scaled), (2.0 * scaled / r.tolerance) @ r.jacobian
+
+
+def met(step: Step, targets: Targets, settings: FitSettings) -> bool:
+    r = residuals(step, targets, settings)
+    return bool(np.all(np.abs(r.residual) <= r.tolerance))
+
+
+def resolved(distance: np.ndarray | float, settings: FitSettings) -> np.ndarray | bool:
+    """Whether free values ``distance`` apart are resolved by the objective: at least
+    ``fit.min_step`` (a probe of exactly min_step counts, round-off aside)."""
+    return np.asarray(distance) >= settings.min_step * (1 - 1e-9)
+
+
+def secant_jacobian(history: Sequence[Step], targets: Targets, settings: FitSettings) -> np.ndarray | None:
+    """The Jacobian (targets × free values) of the mean targets from the evaluated points:
+    a least-squares plane through the last point and the others nearest to it — at least
+    2G of them (G free values), more until their displacements from the last point span
+    every direction by at least ``fit.min_step`` (smallest singular value) — or None if
+    all the points together do not.  Unlike the seed-combined
+    pathwise derivative it measures the slope of the seed-mean objective itself, at the
+    scale ``min_step`` on which that objective is resolved."""
+    if len(history) < 2:
+        return None
+    xs = np.array([st.values for st in history], dtype=np.float64)
+    ys = np.array([residuals(st, targets, settings).residual for st in history])
+    g = xs.shape[1]
+    order = np.argsort(np.linalg.norm(xs - xs[-1], axis=1), kind="stable")
+    near = order[: min(len(xs), 2 * g + 1)]
+    for k in range(len(near), len(xs) + 1):  # the fewest nearest points that span
+        near = order[:k]
+        spread = np.linalg.svd(xs[near] - xs[-1], compute_uv=False)[-1]
+        if len(near) > g and resolved(spread, settings):
+            break
+    else:
+        return None
+    d = xs[near] - xs[-1]
+    design = np.hstack([np.ones((len(near), 1)), d])
+    coefficients = np.linalg.lstsq(design, ys[near], rcond=None)[0]  # (1 + G, T)
+    return coefficients[1:].T
+
+
+@dataclasses.dataclass(frozen=True)
+class Determination:
+    """How well the targets pin the free values down at a step.
+
+    ``sem`` (G,) the values' standard errors; ``direction`` (G,, unit) the worst-determined
+    direction and ``worst`` its standard error, both in units of the free values.
+    ``reason`` is "" when they are known, else why not: "fewer targets than free values",
+    "singular" (the targets do not change along ``direction``: inf), or "unknown" (fewer
+    than 2 deposits, or no spread among them: NaN)."""
+
+    sem: np.ndarray
+    direction: np.ndarray
+    worst: float
+    reason: str = ""
+
+
+def determination(step: Step, targets: Targets, jacobian: np.ndarray | None = None) -> Determination:
+    """The free values' sampling error at ``step``: the covariance Σ of the mean targets
+    over the deposits (porosity, and σ⁺_zz when it is a target, with their correlation:
+    they come from the same deposits) mapped through the seed-combined Jacobian J
+    (targets × free values), C = J⁻¹ Σ J⁻ᵀ (as many targets as values; (Jᵀ Σ⁻¹ J)⁻¹
+    with more).  Values along a direction in which the
+    targets hardly change (a ridge of equal targets) get a large error.  ``jacobian``
+    replaces J (e.g. :func:`secant_jacobian`: the pathwise one overestimates slopes)."""
+    r = residuals(step, targets, FitSettings())
+    jac = r.jacobian if jacobian is None else np.asarray(jacobian, np.float64)
+    t, g = jac.shape
+    ok = np.all(np.isfinite(jac))
+    _, sv, vt = np.linalg.svd(np.nan_to_num(jac))
+    direction = vt[-1]
+    if t < g:
+        return Determination(np.full(g, np.inf), direction, float("inf"), "fewer targets than free values")
+    if not ok or sv[-1] <= 1e-12 * sv[0] or sv[0] == 0:
+        return Determination(np.full(g, np.inf), direction, float("inf"), "singular")
+    n = r.per_seed.shape[1]
+    sigma = np.atleast_2d(np.cov(r.per_seed)) / n if n > 1 else np.full((t, t), np.nan)
+    if not np.all(np.isfinite(sigma)) or np.any(np.diag(sigma) <= 0):
+        return Determination(np.full(g, np.nan), direction, float("nan"), "unknown")
+    if t == g:  # C = J⁻¹ Σ J⁻ᵀ (Σ may be singular: perfectly correlated targets)
+        inverse = np.linalg.inv(jac)
+        cov = inverse @ sigma @ inverse.T
+    else:  # more targets than values: the weighted least-squares covariance
+        cov = np.linalg.pinv(jac.T @ np.linalg.pinv(sigma) @ jac)
+    eigenvalues, vectors = np.linalg.eigh(cov)
+    return Determination(np.sqrt(np.diag(cov)), vectors[:, -1], float(np.sqrt(eigenvalues[-1])))
+
+
+__all__ = [
+    "Determination",
+    "Residuals",
+    "Step",
+    "determination",
+    "loss",
+    "met",
+    "residuals",
+    "resolved",
+    "secant_jacobian",
+]
