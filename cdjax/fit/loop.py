@@ -1,20 +1,20 @@
-"""The fit loop: evaluate, judge, step, until the targets are met or cannot be."""
+"""The fit loop: evaluate the objective, judge the step, take the step rule's step, until
+the targets are met or cannot be (the package docstring describes the method)."""
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Callable, Sequence
 
-import jax.numpy as jnp
 import numpy as np
-import optax
 
 from cdjax.fit import objective
 from cdjax.fit.residuals import Determination, Step, determination, loss, met, secant_jacobian
 from cdjax.fit.results import FitResult
 from cdjax.fit.settings import FitConfig, FitSettings, Targets, targets_of
-from cdjax.fit.steps import gauss_newton, safeguarded_newton
+from cdjax.fit.steps import STOPS, rule_for
 
 
 def fit(
@@ -25,7 +25,7 @@ def fit(
     on_step: Callable[[FitResult], None] | None = None,
     stop: Callable[[], bool] | None = None,
 ) -> FitResult:
-    """Fit the free ``groups`` to ``targets`` (module docstring).
+    """Fit the free ``groups`` to ``targets`` (the package docstring).
 
     ``start``: the free values to start from (default: the config's law, the first
     name of each group).  ``on_step`` is called after every iteration (progress,
@@ -34,95 +34,29 @@ def fit(
     targets.validate()
     settings = config.fit
     evaluate, states = objective.prepared(config, groups)
+    evaluated = functools.partial(_evaluated, evaluate, states, targets, settings)
     values = np.array(
         [getattr(config.law, g[0]) for g in groups] if start is None else start, dtype=np.float64
     )
     values = np.clip(values, 0.0, settings.upper)
     result = FitResult(groups=groups, targets=targets, steps=[])
-    optimizer = optax.adam(settings.learning_rate)
-    opt_state = optimizer.init(jnp.asarray(values))
-    outward = 0
-    average = np.median if settings.seed_average == "median" else np.mean
-
-    def evaluated(at: np.ndarray) -> Step:
-        t0 = time.perf_counter()
-        e, s, de, ds = evaluate(at, states)
-        step = Step(
-            values=at.copy(),
-            porosity=e,
-            sigma_zz_plus=s,
-            gradient_porosity=average(de, axis=0),
-            gradient_sigma=average(ds, axis=0),
-            loss=0.0,
-            wall_s=time.perf_counter() - t0,
-        )
-        step.loss, step.gradient_loss = loss(step, targets, settings)
-        return step
-
+    rule = rule_for(settings, len(groups), targets)
+    rule_state = rule.init(values, settings)
+    outward = 0  # consecutive steps that point out of the range at a bound
     for _ in range(settings.max_iterations):
         step = evaluated(values)
         result.steps.append(step)
         if met(step, targets, settings):
-            if len(groups) > 1 and secant_jacobian(result.steps, targets, settings) is None:
-                # the verdict needs a measured Jacobian: probe each value by min_step (inwards
-                # at a bound); the probes go before the fitted point, which stays the last step
-                probes = []
-                for i in range(len(groups)):
-                    at = values.copy()
-                    at[i] += (
-                        settings.min_step
-                        if values[i] + settings.min_step <= settings.upper
-                        else -settings.min_step
-                    )
-                    probes.append(dataclasses.replace(evaluated(at), kind="jacobian probe"))
-                result.steps[-1:-1] = probes
-            result.status, result.message, result.determination = _verdict(
-                result.groups, step, targets, settings, result.steps
-            )
+            _conclude(result, evaluated, settings)
             break
-        gradient = step.gradient_loss
-        if settings.optimizer == "adam":
-            updates, opt_state = optimizer.update(jnp.asarray(gradient), opt_state)
-            proposal, step.kind = values + np.asarray(updates), "adam"
-        elif len(groups) == 1 and targets.sigma_zz_plus is None:
-            delta, step.kind = safeguarded_newton(result.steps, targets, settings)
-            if step.kind == "unreachable":
-                side = "lower" if values[0] <= 0.0 else "upper"
-                result.status = "unreachable"
-                result.message = (
-                    f"cannot reach the target: {','.join(groups[0])} at its {side} bound "
-                    f"{values[0]:g} gives mean porosity {step.mean:.4f} ± {step.sem:.4f}, and moving "
-                    f"into [0, {settings.upper}] takes it further from {targets.porosity}"
-                )
-                break
-            if step.kind == "saturated":
-                best = min(result.steps, key=lambda st: abs(st.mean - targets.porosity))
-                tried = sorted({round(float(st.values[0]), 4) for st in result.steps})
-                result.status = "unreachable"
-                result.message = (
-                    f"cannot reach the target: the mean porosity saturates at {best.mean:.4f} ± "
-                    f"{best.sem:.4f} ({','.join(groups[0])} = {best.values[0]:.4g}) short of "
-                    f"{targets.porosity}; no value tried in [0, {settings.upper}] ({tried}) "
-                    f"comes closer"
-                )
-                break
-            proposal = values + delta
-        else:
-            secant = secant_jacobian(result.steps, targets, settings) if len(groups) > 1 else None
-            proposal = values + gauss_newton(step, targets, settings, secant)
-            step.kind = "gauss-newton" if secant is None else "secant gauss-newton"
+        delta, rule_state, step.kind = rule.update(result.steps, rule_state, targets, settings)
+        proposal = values + delta
         at_bound = ((values <= 0.0) & (proposal < 0.0)) | (
             (values >= settings.upper) & (proposal > settings.upper)
         )
         outward = outward + 1 if np.any(at_bound) else 0
-        if outward >= 2:
-            which = [",".join(g) for g, b in zip(groups, at_bound, strict=True) if b]
-            result.status = "unreachable"
-            result.message = (
-                f"cannot reach the target: {which} at its bound {values[at_bound].tolist()} gives "
-                f"mean porosity {step.mean:.4f} ± {step.sem:.4f} and the gradient still points out "
-                f"of the range [0, {settings.upper}]"
-            )
+        if step.kind in STOPS or outward >= 2:
+            result.status, result.message = "unreachable", _unreachable(result, at_bound, settings)
             break
         values = np.clip(proposal, 0.0, settings.upper)
         if on_step is not None:
@@ -142,6 +76,84 @@ def fit(
     if on_step is not None:
         on_step(result)
     return result
+
+
+def _evaluated(
+    evaluate: Callable, states: object, targets: Targets, settings: FitSettings, at: np.ndarray
+) -> Step:
+    """The step at free values ``at`` (G,): the seeds' outcomes, their derivatives
+    combined over the seeds (``fit.seed_average``), the loss and its gradient."""
+    average = np.median if settings.seed_average == "median" else np.mean
+    t0 = time.perf_counter()
+    e, s, de, ds = evaluate(at, states)
+    step = Step(
+        values=at.copy(),
+        porosity=e,
+        sigma_zz_plus=s,
+        gradient_porosity=average(de, axis=0),
+        gradient_sigma=average(ds, axis=0),
+        loss=0.0,
+        wall_s=time.perf_counter() - t0,
+    )
+    step.loss, step.gradient_loss = loss(step, targets, settings)
+    return step
+
+
+def _conclude(result: FitResult, evaluated: Callable[[np.ndarray], Step], settings: FitSettings) -> None:
+    """The verdict on a fit whose last step meets its targets (:func:`_verdict`).  With
+    several free values it needs a measured Jacobian: where the steps so far do not span
+    the free values, each is probed first (the probes go before the fitted point, which
+    stays the last step)."""
+    step = result.steps[-1]
+    if len(result.groups) > 1 and secant_jacobian(result.steps, result.targets, settings) is None:
+        result.steps[-1:-1] = _jacobian_probes(evaluated, step.values, settings)
+    result.status, result.message, result.determination = _verdict(
+        result.groups, step, result.targets, settings, result.steps
+    )
+
+
+def _jacobian_probes(
+    evaluated: Callable[[np.ndarray], Step], values: np.ndarray, settings: FitSettings
+) -> list[Step]:
+    """One step beside ``values`` per free value, ``fit.min_step`` away (inwards at the
+    upper bound): the points a secant Jacobian at ``values`` needs."""
+    probes = []
+    for i in range(len(values)):
+        at = values.copy()
+        at[i] += settings.min_step if values[i] + settings.min_step <= settings.upper else -settings.min_step
+        probes.append(dataclasses.replace(evaluated(at), kind="jacobian probe"))
+    return probes
+
+
+def _unreachable(result: FitResult, at_bound: np.ndarray, settings: FitSettings) -> str:
+    """Why the target cannot be reached from the last step: its kind ("unreachable": the
+    secant confirms the target lies beyond a bound; "saturated": no value comes closer),
+    else the free values ``at_bound`` (G,) where the step points out of the range for the
+    second time in a row."""
+    groups, targets, step = result.groups, result.targets, result.steps[-1]
+    values = step.values
+    if step.kind == "unreachable":
+        side = "lower" if values[0] <= 0.0 else "upper"
+        return (
+            f"cannot reach the target: {','.join(groups[0])} at its {side} bound "
+            f"{values[0]:g} gives mean porosity {step.mean:.4f} ± {step.sem:.4f}, and moving "
+            f"into [0, {settings.upper}] takes it further from {targets.porosity}"
+        )
+    if step.kind == "saturated":
+        best = min(result.steps, key=lambda st: abs(st.mean - targets.porosity))
+        tried = sorted({round(float(st.values[0]), 4) for st in result.steps})
+        return (
+            f"cannot reach the target: the mean porosity saturates at {best.mean:.4f} ± "
+            f"{best.sem:.4f} ({','.join(groups[0])} = {best.values[0]:.4g}) short of "
+            f"{targets.porosity}; no value tried in [0, {settings.upper}] ({tried}) "
+            f"comes closer"
+        )
+    which = [",".join(g) for g, b in zip(groups, at_bound, strict=True) if b]
+    return (
+        f"cannot reach the target: {which} at its bound {values[at_bound].tolist()} gives "
+        f"mean porosity {step.mean:.4f} ± {step.sem:.4f} and the gradient still points out "
+        f"of the range [0, {settings.upper}]"
+    )
 
 
 def _verdict(

@@ -1,13 +1,60 @@
-"""The step rules of a fit iteration."""
+"""The step rules of a fit iteration, as pairs of pure functions in the manner of optax's
+``GradientTransformation``: ``init`` makes the rule's state from the start values,
+``update`` turns the trajectory so far into the change of the free values, the new state
+and the kind of step taken.  The fit loop projects every step onto [0, ``fit.upper``]
+(:func:`cdjax.fit.fit`), so the rules propose unprojected changes: the loop needs them to
+tell a step that points out of the range at a bound."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
 
+import jax.numpy as jnp
 import numpy as np
+import optax
 
-from cdjax.fit.residuals import Step, residuals, resolved
-from cdjax.fit.settings import FitSettings, Targets
+from cdjax.fit.residuals import Step, residuals, resolved, secant_jacobian
+from cdjax.fit.settings import FitSettings, Optimizer, Targets
+
+#: A rule's state between iterations (adam's moments; None for the stateless rules).
+RuleState = Any
+
+
+class StepRule(NamedTuple):
+    """A step rule: ``init(values, settings) -> state`` with the start values (G,);
+    ``update(history, state, targets, settings) -> (delta, state, kind)`` from the steps
+    so far (the last one is where the step starts): ``delta`` (G,) the change of the free
+    values (their units, before the projection), ``kind`` the step's name in the fit file
+    (a kind in :data:`STOPS` ends the fit: ``delta`` is then zero)."""
+
+    init: Callable[[np.ndarray, FitSettings], RuleState]
+    update: Callable[[Sequence[Step], RuleState, Targets, FitSettings], tuple[np.ndarray, RuleState, str]]
+
+
+#: Kinds of step with which a rule says the target cannot be reached (the fit ends).
+STOPS = ("unreachable", "saturated")
+
+
+def _no_state(values: np.ndarray, settings: FitSettings) -> None:
+    return None
+
+
+def _adam_init(values: np.ndarray, settings: FitSettings) -> RuleState:
+    return optax.adam(settings.learning_rate).init(jnp.asarray(values))
+
+
+def _adam_update(
+    history: Sequence[Step], state: RuleState, targets: Targets, settings: FitSettings
+) -> tuple[np.ndarray, RuleState, str]:
+    # optax.adam is a pure function of its state and the learning rate: rebuilding it
+    # from the settings each step gives the same updates as one kept between steps
+    updates, state = optax.adam(settings.learning_rate).update(jnp.asarray(history[-1].gradient_loss), state)
+    return np.asarray(updates), state, "adam"
+
+
+#: optax's adam on the pathwise gradient of the loss (step size ``fit.learning_rate``).
+ADAM = StepRule(_adam_init, _adam_update)
 
 
 def gauss_newton(
@@ -23,10 +70,105 @@ def gauss_newton(
     return np.clip(delta, -settings.max_step, settings.max_step)
 
 
+def _gauss_newton_update(
+    history: Sequence[Step], state: RuleState, targets: Targets, settings: FitSettings
+) -> tuple[np.ndarray, RuleState, str]:
+    step = history[-1]
+    # one free value: no secant (the safeguarded rule takes one-target fits of one value)
+    secant = secant_jacobian(history, targets, settings) if len(step.values) > 1 else None
+    kind = "gauss-newton" if secant is None else "secant gauss-newton"
+    return gauss_newton(step, targets, settings, secant), state, kind
+
+
+#: :func:`gauss_newton` with the secant Jacobian once the evaluated points span the free
+#: values, the pathwise one before.
+GAUSS_NEWTON = StepRule(_no_state, _gauss_newton_update)
+
 #: Iterations without progress after which a target outside every bracket is given up.
 STALL = 3
 #: The autodiff derivative is credible only within this factor of the secant's slope.
 SECANT_RATIO = 4.0
+
+
+class _Points(NamedTuple):
+    """One free value's evaluated values and their residuals r = Ē − E* [-]: the last
+    (``x``, ``r``), all of them (``xs``, ``rs``), the closest ``bracket`` of values with
+    opposite signs of r, and the ``secant`` slope [1 / unit of the value] through the last
+    value and the latest one at least ``min_step`` away (None where there is none)."""
+
+    x: float
+    r: float
+    xs: np.ndarray
+    rs: np.ndarray
+    bracket: tuple[float, float] | None
+    secant: float | None
+
+
+def _points(history: Sequence[Step], targets: Targets, settings: FitSettings) -> _Points:
+    last = history[-1]
+    x = float(last.values[0])
+    r = last.mean - targets.porosity
+    xs = np.array([float(h.values[0]) for h in history])
+    rs = np.array([h.mean - targets.porosity for h in history])
+    below, above = xs[rs < 0], xs[rs > 0]
+    bracket = None
+    if len(below) and len(above):
+        pairs = [(a, b) for a in below for b in above]
+        a, b = min(pairs, key=lambda ab: abs(ab[0] - ab[1]))
+        bracket = (min(a, b), max(a, b))
+    secant = None
+    other = np.flatnonzero(resolved(np.abs(xs[:-1] - x), settings))
+    if len(other):
+        k = other[-1]
+        secant = (r - rs[k]) / (x - xs[k])
+    return _Points(x, r, xs, rs, bracket, secant)
+
+
+def _proposal(p: _Points, jac: float, settings: FitSettings) -> tuple[float, str]:
+    """The root-finder's step from ``p`` with the autodiff derivative ``jac``: Newton where
+    ``jac`` is credible, else bisection, secant or capped (:func:`safeguarded_newton`)."""
+    x, r, bracket, secant = p.x, p.r, p.bracket, p.secant
+    credible = np.isfinite(jac) and jac != 0
+    if credible and secant is not None:
+        credible = np.sign(jac) == np.sign(secant) and abs(jac) <= SECANT_RATIO * abs(secant)
+        credible = credible and abs(jac) >= abs(secant) / SECANT_RATIO
+    step, kind = None, ""
+    if credible:
+        newton = x - r / jac
+        inside = bracket is None or bracket[0] < newton < bracket[1]
+        if inside and abs(newton - x) <= settings.max_step:
+            step, kind = newton - x, "newton"
+    if step is None and bracket is not None:
+        step, kind = 0.5 * (bracket[0] + bracket[1]) - x, "bisection"
+    if step is None and secant is not None and secant != 0:
+        step, kind = float(np.clip(-r / secant, -settings.max_step, settings.max_step)), "secant"
+    if step is None:
+        direction = -np.sign(r) * (np.sign(jac) if np.isfinite(jac) and jac != 0 else 1.0)
+        step, kind = float(direction * settings.max_step), "capped"
+    if bracket is None and abs(r) > 2 * settings.tolerance and 0 < abs(step) < settings.min_step:
+        step = float(np.sign(step) * settings.min_step)
+    return step, kind
+
+
+def _guarded(p: _Points, step: float, kind: str, settings: FitSettings) -> tuple[float, str]:
+    """``step`` from ``p`` unless it repeats a value, stalls or leaves the range at a
+    bound: then bisection, "saturated", "unreachable" or an inward "probe"."""
+    x, r, xs, rs, bracket, secant = p
+    repeated = np.any(np.isclose(xs, x + step, rtol=0.0, atol=1e-12))
+    if repeated and bracket is not None:
+        step, kind = 0.5 * (bracket[0] + bracket[1]) - x, "bisection"  # never a value twice
+    elif repeated and not (x + step < 0.0 or x + step > settings.upper):
+        return 0.0, "saturated"  # the secant turns back to a value already seen: a plateau
+    if bracket is None and len(xs) > STALL:
+        best_before = np.min(np.abs(rs[:-STALL]))
+        if np.min(np.abs(rs[-STALL:])) > best_before - 0.5 * settings.tolerance:
+            return 0.0, "saturated"
+    inward = 1.0 if x <= 0.0 else -1.0 if x >= settings.upper else 0.0
+    if inward and step * inward < 0:  # at a bound, pointing out of the range
+        if secant is not None and np.sign(secant) * np.sign(r) * inward > 0:
+            return 0.0, "unreachable"
+        return inward * settings.max_step, "probe"
+    return step, kind
 
 
 def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitSettings) -> tuple[float, str]:
@@ -57,57 +199,41 @@ def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitS
     turned over), the porosity saturates short of the target inside the range: kind
     "saturated" (step 0).  Returns (step, kind).
     """
-    last = history[-1]
-    x = float(last.values[0])
-    r = last.mean - targets.porosity
-    xs = np.array([float(h.values[0]) for h in history])
-    rs = np.array([h.mean - targets.porosity for h in history])
-    below, above = xs[rs < 0], xs[rs > 0]
-    bracket = None
-    if len(below) and len(above):
-        pairs = [(a, b) for a in below for b in above]
-        a, b = min(pairs, key=lambda ab: abs(ab[0] - ab[1]))
-        bracket = (min(a, b), max(a, b))
-    secant = None
-    other = np.flatnonzero(resolved(np.abs(xs[:-1] - x), settings))
-    if len(other):
-        k = other[-1]
-        secant = (r - rs[k]) / (x - xs[k])
-    jac = float(last.gradient_porosity[0])
-    credible = np.isfinite(jac) and jac != 0
-    if credible and secant is not None:
-        credible = np.sign(jac) == np.sign(secant) and abs(jac) <= SECANT_RATIO * abs(secant)
-        credible = credible and abs(jac) >= abs(secant) / SECANT_RATIO
-    step, kind = None, ""
-    if credible:
-        newton = x - r / jac
-        inside = bracket is None or bracket[0] < newton < bracket[1]
-        if inside and abs(newton - x) <= settings.max_step:
-            step, kind = newton - x, "newton"
-    if step is None and bracket is not None:
-        step, kind = 0.5 * (bracket[0] + bracket[1]) - x, "bisection"
-    if step is None and secant is not None and secant != 0:
-        step, kind = float(np.clip(-r / secant, -settings.max_step, settings.max_step)), "secant"
-    if step is None:
-        direction = -np.sign(r) * (np.sign(jac) if np.isfinite(jac) and jac != 0 else 1.0)
-        step, kind = float(direction * settings.max_step), "capped"
-    if bracket is None and abs(r) > 2 * settings.tolerance and 0 < abs(step) < settings.min_step:
-        step = float(np.sign(step) * settings.min_step)
-    repeated = np.any(np.isclose(xs, x + step, rtol=0.0, atol=1e-12))
-    if repeated and bracket is not None:
-        step, kind = 0.5 * (bracket[0] + bracket[1]) - x, "bisection"  # never a value twice
-    elif repeated and not (x + step < 0.0 or x + step > settings.upper):
-        return 0.0, "saturated"  # the secant turns back to a value already seen: a plateau
-    if bracket is None and len(history) > STALL:
-        best_before = np.min(np.abs(rs[:-STALL]))
-        if np.min(np.abs(rs[-STALL:])) > best_before - 0.5 * settings.tolerance:
-            return 0.0, "saturated"
-    inward = 1.0 if x <= 0.0 else -1.0 if x >= settings.upper else 0.0
-    if inward and step * inward < 0:  # at a bound, pointing out of the range
-        if secant is not None and np.sign(secant) * np.sign(r) * inward > 0:
-            return 0.0, "unreachable"
-        return inward * settings.max_step, "probe"
-    return step, kind
+    p = _points(history, targets, settings)
+    step, kind = _proposal(p, float(history[-1].gradient_porosity[0]), settings)
+    return _guarded(p, step, kind, settings)
 
 
-__all__ = ["SECANT_RATIO", "STALL", "gauss_newton", "safeguarded_newton"]
+def _safeguarded_newton_update(
+    history: Sequence[Step], state: RuleState, targets: Targets, settings: FitSettings
+) -> tuple[np.ndarray, RuleState, str]:
+    step, kind = safeguarded_newton(history, targets, settings)
+    return np.array([step], dtype=np.float64), state, kind
+
+
+#: :func:`safeguarded_newton`: one free value, a porosity target.
+SAFEGUARDED_NEWTON = StepRule(_no_state, _safeguarded_newton_update)
+
+
+def rule_for(settings: FitSettings, n_free: int, targets: Targets) -> StepRule:
+    """The rule of ``fit.optimizer`` for ``n_free`` free values: adam, or Gauss–Newton —
+    safeguarded for one free value and a porosity target alone."""
+    if settings.optimizer == Optimizer.ADAM:
+        return ADAM
+    if n_free == 1 and targets.sigma_zz_plus is None:
+        return SAFEGUARDED_NEWTON
+    return GAUSS_NEWTON
+
+
+__all__ = [
+    "ADAM",
+    "GAUSS_NEWTON",
+    "SAFEGUARDED_NEWTON",
+    "SECANT_RATIO",
+    "STALL",
+    "STOPS",
+    "StepRule",
+    "gauss_newton",
+    "rule_for",
+    "safeguarded_newton",
+]
