@@ -12,7 +12,7 @@ objective deposits, for one free value and a porosity target:
 
 * bisection (:func:`cdjax.fit.bisection`, fixed horizon, no tangents) to the same
   ``fit.tolerance``;
-* the surrogate (:mod:`cdjax.surrogate`): the scene's grid sweep (``Scene.grid``, one
+* the surrogate (:mod:`cdjax.fit.surrogate`): the scene's grid sweep (``Scene.grid``, one
   batched ``cdjax sweep`` of the free value on the objective's deposits, run to the
   blocked state), interpolated to the target, then confirming batches on the same
   deposits; its answer is verified on the same fresh deposits as the fit's.
@@ -39,7 +39,8 @@ import jax
 import numpy as np
 
 from cdjax import config as cfgmod
-from cdjax import fit, report, surrogate
+from cdjax import fit, report
+from cdjax.fit import surrogate
 from cdjax.params import SAME_VALUE, use_precision
 from cdjax.statistics import mean_sem
 

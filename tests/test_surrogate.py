@@ -1,4 +1,4 @@
-"""The derivative-free surrogate fit (cdjax.surrogate): curves out of a sweep's grid,
+"""The derivative-free surrogate fit (cdjax.fit.surrogate): curves out of a sweep's grid,
 interpolation to the target, confirmation, unreachable targets with their reason."""
 
 from __future__ import annotations
@@ -8,7 +8,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cdjax import InputError, report, surrogate
+from cdjax import InputError, report
+from cdjax.fit import surrogate
 
 GRID = np.array([0.0, 0.1, 0.2, 0.5, 1.0, 2.0])
 

@@ -28,7 +28,7 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from cdjax.errors import InputError
-from cdjax.fit import Targets
+from cdjax.fit.settings import Targets
 from cdjax.params import SAME_VALUE
 from cdjax.report import SweepData
 from cdjax.statistics import mean_sem
@@ -67,36 +67,9 @@ def curve(
     (``require_blocked``; else only have a result)."""
     fixed = dict(fixed or {})
     name = ",".join(group)
-    if group[0] not in data.parameters:
-        raise InputError(
-            f"{group[0]} is not gridded in this sweep (gridded: {list(data.parameters)}): a surrogate "
-            f"needs a sweep over the free value; list {group[0]} in [sweep]."
-        )
-    for k, v in fixed.items():
-        if (
-            k not in data.parameters
-            and k in data.off_grid
-            and not np.isclose(data.off_grid[k], v, **SAME_VALUE)
-        ):
-            raise InputError(
-                f"{k} is not gridded in this sweep and is {data.off_grid[k]:g} in its config, not {v:g}."
-            )
+    _check_gridded(data, group, fixed)
     has_steps = "steps" in data.fields
-    xs, rows, blocked, steps = [], [], [], []
-    for idx, point in data.grid():
-        merged = {**data.off_grid, **point}
-        missing = [n for n in (*group, *fixed) if n not in merged]
-        if missing:
-            raise InputError(f"the sweep has no value of {missing}: it is not a grid of {list(group)}.")
-        x = merged[group[0]]
-        if not all(np.isclose(merged[n], x, **SAME_VALUE) for n in group[1:]):
-            continue
-        if not all(np.isclose(merged[k], v, **SAME_VALUE) for k, v in fixed.items()):
-            continue
-        xs.append(x)
-        rows.append(data.fields["porosity"][idx])
-        blocked.append(data.fields["blocked"][idx])
-        steps.append(data.fields["steps"][idx] if has_steps else None)
+    xs, rows, blocked, steps = _on_line(data, group, fixed)
     if len(xs) < 2:
         raise InputError(
             f"the sweep holds {len(xs)} point(s) with {name} free and {fixed or 'nothing else'} fixed; "
@@ -126,6 +99,50 @@ def curve(
         blocked=blocked_,
         steps=np.asarray(steps)[order] if has_steps else None,
     )
+
+
+def _check_gridded(data: SweepData, group: Sequence[str], fixed: Mapping[str, float]) -> None:
+    """Refuse a sweep that does not grid the free value, or whose config gives a fixed
+    parameter off the grid another value than ``fixed``."""
+    if group[0] not in data.parameters:
+        raise InputError(
+            f"{group[0]} is not gridded in this sweep (gridded: {list(data.parameters)}): a surrogate "
+            f"needs a sweep over the free value; list {group[0]} in [sweep]."
+        )
+    for k, v in fixed.items():
+        if (
+            k not in data.parameters
+            and k in data.off_grid
+            and not np.isclose(data.off_grid[k], v, **SAME_VALUE)
+        ):
+            raise InputError(
+                f"{k} is not gridded in this sweep and is {data.off_grid[k]:g} in its config, not {v:g}."
+            )
+
+
+def _on_line(
+    data: SweepData, group: Sequence[str], fixed: Mapping[str, float]
+) -> tuple[list[float], list[np.ndarray], list[np.ndarray], list[np.ndarray | None]]:
+    """The grid points on the line of the free value (every name of ``group`` at one value,
+    ``fixed`` as given), in grid order: values, per-deposit porosity, blocked flags and
+    time steps (None where the sweep has not recorded them)."""
+    has_steps = "steps" in data.fields
+    xs, rows, blocked, steps = [], [], [], []
+    for idx, point in data.grid():
+        merged = {**data.off_grid, **point}
+        missing = [n for n in (*group, *fixed) if n not in merged]
+        if missing:
+            raise InputError(f"the sweep has no value of {missing}: it is not a grid of {list(group)}.")
+        x = merged[group[0]]
+        if not all(np.isclose(merged[n], x, **SAME_VALUE) for n in group[1:]):
+            continue
+        if not all(np.isclose(merged[k], v, **SAME_VALUE) for k, v in fixed.items()):
+            continue
+        xs.append(x)
+        rows.append(data.fields["porosity"][idx])
+        blocked.append(data.fields["blocked"][idx])
+        steps.append(data.fields["steps"][idx] if has_steps else None)
+    return xs, rows, blocked, steps
 
 
 @dataclasses.dataclass(frozen=True)
