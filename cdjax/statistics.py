@@ -14,11 +14,14 @@ import numpy as np
 
 def mean_sem(values: np.ndarray | None) -> tuple[float | None, float | None]:
     """Mean and standard error of the mean of all of ``values`` (e.g. one grid point's
-    seeds); ``(None, None)`` for ``None``, SEM NaN for a single value."""
+    seeds); ``(None, None)`` for ``None``, SEM NaN for a single value, both NaN for none
+    (e.g. every seed of a point cut)."""
     if values is None:
         return None, None
     v = np.asarray(values, float)
     n = v.size
+    if n == 0:  # (np.mean would warn about the empty slice and give NaN)
+        return math.nan, math.nan
     sem = float(np.std(v, ddof=1) / math.sqrt(n)) if n > 1 else float("nan")
     return float(np.mean(v)), sem
 

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from cdjax import report
+from cdjax.statistics import mean_sem, sem_along
 
 ROOT = Path(__file__).resolve().parent.parent
 RUNS = ROOT / "runs" / "beyond"
@@ -57,10 +58,8 @@ def msem(x: np.ndarray) -> tuple[float, float, int]:
     """Mean, SEM and count over the finite entries of the seed vector ``x``."""
     v = np.asarray(x, float)
     v = v[np.isfinite(v)]
-    if v.size == 0:
-        return math.nan, math.nan, 0
-    sem = float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else math.nan
-    return float(v.mean()), sem, int(v.size)
+    mean, sem = mean_sem(v)
+    return mean, sem, int(v.size)
 
 
 def entry(x: np.ndarray) -> dict[str, float | int]:
@@ -200,8 +199,7 @@ def fit_law(p: np.ndarray, e: np.ndarray) -> dict:
 
     def fit(values: np.ndarray) -> tuple[np.ndarray, list[float]]:
         mean = np.nanmean(values, axis=1)
-        n = np.sum(np.isfinite(values), axis=1)
-        sem = np.nanstd(values, axis=1, ddof=1) / np.sqrt(n)
+        sem = sem_along(values, axis=1)
         sigma = np.maximum(np.nan_to_num(sem, nan=0.01), 1e-3)
         ok = np.isfinite(mean)
         x, y, s = p[ok], mean[ok], sigma[ok]

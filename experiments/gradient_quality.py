@@ -29,6 +29,7 @@ import numpy as np
 
 from cdjax import config as cfgmod
 from cdjax import derivatives, fit
+from cdjax.statistics import mean_sem, sem_along
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "experiments" / "results" / "gradients"
@@ -133,7 +134,7 @@ def curve_slope(data: dict, s: float, mu_t: float) -> tuple[np.ndarray, np.ndarr
         c = np.polyfit(x, seed_curve, 2)  # (3, horizons)
         slopes.append(2 * c[0] * mu_t + c[1])
     slopes = np.array(slopes)
-    return slopes.mean(0), slopes.std(0, ddof=1) / np.sqrt(len(slopes))
+    return slopes.mean(0), sem_along(slopes, axis=0)
 
 
 def report(data: dict) -> dict:
@@ -170,16 +171,14 @@ def report(data: dict) -> dict:
             for s in SMOOTHING:
                 d = np.array(data[f"ad_{mu_t}_{s}"]["d_porosity"])[:, k]
                 e = np.array(data[f"ad_{mu_t}_{s}"]["porosity"])[:, k]
-                row[f"autodiff_s{s}_mean"] = float(d.mean())
-                row[f"autodiff_s{s}_sem"] = float(d.std(ddof=1) / np.sqrt(len(d)))
+                row[f"autodiff_s{s}_mean"], row[f"autodiff_s{s}_sem"] = mean_sem(d)
                 row[f"porosity_s{s}"] = float(e.mean())
             for h in STEPS_FD:
                 fd = (
                     np.array(data[f"E_{mu_t + h:.4f}_0.0"])[:, k]
                     - np.array(data[f"E_{mu_t - h:.4f}_0.0"])[:, k]
                 ) / (2 * h)
-                row[f"fd_h{h}_mean"] = float(fd.mean())
-                row[f"fd_h{h}_sem"] = float(fd.std(ddof=1) / np.sqrt(len(fd)))
+                row[f"fd_h{h}_mean"], row[f"fd_h{h}_sem"] = mean_sem(fd)
             table.append(row)
     axes[0].set_ylabel("|dE/dμ_t| (mean over seeds)")
     axes[-1].legend(fontsize=7)

@@ -43,6 +43,7 @@ from cdjax import batch, buffers, compaction, driver, sweep
 from cdjax import config as cfgmod
 from cdjax.measure import porosity_of_height
 from cdjax.params import use_precision
+from cdjax.statistics import mean_sem
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "experiments" / "results" / "rest"
@@ -295,9 +296,10 @@ def stage_figure(summary: dict) -> None:
             for b, y in enumerate(mu_n):
                 former_e[(float(x), float(y))] = float(porosity[a, b, 0])
     diff = [new[k]["porosity"] - former_e[k] for k in new]
+    mean, sem = mean_sem(diff)
     summary["sweep"]["porosity_minus_former"] = {
-        "mean": float(np.mean(diff)),
-        "sem": float(np.std(diff, ddof=1) / np.sqrt(len(diff))),
+        "mean": mean,
+        "sem": sem,
         "max_abs": float(np.max(np.abs(diff))),
     }
     keys = sorted(new, key=lambda k: new[k]["stop_t"])

@@ -39,6 +39,7 @@ import numpy as np
 import cdjax
 from cdjax import batch, compaction, sweep
 from cdjax import config as cfgmod
+from cdjax.statistics import mean_sem
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "experiments" / "results" / "speed_vs_error"
@@ -282,10 +283,7 @@ def errors(rows: list[dict]) -> list[dict]:
                 d = np.asarray(r[key]) - np.asarray(ref[key])
                 row[f"err_{key}"] = float(np.mean(np.abs(d)))
                 # the seed-mean bias (paired: the same deposits) and its standard error
-                row[f"bias_{key}"] = float(np.mean(d))
-                row[f"bias_{key}_sem"] = (
-                    float(np.std(d, ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan")
-                )
+                row[f"bias_{key}"], row[f"bias_{key}_sem"] = mean_sem(d)
             row["n_seeds"] = len(r["porosity"])
             row["porosity"] = float(np.mean(r["porosity"]))
             row["max_overlap"] = float(np.max(r["max_overlap"]))

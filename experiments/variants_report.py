@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from cdjax.report import PAPER, PAPER_TABLE1
+from cdjax.statistics import mean_sem
 
 #: The paper's E at the four points (Fig. 5: E₀ and E₀ + E₁), σ_zz± (Table 1, units of p).
 PAPER_POROSITY = {
@@ -28,13 +29,6 @@ PAPER_POROSITY = {
 PAPER_SIGMA = {mu: PAPER_TABLE1[mu][1:] for mu in PAPER_POROSITY}
 PAPER_INCREMENTS = {"E1_10": PAPER["E1_10"], "E1_01": PAPER["E1_01"], "E1_11": PAPER["E_11"] - PAPER["E_00"]}
 FIELDS = ("porosity", "sigma_zz_plus", "sigma_zz_minus")
-
-
-def mean_sem(values: list[float] | np.ndarray) -> tuple[float, float]:
-    v = np.asarray(values, float)
-    if v.size == 0:
-        return math.nan, math.nan
-    return float(v.mean()), float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else math.nan
 
 
 def _by_seed(rows: list[dict], point: tuple[float, float], field: str) -> dict[int, float]:
