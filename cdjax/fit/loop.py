@@ -15,6 +15,7 @@ from cdjax.fit.residuals import Determination, Step, determination, loss, met, s
 from cdjax.fit.results import FitResult
 from cdjax.fit.settings import FitConfig, FitSettings, Targets, targets_of
 from cdjax.fit.steps import STOPS, rule_for
+from cdjax.model import State
 
 
 def fit(
@@ -79,7 +80,11 @@ def fit(
 
 
 def _evaluated(
-    evaluate: Callable, states: object, targets: Targets, settings: FitSettings, at: np.ndarray
+    evaluate: Callable[[np.ndarray, State], tuple[np.ndarray, ...]],
+    states: State,
+    targets: Targets,
+    settings: FitSettings,
+    at: np.ndarray,
 ) -> Step:
     """The step at free values ``at`` (G,): the seeds' outcomes, their derivatives
     combined over the seeds (``fit.seed_average``), the loss and its gradient."""

@@ -31,14 +31,17 @@ class Step:
 
     @property
     def mean(self) -> float:
+        """Mean porosity over the seeds [-]."""
         return float(np.mean(self.porosity))
 
     @property
     def sem(self) -> float:
+        """Standard error of the mean porosity [-] (:func:`cdjax.statistics.mean_sem`)."""
         return mean_sem(self.porosity)[1]
 
     @property
     def sigma_sem(self) -> float:
+        """Standard error of the mean σ⁺_zz [p]."""
         return mean_sem(self.sigma_zz_plus)[1]
 
 
@@ -55,6 +58,7 @@ class Residuals:
 
 
 def residuals(step: Step, targets: Targets, settings: FitSettings) -> Residuals:
+    """The residuals of ``step`` at ``targets``, with the tolerances of ``settings``."""
     rows = [(step.porosity, targets.porosity, settings.tolerance, step.gradient_porosity)]
     if targets.sigma_zz_plus is not None:
         sigma = (step.sigma_zz_plus, targets.sigma_zz_plus, settings.sigma_tolerance, step.gradient_sigma)
@@ -76,6 +80,7 @@ def loss(step: Step, targets: Targets, settings: FitSettings) -> tuple[float, np
 
 
 def met(step: Step, targets: Targets, settings: FitSettings) -> bool:
+    """Whether every mean target of ``step`` is within its tolerance."""
     r = residuals(step, targets, settings)
     return bool(np.all(np.abs(r.residual) <= r.tolerance))
 

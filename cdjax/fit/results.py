@@ -15,21 +15,26 @@ from cdjax.fit.settings import FitConfig, Targets
 
 @dataclasses.dataclass
 class FitResult:
+    """A fit so far: the free ``groups``, the ``targets``, every evaluated step (the last
+    one is where the fit stands) and, once it has ended, its status and message."""
+
     groups: tuple[tuple[str, ...], ...]
     targets: Targets
     steps: list[Step]
-    status: str = "running"  # "converged", "undetermined", "unreachable", "not converged"
+    status: str = "running"  # "converged", "undetermined", "unreachable", "not converged", "interrupted"
     message: str = ""
     #: the free values' sampling error behind a "converged" or "undetermined" verdict
     determination: Determination | None = None
 
     @property
     def fitted(self) -> dict[str, float]:
+        """The last step's free values by group name ("mu_t", "mu_t,mu_n")."""
         last = self.steps[-1].values
         return {",".join(g): float(v) for g, v in zip(self.groups, last, strict=True)}
 
     @property
     def simulations(self) -> int:
+        """Simulations run so far: one per seed and step (probes included)."""
         return sum(len(s.porosity) for s in self.steps)
 
 

@@ -29,6 +29,9 @@ class SeedAverage(enum.StrEnum):
 
 @dataclasses.dataclass(frozen=True)
 class FitSettings:
+    """How a fit runs (TOML ``[fit]``): its objective (seeds, horizon, smoothing), its step
+    and when it stops; each field's unit and meaning are in its :class:`~cdjax.params.Param`."""
+
     seeds: int = SEEDS.field(doc="deposits per evaluation, seeds scene.seed, scene.seed + 1, …")
     horizon: float = Param(
         800.0, "τ", "fixed simulated time of every run, long enough to block", interval=POSITIVE

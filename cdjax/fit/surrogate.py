@@ -68,7 +68,6 @@ def curve(
     fixed = dict(fixed or {})
     name = ",".join(group)
     _check_gridded(data, group, fixed)
-    has_steps = "steps" in data.fields
     xs, rows, blocked, steps = _on_line(data, group, fixed)
     if len(xs) < 2:
         raise InputError(
@@ -97,7 +96,7 @@ def curve(
         values=values,
         porosity=porosity,
         blocked=blocked_,
-        steps=np.asarray(steps)[order] if has_steps else None,
+        steps=None if steps is None else np.asarray(steps)[order],
     )
 
 
@@ -122,10 +121,10 @@ def _check_gridded(data: SweepData, group: Sequence[str], fixed: Mapping[str, fl
 
 def _on_line(
     data: SweepData, group: Sequence[str], fixed: Mapping[str, float]
-) -> tuple[list[float], list[np.ndarray], list[np.ndarray], list[np.ndarray | None]]:
+) -> tuple[list[float], list[np.ndarray], list[np.ndarray], list[np.ndarray] | None]:
     """The grid points on the line of the free value (every name of ``group`` at one value,
     ``fixed`` as given), in grid order: values, per-deposit porosity, blocked flags and
-    time steps (None where the sweep has not recorded them)."""
+    time steps each scene took (None where the sweep has not recorded them)."""
     has_steps = "steps" in data.fields
     xs, rows, blocked, steps = [], [], [], []
     for idx, point in data.grid():
@@ -142,7 +141,7 @@ def _on_line(
         rows.append(data.fields["porosity"][idx])
         blocked.append(data.fields["blocked"][idx])
         steps.append(data.fields["steps"][idx] if has_steps else None)
-    return xs, rows, blocked, steps
+    return xs, rows, blocked, steps if has_steps else None
 
 
 @dataclasses.dataclass(frozen=True)
