@@ -37,7 +37,9 @@ returning one point of it as the answer.
 :mod:`~cdjax.fit.objective` (the compiled simulation), :mod:`~cdjax.fit.residuals` (what
 a step says about the targets), :mod:`~cdjax.fit.steps` (the step rules),
 :mod:`~cdjax.fit.loop` (:func:`fit` and its verdict), :mod:`~cdjax.fit.results` (the
-result and its file), :mod:`~cdjax.fit.baselines` (bisection, verification).
+result and its file), :mod:`~cdjax.fit.baselines` (bisection, verification) and
+:mod:`~cdjax.fit.surrogate` (the derivative-free baseline on a sweep's grid; imported on
+its own: ``from cdjax.fit import surrogate``).
 """
 
 from __future__ import annotations
