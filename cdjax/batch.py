@@ -337,29 +337,41 @@ def advance(
             mesh,
             layout,
         )
-        # slot of each real scene in the chunk (a scene left out took no step)
-        slot = np.full(size, -1, np.int64)
-        real = order < size
-        slot[order[real]] = np.flatnonzero(real)
-        ran = np.flatnonzero(slot >= 0)
-        states = _permute(new, slot) if len(ran) == size else _put(states, ran, _permute(new, slot[ran]))
-        host_info = jax.tree_util.tree_map(np.asarray, info)
-        n_ok = np.zeros(size, np.int64)
-        n_ok[ran] = np.asarray(applied)[slot[ran]].sum(axis=1)
-        failed = []
-        chunk_infos = []
+        states, chunk_infos, failed, n_ok = _taken(states, new, info, applied, order, todo[:size])
         for b in range(size):
-            k = max(slot[b], 0)
-            chunk_infos.append(jax.tree_util.tree_map(lambda a: a[k, : n_ok[b]], host_info))  # noqa: B023
-            pieces[b].append(chunk_infos[-1])
-            if n_ok[b] < todo[b]:
-                failed.append(jax.tree_util.tree_map(lambda a: a[k, n_ok[b]], host_info))  # noqa: B023
+            pieces[b].append(chunk_infos[b])
         done += n_ok
         if failed:
             states = buffers.grow(unstack(models), states, failed)
         if callback is not None:
             callback(states, chunk_infos)
     return states, [_concat(p) for p in pieces]
+
+
+def _taken(
+    states: State, new: State, info: StepInfo, applied: jax.Array, order: np.ndarray, todo: np.ndarray
+) -> tuple[State, list[StepInfo], list[StepInfo], np.ndarray]:
+    """What a chunk run on the scenes ``order`` (slots of the chunk; numbers ≥ B are
+    padding) did to the B scenes whose budgets were ``todo``: the states with the chunk's
+    results put back, each scene's infos of its applied steps, the infos of the steps
+    that overflowed (to grow the buffers for), and the applied step counts."""
+    size = len(todo)
+    # slot of each real scene in the chunk (a scene left out took no step)
+    slot = np.full(size, -1, np.int64)
+    real = order < size
+    slot[order[real]] = np.flatnonzero(real)
+    ran = np.flatnonzero(slot >= 0)
+    states = _permute(new, slot) if len(ran) == size else _put(states, ran, _permute(new, slot[ran]))
+    host_info = jax.tree_util.tree_map(np.asarray, info)
+    n_ok = np.zeros(size, np.int64)
+    n_ok[ran] = np.asarray(applied)[slot[ran]].sum(axis=1)
+    failed, chunk_infos = [], []
+    for b in range(size):
+        k = max(slot[b], 0)
+        chunk_infos.append(jax.tree_util.tree_map(lambda a: a[k, : n_ok[b]], host_info))  # noqa: B023
+        if n_ok[b] < todo[b]:
+            failed.append(jax.tree_util.tree_map(lambda a: a[k, n_ok[b]], host_info))  # noqa: B023
+    return states, chunk_infos, failed, n_ok
 
 
 def _concat(pieces: list[StepInfo]) -> StepInfo:

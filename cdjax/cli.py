@@ -348,7 +348,8 @@ def _render(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
+    """The command line's parser: one subcommand per command, each with its function."""
     parser = argparse.ArgumentParser(prog="cdjax", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     compact = sub.add_parser("compact", help="ballistic deposit + piston compaction to a blocked state")
@@ -419,7 +420,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     rend.add_argument("--out", required=True, help="output folder")
     rend.add_argument("--dpi", type=int, default=130, help="resolution of the PNG pictures [dots per inch]")
     rend.set_defaults(func=_render)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line ``argv`` (default: ``sys.argv[1:]``); returns the exit status."""
+    args = _parser().parse_args(argv)
     if args.command in ("sweep", "fit"):  # the batch (a fit's deposits) is split over the cores
         use_cpu_devices(args.cpu_devices or None)
     try:

@@ -20,8 +20,7 @@ import numpy as np
 from cdjax import batch, driver, io
 from cdjax._pytree import replace
 from cdjax.deposit import ballistic_deposit
-from cdjax.driver import Progress, Series
-from cdjax.errors import InputError
+from cdjax.driver import OutputConfig, Progress, Series
 from cdjax.geometry import deposit_porosity  # noqa: F401 (re-exported: the CLI and studies call it here)
 from cdjax.measure import Stress, branch_vectors, contact_forces, contact_statistics, porosity, stress
 from cdjax.model import ContactSet, Model, State
@@ -75,26 +74,6 @@ class PistonConfig:
     ).field()
     ramp_time: float = RAMP_TIME.field()
     max_speed: float = MAX_SPEED.field()
-
-
-@dataclasses.dataclass(frozen=True)
-class OutputConfig:
-    series_every: int = Param(
-        10, "steps", "steps between time-series samples", kind=int, interval=AT_LEAST_ONE
-    ).field()
-    chunk: int = Param(
-        250,
-        "steps",
-        "steps per compiled chunk; progress, checkpoints and the rest criterion's "
-        "decision come between chunks, so a run stops at most one chunk after its window passes",
-        kind=int,
-        interval=AT_LEAST_ONE,
-    ).field()
-    checkpoint_minutes: float = Param(5.0, "min", "wall time between checkpoints", interval=POSITIVE).field()
-
-    def validate(self, prefix: str) -> None:
-        if self.chunk % self.series_every:
-            raise InputError(f"{prefix}.chunk must be a multiple of {prefix}.series_every.")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -210,19 +189,15 @@ def run(
     ``progress.finished == False`` once ``stop()`` is true.  Resuming is calling ``run``
     again with the checkpointed state and progress (bitwise the same result).
     """
-    out = config.output
 
     def one(states: State) -> State:
         return batch.take(states, 0)
 
     states, _ = driver.run(
+        config,
         batch.stack([model]),
         batch.stack([state]),
         driver.scenes_of([progress]),
-        config.rest,
-        chunk=out.chunk,
-        series_every=out.series_every,
-        checkpoint_minutes=out.checkpoint_minutes,
         mesh=batch.scene_mesh(jax.devices()[:1]),
         on_chunk=None if on_chunk is None else (lambda s, r, rate: on_chunk(one(s), r.scenes[0], rate)),
         checkpoint=None if checkpoint is None else (lambda s, r: checkpoint(one(s), r.scenes[0])),

@@ -21,13 +21,16 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from types import SimpleNamespace
+from typing import Protocol
 
 import jax
 import numpy as np
 
 from cdjax import batch
+from cdjax.errors import InputError
 from cdjax.measure import porosity_of_height
 from cdjax.model import Model, State
+from cdjax.params import AT_LEAST_ONE, POSITIVE, Param
 from cdjax.rest import ContactSnapshot, RestConfig, RestMonitor, Verdict
 from cdjax.timestep import StepInfo
 
@@ -119,20 +122,50 @@ def _monitored(states: State) -> list[SimpleNamespace]:
     ]
 
 
+@dataclasses.dataclass(frozen=True)
+class OutputConfig:
+    """How a run is chunked, sampled and checkpointed (the ``[output]`` table of a config)."""
+
+    series_every: int = Param(
+        10, "steps", "steps between time-series samples", kind=int, interval=AT_LEAST_ONE
+    ).field()
+    chunk: int = Param(
+        250,
+        "steps",
+        "steps per compiled chunk; progress, checkpoints and the rest criterion's "
+        "decision come between chunks, so a run stops at most one chunk after its window passes",
+        kind=int,
+        interval=AT_LEAST_ONE,
+    ).field()
+    checkpoint_minutes: float = Param(5.0, "min", "wall time between checkpoints", interval=POSITIVE).field()
+
+    def validate(self, prefix: str) -> None:
+        if self.chunk % self.series_every:
+            raise InputError(f"{prefix}.chunk must be a multiple of {prefix}.series_every.")
+
+
 def max_steps(model: Model, rest: RestConfig) -> int:
     """Steps of ``model.solver.dt`` in ``rest.max_time``."""
     return math.ceil(rest.max_time / float(model.solver.dt) - 1e-9)
 
 
+class RunConfig(Protocol):
+    """What a run reads of its config (a compaction's, a sweep's): the rest criterion and
+    the output options its scenes share."""
+
+    @property
+    def rest(self) -> RestConfig: ...
+
+    @property
+    def output(self) -> OutputConfig: ...
+
+
 def run(
+    config: RunConfig,
     models: Model,
     states: State,
     progress: RunProgress,
-    rest: RestConfig,
     *,
-    chunk: int,
-    series_every: int,
-    checkpoint_minutes: float,
     mesh: jax.sharding.Mesh | None = None,
     layout: batch.Layout | None = None,
     on_chunk: Callable[[State, RunProgress, float], None] | None = None,
@@ -140,15 +173,18 @@ def run(
     stop: Callable[[], bool] | None = None,
 ) -> tuple[State, RunProgress]:
     """Advance every unfinished scene of the stacked batch ``models``, ``states``
-    (:func:`cdjax.batch.stack`; one scene is a batch of one), ``chunk`` steps at a time,
-    until each is blocked or at ``rest.max_time``, with :func:`cdjax.batch.advance` on
-    ``mesh`` in ``layout`` (defaults: every device, the backend's layout).
+    (:func:`cdjax.batch.stack`; one scene is a batch of one), ``config.output.chunk`` steps
+    at a time, until each is blocked or at ``config.rest.max_time``, with
+    :func:`cdjax.batch.advance` on ``mesh`` in ``layout`` (defaults: every device, the
+    backend's layout).
 
     After every chunk: ``on_chunk(states, progress, steps_per_second)`` (the rate counts
     the steps of all scenes); ``checkpoint(states, progress)`` every
-    ``checkpoint_minutes`` of wall time; and if ``stop()`` is true, a checkpoint and an
-    early return with ``progress.finished == False`` (e.g. on Ctrl-C).
+    ``output.checkpoint_minutes`` of wall time; and if ``stop()`` is true, a checkpoint and an
+    early return with ``progress.finished == False`` (e.g. on Ctrl-C).  Resuming is calling
+    ``run`` again with the checkpointed states and progress (bitwise the same result).
     """
+    rest, output = config.rest, config.output
     scenes = batch.unstack(models)
     limits = [max_steps(m, rest) for m in scenes]
     for model, p, s in zip(scenes, progress.scenes, _monitored(states), strict=True):
@@ -160,12 +196,12 @@ def run(
     while not progress.finished:
         budgets = np.array(
             [
-                0 if p.finished else min(chunk, n - p.steps)
+                0 if p.finished else min(output.chunk, n - p.steps)
                 for p, n in zip(progress.scenes, limits, strict=True)
             ]
         )
         t0 = time.perf_counter()
-        states, infos = batch.advance(models, states, budgets, chunk=chunk, mesh=mesh, layout=layout)
+        states, infos = batch.advance(models, states, budgets, chunk=output.chunk, mesh=mesh, layout=layout)
         jax.block_until_ready(states)
         elapsed = time.perf_counter() - t0
         progress.wall_time += elapsed
@@ -173,7 +209,7 @@ def run(
         for k, (p, n) in enumerate(zip(progress.scenes, budgets, strict=True)):
             if n:
                 p.wall_time += elapsed
-                _record(p, scenes[k], infos[k], scene_states[k], int(n), series_every, limits[k])
+                _record(p, scenes[k], infos[k], scene_states[k], int(n), output.series_every, limits[k])
         if on_chunk is not None:
             on_chunk(states, progress, float(budgets.sum()) / max(elapsed, 1e-9))
         if progress.finished:
@@ -183,7 +219,7 @@ def run(
             if checkpoint is not None:
                 checkpoint(states, progress)
             break
-        if checkpoint is not None and now - last_checkpoint > 60 * checkpoint_minutes:
+        if checkpoint is not None and now - last_checkpoint > 60 * output.checkpoint_minutes:
             checkpoint(states, progress)
             last_checkpoint = now
     return states, progress

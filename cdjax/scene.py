@@ -118,6 +118,10 @@ def _check_no_overlap(
         raise InputError(f"positions: sphere {k} penetrates the piston (piston.height = {piston.height}).")
 
 
+#: The solver options that are arrays of the scene's dtype (the others are static).
+_SOLVER_ARRAYS = ("dt", "relaxation", "overlap_correction")
+
+
 def make_scene(
     positions: Any,
     *,
@@ -170,54 +174,51 @@ def make_scene(
     check_detection(law, solver)
     dtype = solver.dtype.dtype
     _check_dtype(dtype)
-    x = _check_positions(positions)
-    n = x.shape[0]
-    r = _array("radius", radius, (n,), np.float64)
-    if np.any(r <= 0):
-        raise InputError(f"radius must be > 0, got min {r.min()}.")
-    box = _check_box(box, float(r.max()), solver.margin)
-    m = density * 4.0 / 3.0 * np.pi * r**3 if mass is None else _array("mass", mass, (n,), np.float64)
-    if np.any(m <= 0):
-        raise InputError(f"mass must be > 0, got min {np.min(m)}.")
+    x, r, m, box = _checked_spheres(positions, radius, mass, density, box, solver.margin)
     if piston is not None:
         piston = checked(piston, "piston")
         check_governor(piston.max_speed, piston.load, piston.mass, float(np.max(np.asarray(solver.dt))))
-    x[:, :2] = np.mod(x[:, :2], np.array(box))
     _check_no_overlap(x, r, box, floor, piston, overlap_tolerance)
+    n = len(x)
 
     def array(name: str, value: Any, shape: tuple[int, ...]) -> jnp.ndarray:
         return jnp.asarray(_array(name, value, shape, np.float64), dtype)
 
-    inertia = 0.4 * m * r**2
     model = Model(
         radius=jnp.asarray(r, dtype),
         inv_mass=jnp.asarray(1.0 / m, dtype),
-        inv_inertia=jnp.asarray(1.0 / inertia, dtype),
+        inv_inertia=jnp.asarray(1.0 / (0.4 * m * r**2), dtype),
         external_force=array("external_force", external_force, (n, 3)),
         external_torque=array("external_torque", external_torque, (n, 3)),
         law=law_as_arrays(law, dtype),
-        piston_inv_mass=jnp.asarray(0.0 if piston is None else 1.0 / piston.mass, dtype),
-        piston_load=jnp.asarray(0.0 if piston is None else piston.load, dtype),
-        piston_ramp_time=jnp.asarray(0.0 if piston is None else piston.ramp_time, dtype),
-        piston_max_speed=jnp.asarray(0.0 if piston is None else piston.max_speed, dtype),
+        **_piston_arrays(piston, dtype),
         solver=dataclasses.replace(
-            solver,
-            dt=jnp.asarray(solver.dt, dtype),
-            relaxation=jnp.asarray(solver.relaxation, dtype),
-            overlap_correction=jnp.asarray(solver.overlap_correction, dtype),
+            solver, **{k: jnp.asarray(getattr(solver, k), dtype) for k in _SOLVER_ARRAYS}
         ),
         box=box,
         floor=bool(floor),
         piston=piston is not None,
         rows=Rows.needed_by(law) if rows is None else rows,
     )
-    pos = jnp.asarray(x, dtype)
+    v, w = array("velocities", velocities, (n, 3)), array("angular_velocities", angular_velocities, (n, 3))
+    return model, _initial_state(model, jnp.asarray(x, dtype), v, w, piston)
+
+
+def _initial_state(
+    model: Model,
+    position: jnp.ndarray,
+    velocity: jnp.ndarray,
+    angular_velocity: jnp.ndarray,
+    piston: Piston | None,
+) -> State:
+    """The state at t = 0, with its first buffers (:func:`cdjax.buffers.allocate`)."""
+    dtype = position.dtype
     height = jnp.asarray(0.0 if piston is None else piston.height, dtype)
-    nbrs, contacts = buffers.allocate(model, pos, height)
-    state = State(
-        position=pos,
-        velocity=array("velocities", velocities, (n, 3)),
-        angular_velocity=array("angular_velocities", angular_velocities, (n, 3)),
+    nbrs, contacts = buffers.allocate(model, position, height)
+    return State(
+        position=position,
+        velocity=velocity,
+        angular_velocity=angular_velocity,
         piston_height=height,
         piston_velocity=jnp.asarray(0.0 if piston is None else piston.velocity, dtype),
         time=jnp.asarray(0.0, dtype),
@@ -225,4 +226,32 @@ def make_scene(
         contacts=contacts,
         neighbors=nbrs,
     )
-    return model, state
+
+
+def _checked_spheres(
+    positions: Any, radius: Any, mass: Any, density: float, box: tuple[float, float], margin: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[float, float]]:
+    """Validated centres (x, y wrapped into the box) [R], radii [R], masses [ρR³] and box
+    [R] of a scene (:func:`make_scene`'s arguments)."""
+    x = _check_positions(positions)
+    n = x.shape[0]
+    r = _array("radius", radius, (n,), np.float64)
+    if np.any(r <= 0):
+        raise InputError(f"radius must be > 0, got min {r.min()}.")
+    box = _check_box(box, float(r.max()), margin)
+    m = density * 4.0 / 3.0 * np.pi * r**3 if mass is None else _array("mass", mass, (n,), np.float64)
+    if np.any(m <= 0):
+        raise InputError(f"mass must be > 0, got min {np.min(m)}.")
+    x[:, :2] = np.mod(x[:, :2], np.array(box))
+    return x, r, m, box
+
+
+def _piston_arrays(piston: Piston | None, dtype: Any) -> dict[str, jnp.ndarray]:
+    """The model's piston fields (all zero without a piston)."""
+    values = (
+        (0.0, 0.0, 0.0, 0.0)
+        if piston is None
+        else (1.0 / piston.mass, piston.load, piston.ramp_time, piston.max_speed)
+    )
+    names = ("piston_inv_mass", "piston_load", "piston_ramp_time", "piston_max_speed")
+    return {k: jnp.asarray(v, dtype) for k, v in zip(names, values, strict=True)}

@@ -249,7 +249,6 @@ def advance(
     """
     if run.kind is Kind.COMPACTION and mesh is None:
         mesh = batch.scene_mesh(jax.devices()[:1])
-    out = run.config.output
 
     def checkpoint(states: State, progress: RunProgress) -> None:
         _save(run, states, progress)
@@ -259,13 +258,10 @@ def advance(
             stop = stack.enter_context(interruptible())
         run.save()
         run.states, run.progress = driver.run(
+            run.config,
             run.models,
             run.states,
             run.progress,
-            run.config.rest,
-            chunk=out.chunk,
-            series_every=out.series_every,
-            checkpoint_minutes=out.checkpoint_minutes,
             mesh=mesh,
             layout=layout,
             on_chunk=on_chunk,

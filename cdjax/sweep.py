@@ -26,10 +26,9 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from cdjax import batch, buffers, driver, io
@@ -315,40 +314,10 @@ def new_progress(config: SweepConfig, scenes: list[int] | None = None) -> SweepP
     return RunProgress(scenes=[Progress() for _ in indices], indices=indices)
 
 
-def run(
-    config: CompactionConfig,
-    models: Model,
-    states: State,
-    progress: SweepProgress,
-    *,
-    mesh: jax.sharding.Mesh | None = None,
-    layout: batch.Layout | None = None,
-    on_chunk: Callable[[State, SweepProgress, float], None] | None = None,
-    checkpoint: Callable[[State, SweepProgress], None] | None = None,
-    stop: Callable[[], bool] | None = None,
-) -> tuple[State, SweepProgress]:
-    """Advance every unfinished scene by ``output.chunk`` steps at a time until all are
-    blocked or at ``rest.max_time`` (``config``: the sweep's, or any compaction config
-    whose ``output`` and ``rest`` the batch shares) (:func:`cdjax.driver.run` on the batch; its
-    callbacks, for the whole batch).  Resuming is calling ``run`` again with the
-    checkpointed states and progress.  ``layout``: how each device runs its scenes
-    (default: the backend's, :func:`cdjax.batch.default_layout`).
-    """
-    out = config.output
-    return driver.run(
-        models,
-        states,
-        progress,
-        config.rest,
-        chunk=out.chunk,
-        series_every=out.series_every,
-        checkpoint_minutes=out.checkpoint_minutes,
-        mesh=mesh,
-        layout=layout,
-        on_chunk=on_chunk,
-        checkpoint=checkpoint,
-        stop=stop,
-    )
+#: Advance a sweep's (or any) stacked batch until every scene is blocked or at
+#: ``rest.max_time``: :func:`cdjax.driver.run`, with the sweep's config (or any compaction
+#: config whose ``output`` and ``rest`` the batch shares).
+run = driver.run
 
 
 #: Result arrays of a sweep, each of shape :attr:`SweepConfig.shape` (axes …, seeds);

@@ -200,26 +200,19 @@ def stage_cut(summary: dict) -> None:
     sweep_config, _ = sweep.read_config(SWEEP)
     rows = sweep.rows_of(sweep_config)
     configs = [sweep.scene_config(sweep_config, {"mu_t": t, "mu_n": n}, s) for t, n, s in CUT]
-    built = [compaction.build(c, rows=rows) for c in configs]
-    models = [m for m, _ in built]
-    states = buffers.share(models, [s for _, s in built])
-    stacked, states = batch.stack(models), batch.stack(states)
+    stacked, states = sweep.build_scenes(configs, [compaction.deposit(c) for c in configs], rows)
     progress = driver.scenes_of([driver.Progress() for _ in CUT])
-    out = sweep_config.output
     t0 = time.perf_counter()
-    states, progress = driver.run(
+    states, progress = sweep.run(
+        sweep_config,
         stacked,
         states,
         progress,
-        sweep_config.rest,
-        chunk=out.chunk,
-        series_every=out.series_every,
-        checkpoint_minutes=1e9,
         on_chunk=lambda s, pr, r: print(f"[cut] {pr.n_blocked}/{len(pr.scenes)} blocked", flush=True),
     )
     records = []
     for k, (p, label) in enumerate(zip(progress.scenes, CUT, strict=True)):
-        e_stop = float(porosity_of_height(models[k], p.series.piston_height[-1]))
+        e_stop = float(porosity_of_height(batch.take(stacked, k), p.series.piston_height[-1]))
         records.append(scene_record(sweep_config, p, label, e_stop))
     summary["cut"] = {"wall_s": time.perf_counter() - t0, "scenes": records}
     save(summary)

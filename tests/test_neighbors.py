@@ -97,16 +97,36 @@ def test_overflow_buffers_grown(overflow: dict) -> None:
     final, info = overflow["final"], overflow["info"]
     assert final.neighbors.idx.shape[1] >= 1  # grown from 0 slots
     assert final.contacts.capacity >= N_ROW + 1  # grown from 4 slots
-    # two re-allocations (neighbours at step 5, contacts at step 6), each followed by
-    # a new chunk; the callback sees the buffers after each
-    assert len(overflow["sizes"]) == 3
-    assert overflow["sizes"][0][0] >= 1 and overflow["sizes"][0][1] == 4
-    assert overflow["sizes"][1][1] >= N_ROW
+    # one re-allocation, at step 5: the list is rebuilt and with it the contact set sized
+    # as a fresh scene's (a slot per sphere at least), so the floor contacts of step 6
+    # fit; then a new chunk.  The callback sees the buffers after each chunk.
+    assert len(overflow["sizes"]) == 2
+    assert overflow["sizes"][0][0] >= 1 and overflow["sizes"][0][1] >= N_ROW + 1
     # exactly N_STEPS applied steps, none lost or repeated
     assert int(final.step) == N_STEPS
     assert float(final.time) == pytest.approx(N_STEPS * DT, abs=1e-12)
     assert np.asarray(info.n_contacts).shape == (N_STEPS,)
     assert not np.any(np.asarray(info.overflow))  # only applied steps are reported
+
+
+def test_contact_overflow_alone_grows_the_contact_set(overflow: dict) -> None:
+    """With an ample neighbour list, the 4 contact slots overflow when the 10 floor
+    contacts appear at step 6: the step is redone with a grown set, and the run is the
+    one with roomy buffers (contact for contact)."""
+    model, state = overflow["model"], overflow["state"]
+    sizes: list[int] = []
+    final, info = cdjax.advance(
+        model,
+        _with_contact_slots(model, state, 4),
+        N_STEPS,
+        callback=lambda s, _: sizes.append(s.contacts.capacity),
+    )
+    assert len(sizes) == 2 and sizes[0] >= N_ROW + 1  # one growth, then a new chunk
+    assert int(final.step) == N_STEPS
+    np.testing.assert_array_equal(np.asarray(info.n_contacts), np.asarray(overflow["info"].n_contacts))
+    np.testing.assert_allclose(
+        np.asarray(final.position), np.asarray(overflow["final"].position), rtol=0, atol=1e-12
+    )
 
 
 def test_overflow_contact_counts(overflow: dict) -> None:

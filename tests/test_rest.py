@@ -195,15 +195,8 @@ def test_bad_thresholds_are_rejected():
 
 def _run(model, state, rest: RestConfig, chunk: int = 250):
     progress = driver.scenes_of([driver.Progress()])
-    _, progress = driver.run(
-        batch.stack([model]),
-        batch.stack([state]),
-        progress,
-        rest,
-        chunk=chunk,
-        series_every=10,
-        checkpoint_minutes=60,
-    )
+    config = compaction.CompactionConfig(rest=rest, output=driver.OutputConfig(chunk=chunk))
+    _, progress = driver.run(config, batch.stack([model]), batch.stack([state]), progress)
     return progress.scenes[0]
 
 
