@@ -3,7 +3,7 @@
 Configuration (:class:`CompactionConfig`, TOML, strict), the scene built from a deposit,
 and the measurements of a blocked state.  The blocked-state criterion is
 :mod:`cdjax.rest`, the chunked run (progress, checkpoints, the stop) :mod:`cdjax.driver`.
-Saving a run and rebuilding one from its file (:func:`save`, :func:`resume`) are at the
+Saving a run and rebuilding one from its file (:func:`save`; :func:`cdjax.study.resume`) are at the
 end; the file format (HDF5) is :mod:`cdjax.io`'s.
 """
 
@@ -223,7 +223,7 @@ def save(
 ) -> dict[str, float]:
     """Write the run to the compaction file ``path`` (atomic; layout in :mod:`cdjax.io.run`):
     its final results if finished, else what it has so far, and the checkpoint that
-    :func:`resume` continues.  Returns the :func:`measurements` (stresses in units of p).
+    :func:`cdjax.study.resume` continues.  Returns the :func:`measurements` (stresses in units of p).
 
     ``initial``: the deposit (N, 3) [R]; ``config_text``: the config as given (TOML,
     stored as ``config_source``).  Raises :class:`~cdjax.errors.InputError` if ``path``'s

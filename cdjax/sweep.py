@@ -399,7 +399,7 @@ def save(
 ) -> dict[str, np.ndarray]:
     """Write the sweep to the sweep file ``path`` (atomic; layout in
     :func:`cdjax.io.write_sweep`): the :func:`results` so far, the series and the
-    checkpoint that :func:`resume` continues.  Returns the results (arrays of shape
+    checkpoint that :func:`cdjax.study.resume` continues.  Returns the results (arrays of shape
     :attr:`SweepConfig.shape`, stresses in units of each scene's p).  Raises
     :class:`~cdjax.errors.InputError` if ``path``'s folder does not exist."""
     res = results(config, models, states, progress, initial)

@@ -3,8 +3,7 @@
 This package only serialises: file formats, HDF5 groups, attributes and datasets, state
 arrays ↔ file.  It computes nothing and builds nothing: the run modules compute what is
 written (:func:`cdjax.compaction.save`, :func:`cdjax.sweep.save`, :func:`cdjax.fit.save`)
-and rebuild a run from what is read (:func:`cdjax.compaction.resume`,
-:func:`cdjax.sweep.resume`); the report and the pictures analyse what is read.  It
+and rebuild a run from what is read (:func:`cdjax.study.resume`); the report and the pictures analyse what is read.  It
 imports only :mod:`cdjax.config` (TOML text ↔ config dataclass), :mod:`cdjax.errors`
 and :mod:`cdjax.tolerances` — no JAX (states are converted with NumPy; a header being
 written imports JAX lazily to name the device).

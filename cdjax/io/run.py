@@ -113,7 +113,7 @@ def write_run(
 def read_run_checkpoint(path: str | Path, reader: str | None = None) -> Checkpoint:
     """The ``checkpoint/`` of the compaction file ``path`` (:func:`open_file`'s errors;
     :class:`~cdjax.errors.FileFormatError` if it is incomplete or from a cdjax without
-    contact travel).  :func:`cdjax.compaction.resume` rebuilds the run from it."""
+    contact travel).  :func:`cdjax.study.resume` rebuilds the run from it."""
     with open_file(path, "compaction", reader) as f:
         text = stored_config(f, "compaction")
         initial = np.asarray(require(f, "initial/positions", "compaction"))

@@ -173,7 +173,7 @@ def read_sweep_checkpoint(path: str | Path, reader: str | None = None) -> Checkp
     """The ``checkpoint/`` of the sweep file ``path`` (every scene it holds).
 
     :func:`open_file`'s errors, and :class:`~cdjax.errors.FileFormatError` if the file is a
-    results-only copy (:func:`results_only`) or incomplete.  :func:`cdjax.sweep.resume`
+    results-only copy (:func:`results_only`) or incomplete.  :func:`cdjax.study.resume`
     rebuilds the sweep from it."""
     with open_file(path, "sweep", reader) as f:
         if f.attrs.get("results_only", False):
