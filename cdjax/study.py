@@ -30,8 +30,10 @@ from cdjax import batch, buffers, compaction, driver, io, sweep
 from cdjax._pytree import replace
 from cdjax.compaction import CompactionConfig
 from cdjax.driver import RunProgress
+from cdjax.errors import InputError
 from cdjax.model import Model, State
 from cdjax.params import Rows
+from cdjax.rest import RestConfig
 from cdjax.sweep import SweepConfig
 
 
@@ -143,14 +145,14 @@ def batch_of(
     if run.path.exists():
         stored_labels, stored = io.read_batch(run.path)
         if stored_labels != list(labels):
-            from cdjax.errors import InputError
-
             raise InputError(f"{run.path} holds other scenes than this study's: move it away to start again.")
         run.states, run.progress = _restored(stored, models, states, configs[0].rest)
     return run
 
 
-def _restored(stored: io.Checkpoint, models: Model, fresh: State, rest: Any) -> tuple[State, RunProgress]:
+def _restored(
+    stored: io.Checkpoint, models: Model, fresh: State, rest: RestConfig
+) -> tuple[State, RunProgress]:
     """A checkpointed batch's stacked states and progress (``fresh``: the batch as built)."""
     states = compaction.restore_state(stored.state, fresh)
     progress = RunProgress(
