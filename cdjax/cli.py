@@ -21,12 +21,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from cdjax.errors import InputError
-from cdjax.hostdevices import DEVICE_FLAG, use_cpu_devices
+from cdjax.hostdevices import DEVICE_FLAG, join_processes, use_cpu_devices
 from cdjax.params import use_precision
 
 if TYPE_CHECKING:  # the commands import JAX's modules lazily (XLA_FLAGS, jax.distributed)
-    import numpy as np
-
     from cdjax import study
     from cdjax.driver import RunProgress
     from cdjax.model import State
@@ -106,33 +104,6 @@ CPU_DEVICES_HELP = (
 )
 
 
-def _part_path(path: str, process: int, n_processes: int) -> str:
-    """The file process ``process`` writes: ``path`` itself, or ``STEM.partPofN.h5``."""
-    if n_processes == 1:
-        return path
-    p = Path(path)
-    return str(p.with_name(f"{p.stem}.part{process}of{n_processes}{p.suffix}"))
-
-
-def _start_processes(args: argparse.Namespace) -> bool:
-    """Join ``jax.distributed`` when the parts run together (before anything starts JAX's
-    backend: importing jax-md does).  Returns whether they do."""
-    import jax
-
-    # with a coordinator, the parts gather their results at the end; without one, each
-    # part runs alone (a batch-queue array job, or one part per session) and `cdjax merge`
-    # combines the part files afterwards
-    if args.coordinator and args.num_processes == 1:
-        raise InputError("--coordinator needs --num-processes > 1.")
-    together = args.num_processes > 1 and bool(args.coordinator)
-    if together:
-        jax.config.update("jax_cpu_collectives_implementation", "gloo")
-        jax.distributed.initialize(
-            args.coordinator, num_processes=args.num_processes, process_id=args.process_id
-        )
-    return together
-
-
 def _sweep_run(args: argparse.Namespace, out: str) -> study.Run:
     """The new or resumed sweep part this process runs."""
     from cdjax import config as cfgmod
@@ -183,46 +154,23 @@ def _sweep_monitor(config: SweepConfig) -> Callable[[State, SweepProgress, float
     return show
 
 
-def _gather_parts(
-    config: SweepConfig,
-    text: str,
-    res: dict[str, np.ndarray],
-    wall_time: float,
-    combined: str,
-    n_proc: int,
-) -> dict[str, np.ndarray]:
-    """Process 0 writes the combined file of parts that ran together; every process
-    gets the merged results."""
-    import jax
-    import numpy as np
-    from jax.experimental import multihost_utils
-
-    from cdjax import io, sweep
-
-    gathered = {k: np.asarray(multihost_utils.process_allgather(v)) for k, v in res.items()}
-    res = sweep.merge([{k: v[p] for k, v in gathered.items()} for p in range(n_proc)], n_proc)
-    res = {k: v.astype(bool) if k in ("blocked", "finished") else v for k, v in res.items()}
-    wall = float(np.max(multihost_utils.process_allgather(np.asarray(wall_time))))
-    if jax.process_index() == 0:
-        parts = [Path(_part_path(combined, p, n_proc)).name for p in range(n_proc)]
-        io.write_merged_sweep(combined, config, text, res, wall, parts)
-    multihost_utils.sync_global_devices("cdjax sweep written")
-    return res
-
-
 def _sweep(args: argparse.Namespace) -> int:
     import jax
     import numpy as np
 
     n_proc, proc = args.num_processes, args.process_id
-    together = _start_processes(args)
+    if args.coordinator and n_proc == 1:
+        raise InputError("--coordinator needs --num-processes > 1.")
+    together = n_proc > 1 and bool(args.coordinator)
+    if together:  # with one, the parts gather their results at the end; else `cdjax merge`
+        join_processes(args.coordinator, n_proc, proc)
 
-    from cdjax import batch, study, sweep
+    from cdjax import batch, io, study, sweep
 
     combined = args.out or args.resume
     if not combined:
         raise InputError("give a CONFIG and --out FILE.h5 (or --resume FILE.h5).")
-    out = _part_path(combined, proc, n_proc)
+    out = io.part_path(combined, proc, n_proc)
     run = _sweep_run(args, out)
     c, g = run.config, run.config.sweep
     mesh = batch.scene_mesh(jax.local_devices())
@@ -249,7 +197,7 @@ def _sweep(args: argparse.Namespace) -> int:
         )
         return 0
     if together:
-        res = _gather_parts(c, run.text, res, progress.wall_time, combined, n_proc)
+        res = study.gather_parts(run, res, combined, n_proc)
     if not progress.finished:
         print(f"interrupted; resume with: cdjax sweep --resume {combined}")
         return 130
@@ -270,7 +218,7 @@ def _merge(args: argparse.Namespace) -> int:
     n = args.num_processes
     if n < 2:
         raise InputError(f"--num-processes {n}: merging needs the part files of a sweep split in 2 or more.")
-    parts = [_part_path(args.file, p, n) for p in range(n)]
+    parts = [io.part_path(args.file, p, n) for p in range(n)]
     if args.parts_dir:
         parts = [str(Path(args.parts_dir) / Path(q).name) for q in parts]
     missing = [q for q in parts if not Path(q).exists()]

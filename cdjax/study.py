@@ -273,6 +273,25 @@ def advance(
     return run.save()
 
 
+def gather_parts(
+    run: Run, results: dict[str, np.ndarray], combined: str | Path, n_processes: int
+) -> dict[str, np.ndarray]:
+    """The merged results of a sweep's parts that ran together (``jax.distributed``;
+    ``run`` is this process's part, ``results`` its :meth:`Run.save`'s); process 0 writes
+    the combined file ``combined``, naming the part files."""
+    from jax.experimental import multihost_utils
+
+    gathered = {k: np.asarray(multihost_utils.process_allgather(v)) for k, v in results.items()}
+    merged = sweep.merge([{k: v[p] for k, v in gathered.items()} for p in range(n_processes)], n_processes)
+    merged = {k: v.astype(bool) if k in ("blocked", "finished") else v for k, v in merged.items()}
+    wall = float(np.max(multihost_utils.process_allgather(np.asarray(run.progress.wall_time))))
+    if jax.process_index() == 0:
+        parts = [Path(io.part_path(combined, p, n_processes)).name for p in range(n_processes)]
+        io.write_merged_sweep(combined, run.config, run.text, merged, wall, parts)
+    multihost_utils.sync_global_devices("cdjax sweep written")
+    return merged
+
+
 def recompute_contacts(path: str | Path) -> dict[str, np.ndarray]:
     """:func:`cdjax.compaction.final_contacts` of the state checkpointed in the compaction
     file ``path``, for a file from a cdjax that did not store them (rebuilds the scene:
@@ -290,6 +309,7 @@ __all__ = [
     "Run",
     "advance",
     "batch_of",
+    "gather_parts",
     "interruptible",
     "new_compaction",
     "new_sweep",

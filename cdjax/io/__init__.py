@@ -3,10 +3,10 @@
 This package only serialises: file formats, HDF5 groups, attributes and datasets, state
 arrays ↔ file.  It computes nothing and builds nothing: the run modules compute what is
 written (:func:`cdjax.compaction.save`, :func:`cdjax.sweep.save`, :func:`cdjax.fit.save`)
-and rebuild a run from what is read (:func:`cdjax.study.resume`); the report and the pictures analyse what is read.  It
-imports only :mod:`cdjax.config` (TOML text ↔ config dataclass), :mod:`cdjax.errors`
-and :mod:`cdjax.tolerances` — no JAX (states are converted with NumPy; a header being
-written imports JAX lazily to name the device).
+and rebuild a run from what is read (:func:`cdjax.study.resume`); the report and the
+pictures analyse what is read.  It imports only :mod:`cdjax.config` (TOML text ↔ config
+dataclass), :mod:`cdjax.errors` and :mod:`cdjax.tolerances` — no JAX (states are
+converted with NumPy; a header being written imports JAX lazily to name the device).
 
 One module per file kind, all re-exported here (``from cdjax import io; io.read_run``):
 
@@ -58,6 +58,7 @@ from cdjax.io.sweep import (
     SweepData,
     SweepResults,
     SweepSeries,
+    part_path,
     read_sweep,
     read_sweep_checkpoint,
     read_sweep_results,
@@ -90,6 +91,7 @@ __all__ = [
     "check_writable",
     "config_from_text",
     "open_file",
+    "part_path",
     "read_batch",
     "read_config",
     "read_config_text",

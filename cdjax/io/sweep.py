@@ -46,6 +46,15 @@ if TYPE_CHECKING:  # annotations only: io imports no run module
 SWEEP_V1_AXES = ("mu_t", "mu_n")
 
 
+def part_path(path: str | Path, process: int, n_processes: int) -> str:
+    """The file part ``process`` of a sweep split over ``n_processes`` writes: ``path``
+    itself for one process, else ``STEM.partPofN.SUFFIX`` beside it."""
+    if n_processes == 1:
+        return str(path)
+    p = Path(path)
+    return str(p.with_name(f"{p.stem}.part{process}of{n_processes}{p.suffix}"))
+
+
 def write_sweep(
     path: str | Path,
     config: Any,
