@@ -137,27 +137,20 @@ def share(
 
     The batch takes the largest pair capacity, cell capacity and grid height of the
     scenes' lists (their own, built at their positions by :func:`allocate`, or with
-    ``rebuild`` lists built afresh at the current positions, e.g. after an overflow).  A
-    list whose grid already has that height only gets its new empty slots
-    (:func:`cdjax.neighbors.resized`); the others are built again with the shared spec.
+    ``rebuild`` lists built afresh at the current positions, e.g. after an overflow), and
+    each list gets the shared spec without being built again
+    (:func:`cdjax.neighbors.with_spec`): every scene's list is built once.
     The contact buffer holds the most contacts any scene has, with head room
     (:func:`contact_slots`, as for a single run).  The contact sets are kept (sorted by
     key), so warm starts survive.
     """
     pairs = list(zip(models, states, strict=True))
     own = [allocate_neighbors(m, s.position, s.piston_height) if rebuild else s.neighbors for m, s in pairs]
-    capacity = max(min_neighbor_capacity, *(nb.spec.capacity for nb in own))
-    cells = [nb.spec.cell_capacity for nb in own if nb.spec.cell_capacity is not None]
-    cell_capacity = max(cells) if cells else None
-    z_extent = max(nb.spec.z_extent for nb in own)
-    shared = [
-        neighbors.resized(nb, capacity, cell_capacity)
-        if nb.spec.z_extent == z_extent
-        else allocate_neighbors(
-            m, s.position, s.piston_height, capacity=capacity, z_extent=z_extent, cell_capacity=cell_capacity
-        )
-        for (m, s), nb in zip(pairs, own, strict=True)
-    ]
+    spec = neighbors.shared_spec([nb.spec for nb in own], min_neighbor_capacity)
+    # the tallest grid's list first: it registers the shared spec's template
+    tallest = max(range(len(own)), key=lambda k: own[k].spec.z_extent)
+    first = neighbors.with_spec(own[tallest], spec)
+    shared = [first if k == tallest else neighbors.with_spec(nb, spec) for k, nb in enumerate(own)]
     # (counted on the shared lists: one array shape for every scene, so the count's
     # operations compile once, not once per scene's own capacity)
     needed = max(

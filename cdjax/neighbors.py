@@ -154,27 +154,42 @@ def allocate(
     return Neighbors(nl.idx, nl.reference_position, nl.error.code, spec)
 
 
-def resized(nbrs: Neighbors, capacity: int, cell_capacity: int | None = None) -> Neighbors:
-    """``nbrs`` with ``capacity`` pair slots (at least its own; the new ones empty) and at
-    least ``cell_capacity`` slots per cell of its cell list, without rebuilding it: a
-    batch's shared sizes for a list already built at the scene's positions (the same
-    list :func:`allocate` would give with those sizes)."""
-    spec = nbrs.spec
-    if capacity < spec.capacity:
-        raise ValueError(f"cannot shrink a neighbour list from {spec.capacity} to {capacity} pair slots")
-    cells = spec.cell_capacity
-    if cells is not None and cell_capacity is not None:
-        cells = max(cells, cell_capacity)
-    new_spec = dataclasses.replace(spec, capacity=capacity, cell_capacity=cells)
-    if new_spec == spec:
+def with_spec(nbrs: Neighbors, spec: NeighborSpec) -> Neighbors:
+    """``nbrs`` under ``spec`` — at least its capacity, cell slots and grid height, the same
+    box, cutoff and skin — without rebuilding it: the pairs listed stay (new slots empty)
+    and ``spec``'s cell grid serves the next rebuild.  The pair set does not depend on the
+    grid (the metric filters every candidate), so this is the list :func:`allocate` would
+    build with ``spec``, up to the order of its pairs.  ``spec``'s template must exist (a
+    list was built or resized to it) unless only its capacity and cell slots differ.
+    """
+    own = nbrs.spec
+    if spec == own:
         return nbrs
+    same = (own.box, own.cutoff, own.skin) == (spec.box, spec.cutoff, spec.skin)
+    if not same or spec.capacity < own.capacity or spec.z_extent < own.z_extent:
+        raise ValueError(f"cannot give a neighbour list of {own} the spec {spec}")
     n = nbrs.reference_position.shape[0]
-    idx = jnp.concatenate([nbrs.idx, jnp.full((2, capacity - spec.capacity), n, nbrs.idx.dtype)], axis=1)
-    template = jmd_dataclasses.replace(
-        _TEMPLATES[spec], idx=idx, max_occupancy=capacity, cell_list_capacity=cells
+    idx = jnp.concatenate([nbrs.idx, jnp.full((2, spec.capacity - own.capacity), n, nbrs.idx.dtype)], axis=1)
+    if spec not in _TEMPLATES:
+        if spec.z_extent != own.z_extent:
+            raise ValueError(f"no neighbour list of the grid {spec} was built yet")
+        cells = spec.cell_capacity
+        template = jmd_dataclasses.replace(
+            _TEMPLATES[own], idx=idx, max_occupancy=spec.capacity, cell_list_capacity=cells
+        )
+        _TEMPLATES[spec] = template
+    return Neighbors(idx, nbrs.reference_position, nbrs.error, spec)
+
+
+def shared_spec(specs: list[NeighborSpec], min_capacity: int = 0) -> NeighborSpec:
+    """The smallest spec that holds every one of ``specs`` (the lists of a batch): the
+    largest capacity (at least ``min_capacity``), cell slots and grid height."""
+    cells = [s.cell_capacity for s in specs if s.cell_capacity is not None]
+    return dataclasses.replace(
+        max(specs, key=lambda s: s.z_extent),
+        capacity=max(min_capacity, *(s.capacity for s in specs)),
+        cell_capacity=max(cells) if cells else None,
     )
-    _TEMPLATES.setdefault(new_spec, template)
-    return Neighbors(idx, nbrs.reference_position, nbrs.error, new_spec)
 
 
 def z_extent_of(position: np.ndarray, radius: float, piston_height: float | None) -> float:

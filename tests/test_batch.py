@@ -166,3 +166,56 @@ def test_jit_cache_is_shared_by_equal_batches():
     before = batch.run_chunk._cache_size()
     batch.advance(models, states, [15, 3, 0], chunk=5)  # three chunks
     assert batch.run_chunk._cache_size() == before
+
+
+def test_shared_buffers_build_each_list_once_and_change_nothing(monkeypatch: pytest.MonkeyPatch):
+    """Deposits of different heights (cell grids 64 R and 88 R tall) get one shared
+    neighbour-list spec from the lists they were built with — no list is built again —
+    and the batch runs bitwise as with lists built afresh with that spec."""
+    from cdjax import compaction, neighbors
+    from cdjax import config as cfgmod
+
+    configs = [
+        cfgmod.load(
+            compaction.CompactionConfig,
+            "configs/quick.toml",
+            [f"scene.seed={seed}", "solver.dtype='float64'"],
+        )[0]
+        for seed in (4, 2)
+    ]
+    positions = [compaction.deposit(c) for c in configs]
+    built = [compaction.build(c, x) for c, x in zip(configs, positions, strict=True)]
+    assert [s.neighbors.spec.z_extent for _, s in built] == [64.0, 88.0]
+    calls = {"n": 0}
+    allocate = neighbors.allocate
+
+    def counted(*args: object, **kwargs: object) -> neighbors.Neighbors:
+        calls["n"] += 1
+        return allocate(*args, **kwargs)
+
+    monkeypatch.setattr(neighbors, "allocate", counted)
+    models = [m for m, _ in built]
+    shared = buffers.share(models, [s for _, s in built])
+    assert calls["n"] == 0
+    spec = shared[0].neighbors.spec
+    assert spec == shared[1].neighbors.spec and spec.z_extent == 88.0
+    monkeypatch.setattr(neighbors, "allocate", allocate)
+    fresh = [
+        replace(
+            s,
+            neighbors=buffers.allocate_neighbors(
+                m,
+                s.position,
+                s.piston_height,
+                capacity=spec.capacity,
+                z_extent=spec.z_extent,
+                cell_capacity=spec.cell_capacity,
+            ),
+        )
+        for m, s in zip(models, shared, strict=True)
+    ]
+    assert fresh[0].neighbors.spec == spec
+    stacked = batch.stack(models)
+    a, _ = batch.advance(stacked, batch.stack(shared), [600, 600], chunk=300)
+    b, _ = batch.advance(stacked, batch.stack(fresh), [600, 600], chunk=300)
+    np.testing.assert_array_equal(np.asarray(a.position), np.asarray(b.position))
