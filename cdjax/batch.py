@@ -28,9 +28,9 @@ Layout of the compiled chunk (:func:`run_chunk`):
     size bucket (:func:`bucket`) to bound the recompilations.
 
 :func:`advance` is the host-side driver: per-scene step budgets, round-robin balancing
-of the active scenes over the shards, and overflow handling as in
-:func:`cdjax.simulate.advance` (a step that overflows a buffer is not applied; the
-shared buffers grow and that scene redoes it; no contact is dropped).
+of the active scenes over the shards, and overflow handling (a step that overflows a
+buffer is not applied; the shared buffers grow, :func:`cdjax.buffers.grow`, and that
+scene redoes it; no contact is dropped).
 """
 
 from __future__ import annotations
@@ -298,7 +298,8 @@ def advance(
       chunk: steps per compiled chunk.
       mesh: device mesh of the batch axis (default :func:`scene_mesh`).  The batch is
         padded to a multiple of its size with frozen copies.
-      layout: how a device runs its scenes (default :func:`default_layout` of the mesh).
+      layout: how a device runs its scenes (default :func:`default_layout` of the mesh;
+        :attr:`Layout.MAP` for one scene per device, e.g. a single scene).
       callback: called after every chunk with the states and, per scene, that chunk's
         infos of applied steps.
 
@@ -310,9 +311,11 @@ def advance(
     if budget.shape != (size,) or np.any(budget < 0):
         raise ValueError(f"n_steps must be {size} non-negative step counts, got {budget!r}")
     mesh = scene_mesh() if mesh is None else mesh
-    layout = default_layout(mesh) if layout is None else Layout(layout)
     n_dev = mesh.devices.size
     padded = n_dev * math.ceil(size / n_dev)
+    if layout is None:  # one scene per device: nothing to vmap, and lax.cond skips the idle steps
+        layout = Layout.MAP if padded == n_dev else default_layout(mesh)
+    layout = Layout(layout)
     models_p = pad(models, padded)
     # a MAP chunk skips the steps past a scene's budget at no cost, so every call can run
     # one compiled length; under VMAP they would be computed and discarded

@@ -32,6 +32,7 @@ cohesion switch, whose bias is measured by the same study.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
 
@@ -289,15 +290,13 @@ def derivatives(
     """
     names = check_names(list(parameters))
     values = jnp.asarray([parameters[n] for n in names], model.solver.dt.dtype)
-    g = jacobian_function(names, n_steps, mode, checkpoint_every, every)
     if state.position.ndim == 3:
         mesh = batch.scene_mesh() if mesh is None else mesh
-        layout = batch.default_layout(mesh) if layout is None else layout
-        out, d, overflow = batch.map_padded(
-            jax.jit(batch.map_scenes(g, mesh, layout, 2)), (model, values), (state,), mesh
-        )
+        layout = batch.default_layout(mesh) if layout is None else batch.Layout(layout)
+        f = _compiled(names, n_steps, mode, checkpoint_every, every, mesh, layout)
+        out, d, overflow = batch.map_padded(f, (model, values), (state,), mesh)
     else:
-        out, d, overflow = jax.jit(g)(model, values, state)
+        out, d, overflow = _compiled(names, n_steps, mode, checkpoint_every, every)(model, values, state)
     if bool(np.any(np.asarray(overflow))):
         raise InputError(
             "a neighbour-list or contact buffer overflowed during the differentiated run; "
@@ -306,6 +305,22 @@ def derivatives(
         )
     per_name = {n: jax.tree_util.tree_map(lambda a, k=k: a[..., k], d) for k, n in enumerate(names)}
     return out, per_name
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled(
+    names: tuple[str, ...],
+    n_steps: int,
+    mode: str,
+    checkpoint_every: int | None,
+    every: int | None,
+    mesh: Mesh | None = None,
+    layout: batch.Layout | None = None,
+) -> Callable[..., tuple[Outcome, Outcome, Array]]:
+    """The jitted :func:`jacobian_function` (mapped over the scenes on ``mesh`` when
+    given), one per set of options, so that repeated calls compile once."""
+    g = jacobian_function(names, n_steps, mode, checkpoint_every, every)
+    return jax.jit(g if mesh is None else batch.map_scenes(g, mesh, layout, 2))
 
 
 __all__ = [

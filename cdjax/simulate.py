@@ -51,7 +51,6 @@ def advance(
         [n_steps],
         chunk=chunk,
         mesh=batch.scene_mesh(jax.devices()[:1]),
-        layout=batch.Layout.MAP,
         callback=None if callback is None else one,
     )
     return batch.take(states, 0), infos[0]

@@ -57,7 +57,7 @@ class Run:
       text: the config's TOML text as given (empty for a batch).
       models, states: the stacked scenes (a compaction is a batch of one).
       progress: every scene's progress.
-      initial: the deposits (N, 3) [R], one per scene (a sweep: one per seed it holds).
+      initial: the deposits (N, 3) [R], one per scene.
       labels: a batch's scene labels (``None`` otherwise).
     """
 
@@ -162,14 +162,16 @@ def _restored(
         indices=list(range(len(stored.scenes))) if stored.indices is None else stored.indices,
         wall_time=stored.wall_time,
     )
-    # the lists are built afresh at the restored positions, at least as large as stored
+    # the lists built afresh at the restored positions (at least as large as stored: the
+    # pair set, not the list's size, decides the contacts); the contact sets as stored,
+    # since one of another size would sum in another order
     shared = buffers.share(
         batch.unstack(models),
         batch.unstack(states),
         min_neighbor_capacity=stored.state.neighbor_capacity,
         rebuild=True,
     )
-    return batch.stack(shared), progress
+    return replace(batch.stack(shared), contacts=states.contacts), progress
 
 
 def resume(path: str | Path, kind: Kind) -> Run:
@@ -252,13 +254,15 @@ def advance(
     if run.kind is Kind.COMPACTION and mesh is None:
         mesh = batch.scene_mesh(jax.devices()[:1])
 
+    saved: dict[str, Any] = {}
+
     def checkpoint(states: State, progress: RunProgress) -> None:
-        _save(run, states, progress)
+        saved["results"] = _save(run, states, progress)
 
     with contextlib.ExitStack() as stack:
         if stop is None:
             stop = stack.enter_context(interruptible())
-        run.save()
+        checkpoint(run.states, run.progress)
         run.states, run.progress = driver.run(
             run.config,
             run.models,
@@ -270,6 +274,8 @@ def advance(
             checkpoint=checkpoint,
             stop=stop,
         )
+    if not run.finished:  # stopped: the driver's checkpoint at the stop is the file
+        return saved["results"]
     return run.save()
 
 

@@ -111,21 +111,18 @@ def stage_runs(summary: dict) -> None:
             continue
         config, text = cfgmod.load(compaction.CompactionConfig, ROOT / "configs" / cfg, overrides)
         use_precision(config.solver.dtype)
-        initial = compaction.deposit(config)
-        model, state = compaction.build(config, initial)
-        path = RUNS / f"{name}.h5"
+        run = study.new_compaction(config, text, RUNS / f"{name}.h5")
         t0 = time.perf_counter()
-        state, progress = compaction.run(
-            config,
-            model,
-            state,
-            compaction.Progress(),
+        res = study.advance(
+            run,
             on_chunk=lambda s, p, r, name=name: print(
-                f"[{name}] t = {p.series.time[-1]:.0f} τ E = {p.series.porosity[-1]:.5f}", flush=True
+                f"[{name}] t = {p.scenes[0].series.time[-1]:.0f} τ E = {p.scenes[0].series.porosity[-1]:.5f}",
+                flush=True,
             ),
         )
         wall = time.perf_counter() - t0
-        res = compaction.save(path, config, text, model, initial, state, progress)
+        model, state = study.scene(run)
+        progress = run.progress.scenes[0]
         series = progress.series.arrays()
         t_stop = progress.steps * float(model.solver.dt)
         freeze = freeze_time(series, res["porosity"])

@@ -28,11 +28,11 @@ def bisection(
     the target is not bracketed by the ends (unreachable).
     """
     upper = config.fit.upper if upper is None else upper
-    evaluate, states = objective.prepared(config, (group,), derivative=False)
+    evaluate, scenes = objective.prepared(config, (group,), derivative=False)
     history: list[tuple[float, float]] = []
 
     def mean_at(x: float) -> float:
-        e = float(np.mean(evaluate(np.array([x]), states)[0]))
+        e = float(np.mean(evaluate(np.array([x]), scenes)[0]))
         history.append((x, e))
         return e - targets.porosity
 

@@ -15,7 +15,6 @@ from cdjax.fit.residuals import Determination, Step, determination, loss, met, s
 from cdjax.fit.results import FitResult
 from cdjax.fit.settings import FitConfig, FitSettings, Targets, targets_of
 from cdjax.fit.steps import STOPS, rule_for
-from cdjax.model import State
 
 
 def fit(
@@ -34,8 +33,8 @@ def fit(
     """
     targets.validate()
     settings = config.fit
-    evaluate, states = objective.prepared(config, groups)
-    evaluated = functools.partial(_evaluated, evaluate, states, targets, settings)
+    evaluate, scenes = objective.prepared(config, groups)
+    evaluated = functools.partial(_evaluated, evaluate, scenes, targets, settings)
     values = np.array(
         [getattr(config.law, g[0]) for g in groups] if start is None else start, dtype=np.float64
     )
@@ -80,8 +79,8 @@ def fit(
 
 
 def _evaluated(
-    evaluate: Callable[[np.ndarray, State], tuple[np.ndarray, ...]],
-    states: State,
+    evaluate: Callable[[np.ndarray, objective.Scenes], tuple[np.ndarray, ...]],
+    scenes: objective.Scenes,
     targets: Targets,
     settings: FitSettings,
     at: np.ndarray,
@@ -90,7 +89,7 @@ def _evaluated(
     combined over the seeds (``fit.seed_average``), the loss and its gradient."""
     average = np.median if settings.seed_average == "median" else np.mean
     t0 = time.perf_counter()
-    e, s, de, ds = evaluate(at, states)
+    e, s, de, ds = evaluate(at, scenes)
     step = Step(
         values=at.copy(),
         porosity=e,

@@ -35,7 +35,7 @@ def write_batch(
 
     Layout: attributes ``format`` ("cdjax.batch"), ``cdjax_version``, ``status``;
     dataset ``labels`` (B strings); ``initial/positions`` (B, N, 3) [R]; ``series/scene_BBB/``;
-    ``checkpoint/`` as in a sweep file (:func:`write_sweep`).
+    ``checkpoint/`` as in a sweep file (:func:`cdjax.io.write_sweep`).
     """
     with atomic_h5(path) as f:
         f.attrs["format"] = BATCH_FORMAT
