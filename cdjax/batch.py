@@ -117,6 +117,10 @@ def batch_size(tree: object) -> int:
 
 
 def _permute(tree: T, order: np.ndarray) -> T:
+    """The scenes ``order`` of a stacked batch (the batch itself for the identity: a
+    gather per leaf costs a dispatch, per chunk, that a single scene need not pay)."""
+    if np.array_equal(order, np.arange(batch_size(tree))):
+        return tree
     index = jnp.asarray(order)
     return jax.tree_util.tree_map(lambda a: a[index], tree)
 
@@ -321,8 +325,7 @@ def advance(
     # one compiled length; under VMAP they would be computed and discarded
     length = chunk if layout is Layout.MAP else int(max(1, min(chunk, int(budget.max(initial=0)))))
     done = np.zeros(size, np.int64)
-    empty = empty_info(take(models, 0), take(states, 0))
-    pieces: list[list[StepInfo]] = [[empty] for _ in range(size)]
+    pieces: list[list[StepInfo]] = [[] for _ in range(size)]
     while np.any(done < budget):
         todo = np.zeros(padded, np.int64)
         todo[:size] = np.minimum(length, budget - done)
@@ -348,6 +351,9 @@ def advance(
             states = buffers.grow(unstack(models), states, failed)
         if callback is not None:
             callback(states, chunk_infos)
+    if not any(pieces):  # nothing to do: no chunk ran
+        empty = empty_info(take(models, 0), take(states, 0))
+        return states, [empty for _ in range(size)]
     return states, [_concat(p) for p in pieces]
 
 
