@@ -31,6 +31,18 @@ if TYPE_CHECKING:  # the commands import JAX's modules lazily (XLA_FLAGS, jax.di
     from cdjax.sweep import SweepConfig, SweepProgress
 
 
+def _refuse_existing(path: str, overwrite: bool, resume: str | None = None) -> None:
+    """One line, and nothing written, if a command would replace the file at ``path``
+    without ``--overwrite``; an unfinished run is pointed at ``resume`` (its command)."""
+    from cdjax import io
+
+    found = io.existing(path)
+    if found is None or overwrite:
+        return
+    how = f"continue it with `{resume}`, or " if resume and found.unfinished else ""
+    raise InputError(f"{path} holds {found}: {how}give --overwrite to replace it, or write elsewhere.")
+
+
 def _compact(args: argparse.Namespace) -> int:
     import jax
 
@@ -42,6 +54,8 @@ def _compact(args: argparse.Namespace) -> int:
             raise InputError("--resume continues a run with its stored config: give no CONFIG or --set.")
         use_precision(compaction.read_config(args.resume, "`cdjax compact --resume`")[0].solver.dtype)
         io.check_writable(args.out or args.resume)
+        if args.out and Path(args.out).resolve() != Path(args.resume).resolve():
+            _refuse_existing(args.out, args.overwrite)
         run = study.resume(args.resume, study.Kind.COMPACTION)
         run.path = Path(args.out or args.resume)
         steps = run.progress.scenes[0].steps
@@ -51,8 +65,9 @@ def _compact(args: argparse.Namespace) -> int:
             raise InputError("give a CONFIG and --out FILE.h5 (or --resume FILE.h5).")
         config, text = cfgmod.load(compaction.CompactionConfig, args.config, args.set)
         io.check_writable(args.out)
+        _refuse_existing(args.out, args.overwrite, f"cdjax compact --resume {args.out}")
         use_precision(config.solver.dtype)
-        run = study.new_compaction(config, text, args.out)
+        run = study.new_compaction(config, text, args.out, overwrite=True)
     c = run.config
     print(
         f"cdjax compact: N = {c.scene.n_particles}, box {c.scene.box[0]}x{c.scene.box[1]} R, "
@@ -84,7 +99,8 @@ def _compact(args: argparse.Namespace) -> int:
         print(f"rest criterion at t = {progress.verdict.time:.1f} τ: {progress.verdict.summary(c.rest)}")
     print(
         f"{status}: porosity {results['porosity']:.4f}, sigma_zz/p {results['sigma_zz']:.3f} "
-        f"(+ {results['sigma_zz_plus']:.3f}, - {results['sigma_zz_minus']:.3f}), coordination "
+        f"(compressive {results['sigma_zz_plus']:+.3f}, tensile {results['sigma_zz_minus']:+.3f}), "
+        f"coordination "
         f"{results['coordination']:.3f}, t = {results['sim_time']:.1f} τ, {progress.steps} steps, "
         f"wall {progress.wall_time:.1f} s -> {run.path}"
     )
@@ -102,6 +118,12 @@ def _rest_state(progress: object, rest: object) -> str:
 CPU_DEVICES_HELP = (
     f"CPU devices for the batch (default: one per core; ignored if XLA_FLAGS has {DEVICE_FLAG})"
 )
+
+
+def _sweep_resume_command(combined: str, n_proc: int, proc: int) -> str:
+    """The command that continues this process's part of a sweep."""
+    part = f" --num-processes {n_proc} --process-id {proc}" if n_proc > 1 else ""
+    return f"cdjax sweep --resume {combined}{part}"
 
 
 def _sweep_run(args: argparse.Namespace, out: str) -> study.Run:
@@ -123,7 +145,9 @@ def _sweep_run(args: argparse.Namespace, out: str) -> study.Run:
     use_precision(config.solver.dtype)
     scenes = sweep.owned(config, args.process_id, args.num_processes)
     io.check_writable(out)
-    return study.new_sweep(config, text, out, scenes)
+    resume = _sweep_resume_command(args.out, args.num_processes, args.process_id)
+    _refuse_existing(out, args.overwrite, resume)
+    return study.new_sweep(config, text, out, scenes, overwrite=True)
 
 
 def _sweep_monitor(config: SweepConfig) -> Callable[[State, SweepProgress, float], None]:
@@ -187,9 +211,8 @@ def _sweep(args: argparse.Namespace) -> int:
     res = study.advance(run, mesh=mesh, on_chunk=_sweep_monitor(c))
     progress = run.progress
     if n_proc > 1 and not together:
-        part = f"--num-processes {n_proc} --process-id {proc}"
         if not progress.finished:
-            print(f"interrupted; resume with: cdjax sweep --resume {combined} {part}")
+            print(f"interrupted; resume with: {_sweep_resume_command(combined, n_proc, proc)}")
             return 130
         print(
             f"part {proc} of {n_proc} finished -> {out}; "
@@ -199,7 +222,7 @@ def _sweep(args: argparse.Namespace) -> int:
     if together:
         res = study.gather_parts(run, res, combined, n_proc)
     if not progress.finished:
-        print(f"interrupted; resume with: cdjax sweep --resume {combined}")
+        print(f"interrupted; resume with: {_sweep_resume_command(combined, 1, 0)}")
         return 130
     blocked = int(np.sum(res["blocked"]))
     first = sweep.points(c)[0].describe(seed=False) or "no axes"
@@ -225,6 +248,7 @@ def _merge(args: argparse.Namespace) -> int:
     if missing:
         raise InputError(f"missing part files: {', '.join(missing)}")
     io.check_writable(args.file)
+    _refuse_existing(args.file, args.overwrite)
     res = sweep.merge_files(args.file, parts)
     print(
         f"merged {n} parts -> {args.file}: {int(np.sum(res['blocked']))}/{res['blocked'].size} blocked, "
@@ -236,6 +260,7 @@ def _merge(args: argparse.Namespace) -> int:
 def _slim(args: argparse.Namespace) -> int:
     from cdjax import io
 
+    _refuse_existing(args.out, args.overwrite)
     io.results_only(args.file, args.out)
     print(f"{args.file} -> {args.out} ({Path(args.out).stat().st_size / 2**20:.1f} MiB)")
     return 0
@@ -252,6 +277,7 @@ def _fit(args: argparse.Namespace) -> int:
     targets = fit.Targets(porosity=args.target_porosity, sigma_zz_plus=args.target_sigma_plus)
     targets.validate()
     io.check_writable(args.out)
+    _refuse_existing(args.out, args.overwrite)
     use_precision(config.solver.dtype)
     f = config.fit
     print(
@@ -296,6 +322,12 @@ def _render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _overwrite_flag(command: argparse.ArgumentParser) -> None:
+    command.add_argument(
+        "--overwrite", action="store_true", help="replace an existing output file (refused otherwise)"
+    )
+
+
 def _parser() -> argparse.ArgumentParser:
     """The command line's parser: one subcommand per command, each with its function."""
     parser = argparse.ArgumentParser(prog="cdjax", description=__doc__)
@@ -311,6 +343,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     compact.add_argument("--out", help="result file (HDF5)")
     compact.add_argument("--resume", metavar="FILE", help="continue the run stored in FILE")
+    _overwrite_flag(compact)
     compact.set_defaults(func=_compact)
     sw = sub.add_parser(
         "sweep", help="a porosity sweep over a grid of law/load parameters as one batched program"
@@ -319,6 +352,7 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     sw.add_argument("--out", help="result file (HDF5)")
     sw.add_argument("--resume", metavar="FILE", help="continue the sweep stored in FILE")
+    _overwrite_flag(sw)
     sw.add_argument("--cpu-devices", type=int, default=0, help=CPU_DEVICES_HELP)
     sw.add_argument(
         "--coordinator",
@@ -334,10 +368,12 @@ def _parser() -> argparse.ArgumentParser:
     mg.add_argument(
         "--parts-dir", help="folder of the part files (default: FILE's); e.g. results-only copies"
     )
+    _overwrite_flag(mg)
     mg.set_defaults(func=_merge)
     sl = sub.add_parser("slim", help="results-only copy of a sweep file (no checkpoint; for archiving)")
     sl.add_argument("file", help="sweep file (HDF5)")
     sl.add_argument("--out", required=True, help="the copy (HDF5)")
+    _overwrite_flag(sl)
     sl.set_defaults(func=_slim)
     ft = sub.add_parser("fit", help="fit friction thresholds to a target porosity (autodiff + optax)")
     ft.add_argument("config", help="TOML config with a [fit] section, e.g. configs/fit-small.toml")
@@ -352,6 +388,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     ft.add_argument("--out", required=True, help="result file (HDF5), rewritten after every step")
     ft.add_argument("--cpu-devices", type=int, default=0, help=CPU_DEVICES_HELP)
+    _overwrite_flag(ft)
     ft.set_defaults(func=_fit)
     rep_ = sub.add_parser("report", help="points, Fig. 5, Table 1, additivity, summary.json of a sweep")
     rep_.add_argument(

@@ -94,8 +94,22 @@ def _save(run: Run, states: State, progress: RunProgress) -> Any:
     return None
 
 
-def new_compaction(config: CompactionConfig, text: str, path: str | Path) -> Run:
-    """A compaction from its deposit (``text``: the config's TOML, stored in the file)."""
+def _refuse_existing(path: str | Path, overwrite: bool, kind: Kind) -> None:
+    """Raise :class:`~cdjax.errors.InputError` if a run would write over a file at
+    ``path`` and ``overwrite`` is false (a finished result is one typo from loss)."""
+    found = io.existing(path)
+    if found is None or overwrite:
+        return
+    how = f"study.resume({str(path)!r}, Kind.{kind.name}) continues it, " if found.unfinished else ""
+    raise InputError(f"{path} holds {found}: {how}overwrite=True replaces it.")
+
+
+def new_compaction(config: CompactionConfig, text: str, path: str | Path, *, overwrite: bool = False) -> Run:
+    """A compaction from its deposit (``text``: the config's TOML, stored in the file).
+
+    Raises :class:`~cdjax.errors.InputError` if ``path`` exists, unless ``overwrite``
+    (the file is replaced at the run's first checkpoint, atomically)."""
+    _refuse_existing(path, overwrite, Kind.COMPACTION)
     initial = compaction.deposit(config)
     model, state = compaction.build(config, initial)
     return Run(
@@ -110,8 +124,18 @@ def new_compaction(config: CompactionConfig, text: str, path: str | Path) -> Run
     )
 
 
-def new_sweep(config: SweepConfig, text: str, path: str | Path, scenes: list[int] | None = None) -> Run:
-    """A sweep's scenes (all, or the numbers ``scenes``: one part of a split sweep)."""
+def new_sweep(
+    config: SweepConfig,
+    text: str,
+    path: str | Path,
+    scenes: list[int] | None = None,
+    *,
+    overwrite: bool = False,
+) -> Run:
+    """A sweep's scenes (all, or the numbers ``scenes``: one part of a split sweep).
+
+    Raises :class:`~cdjax.errors.InputError` if ``path`` exists, unless ``overwrite``."""
+    _refuse_existing(path, overwrite, Kind.SWEEP)
     models, states, initial = sweep.build_sweep(config, scenes=scenes)
     return Run(
         Kind.SWEEP, Path(path), config, text, models, states, sweep.new_progress(config, scenes), initial

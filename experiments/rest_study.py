@@ -111,7 +111,8 @@ def stage_runs(summary: dict) -> None:
             continue
         config, text = cfgmod.load(compaction.CompactionConfig, ROOT / "configs" / cfg, overrides)
         use_precision(config.solver.dtype)
-        run = study.new_compaction(config, text, RUNS / f"{name}.h5")
+        # a run not in the summary did not finish: start it again
+        run = study.new_compaction(config, text, RUNS / f"{name}.h5", overwrite=True)
         t0 = time.perf_counter()
         res = study.advance(
             run,

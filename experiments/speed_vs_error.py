@@ -38,6 +38,7 @@ import numpy as np
 import cdjax
 from cdjax import batch, compaction, io, study, sweep
 from cdjax import config as cfgmod
+from cdjax.params import use_precision
 from cdjax.statistics import mean_sem
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -415,6 +416,7 @@ def main(argv: list[str] | None = None) -> int:
         "--cut", nargs="*", metavar="NAME", help="end these interrupted runs of --scene (cut_variant)"
     )
     args = parser.parse_args(argv)
+    use_precision("float64")  # the reference and most variants; a float32 variant says so itself
     for name in args.cut or []:
         cut_variant(args.scene, name)
     OUT.mkdir(parents=True, exist_ok=True)

@@ -239,6 +239,89 @@ def test_fit_bad_config_and_output(capsys, tmp_path):
     fails(capsys, ["fit", FIT, *args, "--out", tmp_path / "no" / "f.h5"], "f.h5", "does not exist")
 
 
+# --- no finished result lost -----------------------------------------------------------
+
+
+class _StartedError(Exception):
+    """Raised by a stand-in for a run's constructor: the command got past its checks."""
+
+
+def result_file(path: Path, fmt: str, status: str) -> Path:
+    h5(path, fmt)
+    with h5py.File(path, "a") as f:
+        f.attrs["status"] = status
+    return path
+
+
+def refused_and_kept(capsys, argv: list, path: Path, *names: str) -> None:
+    """The command refuses with one line naming ``names``; ``path`` is byte for byte kept."""
+    before = path.read_bytes()
+    fails(capsys, argv, path, "--overwrite", *names)
+    assert path.read_bytes() == before
+    assert not path.with_name(path.name + ".tmp").exists()
+
+
+@pytest.fixture
+def no_runs(monkeypatch):
+    """A command that passes its checks raises _StartedError instead of running."""
+    from cdjax import study
+
+    def start(*args, **kwargs):
+        raise _StartedError(kwargs)
+
+    monkeypatch.setattr(study, "new_compaction", start)
+    monkeypatch.setattr(study, "new_sweep", start)
+    return start
+
+
+def test_compact_keeps_an_existing_result(capsys, tmp_path, no_runs):
+    out = result_file(tmp_path / "quick.h5", "cdjax.compaction", "blocked")
+    refused_and_kept(capsys, ["compact", QUICK, "--out", out], out, "a finished compaction (blocked)")
+    unfinished = result_file(tmp_path / "half.h5", "cdjax.compaction", "interrupted")
+    refused_and_kept(
+        capsys, ["compact", QUICK, "--out", unfinished], unfinished, f"cdjax compact --resume {unfinished}"
+    )
+    notes = text(tmp_path / "notes.h5")
+    refused_and_kept(capsys, ["compact", QUICK, "--out", notes], notes, "not a cdjax result")
+    # a resumed run written elsewhere keeps what is there too
+    refused_and_kept(capsys, ["compact", "--resume", unfinished, "--out", out], out, "finished")
+    with pytest.raises(_StartedError) as started:
+        main(["compact", QUICK, "--out", str(out), "--overwrite"])
+    assert started.value.args[0] == {"overwrite": True}
+
+
+def test_sweep_keeps_an_existing_result(capsys, tmp_path, no_runs):
+    out = result_file(tmp_path / "s.h5", "cdjax.sweep/2", "finished")
+    refused_and_kept(capsys, ["sweep", SWEEP, "--out", out], out, "a finished sweep (finished)")
+    part = result_file(tmp_path / "s.part1of2.h5", "cdjax.sweep/2", "running")
+    argv = ["sweep", SWEEP, "--out", out, "--num-processes", "2", "--process-id", "1"]
+    refused_and_kept(capsys, argv, part, f"cdjax sweep --resume {out} --num-processes 2 --process-id 1")
+    with pytest.raises(_StartedError):
+        main([str(a) for a in [*argv, "--overwrite"]])
+
+
+def test_fit_merge_and_slim_keep_an_existing_result(capsys, tmp_path):
+    out = result_file(tmp_path / "f.h5", "cdjax.fit", "converged")
+    args = ["fit", FIT, "--target-porosity", "0.6", "--free", "mu_t", "--out", out]
+    refused_and_kept(capsys, args, out, "a finished fit (converged)")
+    combined = result_file(tmp_path / "s.h5", "cdjax.sweep/2", "finished")
+    fake_sweep(tmp_path / "s.part0of2.h5")
+    fake_sweep(tmp_path / "s.part1of2.h5")
+    refused_and_kept(capsys, ["merge", combined, "--num-processes", "2"], combined, "finished sweep")
+    refused_and_kept(capsys, ["slim", tmp_path / "s.part0of2.h5", "--out", combined], combined, "sweep")
+
+
+def test_study_keeps_an_existing_result(tmp_path):
+    from cdjax import compaction, study
+    from cdjax import config as cfgmod
+    from cdjax.errors import InputError
+
+    config, config_text = cfgmod.load(compaction.CompactionConfig, QUICK, [])
+    out = result_file(tmp_path / "run.h5", "cdjax.compaction", "interrupted")
+    with pytest.raises(InputError, match=r"unfinished compaction .*study.resume.*overwrite=True"):
+        study.new_compaction(config, config_text, out)
+
+
 # --- report ---------------------------------------------------------------------------
 
 

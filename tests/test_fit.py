@@ -246,7 +246,8 @@ def test_determination_maps_the_objectives_sampling_error_through_the_jacobian()
     assert d.sem == pytest.approx([sem_e / 0.1, sem_s / 2.0])
     assert d.worst == pytest.approx(max(sem_e / 0.1, sem_s / 2.0))
     status, message, _ = fit.loop._verdict((("mu_t",), ("mu_n",)), st, targets, settings)
-    assert status == "converged" and f"mu_t ± {sem_e / 0.1:.2g}" in message  # 0.035, 0.029 < 0.1
+    # 0.035, 0.029 < 0.1
+    assert status == "converged" and f"mu_t = {st.values[0]:.4f} ± {sem_e / 0.1:.2g}" in message
     # correlated scatter (the same deposits are loose in both): the error of a
     # combination that cancels it shrinks
     corr = dataclasses.replace(st, sigma_zz_plus=1.4 + 0.1 * np.array([-1.0, 1.0, -1.0, 1.0]))
@@ -269,11 +270,12 @@ def test_determination_maps_the_objectives_sampling_error_through_the_jacobian()
     # one free value: converged with its error (SEM / slope) in the message
     single = dataclasses.replace(_step(0.2, 0.70, 0.5), porosity=0.70 + 0.01 * np.array([-1.0, 1.0]))
     status, message, _ = fit.loop._verdict((("mu_t",),), single, fit.Targets(porosity=0.70), settings)
-    assert status == "converged" and f"mu_t ± {0.01 / 0.5:.2g} " in message
+    assert status == "converged" and f"fitted mu_t = 0.2000 ± {0.01 / 0.5:.2g} " in message
     # one deposit: the sampling error is unknown, not zero
     lone = dataclasses.replace(single, porosity=np.array([0.70]), sigma_zz_plus=np.zeros(1))
     assert fit.determination(lone, fit.Targets(porosity=0.70)).reason == "unknown"
-    assert "unknown" in fit.loop._verdict((("mu_t",),), lone, fit.Targets(porosity=0.70), settings)[1]
+    message = fit.loop._verdict((("mu_t",),), lone, fit.Targets(porosity=0.70), settings)[1]
+    assert "fitted mu_t = 0.2000 (sampling error unknown" in message
 
 
 SHARDED_FIT = textwrap.dedent(
@@ -400,7 +402,7 @@ def test_one_value_fit_reports_its_error_from_the_secant() -> None:
         (("mu_t",),), history[-1], fit.Targets(porosity=0.72), settings, history
     )
     assert status == "converged" and "secant Jacobian" in message
-    error = float(message.split("mu_t ± ")[1].split(" ")[0])
+    error = float(message.split("mu_t = ")[1].split(" ± ")[1].split(" ")[0])
     assert 0.004 < error < 0.012
 
 

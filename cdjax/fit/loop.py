@@ -176,6 +176,7 @@ def _verdict(
     d = determination(step, targets, secant)
     source = " (secant Jacobian)" if secant is not None else " (pathwise Jacobian)"
     names = [",".join(g) for g in groups]
+    fitted = ", ".join(f"{n} = {v:.4f}" for n, v in zip(names, step.values, strict=True))
     met_ = f"mean porosity {step.mean:.4f} ± {step.sem:.4f} (sem)"
     if targets.sigma_zz_plus is not None:
         met_ += f", sigma+ {float(np.mean(step.sigma_zz_plus)):.3f} ± {step.sigma_sem:.3f} p"
@@ -202,10 +203,12 @@ def _verdict(
             d,
         )
     if d.reason == "":
-        errors = ", ".join(f"{n} ± {e:.2g}" for n, e in zip(names, d.sem, strict=True))
-        return "converged", f"target met: {met_}; fitted values {errors} (sampling error{source})", d
+        values = ", ".join(
+            f"{n} = {v:.4f} ± {e:.2g}" for n, v, e in zip(names, step.values, d.sem, strict=True)
+        )
+        return "converged", f"target met: {met_}; fitted {values} (sampling error{source})", d
     why = "with fewer than 2 deposits" if d.reason == "unknown" else "without a usable derivative"
-    return "converged", f"target met: {met_}; sampling error of the fitted values unknown ({why})", d
+    return "converged", f"target met: {met_}; fitted {fitted} (sampling error unknown: {why})", d
 
 
 __all__ = ["fit"]

@@ -11,7 +11,8 @@ converted with NumPy; a header being written imports JAX lazily to name the devi
 One module per file kind, all re-exported here (``from cdjax import io; io.read_run``):
 
 * :mod:`cdjax.io.common` — the kinds and formats (:data:`KINDS`), :func:`open_file`,
-  :func:`atomic_h5`, the header, the stored config, :func:`read_status`;
+  :func:`atomic_h5`, the header, the stored config, :func:`read_status`,
+  :func:`existing` (what a run would write over);
 * :mod:`cdjax.io.checkpoint` — states, progress and batch checkpoints (what a resume
   reads), shared by the run, sweep and batch files;
 * :mod:`cdjax.io.run` — compaction files (layout in its docstring);
@@ -41,9 +42,12 @@ from cdjax.io.common import (
     KINDS,
     OLDER_FORMATS,
     SWEEP_FORMAT,
+    UNFINISHED,
+    Existing,
     atomic_h5,
     check_writable,
     config_from_text,
+    existing,
     open_file,
     read_config,
     read_config_text,
@@ -77,7 +81,9 @@ __all__ = [
     "OLDER_FORMATS",
     "SWEEP_FORMAT",
     "SWEEP_V1_AXES",
+    "UNFINISHED",
     "Checkpoint",
+    "Existing",
     "FileFormatError",
     "InputError",
     "RunData",
@@ -90,6 +96,7 @@ __all__ = [
     "atomic_h5",
     "check_writable",
     "config_from_text",
+    "existing",
     "open_file",
     "part_path",
     "read_batch",

@@ -13,7 +13,7 @@ import os
 import tomllib
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, NamedTuple, TypeVar
 
 import h5py
 import numpy as np
@@ -149,6 +149,47 @@ def check_writable(path: str | Path) -> None:
         raise InputError(f"{path}: the folder {parent} does not exist (create it, or write elsewhere).")
     if not os.access(parent, os.W_OK):
         raise InputError(f"{path}: the folder {parent} is not writable.")
+
+
+#: The ``status`` of a cdjax file whose run has not ended (it can be resumed).
+UNFINISHED = ("running", "interrupted")
+
+
+class Existing(NamedTuple):
+    """What a file about to be written over holds: its cdjax ``kind`` (a key of
+    :data:`KINDS`, or "" for a file that is not cdjax's) and ``status``."""
+
+    kind: str
+    status: str
+
+    @property
+    def unfinished(self) -> bool:
+        """Whether it is a run that has not ended (it can be resumed)."""
+        return self.status in UNFINISHED
+
+    def __str__(self) -> str:
+        if not self.kind:
+            return "a file that is not a cdjax result"
+        state = "an unfinished" if self.unfinished else "a finished"
+        return f"{state} {self.kind} ({self.status})"
+
+
+def existing(path: str | Path) -> Existing | None:
+    """What is at ``path`` before a run writes it: ``None`` if nothing, else its kind and
+    status (a file that cdjax cannot read as one of its own is reported as foreign, not
+    an error: the caller only decides whether to keep it)."""
+    p = Path(path)
+    if not p.exists():
+        return None
+    try:
+        with h5py.File(p, "r") as f:
+            fmt, status = decoded(f.attrs.get("format")), decoded(f.attrs.get("status", ""))
+    except OSError:
+        return Existing("", "")
+    for kind, (form, _) in KINDS.items():
+        if fmt in (form, *OLDER_FORMATS.get(kind, ())):
+            return Existing(kind, str(status))
+    return Existing("", "")
 
 
 @contextlib.contextmanager
