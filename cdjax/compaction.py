@@ -38,6 +38,7 @@ from cdjax.params import (
     Rows,
     SolverOptions,
     check_detection,
+    check_float32_piston,
     check_governor,
 )
 from cdjax.rest import RestConfig, RestMonitor, Verdict
@@ -99,9 +100,11 @@ class CompactionConfig:
 
 def check_consistency(config: CompactionConfig) -> None:
     """The checks that involve several sections: the detection margin against the
-    cohesion range, the piston's speed cap against one step's velocity gain."""
+    cohesion range, the piston's speed cap against one step's velocity gain, float32
+    against the piston it must resolve."""
     check_detection(config.law, config.solver)
     check_governor(config.piston.max_speed, config.load, config.piston.mass, config.solver.dt)
+    check_float32_piston(config.solver.dtype, config.piston.mass, config.load, config.solver.dt, 1.0)
 
 
 def deposit(config: CompactionConfig) -> np.ndarray:

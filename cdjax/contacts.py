@@ -104,24 +104,34 @@ def detect(
     piston_height: Array,
     neighbors: Neighbors,
     capacity: int,
+    low: tuple[Array, Array] | None = None,
 ) -> tuple[ContactFrame, Array]:
     """Find the contacts of a configuration and build their frames.
 
     Returns the frame (``capacity`` slots, sorted by key) and the number of contacts
     found.  If that number exceeds ``capacity`` the excess contacts are missing from
     the frame: the caller must treat the step as overflowed and redo it with a larger
-    capacity.
+    capacity.  ``low``: the rounding remainders of the position and the piston height
+    (compensated float32 coordinates, :mod:`cdjax.compensated`), added to the frame's
+    gaps and normals; the candidates' test against the margin needs no such precision.
     """
     keys = candidate_keys(model, position, piston_height, neighbors)
     n_found = jnp.sum(keys != EMPTY_KEY)
     if keys.shape[0] < capacity:
         keys = jnp.concatenate([keys, jnp.full((capacity - keys.shape[0],), EMPTY_KEY, jnp.int32)])
     keys = jnp.sort(keys)[:capacity]
-    return frame_from_keys(model, position, piston_height, keys), n_found
+    return frame_from_keys(model, position, piston_height, keys, low), n_found
 
 
-def frame_from_keys(model: Model, position: Array, piston_height: Array, keys: Array) -> ContactFrame:
-    """Contact geometry (normal, tangents, gap, levers, r_eff) for sorted ``keys``."""
+def frame_from_keys(
+    model: Model,
+    position: Array,
+    piston_height: Array,
+    keys: Array,
+    low: tuple[Array, Array] | None = None,
+) -> ContactFrame:
+    """Contact geometry (normal, tangents, gap, levers, r_eff) for sorted ``keys``
+    (``low``: see :func:`detect`)."""
     n = model.n_spheres
     dtype = position.dtype
     radius = model.radius
@@ -137,12 +147,19 @@ def frame_from_keys(model: Model, position: Array, piston_height: Array, keys: A
     r_j = jnp.where(is_pair, radius[jj], 0.0)
     e_z = jnp.array([0.0, 0.0, 1.0], dtype)
     d = periodic_xy_displacement(model.box)(position[jj], position[i])
+    if low is not None:  # the differences of nearby hi parts are exact: add the lo parts'
+        position_low, piston_low = low
+        d = d + (position_low[jj] - position_low[i])
     # an empty slot joins body 0 with itself (d = 0): keep sqrt away from 0 so that
     # derivatives stay finite (0·∞ would be NaN)
     dist = jnp.sqrt(jnp.where(valid & is_pair, jnp.sum(d * d, axis=-1), 1.0))
     normal_pair = safe_unit(d, e_z)
     z = position[i, 2]
-    gap = jnp.where(is_floor, z - r_i, jnp.where(is_piston, piston_height - z - r_i, dist - r_i - r_j))
+    floor_gap, piston_gap = z - r_i, piston_height - z - r_i
+    if low is not None:
+        floor_gap = floor_gap + position_low[i, 2]
+        piston_gap = piston_gap + (piston_low - position_low[i, 2])
+    gap = jnp.where(is_floor, floor_gap, jnp.where(is_piston, piston_gap, dist - r_i - r_j))
     normal = jnp.where(is_floor[:, None], -e_z, jnp.where(is_piston[:, None], e_z, normal_pair))
     t1, t2 = tangent_basis(normal)
     lever_i = jnp.maximum(r_i + 0.5 * gap, 0.0)

@@ -151,6 +151,9 @@ class State:
       step: number of steps taken.
       contacts: contacts and impulses of the last step (warm start, force record).
       neighbors: neighbour list of sphere pairs (jax-md).
+      position_low, piston_height_low: in float32, the rounding remainders of
+        ``position`` and ``piston_height`` (the coordinate is ``hi + lo``,
+        :mod:`cdjax.compensated`), in R; ``None`` in float64.
     """
 
     position: Array
@@ -162,6 +165,8 @@ class State:
     step: Array
     contacts: ContactSet
     neighbors: Neighbors
+    position_low: Array | None = None
+    piston_height_low: Array | None = None
 
 
 def with_solver(model: Model, **changes: Any) -> Model:

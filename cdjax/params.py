@@ -496,6 +496,37 @@ def check_governor(max_speed: float, load: float, mass: float, dt: float) -> Non
         )
 
 
+#: The largest float32 piston resolution Π = M·ε/(dt²·F) accepted (:func:`check_float32_piston`).
+FLOAT32_PISTON_LIMIT = 0.05
+
+
+def check_float32_piston(
+    precision: Precision | str, mass: float, load: float, dt: float, r_max: float
+) -> None:
+    """Refuse float32 for a piston it cannot resolve.
+
+    float32 knows a sphere–sphere gap to about ε = 2⁻²⁴·2R_max (the rounding of the
+    centre distance; the coordinates themselves are compensated, :mod:`cdjax.compensated`).
+    A gap wrong by ε asks the solver for a velocity ε/dt, which costs a piston of mass M
+    an impulse M·ε/dt per step against its load's F·dt: the ratio Π = M·ε/(dt²·F).
+    Measured (a column of 5 spheres under the piston, K = 200, 200 τ,
+    tests/test_stability.py): at Π = 0.05 the support scatters by 0.24% per step, at
+    Π = 0.1 by 7%, at Π = 0.5 by 30%, at Π = 5 by 180%.  The paper's piston has
+    Π = 5·10⁻⁴ (1000 ρR³, dt = 0.2 τ, F = 6.25 F_coh).  Masses in ρR³, load in F_coh,
+    dt in τ (the smallest of a grid), r_max in R.
+    """
+    if Precision(precision) is not Precision.FLOAT32 or load <= 0:
+        return
+    resolution = mass * 2.0**-24 * 2.0 * r_max / (dt**2 * load)
+    if resolution > FLOAT32_PISTON_LIMIT:
+        raise InputError(
+            f"solver.dtype float32 cannot resolve this piston: mass·ε/(dt²·load) = {resolution:.2g} "
+            f"> {FLOAT32_PISTON_LIMIT} (ε = 2⁻²⁴·2R, float32's gap resolution; its support would "
+            "scatter by several % per step): use solver.dtype = 'float64', or a lighter piston, a "
+            "larger dt or a larger load."
+        )
+
+
 def use_precision(precision: Precision | str) -> jnp.dtype:
     """Switch JAX to 64-bit if ``precision`` is float64; return its dtype.
 

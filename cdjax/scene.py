@@ -32,6 +32,7 @@ from cdjax.params import (
     Rows,
     SolverOptions,
     check_detection,
+    check_float32_piston,
     check_governor,
     checked,
     law_as_arrays,
@@ -178,6 +179,8 @@ def make_scene(
     if piston is not None:
         piston = checked(piston, "piston")
         check_governor(piston.max_speed, piston.load, piston.mass, float(np.max(np.asarray(solver.dt))))
+        dt_min = float(np.min(np.asarray(solver.dt)))
+        check_float32_piston(solver.dtype, piston.mass, piston.load, dt_min, float(np.max(r)))
     _check_no_overlap(x, r, box, floor, piston, overlap_tolerance)
     n = len(x)
 
@@ -225,7 +228,16 @@ def _initial_state(
         step=jnp.asarray(0, jnp.int32),
         contacts=contacts,
         neighbors=nbrs,
+        **compensation(position, height),
     )
+
+
+def compensation(position: jnp.ndarray, piston_height: jnp.ndarray) -> dict[str, jnp.ndarray | None]:
+    """A state's rounding remainders at zero: compensated coordinates in float32 (an ulp
+    of a coordinate is a large error there, :mod:`cdjax.compensated`), none in float64."""
+    if position.dtype != jnp.float32:
+        return {"position_low": None, "piston_height_low": None}
+    return {"position_low": jnp.zeros_like(position), "piston_height_low": jnp.zeros_like(piston_height)}
 
 
 def _checked_spheres(

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from cdjax import compensated
 from cdjax._pytree import pytree_dataclass, replace
 from cdjax.contacts import ContactFrame, detect, local_to_world, world_to_local
 from cdjax.laws import carried_cohesion, cohesion_switch
@@ -230,7 +231,10 @@ def prepare(model: Model, state: State) -> Prepared:
     dt = model.solver.dt
     n = model.n_spheres
     neighbors = state.neighbors.update(state.position)
-    frame, n_found = detect(model, state.position, state.piston_height, neighbors, state.contacts.capacity)
+    low = None if state.position_low is None else (state.position_low, state.piston_height_low)
+    frame, n_found = detect(
+        model, state.position, state.piston_height, neighbors, state.contacts.capacity, low
+    )
     contact_overflow = n_found > state.contacts.capacity
     valid = frame.valid.astype(state.position.dtype)
 
@@ -282,14 +286,12 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
 
     velocity = v6[:n, :3]
     travel = prep.travel + dt * problem.valid[:, None] * travel_rate(frame, v6)
-    position = wrap_xy(state.position + dt * velocity, model.box)
     piston_velocity = v6[n + 1, 2] if model.piston else state.piston_velocity
     new_state = replace(
         state,
-        position=position,
+        **moved(model, state, dt * velocity, dt * piston_velocity),
         velocity=velocity,
         angular_velocity=v6[:n, 3:],
-        piston_height=state.piston_height + dt * piston_velocity,
         piston_velocity=piston_velocity,
         time=(state.step + 1).astype(dt.dtype) * dt,  # not accumulated: exact in float32
         step=state.step + 1,
@@ -313,6 +315,26 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
     return new_state, info
 
 
+def moved(model: Model, state: State, displacement: Array, piston_displacement: Array) -> dict[str, Array]:
+    """The state's positions after the step's displacements (x, y wrapped into the box):
+    compensated sums where the state carries rounding remainders (float32)."""
+    if state.position_low is None:
+        return {
+            "position": wrap_xy(state.position + displacement, model.box),
+            "piston_height": state.piston_height + piston_displacement,
+        }
+    position, position_low = compensated.wrap_xy(
+        *compensated.add(state.position, state.position_low, displacement), model.box
+    )
+    height, height_low = compensated.add(state.piston_height, state.piston_height_low, piston_displacement)
+    return {
+        "position": position,
+        "position_low": position_low,
+        "piston_height": height,
+        "piston_height_low": height_low,
+    }
+
+
 def step_stress(model: Model, state: State) -> Array:
     """(3, 3, 3): σ, σ⁺, σ⁻ of ``state``'s contact forces (:func:`cdjax.measure.stress`)."""
     if not model.piston:
@@ -327,6 +349,7 @@ __all__ = [
     "StepInfo",
     "body_arrays",
     "bonded",
+    "moved",
     "persisting",
     "piston_free_velocity",
     "piston_load_at",

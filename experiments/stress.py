@@ -18,12 +18,16 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 import benchlib
+import numpy as np
 import speed_vs_error as sve
 
+from cdjax import polish, study
 from cdjax.params import use_precision
+from cdjax.statistics import mean_sem
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "experiments" / "results" / "stress"
@@ -41,6 +45,95 @@ def runs() -> dict[str, dict]:
     }
 
 
+#: Polish settings tried (name → cdjax.polish.PolishConfig fields): K at the run's dt,
+#: and the polish time step at K = 100 over 5 τ and over 20 τ.
+POLISHES = {
+    "K200_dt-run_5tau": {"steps": 25, "iterations": 200},
+    "K1000_dt-run_5tau": {"steps": 25, "iterations": 1000},
+    **{
+        f"K100_dt{dt}_{tau}tau": {"steps": round(tau / dt), "iterations": 100, "dt": dt}
+        for tau in (5, 20)
+        for dt in (0.2, 0.1, 0.05, 0.025, 0.0125)
+    },
+}
+FIELDS = ("sigma_zz", "sigma_zz_plus", "sigma_zz_minus", "coordination")
+
+
+def polished(name: str, done: dict) -> dict[str, dict]:
+    """Every polish of POLISHES (not in ``done``) applied to run ``name``'s 16 blocked
+    states: per seed σ, σ⁺, σ⁻ (units of p), coordination, the largest displacement and
+    the last step's residual."""
+    run = study.resume(sve.RUNS / f"{SCENE}_{name}.h5", study.Kind.SWEEP)
+    if not run.finished:
+        raise SystemExit(f"{name} has not finished: run --stage runs first")
+    p = float(run.config.piston.pressure)
+    out = dict(done)
+    for label, fields in POLISHES.items():
+        if label in out:
+            continue
+        t0 = time.perf_counter()
+        _, res = polish.polish(run.models, run.states, polish.PolishConfig(**fields))
+        zz = np.asarray(res.stress)[:, :, 2, 2] / p
+        out[label] = {
+            "settings": fields,
+            "sigma_zz": zz[:, 0].tolist(),
+            "sigma_zz_plus": zz[:, 1].tolist(),
+            "sigma_zz_minus": zz[:, 2].tolist(),
+            "coordination": np.asarray(res.coordination).tolist(),
+            "max_displacement": np.asarray(res.displacement).tolist(),
+            "residual": np.asarray(res.residual).tolist(),
+            "wall_s": time.perf_counter() - t0,
+        }
+        print(f"{name} {label}: sigma+ {zz[:, 1].mean():.3f} p, {time.perf_counter() - t0:.0f} s", flush=True)
+    return out
+
+
+def paired_bias(values: list[float], reference: list[float]) -> dict[str, float]:
+    """Seed mean of the paired differences relative to the reference's seed mean, and
+    its SEM (σ of the differences / √n, over the same mean)."""
+    diff = np.asarray(values) - np.asarray(reference)
+    scale = abs(float(np.mean(reference)))
+    return {"rel_bias": float(np.mean(diff)) / scale, "rel_sem": float(mean_sem(diff)[1]) / scale}
+
+
+def summary(run_rows: dict, polishes: dict) -> dict:
+    """summary.json: every variant (the unpolished default, each polish of the default
+    and of the reference) against the reference run's own blocked-state values."""
+    ref = run_rows[REFERENCE]
+    rows = [{"name": "default, unpolished (rest-window mean)", **{f: run_rows[DEFAULT][f] for f in FIELDS}}]
+    for run_name in (DEFAULT, REFERENCE):
+        for label, r in polishes[run_name].items():
+            rows.append({"name": f"{'default' if run_name == DEFAULT else 'reference'} + {label}", **r})
+    table = []
+    for r in rows:
+        row = {"name": r["name"]}
+        for f in FIELDS:
+            m, e = mean_sem(np.asarray(r[f]))
+            row[f] = [float(m), float(e)]
+        for f in ("sigma_zz_plus", "sigma_zz_minus", "coordination"):
+            row[f"{f}_vs_reference"] = paired_bias(r[f], ref[f])
+        table.append(row)
+    chosen = next(t for t in table if t["name"] == f"default + {CHOSEN}")
+    return {
+        "scene": "small16: N = 300, 12R x 12R, (0, 0), 16 deposit seeds (experiments/speed_vs_error.py)",
+        "default": "K = 20 Nesterov, dt = 0.2 tau, float64 (configs/fig5.toml)",
+        "reference": "K = 100 Nesterov, dt = 0.05 tau, float64, to its own blocked state",
+        "n_seeds": len(ref["sigma_zz_plus"]),
+        "reference_values": {f: list(mean_sem(np.asarray(ref[f]))) for f in FIELDS},
+        "polish": CHOSEN,
+        "sigma_plus_rel_bias": chosen["sigma_zz_plus_vs_reference"]["rel_bias"],
+        "sigma_plus_rel_bias_sem": chosen["sigma_zz_plus_vs_reference"]["rel_sem"],
+        "sigma_minus_rel_bias": chosen["sigma_zz_minus_vs_reference"]["rel_bias"],
+        "sigma_minus_rel_bias_sem": chosen["sigma_zz_minus_vs_reference"]["rel_sem"],
+        "variants": table,
+    }
+
+
+#: The polish the summary's headline numbers are for (chosen before the study: the
+#: reference's own solver, long enough for its iterations to settle).
+CHOSEN = "K100_dt0.05_20tau"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -51,6 +144,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.stage == "runs":
         out = runs()
         benchlib.write_json(OUT / "runs.json", out)
+    if args.stage == "polish":
+        done = benchlib.read_json(OUT / "polish.json", {})
+        for name in (DEFAULT, REFERENCE):
+            done[name] = polished(name, done.get(name, {}))
+            benchlib.write_json(OUT / "polish.json", done)  # each finished run's polishes
+        benchlib.write_json(OUT / "summary.json", summary(benchlib.read_json(OUT / "runs.json"), done))
     return 0
 
 

@@ -16,7 +16,9 @@ from scenes import MASS, column
 
 import cdjax
 from cdjax.deposit import ballistic_deposit
+from cdjax.errors import InputError
 from cdjax.measure import contact_forces
+from cdjax.params import check_float32_piston
 
 DTYPES = [jnp.float32, jnp.float64]
 
@@ -100,22 +102,34 @@ def test_column_of_20_under_the_paper_piston(dtype):
         assert np.all(np.abs(fn - 1.0) < 0.25)
 
 
-F32_HEAVY = (
-    "float32 resolves a velocity change of the 4·10⁵-mass piston only to ~1e-7 relative: after "
-    "200 τ its column's forces are 29% off F with the solver's operation order before the "
-    "component layout (cdjax.solver.Components) and 4.3 F with it — rounding decides"
-)
-
-
-@pytest.mark.parametrize("dtype", float32_limit(F32_HEAVY), ids=ids)
-def test_piston_1e5_times_heavier_than_a_sphere(dtype):
-    """Measured at K = 200 after 200 τ: balance to 1.7% in float64; float32 does not
-    resolve the heavy piston (F32_HEAVY) — a precision limit, stated as such."""
-    model, state = column_under_piston(5, 1e5 * MASS, dtype, iterations=200)
+@pytest.mark.slow
+def test_piston_1e5_times_heavier_than_a_sphere():
+    """Measured at K = 200 after 200 τ: balance to 1.7% in float64.  float32 is refused
+    for it (its resolution Π = M·ε/(dt²·F) = 5, :func:`cdjax.params.check_float32_piston`)."""
+    model, state = column_under_piston(5, 1e5 * MASS, jnp.float64, iterations=200)
     state, _ = run_checked(model, state, 2000, 1e-3, 6)
-    fn = normal_forces(model, state)
-    tol = 0.03 if dtype == jnp.float64 else 0.35
-    np.testing.assert_allclose(fn, 1.0, rtol=tol)
+    np.testing.assert_allclose(normal_forces(model, state), 1.0, rtol=0.03)
+
+
+def test_float32_is_refused_for_a_piston_it_cannot_resolve():
+    """Π = M·ε/(dt²·F) above 0.05 (a 10⁵-mass piston: 5) is refused with a pointer to
+    float64; a 10⁵-mass piston under a 100× larger load or at 10× the dt is accepted."""
+    with pytest.raises(InputError, match=r"float32 cannot resolve this piston.*float64"):
+        column_under_piston(5, 1e5 * MASS, jnp.float32, iterations=200)
+    check_float32_piston("float32", 1e5 * MASS, 100.0, 0.1, 1.0)
+    check_float32_piston("float32", 1e5 * MASS, 1.0, 1.0, 1.0)
+    check_float32_piston("float64", 1e9, 1.0, 0.01, 1.0)  # float64: no limit
+
+
+def test_float32_holds_a_piston_at_its_resolution_limit():
+    """At Π = 0.05 (10³ sphere masses, dt = 0.1 τ, F = 1) the compensated float32 column
+    carries F to 1% after 200 τ, as float64 does; without compensated coordinates its
+    forces were 4.3 F at Π = 5 (the piston moved only in whole ulps of its height)."""
+    for dtype in (jnp.float32, jnp.float64):
+        model, state = column_under_piston(5, 1e3 * MASS, dtype, iterations=200)
+        state, info = run_checked(model, state, 2000, 1e-3, 6)
+        np.testing.assert_allclose(normal_forces(model, state), 1.0, rtol=0.01)
+        np.testing.assert_allclose(np.mean(np.asarray(info.piston_support)[-500:]), 1.0, rtol=0.01)
 
 
 def deposit_scene(dtype, law: cdjax.ContactLaw, n: int = 60, box: float = 8.0, seed: int = 0):
@@ -160,8 +174,10 @@ def test_cohesion_without_friction_collapses(dtype):
 
 
 F32_STICK = (
-    "float32 at μ = μ_t = μ_n = 100: the kinetic energy after 200 τ is 6.4e-3 F_coh·R with the "
-    "component layout of the solver (below 1e-3 with the operation order before it)"
+    "float32 at μ = μ_t = μ_n = 100: the whole deposit rides with the piston at ~5e-3 R/τ (kinetic "
+    "energy 1.6e-3 F_coh·R after 200 τ with compensated coordinates, 6.4e-3 without; float64 3e-6): "
+    "with every mode stuck the float32 solver's residual floor is ~1e-4 R/τ (float64 1.6e-6) at "
+    "μ ≥ 10 (μ = 1: 5e-6 F_coh·R, μ = 3: 9e-5) — the cause is not found"
 )
 
 

@@ -26,6 +26,8 @@ _STATE_ARRAYS = (
     "time",
     "step",
 )
+#: A float32 state's rounding remainders (compensated coordinates; none in float64).
+_LOW_ARRAYS = ("position_low", "piston_height_low")
 
 
 @dataclasses.dataclass
@@ -34,7 +36,8 @@ class StoredState:
     leading axis).  :func:`cdjax.compaction.restore_state` puts them into a fresh state.
 
     ``arrays``: ``position``, ``velocity``, ``angular_velocity`` (…, N, 3) [R, R/τ, 1/τ],
-    ``piston_height`` [R], ``piston_velocity`` [R/τ], ``time`` [τ], ``step``;
+    ``piston_height`` [R], ``piston_velocity`` [R/τ], ``time`` [τ], ``step``, and a
+    float32 state's ``position_low``, ``piston_height_low`` [R] (absent: zeros);
     ``contacts``: the stored fields of the :class:`cdjax.ContactSet`;
     ``neighbor_capacity``: the neighbour-list capacity the run had (pairs).
     """
@@ -89,8 +92,9 @@ def read_series(g: h5py.Group) -> dict[str, list]:
 
 def write_state(g: h5py.Group, state: State) -> None:
     """The arrays of a state (one scene, or a stacked batch with a leading axis)."""
-    for name in _STATE_ARRAYS:
-        g.create_dataset(name, data=np.asarray(getattr(state, name)))
+    for name in _STATE_ARRAYS + _LOW_ARRAYS:
+        if getattr(state, name) is not None:
+            g.create_dataset(name, data=np.asarray(getattr(state, name)))
     c = g.create_group("contacts")
     for field in dataclasses.fields(state.contacts):
         value = getattr(state.contacts, field.name)
@@ -108,7 +112,7 @@ def read_state(g: h5py.Group) -> StoredState:
             "blocked-state criterion needs): it cannot be resumed; start the run again."
         )
     return StoredState(
-        arrays={k: np.asarray(g[k]) for k in _STATE_ARRAYS},
+        arrays={k: np.asarray(g[k]) for k in _STATE_ARRAYS + _LOW_ARRAYS if k in g},
         contacts=contacts,
         neighbor_capacity=int(g.attrs["neighbor_capacity"]),
     )

@@ -1,0 +1,95 @@
+"""A converged solve of a blocked state: the stresses and contact statistics worth quoting.
+
+A compaction runs at the speed defaults (K = 20 Jacobi iterations, dt = 0.2 τ): enough for
+the porosity, not for the force network — σ⁺ and σ⁻ of Eq. (8) come out 20–30% low in
+magnitude (experiments/results/speed_vs_error).  A blocked state no longer moves, so its
+forces can be solved again at any cost: the *polish* continues the blocked state for a few
+steps with many iterations (and optionally a smaller time step) and measures σ, σ⁺, σ⁻
+(mean over its steps) and the contact statistics of its last step.  The state it returns
+is only for measuring: the run's result (positions, porosity) is the blocked state's.
+
+Settings and their error against a run converged all the way: experiments/stress.py.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cdjax import batch
+from cdjax._pytree import pytree_dataclass, replace
+from cdjax.measure import contact_statistics
+from cdjax.model import Model, State
+from cdjax.params import AT_LEAST_ONE, NON_NEGATIVE, Param
+
+Array = jnp.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class PolishConfig:
+    """How a blocked state's forces are solved again (module docstring)."""
+
+    steps: int = Param(
+        0, "-", "steps of the polish at the blocked state (0: no polish)", kind=int, interval=NON_NEGATIVE
+    ).field()
+    iterations: int = Param(
+        200, "-", "Jacobi iterations K of each polish step", kind=int, interval=AT_LEAST_ONE
+    ).field()
+    dt: float = Param(0.0, "τ", "time step of the polish (0: the run's)", interval=NON_NEGATIVE).field()
+
+
+@pytree_dataclass
+class Polished:
+    """What a polish measured, per scene of a stacked batch (leading axis B).
+
+    Attributes:
+      stress: (B, 3, 3, 3) mean σ, σ⁺, σ⁻ over the polish steps, in F_coh/R².
+      coordination: (B,) of the last polish step (force-carrying sphere pairs per sphere).
+      residual: (B,) the solver's largest velocity residual in the last step, in R/τ.
+      displacement: (B,) largest distance a sphere moved over the polish, in R (a blocked
+        state stays put: this checks it).
+    """
+
+    stress: Array
+    coordination: Array
+    residual: Array
+    displacement: Array
+
+
+def polish_models(models: Model, config: PolishConfig) -> Model:
+    """The (stacked) models with the polish's iterations and time step."""
+    solver = models.solver
+    dt = solver.dt if config.dt == 0 else jnp.full_like(solver.dt, config.dt)
+    return replace(models, solver=replace(solver, iterations=int(config.iterations), dt=dt))
+
+
+def polish(
+    models: Model, states: State, config: PolishConfig, **advance_options: object
+) -> tuple[State, Polished]:
+    """Polish the stacked blocked ``states`` (``config.steps`` ≥ 1 steps; options of
+    :func:`cdjax.batch.advance`, e.g. ``mesh``); returns the polished states and what
+    was measured."""
+    if config.steps < 1:
+        raise ValueError("polish: config.steps must be ≥ 1 (0 means no polish: do not call it)")
+    models_p = polish_models(models, config)
+    size = batch.batch_size(states)
+    start = np.asarray(states.position)
+    out, infos = batch.advance(
+        models_p, states, np.full(size, config.steps), chunk=config.steps, **advance_options
+    )
+    stats = jax.vmap(contact_statistics)(models_p, out)
+    moved = np.asarray(out.position) - start
+    box = np.asarray(models.box, float)
+    moved[..., :2] -= box * np.round(moved[..., :2] / box)
+    return out, Polished(
+        stress=jnp.stack([jnp.mean(i.stress, axis=0) for i in infos]),
+        coordination=stats.coordination,
+        residual=jnp.stack([i.residual.max[-1] for i in infos]),
+        displacement=jnp.asarray(np.max(np.linalg.norm(moved, axis=-1), axis=-1)),
+    )
+
+
+__all__ = ["PolishConfig", "Polished", "polish", "polish_models"]
