@@ -1,14 +1,19 @@
-"""A converged solve of a blocked state: the stresses and contact statistics worth quoting.
+"""A converged solve of a blocked state's contact forces.
 
-A compaction runs at the speed defaults (K = 20 Jacobi iterations, dt = 0.2 τ): enough for
-the porosity, not for the force network — σ⁺ and σ⁻ of Eq. (8) come out 20–30% low in
-magnitude (experiments/results/speed_vs_error).  A blocked state no longer moves, so its
-forces can be solved again at any cost: the *polish* continues the blocked state for a few
-steps with many iterations (and optionally a smaller time step) and measures σ, σ⁺, σ⁻
-(mean over its steps) and the contact statistics of its last step.  The state it returns
-is only for measuring: the run's result (positions, porosity) is the blocked state's.
+A compaction runs at the speed defaults (K = 20 Jacobi iterations, dt = 0.2 τ), whose
+last-step residual is ~1e-3 R/τ.  A blocked state no longer moves, so its forces can be
+solved again at any cost: the *polish* continues the blocked state for a few steps with
+many iterations (and optionally another time step) and measures σ, σ⁺, σ⁻ of Eq. (8)
+(mean over its steps) and the contact statistics of its last step.  Its warm start is the
+blocked state's impulses rescaled to the polish's dt (the same forces), or zero.  The
+state it returns is only for measuring: the run's result (positions, porosity) is the
+blocked state's.
 
-Settings and their error against a run converged all the way: experiments/stress.py.
+What it does not do (experiments/results/stress): remove the dt-dependence of σ⁺/σ⁻.  A
+blocked cohesive packing is hyperstatic; its forces are not fixed by its positions, and a
+converged solve keeps the self-stress it starts from (warm polishes of the default's
+blocked states move σ⁺ by ≤ 3%, its bias against a dt = 0.05 τ run stays −18%; from zero
+impulses the same positions carry 30% less).
 """
 
 from __future__ import annotations
@@ -39,6 +44,12 @@ class PolishConfig:
         200, "-", "Jacobi iterations K of each polish step", kind=int, interval=AT_LEAST_ONE
     ).field()
     dt: float = Param(0.0, "τ", "time step of the polish (0: the run's)", interval=NON_NEGATIVE).field()
+    warm_start: bool = Param(
+        True,
+        "-",
+        "start from the blocked state's contact impulses, rescaled to the polish's dt (False: from zero)",
+        kind=bool,
+    ).field()
 
 
 @pytree_dataclass
@@ -66,6 +77,23 @@ def polish_models(models: Model, config: PolishConfig) -> Model:
     return replace(models, solver=replace(solver, iterations=int(config.iterations), dt=dt))
 
 
+def rescaled_impulses(states: State, ratio: Array) -> State:
+    """The (stacked) states with their last step's contact impulses multiplied by
+    ``ratio`` (B,) — the same forces at another time step: a warm start left at the old
+    dt would start the polish from forces off by dt_old/dt_new, and in a hyperstatic
+    packing the iteration settles near where it starts."""
+    c = states.contacts
+    impulses = ("excluded", "cohesion", "sliding", "torsion", "rolling")
+
+    def scaled(a: Array) -> Array:
+        return a * ratio.reshape((-1,) + (1,) * (a.ndim - 1)).astype(a.dtype)
+
+    return replace(
+        states,
+        contacts=replace(c, **{k: scaled(getattr(c, k)) for k in impulses if getattr(c, k) is not None}),
+    )
+
+
 def polish(
     models: Model, states: State, config: PolishConfig, **advance_options: object
 ) -> tuple[State, Polished]:
@@ -75,6 +103,8 @@ def polish(
     if config.steps < 1:
         raise ValueError("polish: config.steps must be ≥ 1 (0 means no polish: do not call it)")
     models_p = polish_models(models, config)
+    ratio = models_p.solver.dt / models.solver.dt if config.warm_start else jnp.zeros_like(models.solver.dt)
+    states = rescaled_impulses(states, ratio)
     size = batch.batch_size(states)
     start = np.asarray(states.position)
     out, infos = batch.advance(
@@ -92,4 +122,4 @@ def polish(
     )
 
 
-__all__ = ["PolishConfig", "Polished", "polish", "polish_models"]
+__all__ = ["PolishConfig", "Polished", "polish", "polish_models", "rescaled_impulses"]

@@ -29,6 +29,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from figures import save_figure
 
 from cdjax import io, report
 from cdjax.statistics import mean_sem, sem_along
@@ -555,11 +556,7 @@ def _finish(ax: object, xlabel: str, ylabel: str, title: str = "", log: bool = F
 
 
 def _save(fig: object, path: Path, written: list[Path]) -> None:
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
     written.append(path)
 
 

@@ -37,6 +37,7 @@ from pathlib import Path
 import benchlib  # (first: XLA CPU devices)
 import jax
 import numpy as np
+from figures import save_figure
 
 from cdjax import config as cfgmod
 from cdjax import fit, report
@@ -472,14 +473,11 @@ def report_files(scene_name: str, data: dict) -> None:
 
 def _save(fig: object, ax: object, path: Path, xlabel: str, ylabel: str) -> None:
     """Label one panel, add its legend, write the figure to ``path`` and close it."""
-    import matplotlib.pyplot as plt
 
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 #: The paper scene's Fig. 5 grid (N = 1015, 4 deposits, dt = 0.1 τ): results-only part files.

@@ -26,6 +26,7 @@ from pathlib import Path
 import benchlib  # (first: XLA CPU devices)
 import jax
 import numpy as np
+from figures import save_figure
 
 from cdjax import batch, derivatives, fit
 from cdjax import config as cfgmod
@@ -183,9 +184,7 @@ def report(data: dict) -> dict:
             table.append(row)
     axes[0].set_ylabel("|dE/dμ_t| (mean over seeds)")
     axes[-1].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(OUT / "derivative_vs_horizon.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, OUT / "derivative_vs_horizon.png", dpi=120)
 
     # at the last horizon: derivative and porosity bias against the smoothing
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.6))
@@ -202,9 +201,7 @@ def report(data: dict) -> dict:
     a2.set_xlabel("smoothing s")
     a2.set_ylabel("bias E_s − E_0 (seed mean)")
     a1.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(OUT / "derivative_vs_smoothing.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, OUT / "derivative_vs_smoothing.png", dpi=120)
     summary = {"meta": data["meta"], "points": list(POINTS), "smoothing": list(SMOOTHING), "table": table}
     benchlib.write_json(OUT / "gradient_quality.json", summary)
     return summary

@@ -38,6 +38,7 @@ from pathlib import Path
 import benchlib  # (first: XLA CPU devices)
 import jax
 import numpy as np
+from figures import save_figure
 
 from cdjax import batch, buffers, compaction, driver, io, study, sweep
 from cdjax import config as cfgmod
@@ -319,8 +320,7 @@ def stage_figure(summary: dict) -> None:
     ax[1].set_xlabel("t − stop [τ]")
     ax[1].set_ylabel("E − E(stop)")
     ax[1].set_title("36 scenes of the seed-0 sweep; grey: ±1e-4", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(OUT / "stop_vs_freeze.png", dpi=130)
+    save_figure(fig, OUT / "stop_vs_freeze.png", dpi=130)
     save(summary)
 
 

@@ -34,6 +34,7 @@ from pathlib import Path
 import benchlib
 import jax
 import numpy as np
+from figures import save_figure
 
 import cdjax
 from cdjax import batch, compaction, io, study, sweep
@@ -342,9 +343,7 @@ def pareto(rows: list[dict], path: Path) -> None:
             else "wall time of the batch to blocked [s] (shared machine)"
         )
         axes[0, col].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def pareto_bias(rows: list[dict], scene: str, path: Path) -> None:
@@ -395,9 +394,7 @@ def pareto_bias(rows: list[dict], scene: str, path: Path) -> None:
         )
         ax.set_ylabel(label)
     axes[0].set_title(f"{scene}: orange Nesterov, blue plain; squares dt = 0.2; hollow float32", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def main(argv: list[str] | None = None) -> int:

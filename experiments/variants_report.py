@@ -15,6 +15,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from figures import save_figure
 
 from cdjax.report import PAPER, PAPER_TABLE1
 from cdjax.statistics import mean_sem
@@ -170,9 +171,7 @@ def figure(rows: list[dict], path: Path) -> None:
     axes[0].legend(fontsize=8, loc="lower right")
     axes[0].set_yticks(y, names, fontsize=8)
     fig.suptitle("Model variants on the paper's scene (N = 1015, 4 seeds, mean ± SEM)", fontsize=11)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def _point(r: dict, mu: tuple[float, float], f: str = "porosity") -> tuple[float, float]:
@@ -274,9 +273,7 @@ def cohesion_figure(rows: list[dict], path: Path) -> None:
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6.5)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def main(out: Path) -> None:

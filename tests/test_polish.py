@@ -3,6 +3,8 @@ state where it is and measures the stress of Eq. (8)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -38,6 +40,13 @@ def test_polish_of_a_column_measures_the_load_and_leaves_it_in_place():
     assert float(np.asarray(polish.polish_models(models, config).solver.dt)[0]) == 0.025
     # the run's own state is not touched: the polished one is a copy at the new dt
     assert float(out.step[0]) == float(states.step[0]) + 20
+    # the warm start carries the same forces at the new dt: impulses × dt_new/dt_old
+    scaled = polish.rescaled_impulses(states, jnp.asarray([0.25]))
+    np.testing.assert_allclose(scaled.contacts.excluded, 0.25 * np.asarray(states.contacts.excluded))
+    # a chain is isostatic: its forces follow from the positions, so a polish from zero
+    # impulses measures the same stress
+    _, cold = polish.polish(models, states, dataclasses.replace(config, warm_start=False))
+    np.testing.assert_allclose(np.asarray(cold.stress)[0, :, 2, 2] / p, [1.0, 1.0, 0.0], atol=2e-3)
 
 
 def test_polish_settings_are_validated():

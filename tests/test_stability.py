@@ -81,25 +81,21 @@ def column_under_piston(n: int, piston_mass: float, dtype, iterations: int = 50)
 @pytest.mark.slow
 @pytest.mark.parametrize("dtype", DTYPES, ids=ids)
 def test_column_of_20_under_the_paper_piston(dtype):
-    """float64 comes to rest: after 300 τ every contact carries F to 1e-6.  float32 does
-    not: the column under the 1000-mass piston keeps oscillating like a spring, contact
-    forces 0.90–1.18 F to 1000 τ (measured; README "Known issues"), and where it stands
-    after 300 τ is a matter of rounding (the former 3-slots-per-sphere contact buffer
-    happened to end at 1.02 F, the present one at 1.12 F).  Asserted in both: the piston's
-    momentum balance on time average (its mean support over the last 250 τ is F: the
-    momentum it can have gained is ≤ 2 M·max|v_p|, a 0.2% bound here), the column
-    quasi-static (one force along it), and the force within 25% of F in float32."""
+    """Both come to rest: after 300 τ every contact carries F to 1e-6 in float64 and to 1%
+    in float32 (measured 0.998 F at 300 τ, 1.000 from 400 τ).  Before float32's
+    coordinates were compensated (:mod:`cdjax.compensated`) the float32 column kept
+    oscillating like a spring, its forces 0.90–1.18 F to 1000 τ: the piston could move
+    only by whole ulps of its height.  Asserted in both: the piston's momentum balance on
+    time average (its mean support over the last 250 τ is F: the momentum it can have
+    gained is ≤ 2 M·max|v_p|, a 0.2% bound here) and one force along the column."""
     model, state = column_under_piston(20, 1000.0, dtype)
     state, info = run_checked(model, state, 3000, 1e-3, 21)
     fn = normal_forces(model, state)
     assert len(fn) == 21  # floor, 19 pairs, piston
     support = np.asarray(info.piston_support, float)[500:]
     np.testing.assert_allclose(np.mean(support), 1.0, rtol=2e-3)
-    if dtype == jnp.float64:
-        np.testing.assert_allclose(fn, 1.0, rtol=BALANCE[dtype])  # every contact carries F
-    else:
-        np.testing.assert_allclose(fn, np.mean(fn), rtol=BALANCE[dtype])  # one force along it
-        assert np.all(np.abs(fn - 1.0) < 0.25)
+    np.testing.assert_allclose(fn, np.mean(fn), rtol=BALANCE[dtype])  # one force along it
+    np.testing.assert_allclose(fn, 1.0, rtol=1e-6 if dtype == jnp.float64 else 1e-2)
 
 
 @pytest.mark.slow
