@@ -104,10 +104,19 @@ def porosity(model: Model, state: State) -> Array:
     return porosity_of_height(model, state.piston_height)
 
 
+def grains_volume(model: Model) -> Array:
+    """V_grains = Σ 4πr³/3, in R³."""
+    return jnp.sum(4.0 / 3.0 * jnp.pi * model.radius**3)
+
+
+def solid_height(model: Model) -> Array:
+    """V_grains/(Lx·Ly), in R: the height the spheres would fill without pores."""
+    return grains_volume(model) / (model.box[0] * model.box[1])
+
+
 def porosity_of_height(model: Model, height: Array) -> Array:
     """Eq. (5) for piston heights ``height`` (any shape), in R."""
-    grains = jnp.sum(4.0 / 3.0 * jnp.pi * model.radius**3)
-    return 1.0 - grains / (model.box[0] * model.box[1] * height)
+    return 1.0 - grains_volume(model) / (model.box[0] * model.box[1] * height)
 
 
 @pytree_dataclass

@@ -15,6 +15,15 @@ to its length:
    half of the window − mean over the first half) per unit time, below ``piston_drift``
    — the creep speed for a steady creep, and insensitive to an oscillation much faster
    than W;
+   — *or* **porosity steady**: over the longer ``porosity_window`` L (1 000 τ), the
+   porosity of Eq. (5) the piston height implies, E = 1 − V_grains/(Lx·Ly·h), changed by
+   less than ``porosity_change`` between the means over its two halves.  A packing far
+   from the paper's load can keep a collective breathing of the piston (at F_coh/(pR²) =
+   6 400: ±0.02 R at periods of 200–1 000 τ ≥ W, undamped: experiments/rest_low_load.py)
+   whose drift over W stays above any absolute ``piston_drift``; in porosity — the
+   scene's own scale (height and solid fraction) and the quantity a run reports — it is
+   ±2e-5.  Before L of steady porosity has passed this alternative cannot fire, so a
+   scene that blocks within L of its start, or by the drift test, stops as before.
 2. **piston carried**: the time-averaged support force within ``force_balance``·F of
    the load F (by the piston's momentum balance, this bounds its velocity change over
    the window by ``force_balance``·F·W/M);
@@ -50,8 +59,9 @@ from typing import Any
 import numpy as np
 
 from cdjax.laws import carried_cohesion
+from cdjax.measure import solid_height
 from cdjax.model import EMPTY_KEY, Model, State
-from cdjax.params import POSITIVE, Cohesion, Param, SlidingThreshold
+from cdjax.params import NON_NEGATIVE, POSITIVE, Cohesion, Param, SlidingThreshold
 
 #: Columns of :attr:`cdjax.model.ContactSet.travel`.
 NORMAL, SLIDING, ROLLING, TWIST = slice(0, 1), slice(1, 4), slice(4, 7), slice(7, 8)
@@ -64,6 +74,18 @@ class RestConfig:
     window: float = Param(100.0, "τ", "window W the criterion must hold over", interval=POSITIVE).field()
     piston_drift: float = Param(
         1e-5, "R/τ", "largest net piston displacement over the window, divided by W", interval=POSITIVE
+    ).field()
+    porosity_window: float = Param(
+        1000.0,
+        "τ",
+        "window L of the porosity-steady alternative to the piston drift (0: no alternative)",
+        interval=NON_NEGATIVE,
+    ).field()
+    porosity_change: float = Param(
+        5e-5,
+        "-",
+        "largest |change of the porosity| between the halves of L (half-window means)",
+        interval=POSITIVE,
     ).field()
     force_balance: float = Param(
         0.05, "-", "largest |time-averaged piston support − F|/F over the window", interval=POSITIVE
@@ -185,6 +207,9 @@ class Verdict:
       moving_energy: their kinetic energy, in F_coh·R.
       stress: (3, 3, 3) mean of σ, σ⁺, σ⁻ over the window's steps, in F_coh/R² (the
         blocked state's stress: one step's forces jitter with a finite K).
+      porosity_change: mean porosity over the second half of the porosity window minus
+        the mean over its first half (condition 1's alternative; ``inf`` until the run is
+        one porosity window long after its load ramp, or without the scene's solid height).
     """
 
     time: float
@@ -200,14 +225,22 @@ class Verdict:
     n_moving_spheres: int
     moving_energy: float
     stress: np.ndarray
+    porosity_change: float = math.inf
+
+    def piston_at_rest(self, config: RestConfig) -> bool:
+        """Condition 1: the piston's drift is small, or the porosity is steady."""
+        steady = config.porosity_window > 0 and abs(self.porosity_change) < config.porosity_change
+        return abs(self.piston_drift) < config.piston_drift or steady
 
     def failed(self, config: RestConfig) -> list[str]:
         """The conditions that do not hold, in words (empty when blocked)."""
         if not self.covered:
             return ["window not yet covered"]
         out = []
-        if not abs(self.piston_drift) < config.piston_drift:
-            out.append(f"piston drifts {self.piston_drift:+.1e} R/τ")
+        if not self.piston_at_rest(config):
+            change = self.porosity_change
+            steady = f", porosity {change:+.1e} over L" if math.isfinite(change) else ""
+            out.append(f"piston drifts {self.piston_drift:+.1e} R/τ{steady}")
         if not abs(self.support_error) < config.force_balance:
             out.append(f"support off F by {self.support_error:+.1e}")
         if self.n_moving_contacts:
@@ -218,8 +251,11 @@ class Verdict:
         """One line: why the run stopped (or what still fails), and what still moves."""
         failed = "; ".join(self.failed(config))
         head = "blocked" if self.blocked else f"not blocked: {failed}"
+        change = self.porosity_change
+        steady = f"porosity {change:+.1e} over L, " if math.isfinite(change) else ""
         return (
             f"{head} over [{self.window_start:.0f}, {self.time:.0f}] τ (piston {self.piston_drift:+.1e} R/τ, "
+            f"{steady}"
             f"support/F − 1 {self.support_error:+.1e}, contacts ≤ {self.contact_drift:.1e} R/τ); "
             f"still moving: {self.n_moving_spheres} spheres, E_kin {self.moving_energy:.1e} F_coh·R "
             f"({self.n_free_spheres} in a free mode or without contact)"
@@ -253,6 +289,8 @@ class RestMonitor:
     load: float
     free: FreeModes
     ramp_time: float = 0.0
+    #: V_grains/(Lx·Ly) in R: E = 1 − solid_height/h (Eq. 5); NaN: no porosity test
+    solid_height: float = math.nan
     snapshots: list[ContactSnapshot] = dataclasses.field(default_factory=list)
     piston_time: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
     piston_height: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
@@ -270,6 +308,7 @@ class RestMonitor:
             float(np.asarray(model.piston_load)),
             FreeModes.of(model),
             float(np.asarray(model.piston_ramp_time)),
+            float(np.asarray(solid_height(model))),
         )
 
     def start(self, snapshot: ContactSnapshot) -> None:
@@ -303,7 +342,12 @@ class RestMonitor:
         first = older[-1]
         self.snapshots = self.snapshots[first:]
         self.stress_sum, self.stress_steps = self.stress_sum[first:], self.stress_steps[first:]
-        keep = self.piston_time > self.snapshots[0].time + 1e-9
+        times = self.piston_time
+        first = int(np.searchsorted(times, self.snapshots[0].time + 1e-9, side="right"))
+        if self.config.porosity_window > 0:  # keep the last sample at or before t − L too
+            at_l = int(np.searchsorted(times, t - self.config.porosity_window + 1e-9, "right")) - 1
+            first = min(first, max(at_l, 0))
+        keep = np.arange(len(times)) >= first
         self.piston_time, self.piston_height, self.piston_support = (
             a[keep] for a in (self.piston_time, self.piston_height, self.piston_support)
         )
@@ -336,11 +380,12 @@ class RestMonitor:
 
     def _verdict(self, start: ContactSnapshot, end: ContactSnapshot) -> Verdict:
         cfg, n = self.config, self.n_spheres
-        h = self.piston_height
+        short = self.piston_time > start.time + 1e-9
+        h = self.piston_height[short]
         half = len(h) // 2
         span = end.time - start.time
         drift = 2.0 * (float(np.mean(h[half:])) - float(np.mean(h[:half]))) / span if half else math.inf
-        support_error = float(np.mean(self.piston_support)) / self.load - 1.0 if self.load > 0 else 0.0
+        support_error = float(np.mean(self.piston_support[short])) / self.load - 1.0 if self.load > 0 else 0.0
 
         net, considered, lost = _net_motion(start, end)
         n_bodies = n + 2
@@ -381,13 +426,11 @@ class RestMonitor:
         if np.any(lost_counted):
             contact_drift = math.inf
         loaded = start.time >= self.ramp_time - 1e-9  # the whole window under the full load
-        balanced = abs(drift) < cfg.piston_drift and abs(support_error) < cfg.force_balance
-        blocked = loaded and balanced and n_moving == 0
-        return Verdict(
+        verdict = Verdict(
             time=end.time,
             window_start=start.time,
             covered=True,
-            blocked=bool(blocked),
+            blocked=False,
             piston_drift=drift,
             support_error=support_error,
             contact_drift=contact_drift,
@@ -396,7 +439,22 @@ class RestMonitor:
             free_energy=float(np.sum(end.energy[free_sphere])),
             **self._moving(end),
             stress=self.mean_stress(),
+            porosity_change=self._porosity_change(end.time),
         )
+        at_rest = verdict.piston_at_rest(cfg) and abs(support_error) < cfg.force_balance
+        return dataclasses.replace(verdict, blocked=bool(loaded and at_rest and n_moving == 0))
+
+    def _porosity_change(self, t: float) -> float:
+        """Mean E over the second half of [t − L, t] minus the mean over its first half
+        (``inf`` before the run has been one L long under the full load)."""
+        window = self.config.porosity_window
+        times = self.piston_time
+        covered = len(times) and times[0] <= t - window + 1e-9 and t - window >= self.ramp_time - 1e-9
+        if window <= 0 or not covered:
+            return math.inf
+        porosity = 1.0 - self.solid_height / self.piston_height[times > t - window + 1e-9]
+        half = len(porosity) // 2
+        return float(np.mean(porosity[half:]) - np.mean(porosity[:half])) if half else math.inf
 
     # -- checkpoints --------------------------------------------------------------
 

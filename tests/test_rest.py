@@ -115,6 +115,45 @@ def test_jitter_integrates_to_nothing_and_creep_to_its_length():
     np.testing.assert_allclose(v[-1].piston_drift, -2e-5, rtol=0.05)
 
 
+def test_a_breathing_piston_blocks_once_the_porosity_is_steady_and_a_creep_never():
+    """The low-load case (F_coh/(pR²) = 6 400): a packing of solid height 6.8 R under a
+    piston at 87 R (E = 0.922) breathing by ±0.025 R at periods of 600 and 250 τ (≥ W: its
+    drift over W is 2e-5–3e-4 R/τ) is blocked by the porosity alternative — E moves by
+    ±3e-6 — but not before L = 1 000 τ.  Without the alternative it is never blocked, nor
+    is a piston creeping at 2e-4 R/τ — as fast as the breathing, but steadily: E changes by
+    9e-5 between the halves of L.  A still piston still blocks at W by the drift test."""
+    rest = dataclasses.replace(REST, porosity_window=1000.0, porosity_change=5e-5)
+    solid = 0.078 * 87.0
+
+    def still(t):
+        return {(0, 1): zeros()}
+
+    def breathing(t):  # phases where the drift over W stays above 1.8e-5 R/τ at every chunk end
+        return (
+            87.0
+            + 0.015 * np.sin(2 * np.pi * (t / 600.0 + 0.56))
+            + 0.01 * np.sin(2 * np.pi * (t / 250.0 + 0.08))
+        )
+
+    def monitor(config: RestConfig) -> RestMonitor:
+        return RestMonitor(config, N, load=1.0, free=RESISTED, solid_height=solid)
+
+    v = feed(monitor(rest), 1500.0, still, breathing)
+    first = next(x for x in v if x.blocked)
+    assert 1000.0 <= first.time <= 1100.0 and abs(first.piston_drift) > rest.piston_drift
+    assert abs(first.porosity_change) < 5e-6
+    assert "porosity" in first.summary(rest)
+    assert not any(
+        x.blocked
+        for x in feed(monitor(dataclasses.replace(rest, porosity_window=0.0)), 1500.0, still, breathing)
+    )
+    creep = feed(monitor(rest), 2000.0, still, lambda t: 87.0 - 2e-4 * t)
+    assert not any(x.blocked for x in creep)
+    np.testing.assert_allclose(creep[-1].porosity_change, -solid * 2e-4 * 500.0 / 86.7**2, rtol=0.05)
+    assert "porosity" in creep[-1].failed(rest)[0]
+    assert feed(monitor(rest), 150.0, still)[3].blocked  # at W, by the drift test
+
+
 def test_unsupported_piston_and_lost_contacts_are_not_blocked():
     m = RestMonitor(REST, N, load=1.0, free=RESISTED)
     assert not feed(m, 200.0, lambda t: {(0, 1): zeros()}, support=0.9)[-1].blocked
