@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 
 from cdjax._pytree import pytree_dataclass, replace, static_field
@@ -170,6 +171,12 @@ class State:
 
 
 def with_solver(model: Model, **changes: Any) -> Model:
-    """``model`` with some solver options changed, e.g. ``with_solver(model, iterations=20)``
-    (a static option recompiles)."""
-    return replace(model, solver=replace(model.solver, **changes))
+    """``model`` with some solver options changed, e.g. ``with_solver(model, dt=0.05)``
+    (a static option recompiles).  A numeric option keeps the model's dtype (a Python
+    float under 64-bit JAX would otherwise turn a float32 model's step into float64)."""
+
+    def cast(name: str, value: Any) -> Any:
+        old = getattr(model.solver, name)
+        return jnp.asarray(value, old.dtype) if isinstance(old, jax.Array) else value
+
+    return replace(model, solver=replace(model.solver, **{k: cast(k, v) for k, v in changes.items()}))

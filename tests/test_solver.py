@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from gs_compare import jacobi_errors, reference_of
@@ -256,3 +257,15 @@ def test_nesterov_jacobi_converges_to_the_reference_in_fewer_iterations(case):
     if case != "chain3_heavy":
         plain = jacobi_errors(model, state, ref, ks)
         assert fast[-1] < 1e-3 * plain[-1]
+
+
+def test_with_solver_keeps_the_models_dtype():
+    """A Python float for a float32 model's dt (64-bit JAX on, as here) stays float32: the
+    step runs in float32 instead of failing with a carry-dtype mismatch in the solver."""
+    model, state = cdjax.make_scene(
+        column(2), box=(10.0, 10.0), solver=cdjax.SolverOptions(dtype="float32", iterations=10)
+    )
+    fast = with_solver(model, dt=0.05, iterations=20)
+    assert fast.solver.dt.dtype == jnp.float32 and float(fast.solver.dt) == pytest.approx(0.05)
+    new, _ = cdjax.advance(fast, state, 2)
+    assert new.position.dtype == jnp.float32 and float(new.time) == pytest.approx(0.1)

@@ -23,13 +23,6 @@ from cdjax.params import check_float32_piston
 DTYPES = [jnp.float32, jnp.float64]
 
 
-def float32_limit(reason: str) -> list:
-    """DTYPES with float32 marked as a known failure (strict: it fails the suite if it
-    passes, so a change of this limit is noticed), run with the long checks (-m slow)."""
-    known = [pytest.mark.xfail(strict=True, reason=reason), pytest.mark.slow]
-    return [pytest.param(jnp.float32, marks=known), jnp.float64]
-
-
 #: Relative force-balance tolerance per dtype where the solver converges.
 BALANCE = {jnp.float32: 0.02, jnp.float64: 1e-6}
 
@@ -169,19 +162,13 @@ def test_cohesion_without_friction_collapses(dtype):
     assert porosity(model, state) < 0.65  # from ~0.9; cohesion keeps it looser than without
 
 
-F32_STICK = (
-    "float32 at μ = μ_t = μ_n = 100: the whole deposit rides with the piston at ~5e-3 R/τ (kinetic "
-    "energy 1.6e-3 F_coh·R after 200 τ with compensated coordinates, 6.4e-3 without; float64 3e-6): "
-    "with every mode stuck the float32 solver's residual floor is ~1e-4 R/τ (float64 1.6e-6) at "
-    "μ ≥ 10 (μ = 1: 5e-6 F_coh·R, μ = 3: 9e-5) — the cause is not found"
-)
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("dtype", float32_limit(F32_STICK), ids=ids)
+@pytest.mark.parametrize("dtype", DTYPES, ids=ids)
 def test_thresholds_far_beyond_the_physical_range(dtype):
     """μ = μ_t = μ_n = 100: everything sticks; the deposit carries the piston almost as
-    deposited (porosity stays near the deposit's), stably."""
+    deposited (porosity stays near the deposit's), stably — in float32 too, whose
+    Nesterov restarts on rounding once left it at plain Jacobi's convergence (kinetic
+    energy 1.6e-3 after 200 τ; float64 3.5e-6)."""
     law = cdjax.ContactLaw(mu=100.0, mu_t=100.0, mu_n=100.0, f_coh=1.0, d_coh=0.05)
     model, state, info = compacted(dtype, law, 2000)
     assert porosity(model, state) > 0.8
