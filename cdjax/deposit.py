@@ -25,6 +25,10 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from cdjax import compilation_cache
+
+compilation_cache.enable_default()  # see cdjax.compilation_cache
+
 Array = jax.Array
 
 

@@ -17,9 +17,12 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from cdjax import compilation_cache
 from cdjax._pytree import pytree_dataclass, replace, static_field
 from cdjax.neighbors import Neighbors
 from cdjax.params import ContactLaw, Rows, SolverOptions
+
+compilation_cache.enable_default()  # the first JAX module of cdjax: see cdjax.compilation_cache
 
 Array = jnp.ndarray
 

@@ -19,9 +19,9 @@ from collections.abc import Iterator
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax_md import dataclasses as jmd_dataclasses
-from jax_md import partition
 
+from cdjax._jaxmd import dataclasses as jmd_dataclasses
+from cdjax._jaxmd import partition
 from cdjax._pytree import pytree_dataclass, static_field
 from cdjax.space import neighbor_list_fn
 

@@ -8,7 +8,8 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import jax.numpy as jnp
-from jax_md import partition
+
+from cdjax._jaxmd import partition
 
 Array = jnp.ndarray
 
