@@ -7,8 +7,10 @@ JAX module is imported (:mod:`cdjax.model`), unless the program has set
 ``jax_compilation_cache_dir`` itself — then that one is used, as it is.  A cache hit is the
 same executable, so results do not change (JAX keys an entry by the program, the backend,
 the flags and the JAX version).  The cache keeps at most :data:`MAX_BYTES` (JAX evicts the
-least recently used entries); programs that compile in under
-:data:`MIN_COMPILE_SECONDS` are not stored.
+least recently used entries) and stores every program, the small ones too (a compaction
+runs ~290 of them: 7.8 s of compiling per process).  A size limit or minimum compile time
+the program set itself is kept.  The setting is process-wide: a program's own JIT
+functions are cached there too.  A folder cdjax cannot write to leaves the cache off.
 
     CDJAX_JAX_CACHE=off cdjax compact configs/quick.toml     # no cache, this process
     cdjax.compilation_cache.enable("/scratch/jax-cache")     # another folder, from Python
@@ -26,8 +28,8 @@ import jax
 ENV = "CDJAX_JAX_CACHE"
 #: Size limit of the cache folder, in bytes.
 MAX_BYTES = 4 * 1024**3
-#: Programs compiling faster than this (s) are not stored: the many tiny ones cost more
-#: as files than they save.
+#: Programs compiling faster than this (s) are not stored: 0, all of them (reading a small
+#: entry is faster than compiling it again).
 MIN_COMPILE_SECONDS = 0.0
 
 
@@ -42,25 +44,52 @@ def default_dir(env: Mapping[str, str] = os.environ) -> Path | None:
     return Path(base) / "cdjax" / "jax"
 
 
+def _writable(folder: Path) -> bool:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".cdjax-probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError:
+        return False
+    return True
+
+
 def enable(path: str | Path) -> Path:
-    """Use the persistent cache in ``path`` (created if missing) for this process."""
+    """Use the persistent cache in ``path`` (created if missing) for this process, from
+    the next compilation on.  Raises :class:`OSError` if the folder cannot be written."""
     folder = Path(path).expanduser()
-    folder.mkdir(parents=True, exist_ok=True)
+    if not _writable(folder):
+        raise OSError(f"compilation cache folder {folder} is not writable: choose another with {ENV}=DIR")
     jax.config.update("jax_compilation_cache_dir", str(folder))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
-    jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)
+    # JAX's defaults (stores programs compiling ≥ 1 s, no size limit): a program's own
+    # choice is kept
+    if jax.config.jax_persistent_cache_min_compile_time_secs == 1.0:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
+    if jax.config.jax_compilation_cache_max_size == -1:
+        jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)
+    _restart()
     return folder
 
 
 def disable() -> None:
     """No persistent cache for the rest of this process."""
     jax.config.update("jax_compilation_cache_dir", None)
+    _restart()
+
+
+def _restart() -> None:
+    # JAX opens its cache at the first compilation and keeps it: make it read the
+    # settings again at the next one
+    from jax.experimental.compilation_cache import compilation_cache as jax_cache
+
+    jax_cache.reset_cache()
 
 
 def enable_default() -> Path | None:
     """Turn the cache on in :func:`default_dir` unless the program chose a folder itself
     or turned it off; returns the folder in use (None: none).  A folder that cannot be
-    created leaves the cache off (compiling still works)."""
+    written leaves the cache off (compiling still works)."""
     current = jax.config.jax_compilation_cache_dir
     if current:
         return Path(current)

@@ -28,7 +28,7 @@ from cdjax import batch
 from cdjax._pytree import pytree_dataclass, replace
 from cdjax.measure import contact_statistics
 from cdjax.model import Model, State
-from cdjax.params import AT_LEAST_ONE, NON_NEGATIVE, Param
+from cdjax.params import AT_LEAST_ONE, NON_NEGATIVE, Param, Precision, check_float32_piston
 
 Array = jnp.ndarray
 
@@ -77,6 +77,21 @@ def polish_models(models: Model, config: PolishConfig) -> Model:
     return replace(models, solver=replace(solver, iterations=int(config.iterations), dt=dt))
 
 
+def _check_float32(models: Model) -> None:
+    """A smaller polish dt must not take a float32 scene past the piston float32 resolves
+    (:func:`cdjax.params.check_float32_piston`, as at :func:`cdjax.make_scene`)."""
+    dt = np.asarray(models.solver.dt)
+    if dt.dtype != np.float32:
+        return
+    dt, inv_mass, load = np.broadcast_arrays(
+        dt.astype(float), np.asarray(models.piston_inv_mass, float), np.asarray(models.piston_load, float)
+    )
+    r_max = float(np.max(np.asarray(models.radius)))
+    for step_dt, inv_m, f in zip(dt.ravel(), inv_mass.ravel(), load.ravel(), strict=True):
+        if inv_m > 0:
+            check_float32_piston(Precision.FLOAT32, 1.0 / inv_m, f, step_dt, r_max)
+
+
 def rescaled_impulses(states: State, ratio: Array) -> State:
     """The (stacked) states with their last step's contact impulses multiplied by
     ``ratio`` (B,) — the same forces at another time step: a warm start left at the old
@@ -103,6 +118,7 @@ def polish(
     if config.steps < 1:
         raise ValueError("polish: config.steps must be ≥ 1 (0 means no polish: do not call it)")
     models_p = polish_models(models, config)
+    _check_float32(models_p)
     ratio = models_p.solver.dt / models.solver.dt if config.warm_start else jnp.zeros_like(models.solver.dt)
     states = rescaled_impulses(states, ratio)
     size = batch.batch_size(states)

@@ -23,7 +23,10 @@ to its length:
    whose drift over W stays above any absolute ``piston_drift``; in porosity — the
    scene's own scale (height and solid fraction) and the quantity a run reports — it is
    ±2e-5.  Before L of steady porosity has passed this alternative cannot fire, so a
-   scene that blocks within L of its start, or by the drift test, stops as before.
+   scene that blocks within L of its start, or by the drift test, stops as before.  It
+   also passes a steady creep v with (1 − E)·v·(L/2)/h < ``porosity_change``: the
+   creep that changes E by less than 1e-4 over L (at E = 0.92, h = 87 R: 1e-4 R/τ; at
+   E = 0.6, h = 20 R: 5e-6 R/τ) — slow in the unit a run reports.
 2. **piston carried**: the time-averaged support force within ``force_balance``·F of
    the load F (by the piston's momentum balance, this bounds its velocity change over
    the window by ``force_balance``·F·W/M);
@@ -344,7 +347,9 @@ class RestMonitor:
         self.stress_sum, self.stress_steps = self.stress_sum[first:], self.stress_steps[first:]
         times = self.piston_time
         first = int(np.searchsorted(times, self.snapshots[0].time + 1e-9, side="right"))
-        if self.config.porosity_window > 0:  # keep the last sample at or before t − L too
+        # (times are sorted: each chunk's steps follow the last)
+        if self.config.porosity_window > 0 and not math.isnan(self.solid_height):
+            # keep the last sample at or before t − L too
             at_l = int(np.searchsorted(times, t - self.config.porosity_window + 1e-9, "right")) - 1
             first = min(first, max(at_l, 0))
         keep = np.arange(len(times)) >= first
@@ -450,7 +455,7 @@ class RestMonitor:
         window = self.config.porosity_window
         times = self.piston_time
         covered = len(times) and times[0] <= t - window + 1e-9 and t - window >= self.ramp_time - 1e-9
-        if window <= 0 or not covered:
+        if window <= 0 or not covered or math.isnan(self.solid_height):
             return math.inf
         porosity = 1.0 - self.solid_height / self.piston_height[times > t - window + 1e-9]
         half = len(porosity) // 2

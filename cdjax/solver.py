@@ -423,9 +423,10 @@ def solve(model: Model, problem: Problem, warm: Impulses) -> tuple[Impulses, Arr
                 ),
                 axis=1,
             )
-            # the correction is a small difference of impulses, rounded to eps·|y|: a growth
-            # of ‖moved‖² within 4·eps·‖moved‖·‖y‖ is rounding, not a rotating map
-            noise = 4.0 * jnp.finfo(size.dtype).eps * jnp.sqrt(size * scale)
+            # the correction is a small difference of impulses, rounded to ~eps·|y|: a growth
+            # of ‖moved‖² within 4·eps·‖moved‖·‖y‖ is rounding, not a rotating map (the
+            # factor is a margin measured to suffice, not a bound: a sweep sums many terms)
+            noise = 4.0 * jnp.finfo(size.dtype).eps * jnp.sqrt(size) * jnp.sqrt(scale)
             restart = (along < 0) | (size - last > noise)
             theta_next = 0.5 * (1.0 + jnp.sqrt(1.0 + 4.0 * theta**2))
             beta = jnp.where(restart, 0.0, (theta - 1.0) / theta_next)

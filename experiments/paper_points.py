@@ -27,6 +27,7 @@ from cdjax.params import use_precision
 ROOT = Path(__file__).resolve().parents[1]
 STRICT = [
     "rest.piston_drift=5e-7",
+    "rest.porosity_window=0.0",  # the drift test alone, as when these were measured
     "rest.contact_drift=5e-6",
     "rest.force_balance=0.01",
     "rest.window=200.0",

@@ -55,3 +55,17 @@ def test_polish_settings_are_validated():
     with pytest.raises(ValueError, match="steps must be"):
         polish.polish(None, None, polish.PolishConfig(steps=0))  # type: ignore[arg-type]
     assert jnp.asarray(polish.PolishConfig().iterations) == 200
+
+
+def test_a_float32_polish_at_a_smaller_dt_is_refused_where_float32_cannot_resolve_the_piston():
+    """M = 1000, F = 1: Π = M·ε/(dt²·F) = 0.012 at the run's dt = 0.1 (accepted), 0.19 at a
+    polish dt of 0.025 — past float32's limit 0.05, refused with the pointer to float64."""
+    model, state = cdjax.make_scene(
+        column(3),
+        box=(10.0, 10.0),
+        piston=cdjax.Piston(height=6.0, mass=1000.0, load=1.0),
+        solver=cdjax.SolverOptions(dt=0.1, dtype="float32"),
+    )
+    models, states = batch.stack([model]), batch.stack([state])
+    with pytest.raises(cdjax.InputError, match="float64"):
+        polish.polish(models, states, polish.PolishConfig(steps=1, iterations=10, dt=0.025))

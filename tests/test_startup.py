@@ -27,6 +27,12 @@ def test_the_default_folder_follows_the_environment():
     assert default_dir({}) == Path.home() / ".cache" / "cdjax" / "jax"
 
 
+def test_a_folder_that_cannot_be_written_is_refused(tmp_path):
+    (tmp_path / "file").write_text("")
+    with pytest.raises(OSError, match="not writable"):
+        compilation_cache.enable(tmp_path / "file" / "cache")
+
+
 def test_a_folder_the_program_chose_is_kept():
     """conftest chose the suite's folder before cdjax was imported: cdjax keeps it."""
     current = jax.config.jax_compilation_cache_dir
