@@ -345,16 +345,15 @@ class RestMonitor:
         first = older[-1]
         self.snapshots = self.snapshots[first:]
         self.stress_sum, self.stress_steps = self.stress_sum[first:], self.stress_steps[first:]
+        # the piston samples of the window, and of the porosity window: from the last one at
+        # or before t − L (times are sorted: each chunk's steps follow the last)
         times = self.piston_time
-        first = int(np.searchsorted(times, self.snapshots[0].time + 1e-9, side="right"))
-        # (times are sorted: each chunk's steps follow the last)
+        kept = int(np.searchsorted(times, self.snapshots[0].time + 1e-9, side="right"))
         if self.config.porosity_window > 0 and not math.isnan(self.solid_height):
-            # keep the last sample at or before t − L too
             at_l = int(np.searchsorted(times, t - self.config.porosity_window + 1e-9, "right")) - 1
-            first = min(first, max(at_l, 0))
-        keep = np.arange(len(times)) >= first
+            kept = min(kept, max(at_l, 0))
         self.piston_time, self.piston_height, self.piston_support = (
-            a[keep] for a in (self.piston_time, self.piston_height, self.piston_support)
+            a[kept:] for a in (self.piston_time, self.piston_height, self.piston_support)
         )
         return self._verdict(self.snapshots[0], snapshot)
 

@@ -10,7 +10,7 @@ with the default criterion (the porosity-steady alternative on, `rest.porosity_w
 1 000 τ), and with a criterion that cannot fire to `rest.max_time` = 4 000 τ — the
 continuation that says whether the stop was early (the same trajectory to the stop).
 Freeze: the first series sample (1 τ) after which the porosity stays within 1e-4 of its
-value at the stop.  Output: experiments/results/rest/low_load.json.
+value at the stop (rest_study.freeze_time).  Output: experiments/results/rest/low_load.json.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from pathlib import Path
 import benchlib
 import h5py
 import numpy as np
+from rest_study import freeze_time
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ROOT / "runs" / "rest_low_load"
@@ -32,7 +33,6 @@ SCENES = [
     (1.0, 1.0, 0.0003125, 2),
     (1.0, 0.0, 0.00015625, 0),
 ]
-FREEZE_TOLERANCE = 1e-4
 #: the continuation: a criterion that cannot fire, to max_time
 CONTINUED = ["rest.porosity_window=0.0", "rest.piston_drift=1e-12"]
 
@@ -65,7 +65,6 @@ def main() -> int:
         tc, ec, _ = series(run("continued", scene, CONTINUED))
         stop, e_stop = float(t[-1]), float(e[-1])
         after = tc > stop
-        moved = np.nonzero(np.abs(ec - e_stop) > FREEZE_TOLERANCE)[0]
         row = {
             "mu_t": scene[0],
             "mu_n": scene[1],
@@ -76,7 +75,7 @@ def main() -> int:
             "stop_t": stop,
             "porosity": e_stop,
             "stop_reason": str(attrs.get("stop_reason", "")),
-            "freeze_t": float(tc[moved[-1] + 1]) if len(moved) else 0.0,
+            "freeze_t": freeze_time({"time": tc, "porosity": ec}, e_stop),
             "continued_to_t": float(tc[-1]),
             "continued_porosity": float(ec[-1]),
             "max_abs_dE_after_stop": float(np.max(np.abs(ec[after] - e_stop))),
