@@ -384,10 +384,9 @@ def solve(model: Model, problem: Problem, warm: Impulses) -> tuple[Impulses, Arr
       a residual restart: also when the sweep's correction ‖p_{k+1} − y_k‖_D grew (the
       tangential modes' Jacobi map rotates, which momentum alone amplifies: measured on a
       chain with a heavy middle sphere, stuck at a 17% error without it) by more than its
-      rounding, 4·eps·‖p_{k+1} − y_k‖_D·‖p_0‖_D with p_0 the warm start (in float32 the
-      correction of a slow solve is a difference of impulses 10³× larger: without this
-      margin rounding restarted 22% of the iterations at μ = μ_t = μ_n = 100, leaving plain
-      Jacobi's convergence).
+      rounding, eps·‖p_{k+1} − y_k‖_D·‖y_k‖_D/4 (in float32 the correction of a slow solve
+      is a difference of impulses 10³× larger: without this margin rounding restarted 22% of
+      the iterations at μ = μ_t = μ_n = 100, leaving plain Jacobi's convergence).
       Same cost per iteration plus one reduction; the returned impulses are always a
       projected (admissible) iterate.  The contact law stays non-associated, so this
       is a heuristic acceleration of the fixed-point map, not a convex solver: its
@@ -413,11 +412,24 @@ def solve(model: Model, problem: Problem, warm: Impulses) -> tuple[Impulses, Arr
             new = sweep(y)
             step_ = tree_map(jnp.subtract, new, p)
             moved = tree_map(jnp.subtract, new, y)  # the sweep's correction at y
-            # both metric products in one reduction (a reduction is a pass of its own)
-            size, along = jnp.sum(
-                jnp.stack([_per_contact(problem, moved, moved), _per_contact(problem, moved, step_)]), axis=1
+            # the metric products in one reduction (a reduction is a pass of its own)
+            size, along, scale = jnp.sum(
+                jnp.stack(
+                    [
+                        _per_contact(problem, moved, moved),
+                        _per_contact(problem, moved, step_),
+                        _per_contact(problem, y, y),
+                    ]
+                ),
+                axis=1,
             )
-            restart = (along < 0) | (size - last > rounding * jnp.sqrt(size))
+            # the correction is a small difference of impulses, rounded to ~eps·|y|: a growth
+            # of ‖moved‖² within eps·‖moved‖·‖y‖/4 is taken for rounding, not a rotating
+            # map.  The factor is measured, not a bound: 4 let a float32 pile at rest jitter
+            # (per-sphere KE 1.5e-5 against 1e-6; test_stability), 1/4 does not and still
+            # keeps μ = 100's momentum
+            noise = 0.25 * jnp.finfo(size.dtype).eps * jnp.sqrt(size) * jnp.sqrt(scale)
+            restart = (along < 0) | (size - last > noise)
             theta_next = 0.5 * (1.0 + jnp.sqrt(1.0 + 4.0 * theta**2))
             beta = jnp.where(restart, 0.0, (theta - 1.0) / theta_next)
             theta_next = jnp.where(restart, 1.0, theta_next)
@@ -425,11 +437,6 @@ def solve(model: Model, problem: Problem, warm: Impulses) -> tuple[Impulses, Arr
             return new, y_next, theta_next, size
 
         one = jnp.ones((), problem.valid.dtype)
-        # the correction is a small difference of impulses, each rounded to ~eps·|p|: a
-        # growth of ‖moved‖² within 4·eps·‖moved‖·‖p‖ is rounding, not a rotating map (the
-        # factor is a margin measured to suffice, not a bound: a sweep sums many terms).
-        # ‖p‖ is the step's impulse scale, taken once at the warm start: out of the loop
-        rounding = 4.0 * jnp.finfo(one.dtype).eps * jnp.sqrt(jnp.sum(_per_contact(problem, start, start)))
         p, _, _, _ = jax.lax.fori_loop(
             0, model.solver.iterations, accelerated, (start, start, one, jnp.asarray(jnp.inf, one.dtype))
         )

@@ -168,11 +168,11 @@ def test_thresholds_far_beyond_the_physical_range(dtype):
     """μ = μ_t = μ_n = 100: everything sticks; the deposit carries the piston almost as
     deposited (porosity stays near the deposit's), stably — in float32 too, whose
     Nesterov restarts on rounding once left it at plain Jacobi's convergence (kinetic
-    energy 1.6e-3 after 200 τ; float64 3.5e-6)."""
+    energy 1.6e-3 after 200 τ; now 4.0e-6, float64 3.5e-6: asserted below 1e-4)."""
     law = cdjax.ContactLaw(mu=100.0, mu_t=100.0, mu_n=100.0, f_coh=1.0, d_coh=0.05)
     model, state, info = compacted(dtype, law, 2000)
     assert porosity(model, state) > 0.8
-    assert float(np.asarray(info.kinetic_energy)[-1]) < 1e-3
+    assert float(np.asarray(info.kinetic_energy)[-1]) < 1e-4
 
 
 @pytest.mark.slow
