@@ -70,7 +70,7 @@ def _compact(args: argparse.Namespace) -> int:
         run = study.new_compaction(config, text, args.out, overwrite=True)
     c = run.config
     print(
-        f"cdjax compact: N = {c.scene.n_particles}, box {c.scene.box[0]}x{c.scene.box[1]} R, "
+        f"cdjax compact: N = {c.n_particles}, box {c.scene.box[0]}x{c.scene.box[1]} R, "
         f"mu = {c.law.mu}, mu_t = {c.law.mu_t}, mu_n = {c.law.mu_n}, d_coh = {c.law.d_coh} R, "
         f"p = {c.piston.pressure:g} F_coh/R², dt = {c.solver.dt} τ, K = {c.solver.iterations}, "
         f"{c.solver.dtype}, initial porosity {compaction.deposit_porosity(run.initial[0], c.scene.box):.4f}, "
@@ -203,7 +203,7 @@ def _sweep(args: argparse.Namespace) -> int:
     print(
         f"cdjax sweep: {c.n_scenes} scenes = {' x '.join(f'{len(a)} {a.label}' for a in g.axes)}"
         f"{' x ' if g.axes else ''}{g.seeds} seeds, "
-        f"N = {c.scene.n_particles}, box {c.scene.box[0]}x{c.scene.box[1]} R, dt = {c.solver.dt} τ, "
+        f"N = {c.n_particles}, box {c.scene.box[0]}x{c.scene.box[1]} R, dt = {c.solver.dt} τ, "
         f"K = {c.solver.iterations}, {c.solver.dtype}, {mesh.devices.size} device(s) "
         f"{jax.devices()[0].device_kind}, contact slots {run.states.contacts.capacity}",
         flush=True,
@@ -283,7 +283,7 @@ def _fit(args: argparse.Namespace) -> int:
     print(
         f"cdjax fit: free {[','.join(g) for g in groups]} -> porosity {targets.porosity}"
         + ("" if targets.sigma_zz_plus is None else f", sigma_zz+/p {targets.sigma_zz_plus}")
-        + f"; N = {config.scene.n_particles}, {f.seeds} seeds, horizon {f.horizon} τ, "
+        + f"; N = {config.n_particles}, {f.seeds} seeds, horizon {f.horizon} τ, "
         f"smoothing {f.smoothing}, {f.optimizer}, device {jax.devices()[0].device_kind}",
         flush=True,
     )

@@ -21,6 +21,7 @@ from cdjax import batch, driver, io
 from cdjax._pytree import replace
 from cdjax.deposit import ballistic_deposit
 from cdjax.driver import OutputConfig, Progress, Series
+from cdjax.errors import InputError
 from cdjax.geometry import deposit_porosity  # noqa: F401 (re-exported: the CLI and studies call it here)
 from cdjax.measure import Stress, branch_vectors, contact_forces, contact_statistics, porosity, stress
 from cdjax.model import ContactSet, Model, State
@@ -42,16 +43,53 @@ from cdjax.params import (
     check_governor,
 )
 from cdjax.rest import RestConfig, RestMonitor, Verdict
-from cdjax.scene import make_scene
+from cdjax.scene import check_box, make_scene
+
+#: The paper's scene (Bartels et al. 2005): N = 1015 spheres in a 25R × 25R box under a
+#: piston of 1000 ρR³ — per unit area 1015/625 = 1.624 spheres/R² and 1.6 ρR.
+PAPER_N_PARTICLES = 1015
+PAPER_PISTON_MASS = 1000.0
 
 
 @dataclasses.dataclass(frozen=True)
 class SceneConfig:
-    n_particles: int = Param(1015, "-", "number of spheres N", kind=int, interval=AT_LEAST_ONE).field()
+    """The deposit's size.  N is given either as a number or per unit area (the paper's
+    experiment in a larger box keeps ``areal_density``); neither: the paper's 1015."""
+
+    n_particles: int | None = Param(
+        None,
+        "-",
+        "number of spheres N (unset: from areal_density, else the paper's 1015)",
+        kind=int,
+        interval=AT_LEAST_ONE,
+        alternative="areal_density",
+    ).field()
+    areal_density: float | None = Param(
+        None,
+        "R⁻²",
+        "spheres per unit floor area N/(Lx·Ly), N rounded to the nearest integer "
+        "(the paper: 1015/625 = 1.624)",
+        interval=POSITIVE,
+        alternative="n_particles",
+    ).field()
     box: tuple[float, float] = Param(
         (25.0, 25.0), "R", "periodic box lengths Lx, Ly", interval=POSITIVE, length=2
     ).field()
     seed: int = Param(0, "-", "PRNG seed of the deposit", kind=int, interval=NON_NEGATIVE).field()
+
+    @property
+    def area(self) -> float:
+        """Floor area Lx·Ly, in R²."""
+        return self.box[0] * self.box[1]
+
+    @property
+    def n(self) -> int:
+        """The number of spheres N (given, from the areal density, or the paper's)."""
+        if self.n_particles is not None:
+            return self.n_particles
+        if self.areal_density is not None:
+            return round(self.areal_density * self.area)
+        return PAPER_N_PARTICLES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,7 +104,21 @@ class DepositConfig:
 
 @dataclasses.dataclass(frozen=True)
 class PistonConfig:
-    mass: float = PISTON_MASS.field()
+    """The piston's mass (as a number or per unit area: the paper's experiment in a larger
+    box keeps ``mass_per_area``; neither: the paper's 1000 ρR³) and its load."""
+
+    mass: float | None = PISTON_MASS.field(
+        default=None,
+        doc="piston mass M (unset: from mass_per_area, else the paper's 1000 ρR³)",
+        alternative="mass_per_area",
+    )
+    mass_per_area: float | None = Param(
+        None,
+        "ρR",
+        "piston mass per unit floor area M/(Lx·Ly) (the paper: 1000/625 = 1.6)",
+        interval=POSITIVE,
+        alternative="mass",
+    ).field()
     pressure: float = Param(
         0.0025, "F_coh/R²", "pressure p = F/(Lx·Ly) on the piston; paper F_coh/(400 R²)", interval=POSITIVE
     ).field()
@@ -95,37 +147,69 @@ class CompactionConfig:
     @property
     def load(self) -> float:
         """Piston force F = p·Lx·Ly, in F_coh."""
-        return self.piston.pressure * self.scene.box[0] * self.scene.box[1]
+        return self.piston.pressure * self.scene.area
+
+    @property
+    def n_particles(self) -> int:
+        """The number of spheres N (see :class:`SceneConfig`)."""
+        return self.scene.n
+
+    @property
+    def piston_mass(self) -> float:
+        """The piston's mass M, in ρR³ (see :class:`PistonConfig`)."""
+        if self.piston.mass is not None:
+            return self.piston.mass
+        if self.piston.mass_per_area is not None:
+            return self.piston.mass_per_area * self.scene.area
+        return PAPER_PISTON_MASS
 
 
 def check_consistency(config: CompactionConfig) -> None:
     """The checks that involve several sections: the detection margin against the
     cohesion range, the piston's speed cap against one step's velocity gain, float32
     against the piston it must resolve."""
+    check_scene_size(config)
     check_detection(config.law, config.solver)
-    check_governor(config.piston.max_speed, config.load, config.piston.mass, config.solver.dt)
-    check_float32_piston(config.solver.dtype, config.piston.mass, config.load, config.solver.dt, 1.0)
+    check_governor(config.piston.max_speed, config.load, config.piston_mass, config.solver.dt)
+    check_float32_piston(config.solver.dtype, config.piston_mass, config.load, config.solver.dt, 1.0)
+
+
+def check_scene_size(config: CompactionConfig) -> None:
+    """The box against the contact range (one sphere must not meet two images of another)
+    and N against the box (an areal density must give at least one sphere)."""
+    scene = config.scene
+    check_box(scene.box, 1.0, config.solver.margin, where="scene.box")
+    if config.n_particles < 1:
+        raise InputError(
+            f"scene.areal_density = {scene.areal_density:g} R⁻² gives no sphere in a box of "
+            f"{scene.area:g} R²: raise it or the box."
+        )
 
 
 def deposit(config: CompactionConfig) -> np.ndarray:
     """The ballistic deposit of ``config`` (deterministic in ``scene.seed``), float64."""
     key = jax.random.PRNGKey(config.scene.seed)
-    x = ballistic_deposit(key, config.scene.n_particles, config.scene.box, config.deposit.capture_radius)
+    x = ballistic_deposit(key, config.n_particles, config.scene.box, config.deposit.capture_radius)
     return np.asarray(x, dtype=np.float64)
 
 
 def build(
-    config: CompactionConfig, positions: np.ndarray | None = None, rows: Rows | None = None
+    config: CompactionConfig,
+    positions: np.ndarray | None = None,
+    rows: Rows | None = None,
+    overlap_tolerance: float = 1e-3,
 ) -> tuple[Model, State]:
-    """Model and initial state: the deposit, with the piston ``start_gap`` above its top.
+    """Model and initial state: the deposit (or ``positions``, R), with the piston
+    ``start_gap`` above its top.
 
     ``rows``: the constraint rows to build (default: those the law needs; a batch gives
-    the rows its whole grid needs).
+    the rows its whole grid needs).  ``overlap_tolerance`` [R]: as
+    :func:`cdjax.scene.make_scene` (a compacted packing overlaps by up to ~0.01 R).
     """
     x = deposit(config) if positions is None else positions
     piston = Piston(
         height=float(np.max(x[:, 2])) + 1.0 + config.piston.start_gap,
-        mass=config.piston.mass,
+        mass=config.piston_mass,
         load=config.load,
         ramp_time=config.piston.ramp_time,
         max_speed=config.piston.max_speed,
@@ -137,6 +221,7 @@ def build(
         law=config.law,
         solver=config.solver,
         rows=rows,
+        overlap_tolerance=overlap_tolerance,
     )
 
 

@@ -34,11 +34,17 @@ def from_dict(cls: type[C], data: dict[str, Any], prefix: str = "") -> C:
     """Build config dataclass ``cls`` from ``data``, rejecting unknown keys."""
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    data = {k: v for k, v in data.items() if v is not None}  # None: unset (to_dict's output)
     for key in data:
         if key not in fields:
             where = f"{prefix}.{key}" if prefix else key
             known = ", ".join(sorted(fields))
             raise InputError(f"unknown config key '{where}' (known keys here: {known}).")
+    for name, f in fields.items():
+        other = f.metadata["param"].alternative if "param" in f.metadata else None
+        if other is not None and name in data and other in data and name < other:
+            where = f"{prefix}." if prefix else ""
+            raise InputError(f"{where}{name} and {where}{other} set the same quantity: give one of them.")
     values = {}
     for name in fields:
         where = f"{prefix}.{name}" if prefix else name
@@ -84,6 +90,29 @@ def set_key(data: dict[str, Any], assignment: str) -> None:
     node[keys[-1]] = value
 
 
+def _drop_overridden_alternatives(cls: type, data: dict[str, Any], overrides: typing.Sequence[str]) -> None:
+    """An override of a key wins over its :attr:`Param.alternative` from the file:
+    ``--set scene.n_particles=2030`` on a config that gives ``scene.areal_density``
+    drops the density (unless it is overridden too)."""
+    paths = [o.split("=", 1)[0].strip().split(".") for o in overrides if "=" in o]
+    given = {tuple(p) for p in paths}
+    for path in paths:
+        section: Any = cls
+        for key in path[:-1]:
+            hints = typing.get_type_hints(section) if dataclasses.is_dataclass(section) else {}
+            section = hints.get(key)
+        if not dataclasses.is_dataclass(section):
+            continue
+        f = {f.name: f for f in dataclasses.fields(section)}.get(path[-1])
+        other = f.metadata["param"].alternative if f is not None and "param" in f.metadata else None
+        if other is None or (*path[:-1], other) in given:
+            continue
+        node = data
+        for key in path[:-1]:
+            node = node.get(key, {})
+        node.pop(other, None)
+
+
 def load(cls: type[C], path: str | Path, overrides: typing.Sequence[str] = ()) -> tuple[C, str]:
     """Read TOML ``path`` into ``cls`` with ``--set`` style overrides.
 
@@ -111,6 +140,7 @@ def load(cls: type[C], path: str | Path, overrides: typing.Sequence[str] = ()) -
         raise InputError(f"{path}: invalid TOML: {err}") from err
     for assignment in overrides:
         set_key(data, assignment)
+    _drop_overridden_alternatives(cls, data, overrides)
     try:
         config = from_dict(cls, data)
     except InputError as err:

@@ -14,13 +14,18 @@ The paper leaves two points open; cdjax's choices:
   onto it (z = R).  Since the sphere was at least r_capt from every other sphere when it
   was captured and moves by r_capt − 2R, it never overlaps another sphere.
 
-The search for the first sphere hit is vectorised (O(N) per sphere, in a compiled
-``lax.fori_loop``): the paper's 1015 spheres take well under a second.
+The search for the first sphere hit looks only at the spheres whose centres lie in the
+3 × 3 columns of a horizontal cell grid (cells at least r_capt wide) around the drop
+point, in a compiled ``lax.fori_loop``: O(N) in all (the paper's 1015 spheres and 65 000
+alike take seconds).  A column holds at most ``column_capacity`` spheres; a deposit that
+overflows one is redone with twice the capacity (the deposit is the same: the capacity
+only bounds the search).
 """
 
 from __future__ import annotations
 
 import functools
+import math
 
 import jax
 import jax.numpy as jnp
@@ -32,13 +37,12 @@ compilation_cache.enable_default()  # see cdjax.compilation_cache
 Array = jax.Array
 
 
-@functools.partial(jax.jit, static_argnames=("n",))
 def ballistic_deposit(
     key: Array,
     n: int,
-    box: tuple[float, float] | Array,
-    capture_radius: float | Array = 3.0,
-    radius: float | Array = 1.0,
+    box: tuple[float, float],
+    capture_radius: float = 3.0,
+    radius: float = 1.0,
 ) -> Array:
     """Centres (n, 3) of a ballistic deposit of ``n`` equal spheres.
 
@@ -52,29 +56,70 @@ def ballistic_deposit(
     Returns:
       (n, 3) centres with x, y in [0, L), deposited on the floor z = 0.
     """
+    cells = tuple(max(1, math.floor(float(length) / float(capture_radius))) for length in box)
+    # a column's expected count, with room for the deposit's height fluctuations
+    per_column = n / (cells[0] * cells[1])
+    capacity = max(16, math.ceil(2.0 * per_column + 8.0 * math.sqrt(per_column)))
+    while True:
+        x, overflow = _deposit(key, n, cells, capacity, jnp.asarray(box), capture_radius, radius)
+        if not bool(overflow):
+            return x
+        capacity *= 2
+
+
+@functools.partial(jax.jit, static_argnames=("n", "cells", "capacity"))
+def _deposit(
+    key: Array,
+    n: int,
+    cells: tuple[int, int],
+    capacity: int,
+    box: Array,
+    capture_radius: float | Array,
+    radius: float | Array,
+) -> tuple[Array, Array]:
+    """The deposit and whether a column overflowed ``capacity`` (then it is incomplete)."""
     lengths = jnp.asarray(box, dtype=jnp.result_type(float))
     dtype = lengths.dtype
     rc = jnp.asarray(capture_radius, dtype)
     r = jnp.asarray(radius, dtype)
     drop_xy = jax.random.uniform(key, (n, 2), dtype) * lengths
-    index = jnp.arange(n)
+    grid = jnp.asarray(cells)
 
-    def place(k: Array, pos: Array) -> Array:
+    def column(xy: Array) -> Array:
+        c = jnp.clip(jnp.floor(xy / lengths * grid).astype(jnp.int32), 0, grid - 1)
+        return c[0] * cells[1] + c[1]
+
+    around = jnp.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], jnp.int32)
+
+    def place(k: Array, carry: tuple[Array, Array, Array, Array]) -> tuple[Array, Array, Array, Array]:
+        pos, members, count, overflow = carry
         xy = drop_xy[k]
-        d = pos[:, :2] - xy
+        c = jnp.clip(jnp.floor(xy / lengths * grid).astype(jnp.int32), 0, grid - 1)
+        near = jnp.mod(c + around, grid)
+        candidates = members[near[:, 0] * cells[1] + near[:, 1]].reshape(-1)
+        valid = candidates >= 0
+        p = pos[jnp.where(valid, candidates, 0)]
+        d = p[:, :2] - xy
         d = d - lengths * jnp.round(d / lengths)
         rho2 = jnp.sum(d * d, axis=-1)
-        hit = (index < k) & (rho2 < rc * rc)
-        z_hit = jnp.where(hit, pos[:, 2] + jnp.sqrt(jnp.where(hit, rc * rc - rho2, 0.0)), -jnp.inf)
+        hit = valid & (rho2 < rc * rc)
+        z_hit = jnp.where(hit, p[:, 2] + jnp.sqrt(jnp.where(hit, rc * rc - rho2, 0.0)), -jnp.inf)
         j = jnp.argmax(z_hit)
         z_capture = z_hit[j]
         by_sphere = z_capture > rc - r
         # captured by sphere j: move along the line of centres to contact (distance 2R)
-        offset = jnp.concatenate([-d[j], (z_capture - pos[j, 2])[None]])  # |offset| = r_capt
-        on_sphere = pos[j] + 2.0 * r * offset / rc
+        offset = jnp.concatenate([-d[j], (z_capture - p[j, 2])[None]])  # |offset| = r_capt
+        on_sphere = p[j] + 2.0 * r * offset / rc
         on_floor = jnp.concatenate([xy, r[None]])
         new = jnp.where(by_sphere, on_sphere, on_floor)
         new = jnp.concatenate([jnp.mod(new[:2], lengths), new[2:]])
-        return pos.at[k].set(new)
+        home = column(new[:2])
+        members = members.at[home, count[home]].set(k, mode="drop")
+        overflow = overflow | (count[home] >= capacity)
+        return pos.at[k].set(new), members, count.at[home].add(1), overflow
 
-    return jax.lax.fori_loop(0, n, place, jnp.zeros((n, 3), dtype))
+    members = jnp.full((cells[0] * cells[1], capacity), -1, jnp.int32)
+    count = jnp.zeros(cells[0] * cells[1], jnp.int32)
+    start = (jnp.zeros((n, 3), dtype), members, count, jnp.asarray(False))
+    pos, _, _, overflow = jax.lax.fori_loop(0, n, place, start)
+    return pos, overflow

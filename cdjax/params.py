@@ -90,6 +90,9 @@ class Param:
       row: the constraint row of :class:`Rows` the parameter acts in (law parameters).
       needs_row: a nonzero value needs that row to be built (the row's own threshold).
       empty: a list (``length`` :data:`ANY_LENGTH`) may be empty.
+      alternative: the sibling field that sets the same quantity another way (e.g. a
+        piston's mass or its mass per area): the two are exclusive, an unset one
+        (default ``None``) is derived from the other or from the paper's value.
     """
 
     default: Any
@@ -102,6 +105,7 @@ class Param:
     row: str | None = None
     needs_row: bool = False
     empty: bool = False
+    alternative: str | None = None
 
     def field(self, **overrides: Any) -> Any:
         """A dataclass field declared by this parameter (``overrides``: e.g. another
@@ -124,7 +128,10 @@ class Param:
 
         Raises :class:`InputError` naming ``where`` (e.g. ``"law.mu_t"``) if the value
         is not valid.  Numbers may be arrays (batched scenes): every element is checked.
+        ``None`` is valid for a parameter with an :attr:`alternative` (unset).
         """
+        if value is None and self.alternative is not None:
+            return None
         if self.length is not None:
             if isinstance(value, str) or not isinstance(value, list | tuple):
                 raise InputError(f"{where} must be a list, got {value!r}.")
@@ -175,6 +182,17 @@ def params_of(cls_or_obj: Any) -> Iterator[tuple[str, Param]]:
     for f in dataclasses.fields(cls_or_obj):
         if "param" in f.metadata:
             yield f.name, f.metadata["param"]
+
+
+def replace_exclusive(obj: T, **changes: Any) -> T:
+    """``dataclasses.replace(obj, **changes)`` that unsets the :attr:`Param.alternative` of
+    every changed field (a grid over ``piston.mass`` overrides a ``mass_per_area``)."""
+    declared = dict(params_of(obj))
+    for name in list(changes):
+        other = declared[name].alternative if name in declared else None
+        if other is not None and other not in changes:
+            changes[other] = None
+    return dataclasses.replace(obj, **changes)
 
 
 def checked(obj: T, prefix: str) -> T:

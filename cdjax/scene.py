@@ -17,6 +17,7 @@ Units: R = ρ = F_coh = τ = 1 (see the README).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from typing import Any
 
 import jax
@@ -51,20 +52,43 @@ def _array(name: str, value: Any, shape: tuple[int, ...], dtype: Any) -> np.ndar
     return np.array(arr, dtype=dtype)
 
 
-def _min_gaps(x: np.ndarray, radius: np.ndarray, box: tuple[float, float]) -> tuple[float, int, int]:
-    """Smallest sphere–sphere gap (min image in x, y) and the pair where it occurs."""
-    n = len(x)
+def _closest_pair(
+    x: np.ndarray, radius: np.ndarray, box: tuple[float, float], cutoff: float
+) -> tuple[float, int, int]:
+    """Smallest sphere–sphere gap (min image in x, y) among the pairs whose centres are
+    closer than ``cutoff``, and the pair; ``(inf, -1, -1)`` if there is none.
+
+    A grid of cells at least ``cutoff`` wide: each sphere meets the spheres of the 27
+    cells around its own, so the search is O(N) (a 260 000-sphere deposit in seconds).
+    """
+    period = np.asarray(box, dtype=np.float64)
+    cells = np.maximum(1, np.floor(period / cutoff)).astype(np.int64)
+    cxy = np.minimum((np.mod(x[:, :2], period) / (period / cells)).astype(np.int64), cells - 1)
+    cz = np.floor((x[:, 2] - x[:, 2].min()) / cutoff).astype(np.int64)
+    layers = int(cz.max()) + 1
+
+    def key(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray) -> np.ndarray:
+        return (iz * cells[1] + np.mod(iy, cells[1])) * cells[0] + np.mod(ix, cells[0])
+
+    keys = key(cxy[:, 0], cxy[:, 1], cz)
+    order = np.argsort(keys, kind="stable")
+    sorted_keys = keys[order]
     best, bi, bj = np.inf, -1, -1
-    period = np.array(box)
-    for start in range(0, n, 512):
-        d = x[None, :, :] - x[start : start + 512, None, :]
-        d[..., :2] -= period * np.round(d[..., :2] / period)
-        gap = np.sqrt(np.sum(d * d, -1)) - radius[None, :] - radius[start : start + 512, None]
-        rows = np.arange(start, min(start + 512, n))
-        gap[np.arange(len(rows)), rows] = np.inf
-        k = np.unravel_index(np.argmin(gap), gap.shape)
-        if gap[k] < best:
-            best, bi, bj = float(gap[k]), int(rows[k[0]]), int(k[1])
+    for dz, dy, dx in itertools.product((-1, 0, 1), repeat=3):
+        inside = (cz + dz >= 0) & (cz + dz < layers)
+        k = key(cxy[:, 0] + dx, cxy[:, 1] + dy, cz + dz)
+        lo = np.searchsorted(sorted_keys, k, "left")
+        hi = np.where(inside, np.searchsorted(sorted_keys, k, "right"), lo)
+        for t in range(int(np.max(hi - lo, initial=0))):
+            i = np.nonzero(lo + t < hi)[0]
+            j = order[lo[i] + t]
+            i, j = i[i != j], j[i != j]
+            d = x[j] - x[i]
+            d[:, :2] -= period * np.round(d[:, :2] / period)
+            gap = np.sqrt(np.sum(d * d, -1)) - radius[i] - radius[j]
+            if len(gap) and gap.min() < best:
+                m = int(np.argmin(gap))
+                best, bi, bj = float(gap[m]), int(min(i[m], j[m])), int(max(i[m], j[m]))
     return best, bi, bj
 
 
@@ -88,12 +112,15 @@ def _check_positions(positions: Any) -> np.ndarray:
     return x
 
 
-def _check_box(box: tuple[float, float], r_max: float, margin: float) -> tuple[float, float]:
+def check_box(
+    box: tuple[float, float], r_max: float, margin: float, where: str = "box"
+) -> tuple[float, float]:
+    """``box`` as floats, checked against the contact range (``where``: the key named)."""
     box = (float(box[0]), float(box[1]))
     contact_range = 2.0 * r_max + margin
     if min(box) < 2.0 * contact_range:
         raise InputError(
-            f"box {box} is smaller than twice the contact range 2·(2 R_max + margin) = "
+            f"{where} {list(box)} is smaller than twice the contact range 2·(2 R_max + margin) = "
             f"{2 * contact_range:g} in x or y (about two sphere diameters): the minimum-image "
             "convention would miss contacts with a second image. Use a larger box."
         )
@@ -105,7 +132,7 @@ def _check_no_overlap(
 ) -> None:
     """Reject a start in which spheres overlap each other or the walls by more than ``tol``."""
     if len(x) > 1:
-        gap, a, b = _min_gaps(x, r, box)
+        gap, a, b = _closest_pair(x, r, box, cutoff=2.0 * float(np.max(r)))
         if gap < -tol:
             raise InputError(
                 f"positions: spheres {a} and {b} overlap by {-gap:.3g} R at the start "
@@ -250,7 +277,7 @@ def _checked_spheres(
     r = _array("radius", radius, (n,), np.float64)
     if np.any(r <= 0):
         raise InputError(f"radius must be > 0, got min {r.min()}.")
-    box = _check_box(box, float(r.max()), margin)
+    box = check_box(box, float(r.max()), margin)
     m = density * 4.0 / 3.0 * np.pi * r**3 if mass is None else _array("mass", mass, (n,), np.float64)
     if np.any(m <= 0):
         raise InputError(f"mass must be > 0, got min {np.min(m)}.")

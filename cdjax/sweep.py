@@ -53,6 +53,7 @@ from cdjax.params import (
     Rows,
     SolverOptions,
     params_of,
+    replace_exclusive,
 )
 from cdjax.tolerances import SAME_VALUE
 
@@ -63,6 +64,7 @@ GRID_PARAMETERS: dict[str, str] = {
     **{name: "law" for name in LAW_PARAMETERS},
     "pressure": "piston",
     "mass": "piston",
+    "mass_per_area": "piston",
     "ramp_time": "piston",
     "max_speed": "piston",
     "dt": "solver",
@@ -111,6 +113,7 @@ class GridConfig:
     d_coh: tuple[float, ...] = _axis_field("d_coh")
     pressure: tuple[float, ...] = _axis_field("pressure")
     mass: tuple[float, ...] = _axis_field("mass")
+    mass_per_area: tuple[float, ...] = _axis_field("mass_per_area")
     ramp_time: tuple[float, ...] = _axis_field("ramp_time")
     max_speed: tuple[float, ...] = _axis_field("max_speed")
     dt: tuple[float, ...] = _axis_field("dt")
@@ -240,7 +243,7 @@ def scene_config(config: SweepConfig, values: Mapping[str, float], seed: int) ->
     fields = {f.name: getattr(config, f.name) for f in dataclasses.fields(CompactionConfig)}
     for section in _SECTIONS:
         changes = {k: v for k, v in values.items() if GRID_PARAMETERS.get(k) == section}
-        fields[section] = dataclasses.replace(fields[section], **changes)
+        fields[section] = replace_exclusive(fields[section], **changes)
     unknown = set(values) - set(GRID_PARAMETERS)
     if unknown:
         raise InputError(f"{sorted(unknown)} are not grid parameters: choose from {list(GRID_PARAMETERS)}.")

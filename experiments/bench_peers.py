@@ -91,7 +91,7 @@ def mujoco_xml(x: np.ndarray, config: compaction.CompactionConfig, dt: float) ->
     {walls}
     <body name="piston" pos="{lx / 2} {ly / 2} {top + thick}">
       <joint name="lift" type="slide" axis="0 0 1"/>
-      <geom type="box" size="{lx / 2 + 0.9} {ly / 2 + 0.9} {thick}" mass="{config.piston.mass}"/>
+      <geom type="box" size="{lx / 2 + 0.9} {ly / 2 + 0.9} {thick}" mass="{config.piston_mass}"/>
     </body>
     {bodies}
   </worldbody>

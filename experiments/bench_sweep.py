@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
         "jax_version": jax.__version__,
         "devices": f"{len(jax.devices())} x {jax.devices()[0].device_kind}",
         "dtype": config.solver.dtype,
-        "n_particles": config.scene.n_particles,
+        "n_particles": config.n_particles,
         "iterations_K": config.solver.iterations,
         "steps_per_call": args.steps,
         "repeats": args.repeats,

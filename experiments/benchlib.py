@@ -79,6 +79,31 @@ def scenes(config: sweep.SweepConfig, size: int):
     return out
 
 
+def timed_jit(fn, *args, repeats: int = 5) -> float:
+    """Median seconds of jitted ``fn(*args)`` (compiled and run once before timing)."""
+    jitted = jax.jit(fn)
+    jax.block_until_ready(jitted(*args))
+    return median_time(lambda: jax.block_until_ready(jitted(*args)), max(repeats, 5))
+
+
+def iteration_cost(model, state, repeats: int = 5) -> dict:
+    """One step of ``model`` at ``state`` at its K and at K = 1: the step's seconds and
+    one Jacobi iteration's, (t_K − t_1)/(K − 1), also in ns per contact slot."""
+    K = model.solver.iterations
+    t_step = timed_jit(lambda m, s: step(m, s)[0].position, model, state, repeats=repeats)
+    t_step1 = timed_jit(
+        lambda m, s: step(with_solver(m, iterations=1), s)[0].position, model, state, repeats=repeats
+    )
+    per_iter = (t_step - t_step1) / (K - 1)
+    return {
+        "scene_step_s": t_step,
+        "K": K,
+        "contact_slots": state.contacts.capacity,
+        "jacobi_iteration_s": per_iter,
+        "ns_per_slot_iteration": per_iter / state.contacts.capacity * 1e9,
+    }
+
+
 def profile_step(config, repeats: int) -> dict:
     """Split one step of the paper scene (after 300 steps of compaction) into its parts."""
     (model, state), *_ = scenes(config, 1)
@@ -86,12 +111,10 @@ def profile_step(config, repeats: int) -> dict:
     K = model.solver.iterations
 
     def timed(fn, *args) -> float:
-        jitted = jax.jit(fn)
-        jax.block_until_ready(jitted(*args))
-        return median_time(lambda: jax.block_until_ready(jitted(*args)), max(repeats, 5))
+        return timed_jit(fn, *args, repeats=repeats)
 
-    t_step = timed(lambda m, s: step(m, s)[0].position, model, state)
-    t_step1 = timed(lambda m, s: step(with_solver(m, iterations=1), s)[0].position, model, state)
+    cost = iteration_cost(model, state, repeats)
+    t_step, per_iter = cost["scene_step_s"], cost["jacobi_iteration_s"]
     nbrs = state.neighbors
     t_nbr = timed(lambda s: s.neighbors.update(s.position).idx, state)
     t_detect = timed(
@@ -118,7 +141,6 @@ def profile_step(config, repeats: int) -> dict:
 
     t_scatter = timed(scatter_loop, problem, warm)
     t_gather = timed(gather_loop, problem, warm)
-    per_iter = (t_step - t_step1) / (K - 1)
     overhead = t_step - K * per_iter
     n_contacts = int(np.sum(np.asarray(state.contacts.key) != np.iinfo(np.int32).max))
     return {

@@ -57,7 +57,7 @@ def measure(mode: str, steps: int, params: list[str]) -> dict:
         "wall_s": wall,
         "wall_10_steps_s": short,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-        "n_particles": config.scene.n_particles,
+        "n_particles": config.n_particles,
         "iterations_K": config.solver.iterations,
         "jax_version": jax.__version__,
     }

@@ -157,8 +157,8 @@ def test_shipped_configs_load(name: str):
     root = Path(__file__).resolve().parents[1]
     cfg, _ = cfgmod.load(compaction.CompactionConfig, root / "configs" / name)
     if name == "paper.toml":
-        assert cfg.scene.n_particles == 1015 and cfg.scene.box == (25.0, 25.0)
-        assert (cfg.law.mu, cfg.deposit.capture_radius, cfg.piston.mass) == (0.3, 3.0, 1000.0)
+        assert cfg.n_particles == 1015 and cfg.scene.box == (25.0, 25.0)
+        assert (cfg.law.mu, cfg.deposit.capture_radius, cfg.piston_mass) == (0.3, 3.0, 1000.0)
         assert cfg.piston.pressure == pytest.approx(1 / 400)
     text = (root / "configs" / name).read_text()
     for line in text.splitlines():

@@ -221,11 +221,14 @@ def _flat_config(config: Any) -> dict[str, Any]:
             key = f"{prefix}.{k}" if prefix else k
             if isinstance(v, dict):
                 walk(v, key)
-            else:
+            elif v is not None:  # an unset alternative (e.g. piston.mass_per_area)
                 strings = isinstance(v, str) or (isinstance(v, list) and v and isinstance(v[0], str))
                 out[key] = v if strings else np.asarray(v)
 
     walk(cfgmod.to_dict(config), "")
+    for key, derived in (("scene.n_particles", "n_particles"), ("piston.mass", "piston_mass")):
+        if hasattr(config, derived):  # the values a per-area config implies
+            out[key] = np.asarray(getattr(config, derived))
     return out
 
 
@@ -237,6 +240,8 @@ def write_header(f: h5py.File, config: Any, text: str, status: str, fmt: str = F
     f.attrs["jax_version"] = jax.__version__
     f.attrs["config"] = cfgmod.dumps(config)  # the effective config, overrides applied
     f.attrs["config_source"] = text  # the file as given, with the overrides noted
+    if hasattr(config, "n_particles"):
+        f.attrs["n_particles"] = config.n_particles
     f.attrs["status"] = status
     f.attrs["blocked"] = status == "blocked"
     devices = jax.devices()

@@ -196,7 +196,9 @@ def summary(data: SweepData) -> dict[str, Any]:
 
 def n_particles(data: SweepData) -> int:
     """The number of spheres N of the sweep's scenes (its stored config)."""
-    return int(tomllib.loads(str(data.attrs["config"]))["scene"]["n_particles"])
+    if "n_particles" in data.attrs:
+        return int(data.attrs["n_particles"])
+    return int(tomllib.loads(str(data.attrs["config"]))["scene"]["n_particles"])  # older files
 
 
 def json_safe(x: Any) -> Any:

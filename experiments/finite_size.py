@@ -1,0 +1,270 @@
+"""Finite size: is the paper's 25R × 25R box large enough for its porosities?
+
+    python experiments/finite_size.py [--only STAGE ...] [--report]
+
+The paper's experiment per unit area (configs/paper.toml, N = 1.624·L², piston 1.6·L² ρR³,
+the paper's pressure; float64, K = 20, dt = 0.2 τ, today's rest criterion) at the four
+corners (μ_t, μ_n) = (0,0), (1,0), (0,1), (1,1) in boxes of L = 25, 50, 100 R with 16, 4, 2
+deposit seeds (the same number of spheres per point), and at L = 200 R the corners (0,0)
+and (1,1) with one seed; the depth check doubles N at L = 25 R (a deposit twice as tall)
+at (0,0) and (1,1) with 4 seeds.  Each stage is one batched sweep (``runs/finite_size/
+STAGE.h5``, checkpointed: an interrupted stage resumes there) and saves its numbers when
+it finishes (``results/finite_size/stages/STAGE.json``; a rerun skips finished stages),
+so the study can be run stage by stage over several sittings.
+
+Per stage and corner: E (Eq. 5), E₁ = E − E(0,0) seed by seed, Eq. (7)'s ΔE, σ⁺/σ⁻ (units
+of p), coordination, the deposit's porosity, each mean ± SEM over seeds.  ``--report``
+(also after every run) writes ``summary.json`` (every point, and per corner the
+extrapolation E(L) = E∞ + a/L, weighted by the SEMs, with its standard errors), and
+``finite_size.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import benchlib  # noqa: F401 (first: one XLA CPU device per core)
+import jax
+import numpy as np
+from benchlib import machine, read_json, write_json
+
+from cdjax import batch, report, study, sweep
+from cdjax import config as cfgmod
+from cdjax.params import use_precision
+from cdjax.statistics import mean_sem
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "experiments" / "results" / "finite_size"
+RUNS = ROOT / "runs" / "finite_size"
+CORNERS4 = ("sweep.mu_t=[0.0, 1.0]", "sweep.mu_n=[0.0, 1.0]")
+CORNERS2 = ("sweep.mu_t=[0.0, 1.0]", "sweep.mu_n=[0.0, 1.0]", 'sweep.zip=["mu_t,mu_n"]')
+
+
+@dataclasses.dataclass(frozen=True)
+class Stage:
+    name: str
+    side: float
+    seeds: int
+    grid: tuple[str, ...]
+    extra: tuple[str, ...] = ()
+
+    @property
+    def overrides(self) -> list[str]:
+        return [f"scene.box=[{self.side}, {self.side}]", f"sweep.seeds={self.seeds}", *self.grid, *self.extra]
+
+
+STAGES = {
+    s.name: s
+    for s in (
+        Stage("L25", 25.0, 16, CORNERS4),
+        Stage("L50", 50.0, 4, CORNERS4),
+        Stage("depth", 25.0, 4, CORNERS2, ("scene.n_particles=2030",)),
+        Stage("L100", 100.0, 2, CORNERS4),
+        Stage("L200", 200.0, 1, CORNERS2),
+    )
+}
+
+
+def run_stage(stage: Stage) -> dict:
+    """Run (or resume) the stage's sweep to the end and return its numbers."""
+    config, text = cfgmod.load(sweep.SweepConfig, ROOT / "configs" / "paper.toml", stage.overrides)
+    RUNS.mkdir(parents=True, exist_ok=True)
+    path = RUNS / f"{stage.name}.h5"
+    resumed = path.exists()
+    run = study.resume(path, study.Kind.SWEEP) if resumed else study.new_sweep(config, text, path)
+    print(
+        f"{stage.name}: {config.n_scenes} scenes of N = {config.n_particles} in "
+        f"{stage.side:g}R x {stage.side:g}R{' (resumed)' if resumed else ''}",
+        flush=True,
+    )
+    t0 = time.perf_counter()
+
+    def on_chunk(states, progress, rate: float) -> None:
+        steps = [p.steps for p in progress.scenes]
+        print(
+            f"  {stage.name}: {progress.n_finished}/{len(steps)} finished, steps {min(steps)}..{max(steps)}, "
+            f"{rate:.0f} scene-steps/s, {time.perf_counter() - t0:.0f} s",
+            flush=True,
+        )
+
+    study.advance(run, mesh=batch.scene_mesh(jax.devices()), on_chunk=on_chunk)
+    if not run.finished:
+        sys.exit(f"{stage.name} interrupted: rerun to resume from {path}")
+    return stage_numbers(stage, report.load(path))
+
+
+def stage_numbers(stage: Stage, data: report.SweepData) -> dict:
+    """Mean ± SEM over seeds of every corner's numbers (E₁ and ΔE paired by seed)."""
+    e00 = data.at("porosity", mu_t=0.0, mu_n=0.0)
+    corners = []
+    for _, vals in data.grid():
+        where = {"mu_t": vals["mu_t"], "mu_n": vals["mu_n"]}
+        row: dict = dict(where)
+        for key, field in (
+            ("porosity", "porosity"),
+            ("sigma_plus", "sigma_zz_plus"),
+            ("sigma_minus", "sigma_zz_minus"),
+            ("coordination", "coordination"),
+            ("deposit_porosity", "initial_porosity"),
+            ("steps", "steps"),
+        ):
+            row[key], row[f"{key}_sem"] = mean_sem(np.asarray(data.at(field, **where), float))
+        row["E1"], row["E1_sem"] = mean_sem(data.at("porosity", **where) - e00)
+        row["all_blocked"] = bool(np.all(data.at("blocked", **where)))
+        corners.append(row)
+    add = report.additivity(data)
+    return {
+        "stage": stage.name,
+        "L": stage.side,
+        "n": int(data.attrs["n_particles"]),
+        "n_seeds": data.n_seeds,
+        "overrides": stage.overrides,
+        "corners": corners,
+        "dE": add[0]["dE"] if add else None,
+        "dE_sem": add[0]["dE_sem"] if add else None,
+        "wall_s": float(data.attrs.get("wall_time_s", float("nan"))),
+        "machine": machine(),
+        "jax": jax.__version__,
+    }
+
+
+def extrapolate(side: np.ndarray, value: np.ndarray, sem: np.ndarray) -> dict | None:
+    """Weighted least squares of value = E∞ + a/L; E∞, a and their standard errors (from
+    the SEMs; with a χ²/dof above 1 the errors are scaled by its root)."""
+    good = np.isfinite(value) & np.isfinite(sem) & (sem > 0)
+    if good.sum() < 2:
+        return None
+    x, y, s = 1.0 / side[good], value[good], sem[good]
+    a = np.stack([np.ones_like(x), x], axis=1) / s[:, None]
+    coef, *_ = np.linalg.lstsq(a, y / s, rcond=None)
+    cov = np.linalg.inv(a.T @ a)
+    dof = int(good.sum()) - 2
+    chi2 = float(np.sum(((y - (coef[0] + coef[1] * x)) / s) ** 2))
+    scale = max(1.0, chi2 / dof) if dof > 0 else 1.0
+    err = np.sqrt(np.diag(cov) * scale)
+    return {
+        "value": float(coef[0]),
+        "error": float(err[0]),
+        "slope": float(coef[1]),
+        "slope_error": float(err[1]),
+        "chi2": chi2,
+        "dof": dof,
+        "sides": side[good].tolist(),
+    }
+
+
+def summarize(stages: dict[str, dict]) -> dict:
+    sizes = [s for name, s in stages.items() if name != "depth"]
+    points = [
+        {
+            "L": s["L"],
+            "n": s["n"],
+            "mu_t": c["mu_t"],
+            "mu_n": c["mu_n"],
+            "porosity": c["porosity"],
+            "porosity_sem": c["porosity_sem"],
+            "E1": c["E1"],
+            "E1_sem": c["E1_sem"],
+            "sigma_plus": c["sigma_plus"],
+            "sigma_minus": c["sigma_minus"],
+            "coordination": c["coordination"],
+            "deposit_porosity": c["deposit_porosity"],
+            "n_seeds": s["n_seeds"],
+            "all_blocked": c["all_blocked"],
+        }
+        for s in sizes
+        for c in s["corners"]
+    ]
+    extrapolated = {}
+    for corner in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)):
+        at = [p for p in points if (p["mu_t"], p["mu_n"]) == corner]
+        side = np.array([p["L"] for p in at], float)
+        for key in ("porosity", "E1"):
+            value = np.array([p[key] for p in at], float)
+            fit = extrapolate(side, value, np.array([p[f"{key}_sem"] or np.nan for p in at], float))
+            if fit is None:
+                continue
+            paper = next((p for p in at if p["L"] == 25.0), None)
+            if paper is not None and paper[f"{key}_sem"]:
+                diff = paper[key] - fit["value"]
+                fit["paper_size_minus_limit"] = diff
+                fit["in_errors"] = diff / float(np.hypot(paper[f"{key}_sem"], fit["error"]))
+            extrapolated[f"{key}_{corner[0]:g}_{corner[1]:g}"] = fit
+    return {
+        "points": points,
+        "extrapolated": extrapolated,
+        "depth": stages.get("depth"),
+        "additivity": {name: {"dE": s["dE"], "dE_sem": s["dE_sem"]} for name, s in stages.items()},
+        "stages": sorted(stages),
+        "command": "python experiments/finite_size.py",
+    }
+
+
+def figure(summary: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from figures import save_figure
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.8))
+    for corner, marker in (((0.0, 0.0), "o"), ((1.0, 0.0), "s"), ((0.0, 1.0), "^"), ((1.0, 1.0), "D")):
+        at = sorted((p for p in summary["points"] if (p["mu_t"], p["mu_n"]) == corner), key=lambda p: p["L"])
+        if not at:
+            continue
+        x = [1.0 / p["L"] for p in at]
+        label = f"({corner[0]:g},{corner[1]:g})"
+        a.errorbar(
+            x,
+            [p["porosity"] for p in at],
+            [p["porosity_sem"] or 0 for p in at],
+            fmt=marker,
+            label=label,
+            capsize=2,
+        )
+        if corner != (0.0, 0.0):
+            b.errorbar(
+                x, [p["E1"] for p in at], [p["E1_sem"] or 0 for p in at], fmt=marker, label=label, capsize=2
+            )
+        for key, ax in (("porosity", a), ("E1", b)):
+            fit = summary["extrapolated"].get(f"{key}_{corner[0]:g}_{corner[1]:g}")
+            if fit is not None and (key == "porosity" or corner != (0.0, 0.0)):
+                xs = np.linspace(0.0, max(x), 20)
+                ax.plot(xs, fit["value"] + fit["slope"] * xs, ":", c="gray", lw=0.8)
+                ax.errorbar([0.0], [fit["value"]], [fit["error"]], fmt="x", c="k", capsize=2)
+    a.set(xlabel="1/L [1/R]", ylabel="porosity E", title="E against 1/L (x: extrapolated to L → ∞)")
+    b.set(xlabel="1/L [1/R]", ylabel="E₁ = E − E(0,0)", title="what the torques add")
+    a.legend(fontsize=8)
+    b.legend(fontsize=8)
+    save_figure(fig, OUT / "finite_size.png")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--only", nargs="+", choices=list(STAGES), help="run these stages only")
+    ap.add_argument("--report", action="store_true", help="summarize the finished stages only")
+    args = ap.parse_args()
+    use_precision("float64")
+    stage_dir = OUT / "stages"
+    if not args.report:
+        for name in args.only or list(STAGES):
+            if (stage_dir / f"{name}.json").exists():
+                print(f"{name}: done before ({stage_dir / f'{name}.json'})")
+                continue
+            write_json(stage_dir / f"{name}.json", report.json_safe(run_stage(STAGES[name])))
+    stages = {n: read_json(stage_dir / f"{n}.json") for n in STAGES if (stage_dir / f"{n}.json").exists()}
+    if not stages:
+        sys.exit("no finished stage yet")
+    summary = summarize(stages)
+    write_json(OUT / "summary.json", report.json_safe(summary))
+    figure(summary)
+    print(json.dumps(summary["extrapolated"], indent=1))
+
+
+if __name__ == "__main__":
+    main()

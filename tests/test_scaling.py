@@ -1,0 +1,107 @@
+"""The paper's experiment per unit area (README "Large scenes"): ``scene.areal_density``
+and ``piston.mass_per_area`` give the paper's scene at 25R × 25R exactly and keep N/L²,
+the pressure and the piston's mass per area in a larger box; the alternatives exclude
+each other and a command-line override wins over the file's alternative."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+import cdjax
+from cdjax import compaction, sweep
+from cdjax import config as cfgmod
+from cdjax.io.common import atomic_h5, write_header
+
+PAPER = Path(__file__).resolve().parents[1] / "configs" / "paper.toml"
+
+
+def paper(*overrides: str) -> compaction.CompactionConfig:
+    return cfgmod.load(compaction.CompactionConfig, PAPER, overrides)[0]
+
+
+def test_per_area_paper_config_is_the_papers_scene_exactly():
+    """At L = 25R: N = 1015, M = 1000 ρR³, F = 625/400 F_coh — the same floats as the
+    explicit numbers, so the model and its deposit are those of the explicit config."""
+    per_area = paper()
+    explicit = paper("scene.n_particles=1015", "piston.mass=1000.0")
+    assert per_area.scene.n_particles is None and per_area.piston.mass is None  # per area
+    assert explicit.scene.areal_density is None and explicit.piston.mass_per_area is None
+    assert (per_area.n_particles, per_area.piston_mass, per_area.load) == (1015, 1000.0, 625 / 400)
+    small = ("scene.box=[8.0, 8.0]",)  # the same comparison on a scene small enough to build
+    a = paper(*small, "scene.areal_density=1.0")
+    b = paper(*small, "scene.n_particles=64", "piston.mass_per_area=1.6")
+    model_a, state_a = compaction.build(a)
+    model_b, state_b = compaction.build(b)
+    assert a.n_particles == b.n_particles == 64
+    assert float(model_a.piston_inv_mass) == float(model_b.piston_inv_mass) == 1.0 / (1.6 * 64)
+    np.testing.assert_array_equal(np.asarray(state_a.position), np.asarray(state_b.position))
+
+
+@pytest.mark.parametrize("side", [50.0, 100.0, 200.0, 400.0])
+def test_a_larger_box_keeps_density_pressure_and_mass_per_area(side: float):
+    c = paper(f"scene.box=[{side}, {side}]")
+    area = side * side
+    assert c.n_particles == round(1015 * area / 625)  # 4060, 16240, 64960, 259840
+    assert c.n_particles / area == pytest.approx(1015 / 625, rel=1e-12)
+    assert c.piston_mass / area == pytest.approx(1000 / 625, rel=1e-12)
+    assert c.load / area == c.piston.pressure  # the paper's p, so F/M is the paper's
+    assert c.load / c.piston_mass == pytest.approx(paper().load / paper().piston_mass, rel=1e-12)
+
+
+def test_the_alternatives_exclude_each_other():
+    text = PAPER.read_text().replace("mass_per_area = 1.6", "mass_per_area = 1.6\nmass = 1000.0")
+    data = __import__("tomllib").loads(text)
+    with pytest.raises(cdjax.InputError, match=r"piston\.mass and piston\.mass_per_area .*give one"):
+        cfgmod.from_dict(compaction.CompactionConfig, data)
+    with pytest.raises(cdjax.InputError, match=r"scene\.areal_density and scene\.n_particles"):
+        paper("scene.n_particles=2030", "scene.areal_density=3.0")
+
+
+def test_an_override_wins_over_the_files_alternative():
+    """``--set scene.n_particles=2030`` on the per-area paper config: twice as deep a
+    deposit in the paper's box (the depth check of the finite-size study)."""
+    deep = paper("scene.n_particles=2030")
+    assert deep.n_particles == 2030 and deep.scene.areal_density is None
+    heavy = paper("piston.mass=2000.0")
+    assert heavy.piston_mass == 2000.0 and heavy.piston.mass_per_area is None
+
+
+def test_a_grid_over_the_mass_overrides_the_mass_per_area():
+    grid = cfgmod.load(sweep.SweepConfig, PAPER, ["sweep.mass=[500.0, 2000.0]"])[0]
+    masses = [sweep.scene_config(grid, v, 0).piston_mass for v in sweep.grid_points(grid)]
+    assert masses == [500.0, 2000.0]
+    per_area = cfgmod.load(sweep.SweepConfig, PAPER, ["sweep.mass_per_area=[0.8, 3.2]"])
+    assert [sweep.scene_config(per_area[0], v, 0).piston_mass for v in sweep.grid_points(per_area[0])] == [
+        500.0,
+        2000.0,
+    ]
+
+
+@pytest.mark.parametrize(
+    ("override", "key"),
+    [
+        ("scene.areal_density=0.0005", r"scene\.areal_density"),
+        ("scene.box=[4.0, 25.0]", r"scene\.box"),
+        ("piston.mass_per_area=-1.0", r"piston\.mass_per_area"),
+        ("scene.areal_density=-1.0", r"scene\.areal_density"),
+    ],
+)
+def test_bad_scene_sizes_are_refused_naming_the_key(override: str, key: str):
+    with pytest.raises(cdjax.InputError, match=key):
+        paper(override)
+
+
+def test_a_per_area_run_file_records_the_numbers_it_implies(tmp_path: Path):
+    c = paper("scene.box=[8.0, 8.0]", "scene.areal_density=1.0", "solver.dtype=float64")
+    path = tmp_path / "h.h5"
+    with atomic_h5(path) as f:
+        write_header(f, c, cfgmod.dumps(c), "running")
+    with h5py.File(path) as f:
+        assert f.attrs["n_particles"] == 64
+        assert f["config"].attrs["scene.n_particles"] == 64
+        assert f["config"].attrs["piston.mass"] == pytest.approx(1.6 * 64)
+        assert "piston.mass_per_area" in f["config"].attrs and "scene.areal_density" in f["config"].attrs
