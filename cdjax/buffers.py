@@ -25,7 +25,7 @@ import numpy as np
 from cdjax import neighbors
 from cdjax._pytree import replace
 from cdjax.contacts import candidate_keys
-from cdjax.model import EMPTY_KEY, ContactSet, Model, State, empty_contact_set
+from cdjax.model import ContactSet, Model, State, empty_contact_set, empty_key
 from cdjax.neighbors import Neighbors, z_extent_of
 from cdjax.timestep import StepInfo
 
@@ -87,7 +87,8 @@ def allocate_neighbors(
 
 def count_contacts(model: Model, position: jax.Array, piston_height: jax.Array, nbrs: Neighbors) -> int:
     """Number of contacts (gap < margin) of a configuration."""
-    return int(jnp.sum(candidate_keys(model, position, piston_height, nbrs) != EMPTY_KEY))
+    keys = candidate_keys(model, position, piston_height, nbrs)
+    return int(jnp.sum(keys != empty_key(keys.dtype)))
 
 
 def resize_contacts(contacts: ContactSet, capacity: int) -> ContactSet:
@@ -105,7 +106,7 @@ def resize_contacts(contacts: ContactSet, capacity: int) -> ContactSet:
         return jnp.concatenate([a, pad])
 
     return ContactSet(
-        key=grow(contacts.key, EMPTY_KEY),
+        key=grow(contacts.key, empty_key(contacts.key.dtype)),
         normal=grow(contacts.normal, 0),
         gap=grow(contacts.gap, 0),
         excluded=grow(contacts.excluded, 0),
@@ -122,7 +123,7 @@ def allocate(model: Model, position: jax.Array, piston_height: jax.Array) -> tup
     for the contacts of ``position``."""
     nbrs = allocate_neighbors(model, position, piston_height)
     slots = contact_slots(count_contacts(model, position, piston_height, nbrs), model.n_spheres)
-    return nbrs, empty_contact_set(slots, model.rows, position.dtype)
+    return nbrs, empty_contact_set(slots, model.rows, position.dtype, model.n_spheres)
 
 
 def share(

@@ -52,7 +52,8 @@ def _compact(args: argparse.Namespace) -> int:
     if args.resume:
         if args.config or args.set:
             raise InputError("--resume continues a run with its stored config: give no CONFIG or --set.")
-        use_precision(compaction.read_config(args.resume, "`cdjax compact --resume`")[0].solver.dtype)
+        stored = compaction.read_config(args.resume, "`cdjax compact --resume`")[0]
+        use_precision(stored.solver.dtype, stored.n_particles)
         io.check_writable(args.out or args.resume)
         if args.out and Path(args.out).resolve() != Path(args.resume).resolve():
             _refuse_existing(args.out, args.overwrite)
@@ -66,7 +67,7 @@ def _compact(args: argparse.Namespace) -> int:
         config, text = cfgmod.load(compaction.CompactionConfig, args.config, args.set)
         io.check_writable(args.out)
         _refuse_existing(args.out, args.overwrite, f"cdjax compact --resume {args.out}")
-        use_precision(config.solver.dtype)
+        use_precision(config.solver.dtype, config.n_particles)
         run = study.new_compaction(config, text, args.out, overwrite=True)
     c = run.config
     print(
@@ -135,14 +136,15 @@ def _sweep_run(args: argparse.Namespace, out: str) -> study.Run:
         if args.config or args.set:
             raise InputError("--resume continues a sweep with its stored config: give no CONFIG or --set.")
         io.check_writable(out)
-        use_precision(sweep.read_config(out, "`cdjax sweep --resume`")[0].solver.dtype)
+        stored = sweep.read_config(out, "`cdjax sweep --resume`")[0]
+        use_precision(stored.solver.dtype, stored.n_particles)
         run = study.resume(out, study.Kind.SWEEP)
         print(f"resuming {out}: {run.progress.n_finished}/{len(run.progress.scenes)} scenes finished")
         return run
     if not args.config:
         raise InputError("give a CONFIG and --out FILE.h5 (or --resume FILE.h5).")
     config, text = cfgmod.load(sweep.SweepConfig, args.config, args.set)
-    use_precision(config.solver.dtype)
+    use_precision(config.solver.dtype, config.n_particles)
     scenes = sweep.owned(config, args.process_id, args.num_processes)
     io.check_writable(out)
     resume = _sweep_resume_command(args.out, args.num_processes, args.process_id)
@@ -278,7 +280,7 @@ def _fit(args: argparse.Namespace) -> int:
     targets.validate()
     io.check_writable(args.out)
     _refuse_existing(args.out, args.overwrite)
-    use_precision(config.solver.dtype)
+    use_precision(config.solver.dtype, config.n_particles)
     f = config.fit
     print(
         f"cdjax fit: free {[','.join(g) for g in groups]} -> porosity {targets.porosity}"

@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from cdjax._pytree import pytree_dataclass
-from cdjax.model import EMPTY_KEY, Model
+from cdjax.model import Model, empty_key, key_dtype
 from cdjax.neighbors import Neighbors
 from cdjax.space import periodic_xy_displacement
 
@@ -23,7 +23,7 @@ class ContactFrame:
     """Geometry of each contact slot at the start of a step.
 
     Attributes:
-      key: (C,) sorted contact keys; :data:`cdjax.model.EMPTY_KEY` marks empty slots.
+      key: (C,) sorted contact keys; :func:`cdjax.model.empty_key` marks empty slots.
       valid: (C,) whether the slot holds a contact.
       i, j: (C,) body indices, i < j (j = N floor, j = N + 1 piston).  Empty slots: 0, 0.
       normal: (C, 3) unit normal n from i towards j.
@@ -75,8 +75,10 @@ def tangent_basis(normal: Array) -> tuple[Array, Array]:
 
 
 def candidate_keys(model: Model, position: Array, piston_height: Array, neighbors: Neighbors) -> Array:
-    """Keys of all candidates with gap < margin (others hold ``EMPTY_KEY``), unsorted."""
+    """Keys of all candidates with gap < margin (others the empty key), unsorted."""
     n = model.n_spheres
+    kd = key_dtype(n)
+    empty = empty_key(kd)
     radius = model.radius
     stride = n + 2
     displacement = periodic_xy_displacement(model.box)
@@ -86,16 +88,16 @@ def candidate_keys(model: Model, position: Array, piston_height: Array, neighbor
     ci, cj = jnp.minimum(pi, n - 1), jnp.minimum(pj, n - 1)
     d = displacement(position[cj], position[ci])
     gap = jnp.sqrt(jnp.sum(d * d, axis=-1)) - radius[ci] - radius[cj]
-    keys = [jnp.where(listed & (gap < model.solver.margin), ci * stride + cj, EMPTY_KEY)]
+    keys = [jnp.where(listed & (gap < model.solver.margin), ci.astype(kd) * stride + cj, empty)]
 
-    sphere = jnp.arange(n, dtype=jnp.int32)
+    sphere = jnp.arange(n, dtype=kd)
     if model.floor:
         gap_floor = position[:, 2] - radius
-        keys.append(jnp.where(gap_floor < model.solver.margin, sphere * stride + n, EMPTY_KEY))
+        keys.append(jnp.where(gap_floor < model.solver.margin, sphere * stride + n, empty))
     if model.piston:
         gap_piston = piston_height - position[:, 2] - radius
-        keys.append(jnp.where(gap_piston < model.solver.margin, sphere * stride + n + 1, EMPTY_KEY))
-    return jnp.concatenate(keys).astype(jnp.int32)
+        keys.append(jnp.where(gap_piston < model.solver.margin, sphere * stride + n + 1, empty))
+    return jnp.concatenate(keys).astype(kd)
 
 
 def detect(
@@ -116,9 +118,11 @@ def detect(
     gaps and normals; the candidates' test against the margin needs no such precision.
     """
     keys = candidate_keys(model, position, piston_height, neighbors)
-    n_found = jnp.sum(keys != EMPTY_KEY)
+    n_found = jnp.sum(keys != empty_key(keys.dtype))
     if keys.shape[0] < capacity:
-        keys = jnp.concatenate([keys, jnp.full((capacity - keys.shape[0],), EMPTY_KEY, jnp.int32)])
+        keys = jnp.concatenate(
+            [keys, jnp.full((capacity - keys.shape[0],), empty_key(keys.dtype), keys.dtype)]
+        )
     keys = jnp.sort(keys)[:capacity]
     return frame_from_keys(model, position, piston_height, keys, low), n_found
 
@@ -135,7 +139,7 @@ def frame_from_keys(
     n = model.n_spheres
     dtype = position.dtype
     radius = model.radius
-    valid = keys != EMPTY_KEY
+    valid = keys != empty_key(keys.dtype)
     i = jnp.where(valid, keys // (n + 2), 0).astype(jnp.int32)
     j = jnp.where(valid, keys % (n + 2), 0).astype(jnp.int32)
     is_floor = j == n

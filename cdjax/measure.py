@@ -7,7 +7,7 @@ import jax.numpy as jnp
 from cdjax._pytree import pytree_dataclass
 from cdjax.contacts import effective_radius
 from cdjax.laws import coulomb_load
-from cdjax.model import EMPTY_KEY, Model, State
+from cdjax.model import Model, State
 from cdjax.space import periodic_xy_displacement
 
 Array = jnp.ndarray
@@ -45,7 +45,7 @@ def contact_forces(model: Model, state: State) -> ContactForces:
     c = state.contacts
     n = model.n_spheres
     dt = model.solver.dt
-    valid = c.key != EMPTY_KEY
+    valid = c.valid
     zeros = jnp.zeros_like(c.excluded)
     vec0 = jnp.zeros_like(c.normal)
     cohesion = zeros if c.cohesion is None else c.cohesion

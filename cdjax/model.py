@@ -16,6 +16,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from cdjax import compilation_cache
 from cdjax._pytree import pytree_dataclass, replace, static_field
@@ -26,8 +27,18 @@ compilation_cache.enable_default()  # the first JAX module of cdjax: see cdjax.c
 
 Array = jnp.ndarray
 
-#: Key of an empty slot in a :class:`ContactSet` (sorts after every real contact).
-EMPTY_KEY = jnp.iinfo(jnp.int32).max
+
+def key_dtype(n_spheres: int) -> np.dtype:
+    """The integer type of the contact keys ``i·(N+2) + j`` of a scene of ``n_spheres``:
+    int32 while every key fits (N ≤ 46 338), else int64 (which needs 64-bit JAX)."""
+    fits = (n_spheres + 2) ** 2 < np.iinfo(np.int32).max
+    return np.dtype(np.int32) if fits else np.dtype(np.int64)
+
+
+def empty_key(dtype: Any) -> int:
+    """Key of an empty slot in a :class:`ContactSet` of keys of ``dtype`` (its largest
+    value: it sorts after every real contact)."""
+    return int(np.iinfo(dtype).max)
 
 
 @pytree_dataclass
@@ -86,10 +97,10 @@ class ContactSet:
 
     Serves as the warm start of the next step (matched by ``key``) and as the record of
     contact forces.  Slots are sorted by ``key = i·(N+2) + j``; empty slots hold
-    :data:`EMPTY_KEY` and zero impulses.  Rows the model does not build are ``None``.
+    :func:`empty_key` and zero impulses.  Rows the model does not build are ``None``.
 
     Attributes:
-      key: (C,) int32 contact keys.
+      key: (C,) contact keys (:func:`key_dtype`: int32, int64 above 46 338 spheres).
       normal: (C, 3) unit normal from body i towards body j.
       gap: (C,) surface gap at the start of the step, in R (negative: overlap).
       excluded: (C,) excluded-volume normal impulse Λ = λ·dt ≥ 0, in F_coh·τ.
@@ -121,15 +132,15 @@ class ContactSet:
 
     @property
     def valid(self) -> Array:
-        return self.key != EMPTY_KEY
+        return self.key != empty_key(self.key.dtype)
 
 
-def empty_contact_set(capacity: int, rows: Rows, dtype: Any) -> ContactSet:
-    """A :class:`ContactSet` of ``capacity`` empty slots."""
+def empty_contact_set(capacity: int, rows: Rows, dtype: Any, n_spheres: int) -> ContactSet:
+    """A :class:`ContactSet` of ``capacity`` empty slots (keys of a scene of ``n_spheres``)."""
     zeros = jnp.zeros((capacity,), dtype)
     vec = jnp.zeros((capacity, 3), dtype)
     return ContactSet(
-        key=jnp.full((capacity,), EMPTY_KEY, jnp.int32),
+        key=jnp.full((capacity,), empty_key(key_dtype(n_spheres)), key_dtype(n_spheres)),
         normal=vec,
         gap=zeros,
         excluded=zeros,

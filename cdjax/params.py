@@ -545,14 +545,19 @@ def check_float32_piston(
         )
 
 
-def use_precision(precision: Precision | str) -> jnp.dtype:
-    """Switch JAX to 64-bit if ``precision`` is float64; return its dtype.
+def use_precision(precision: Precision | str, n_spheres: int = 0) -> jnp.dtype:
+    """Switch JAX to 64-bit if ``precision`` is float64, or if a scene of ``n_spheres``
+    needs 64-bit contact keys (:func:`cdjax.model.key_dtype`: above 46 338 spheres; its
+    floats stay float32); return the dtype of ``precision``.
 
     A process-wide switch (``jax_enable_x64``): call it once, before any array is built.
     An application (the ``cdjax`` CLI, a study script) decides it; the library never
     flips it on its own.
     """
+    from cdjax.model import key_dtype  # (the model module imports this one)
+
     precision = Precision(precision)
-    if precision is Precision.FLOAT64 and not jax.config.jax_enable_x64:
+    wide_keys = key_dtype(n_spheres) == np.int64
+    if (precision is Precision.FLOAT64 or wide_keys) and not jax.config.jax_enable_x64:
         jax.config.update("jax_enable_x64", True)
     return precision.dtype

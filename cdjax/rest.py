@@ -63,7 +63,7 @@ import numpy as np
 
 from cdjax.laws import carried_cohesion
 from cdjax.measure import solid_height
-from cdjax.model import EMPTY_KEY, Model, State
+from cdjax.model import Model, State, empty_key
 from cdjax.params import NON_NEGATIVE, POSITIVE, Cohesion, Param, SlidingThreshold
 
 #: Columns of :attr:`cdjax.model.ContactSet.travel`.
@@ -162,7 +162,7 @@ class ContactSnapshot:
         """The snapshot of one scene's (host or device) state at ``time``."""
         c = state.contacts
         key = np.asarray(c.key)
-        valid = key != int(EMPTY_KEY)
+        valid = key != empty_key(key.dtype)
         excluded = np.asarray(c.excluded)
         cohesion = np.zeros_like(excluded) if c.cohesion is None else np.asarray(c.cohesion)
         if model.law.cohesion == Cohesion.BOND:

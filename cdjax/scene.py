@@ -26,7 +26,7 @@ import numpy as np
 
 from cdjax import buffers
 from cdjax.errors import InputError
-from cdjax.model import Model, State
+from cdjax.model import Model, State, key_dtype
 from cdjax.params import (
     ContactLaw,
     Piston,
@@ -107,8 +107,12 @@ def _check_positions(positions: Any) -> np.ndarray:
         raise InputError(f"positions must have shape (N, 3) with N >= 1, got {x.shape}.")
     if not np.all(np.isfinite(x)):
         raise InputError("positions must be finite (no NaN or inf).")
-    if x.shape[0] * (x.shape[0] + 2) >= np.iinfo(np.int32).max:
-        raise InputError(f"positions: N = {x.shape[0]} spheres is too many for int32 contact keys.")
+    if key_dtype(x.shape[0]) == np.int64 and not jax.config.jax_enable_x64:
+        raise InputError(
+            f"positions: N = {x.shape[0]} spheres need 64-bit contact keys (above 46 338 spheres): "
+            "call cdjax.params.use_precision('float64') or jax.config.update('jax_enable_x64', True) "
+            "before building the scene (a float32 scene stays float32)."
+        )
     return x
 
 

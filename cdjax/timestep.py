@@ -18,7 +18,7 @@ from cdjax._pytree import pytree_dataclass, replace
 from cdjax.contacts import ContactFrame, detect, local_to_world, world_to_local
 from cdjax.laws import carried_cohesion, cohesion_switch
 from cdjax.measure import kinetic_energy, stress
-from cdjax.model import EMPTY_KEY, ContactSet, Model, State
+from cdjax.model import ContactSet, Model, State
 from cdjax.neighbors import Neighbors
 from cdjax.params import TOUCH, Cohesion
 from cdjax.solver import (
@@ -344,7 +344,6 @@ def step_stress(model: Model, state: State) -> Array:
 
 
 __all__ = [
-    "EMPTY_KEY",
     "Prepared",
     "StepInfo",
     "body_arrays",

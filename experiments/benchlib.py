@@ -142,7 +142,7 @@ def profile_step(config, repeats: int) -> dict:
     t_scatter = timed(scatter_loop, problem, warm)
     t_gather = timed(gather_loop, problem, warm)
     overhead = t_step - K * per_iter
-    n_contacts = int(np.sum(np.asarray(state.contacts.key) != np.iinfo(np.int32).max))
+    n_contacts = int(np.sum(np.asarray(state.contacts.valid)))
     return {
         "scene_step_s": t_step,
         "K": K,

@@ -59,7 +59,7 @@ def packing_cost(config: compaction.CompactionConfig, positions: np.ndarray, rep
     model, state = compaction.build(config, positions, overlap_tolerance=0.05)
     state, _ = simulate.advance(model, state, 25)
     cost = iteration_cost(model, state, repeats)
-    cost["contacts_in_use"] = int(np.sum(np.asarray(state.contacts.key) != np.iinfo(np.int32).max))
+    cost["contacts_in_use"] = int(np.sum(np.asarray(state.contacts.valid)))
     return cost
 
 

@@ -88,7 +88,7 @@ def test_batch_overflow_is_recovered_without_losing_contacts(
             replace(
                 s,
                 neighbors=nb if tiny_neighbors else s.neighbors,
-                contacts=cdjax.model.empty_contact_set(4, m.rows, s.position.dtype),
+                contacts=cdjax.model.empty_contact_set(4, m.rows, s.position.dtype, m.n_spheres),
             )
         )
     stacked_models = batch.stack(models)

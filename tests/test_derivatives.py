@@ -226,7 +226,7 @@ def test_overflow_and_bad_parameters_raise_clear_errors() -> None:
         derivatives.derivatives(m0, s0, {"mu_t": 0.1}, 10)
     with pytest.raises(InputError, match="smoothing"):
         derivatives.smoothed(model, -1.0)
-    tiny = replace(state, contacts=empty_contact_set(8, model.rows, state.position.dtype))
+    tiny = replace(state, contacts=empty_contact_set(8, model.rows, state.position.dtype, model.n_spheres))
     with pytest.raises(InputError, match="overflowed"):
         derivatives.derivatives(model, tiny, {"mu_t": 0.1}, 5)
 

@@ -32,7 +32,9 @@ def _without_neighbor_slots(model: cdjax.Model, state: cdjax.State) -> cdjax.Sta
 def _with_contact_slots(model: cdjax.Model, state: cdjax.State, capacity: int) -> cdjax.State:
     """``state`` with an empty contact buffer of ``capacity`` slots (no contacts yet)."""
     assert not np.any(np.asarray(state.contacts.valid))
-    return replace(state, contacts=empty_contact_set(capacity, model.rows, state.position.dtype))
+    return replace(
+        state, contacts=empty_contact_set(capacity, model.rows, state.position.dtype, model.n_spheres)
+    )
 
 
 # ------------------------------------------------------------------ buffer overflow

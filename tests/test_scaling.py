@@ -105,3 +105,31 @@ def test_a_per_area_run_file_records_the_numbers_it_implies(tmp_path: Path):
         assert f["config"].attrs["scene.n_particles"] == 64
         assert f["config"].attrs["piston.mass"] == pytest.approx(1.6 * 64)
         assert "piston.mass_per_area" in f["config"].attrs and "scene.areal_density" in f["config"].attrs
+
+
+def test_contact_keys_widen_above_46338_spheres():
+    """A square layer of 216 × 216 touching spheres on the floor (N = 46 656: the keys
+    i·(N+2) + j pass 2³¹): every contact is found with int64 keys — 2N sphere pairs and N
+    floor contacts, each decoded pair at centre distance 2R — and nothing moves."""
+    from cdjax import model as model_module
+    from cdjax import simulate
+
+    assert model_module.key_dtype(46338) == np.int32 and model_module.key_dtype(46339) == np.int64
+    side = 216
+    ij = np.stack(np.meshgrid(np.arange(side), np.arange(side), indexing="ij"), -1).reshape(-1, 2)
+    x = np.concatenate([2.0 * ij + 1.0, np.ones((len(ij), 1))], axis=1)
+    model, state = cdjax.make_scene(
+        x, box=(2.0 * side, 2.0 * side), solver=cdjax.SolverOptions(dtype="float64")
+    )
+    after, _ = simulate.advance(model, state, 2)
+    c = after.contacts
+    assert c.key.dtype == np.int64
+    keys = np.asarray(c.key)[np.asarray(c.valid)]
+    n = model.n_spheres
+    i, j = keys // (n + 2), keys % (n + 2)
+    pairs = j < n
+    assert pairs.sum() == 2 * n and (j[~pairs] == n).sum() == n and np.all(np.diff(keys) > 0)
+    d = x[j[pairs]] - x[i[pairs]]
+    d[:, :2] -= 2.0 * side * np.round(d[:, :2] / (2.0 * side))
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 2.0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(after.position), x, atol=1e-9)
