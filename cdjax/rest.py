@@ -35,7 +35,11 @@ to its length:
    normal opening, sliding, rolling, twist), counting only the modes that the law
    resists, is small.  A contact that was closed at the window's start and is
    gone at its end has moved.  As a rate: the largest net motion over the window divided
-   by its length is below ``contact_drift``.
+   by its length is below ``contact_drift`` — at all but ``moving_fraction`` (10⁻⁴) of
+   the counted contacts, rounded down: every contact below 10⁴ of them (N ≲ 4 000, the
+   paper's scene), while a scene of 10⁵ spheres does not wait for its slowest few
+   contacts (an extreme value that grows with N: 9 of 146 000 crept at 1e-4–2e-4 R/τ
+   for 400 τ after the porosity of a 64 960-sphere scene froze).
 
 **Free modes.** A mode whose threshold is zero (twist at μ_n = 0, rolling at μ_t = 0,
 sliding at μ = 0, and every friction mode at a frictionless wall) dissipates nothing: a
@@ -64,7 +68,7 @@ import numpy as np
 from cdjax.laws import carried_cohesion
 from cdjax.measure import solid_height
 from cdjax.model import Model, State, empty_key
-from cdjax.params import NON_NEGATIVE, POSITIVE, Cohesion, Param, SlidingThreshold
+from cdjax.params import NON_NEGATIVE, POSITIVE, UNIT, Cohesion, Param, SlidingThreshold
 
 #: Columns of :attr:`cdjax.model.ContactSet.travel`.
 NORMAL, SLIDING, ROLLING, TWIST = slice(0, 1), slice(1, 4), slice(4, 7), slice(7, 8)
@@ -98,6 +102,14 @@ class RestConfig:
         "R/τ",
         "largest net relative motion of a closed contact over the window, divided by W",
         interval=POSITIVE,
+    ).field()
+    moving_fraction: float = Param(
+        1e-4,
+        "-",
+        "the contact test allows floor(this × counted closed contacts) of them above contact_drift "
+        "(0 below 10⁴ contacts, i.e. N ≲ 4 000: every contact must rest; a large scene otherwise "
+        "waits for the slowest of ~10⁵ contacts)",
+        interval=UNIT,
     ).field()
     max_time: float = Param(
         20000.0, "τ", 'give up (reported "not blocked") after this simulated time', interval=POSITIVE
@@ -203,6 +215,7 @@ class Verdict:
         over the window per unit time, in R/τ (condition 3; ``inf`` if a closed contact
         was lost).
       n_moving_contacts: counted contacts above ``contact_drift`` (lost ones included).
+      n_allowed_moving: how many of them condition 3 allows (``moving_fraction``).
       n_free_spheres: spheres in a free mode or without a closed contact (not counted).
       free_energy: their kinetic energy at ``time``, in F_coh·R.
       n_moving_spheres: spheres faster than ``contact_drift`` at ``time`` (by |v| or
@@ -229,6 +242,7 @@ class Verdict:
     moving_energy: float
     stress: np.ndarray
     porosity_change: float = math.inf
+    n_allowed_moving: int = 0
 
     def piston_at_rest(self, config: RestConfig) -> bool:
         """Condition 1: the piston's drift is small, or the porosity is steady."""
@@ -246,8 +260,9 @@ class Verdict:
             out.append(f"piston drifts {self.piston_drift:+.1e} R/τ{steady}")
         if not abs(self.support_error) < config.force_balance:
             out.append(f"support off F by {self.support_error:+.1e}")
-        if self.n_moving_contacts:
-            out.append(f"{self.n_moving_contacts} contacts move (max {self.contact_drift:.1e} R/τ)")
+        if self.n_moving_contacts > self.n_allowed_moving:
+            allowed = f", {self.n_allowed_moving} allowed" if self.n_allowed_moving else ""
+            out.append(f"{self.n_moving_contacts} contacts move (max {self.contact_drift:.1e} R/τ{allowed})")
         return out
 
     def summary(self, config: RestConfig) -> str:
@@ -444,9 +459,12 @@ class RestMonitor:
             **self._moving(end),
             stress=self.mean_stress(),
             porosity_change=self._porosity_change(end.time),
+            n_allowed_moving=math.floor(cfg.moving_fraction * int(np.sum(counted))),
         )
         at_rest = verdict.piston_at_rest(cfg) and abs(support_error) < cfg.force_balance
-        return dataclasses.replace(verdict, blocked=bool(loaded and at_rest and n_moving == 0))
+        return dataclasses.replace(
+            verdict, blocked=bool(loaded and at_rest and n_moving <= verdict.n_allowed_moving)
+        )
 
     def _porosity_change(self, t: float) -> float:
         """Mean E over the second half of [t − L, t] minus the mean over its first half

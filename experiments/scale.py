@@ -1,6 +1,8 @@
 """Cost against N: the paper's experiment per unit area in boxes of 25R … 400R.
 
-    python experiments/scale.py [--sides 25 50 100 200] [--repeats 5] [--report]
+    python experiments/scale.py [--sides 25 50 100 200] [--repeats 5]   # compactions
+    python experiments/scale.py --timing --repeats 15 [--sides ...]      # iteration costs again
+    python experiments/scale.py --report                                  # merge only
 
 Each side L runs in its own process (its peak RSS is its own), on configs/paper.toml with
 ``scene.box = [L, L]`` (N = 1.624·L², piston 1.6·L² ρR³, the paper's pressure; float64,
@@ -14,7 +16,11 @@ K = 20, dt = 0.2 τ), and measures:
   ``runs/scale/L{L}.h5``: an interrupted side resumes): wall time, steps, every chunk's
   time and contact slots — so the compile time (first chunk minus a steady one) and each
   buffer growth's cost;
-* peak RSS of the process and the bytes of the live XLA arrays at the blocked packing.
+* peak RSS of the process and the bytes of the live XLA arrays at the blocked packing;
+  the time and size of a checkpoint (the run file).
+
+``--timing`` times the iterations again, each side in a process of its own with nothing
+else to do (from the run files), and replaces the first pass's iteration costs.
 
 Each side's numbers are saved as it finishes (``results/scale/parts/L{L}.json``; a rerun
 skips finished sides), then merged into ``results/scale/bench.json`` and ``bench.png``.
@@ -39,6 +45,7 @@ from benchlib import iteration_cost, machine, read_json, write_json
 from cdjax import compaction, simulate, study
 from cdjax import config as cfgmod
 from cdjax.params import use_precision
+from cdjax.timestep import prepare
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "experiments" / "results" / "scale"
@@ -63,6 +70,65 @@ def packing_cost(config: compaction.CompactionConfig, positions: np.ndarray, rep
     return cost
 
 
+def spatial_order(x: np.ndarray, cell: float = 2.0) -> np.ndarray:
+    """A permutation of the spheres along a Morton (Z-order) curve through cells of
+    ``cell`` R: spheres close in space get close indices (the lever measured by
+    ``--timing``: a contact's two bodies then sit near each other in memory)."""
+    c = np.floor((x - x.min(axis=0)) / cell).astype(np.int64)
+
+    def spread(v: np.ndarray) -> np.ndarray:  # bits b → 3b
+        out = np.zeros_like(v)
+        for b in range(21):
+            out |= ((v >> b) & 1) << (3 * b)
+        return out
+
+    return np.argsort(spread(c[:, 0]) | (spread(c[:, 1]) << 1) | (spread(c[:, 2]) << 2), kind="stable")
+
+
+def working_set(model, state) -> dict:
+    """Bytes the Jacobi iterations stream through: the per-slot arrays of the contact
+    problem (frames, local blocks, impulses; against a 32 MB L3 cache) and per-body ones."""
+    slots = state.contacts.capacity
+    prep = jax.jit(prepare)(model, state)
+    leaves = jax.tree_util.tree_leaves((prep.problem, prep.warm))
+    per_slot = sum(a.nbytes for a in leaves if a.ndim and a.shape[0] == slots)
+    per_body = sum(a.nbytes for a in leaves if a.ndim and a.shape[0] != slots)
+    return {
+        "problem_bytes_per_slot": per_slot / slots,
+        "problem_slot_mb": per_slot / 1e6,
+        "problem_body_mb": per_body / 1e6,
+    }
+
+
+def measure_timing(side: float, repeats: int) -> dict:
+    """The iteration costs alone, on a quiet process (child): at the deposit, at the blocked
+    (0, 0) state restored from its run file, and with the (1, 1) law on that packing."""
+    use_precision("float64")
+    config, _ = side_config(side)
+    run = study.resume(RUNS / f"L{side:g}.h5", study.Kind.COMPACTION)
+    model, state = study.scene(run)
+    out = {"L": side, "n": config.n_particles, "repeats": repeats}
+    out["deposit_state"] = packing_cost(config, run.initial[0], repeats)
+    dense = iteration_cost(model, state, repeats)
+    dense["contacts_in_use"] = int(np.sum(np.asarray(state.contacts.valid)))
+    dense.update(working_set(model, state))
+    out["dense_00"] = dense
+    config11, _ = side_config(side, "law.mu_t=1.0", "law.mu_n=1.0")
+    final = np.asarray(state.position, float)
+    out["dense_11_law_on_00_packing"] = packing_cost(config11, final, repeats)
+    # the sphere order, side by side: the packing rebuilt as it is and in Morton order
+    out["dense_00_rebuilt"] = packing_cost(config, final, repeats)
+    out["dense_00_rebuilt_morton"] = packing_cost(config, final[spatial_order(final)], repeats)
+    print(
+        f"L = {side:g}: "
+        + ", ".join(
+            f"{k} {v['ns_per_slot_iteration']:.1f} ns" for k, v in out.items() if isinstance(v, dict)
+        ),
+        flush=True,
+    )
+    return out
+
+
 def measure_side(side: float, repeats: int) -> dict:
     """Every number of one side (runs in a child process)."""
     use_precision("float64")
@@ -74,9 +140,10 @@ def measure_side(side: float, repeats: int) -> dict:
     t0 = time.perf_counter()
     initial = compaction.deposit(config)
     out["deposit_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    compaction.build(config, initial)
-    out["build_s"] = time.perf_counter() - t0
+    for key in ("build_first_s", "build_s"):  # (the first with its compiles)
+        t0 = time.perf_counter()
+        compaction.build(config, initial)
+        out[key] = time.perf_counter() - t0
     out["deposit_state"] = packing_cost(config, initial, repeats)
     print(f"L = {side:g}: deposit {out['deposit_s']:.2f} s, {out['deposit_state']}", flush=True)
 
@@ -105,6 +172,10 @@ def measure_side(side: float, repeats: int) -> dict:
         "porosity": float(np.asarray(compaction.porosity(model, state))),
         "chunks": chunks,
     }
+    t0 = time.perf_counter()
+    run.save()  # what every checkpoint costs (the finished run's file: state, series, results)
+    out["checkpoint_s"] = time.perf_counter() - t0
+    out["file_mb"] = path.stat().st_size / 1e6
     live = sum(a.nbytes for a in jax.live_arrays())
     out["live_xla_gb"] = live / 1e9
     final = np.asarray(state.position, float)
@@ -133,7 +204,10 @@ def chunk_costs(chunks: list[dict]) -> dict:
     }
 
 
-def merge(parts: list[dict]) -> dict:
+def merge(parts: list[dict], timings: list[dict | None]) -> dict:
+    """The bench document; a side's separate timing pass (``--timing``) replaces the
+    iteration costs measured in its compaction process."""
+    parts = [{**p, **(t or {})} for p, t in zip(parts, timings, strict=True)]
     parts = sorted(parts, key=lambda p: p["n"])
     base = parts[0]["dense_00"]["ns_per_slot_iteration"]
     return {
@@ -141,6 +215,7 @@ def merge(parts: list[dict]) -> dict:
         "jax": jax.__version__,
         "dtype": "float64",
         "batch_size": 1,
+        "repeats": [p.get("repeats", 5) for p in parts],
         "command": "python experiments/scale.py --sides " + " ".join(f"{p['L']:g}" for p in parts),
         "config": "configs/paper.toml with scene.box = [L, L] (N = 1.624 L², M = 1.6 L² ρR³)",
         "L": [p["L"] for p in parts],
@@ -150,7 +225,15 @@ def merge(parts: list[dict]) -> dict:
             p["dense_00"]["ns_per_slot_iteration"] / base for p in parts
         ],
         "ns_per_slot_iteration_deposit": [p["deposit_state"]["ns_per_slot_iteration"] for p in parts],
+        "problem_slot_mb": [p["dense_00"].get("problem_slot_mb") for p in parts],
+        "problem_bytes_per_slot": [p["dense_00"].get("problem_bytes_per_slot") for p in parts],
         "ns_per_slot_iteration_11": [p["dense_11_law_on_00_packing"]["ns_per_slot_iteration"] for p in parts],
+        "morton_order_speedup": [
+            p["dense_00_rebuilt"]["scene_step_s"] / p["dense_00_rebuilt_morton"]["scene_step_s"]
+            if "dense_00_rebuilt_morton" in p
+            else None
+            for p in parts
+        ],
         "steps_per_s_dense_00": [1.0 / p["dense_00"]["scene_step_s"] for p in parts],
         "contact_slots_dense_00": [p["dense_00"]["contact_slots"] for p in parts],
         "compaction_wall_s": [
@@ -161,7 +244,10 @@ def merge(parts: list[dict]) -> dict:
         "peak_rss_gb": [p["peak_rss_gb"] for p in parts],
         "live_xla_gb": [p["live_xla_gb"] for p in parts],
         "deposit_s": [p["deposit_s"] for p in parts],
+        "checkpoint_s": [p.get("checkpoint_s") for p in parts],
+        "file_mb": [p.get("file_mb") for p in parts],
         "build_s": [p["build_s"] for p in parts],
+        "build_first_s": [p.get("build_first_s") for p in parts],
         "chunk_costs": [chunk_costs(p["compaction"]["chunks"]) for p in parts],
         "parts": parts,
     }
@@ -199,21 +285,38 @@ def main() -> None:
     ap.add_argument("--sides", type=float, nargs="+", default=[25.0, 50.0, 100.0, 200.0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--child", type=float, help=argparse.SUPPRESS)
+    ap.add_argument("--timing-child", type=float, help=argparse.SUPPRESS)
+    ap.add_argument(
+        "--timing",
+        action="store_true",
+        help="(after the compactions) time the iterations again, each side alone",
+    )
     ap.add_argument("--report", action="store_true", help="merge the saved parts only")
     args = ap.parse_args()
     parts_dir = OUT / "parts"
     if args.child is not None:
         write_json(parts_dir / f"L{args.child:g}.json", measure_side(args.child, args.repeats))
         return
-    if not args.report:
+    if args.timing_child is not None:
+        side = args.timing_child
+        write_json(parts_dir / f"L{side:g}_timing.json", measure_timing(side, args.repeats))
+        return
+    if args.timing:
+        for side in args.sides:
+            cmd = [sys.executable, __file__, "--timing-child", str(side), "--repeats", str(args.repeats)]
+            subprocess.run(cmd, check=True)
+    elif not args.report:
         for side in args.sides:
             if (parts_dir / f"L{side:g}.json").exists():
                 print(f"L = {side:g}: done before ({parts_dir / f'L{side:g}.json'})")
                 continue
             cmd = [sys.executable, __file__, "--child", str(side), "--repeats", str(args.repeats)]
             subprocess.run(cmd, check=True)
-    parts = [read_json(parts_dir / f"L{s:g}.json") for s in args.sides]
-    bench = merge([p for p in parts if p is not None])
+    done = [s for s in args.sides if (parts_dir / f"L{s:g}.json").exists()]
+    bench = merge(
+        [read_json(parts_dir / f"L{s:g}.json") for s in done],
+        [read_json(parts_dir / f"L{s:g}_timing.json") for s in done],
+    )
     write_json(OUT / "bench.json", bench)
     figure(bench)
     print(

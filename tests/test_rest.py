@@ -115,6 +115,36 @@ def test_jitter_integrates_to_nothing_and_creep_to_its_length():
     np.testing.assert_allclose(v[-1].piston_drift, -2e-5, rtol=0.05)
 
 
+@pytest.mark.parametrize(
+    ("n_contacts", "creeping", "blocked"), [(9_999, 1, False), (10_000, 1, True), (10_000, 2, False)]
+)
+def test_a_large_scene_allows_a_fraction_of_creeping_contacts(n_contacts, creeping, blocked):
+    """Condition 3 allows floor(moving_fraction · counted contacts) contacts above
+    contact_drift (10⁻⁴: none below 10⁴ contacts, where every contact must rest, as in
+    the paper's scene; one of 10⁴), and the verdict names how many it allowed."""
+    n = n_contacts + 1  # a chain: sphere k touches k + 1
+    stride = n + 2
+
+    def chain(t: float) -> ContactSnapshot:
+        travel = np.zeros((n_contacts, 8), np.float32)
+        travel[:creeping, 1] = 2e-4 * t  # slipping at twice contact_drift
+        keys = np.arange(n_contacts, dtype=np.int64) * stride + np.arange(1, n_contacts + 1)
+        zero = np.zeros(n)
+        return ContactSnapshot(
+            t, keys, travel, np.ones(n_contacts, bool), zero, zero, np.zeros(n_contacts, bool)
+        )
+
+    m = RestMonitor(REST, n, load=1.0, free=RESISTED)
+    m.start(chain(0.0))
+    v = None
+    for t0 in np.arange(0.0, 125.0, 25.0):
+        times = t0 + 0.5 * np.arange(1, 51)
+        v = m.update(times, np.full(50, 10.0), np.ones(50), np.zeros((50, 3, 3, 3)), chain(times[-1]))
+    assert v.n_moving_contacts == creeping and v.n_allowed_moving == n_contacts // 10_000
+    assert v.blocked is blocked
+    assert (v.failed(REST) == []) is blocked
+
+
 def test_a_breathing_piston_blocks_once_the_porosity_is_steady_and_a_creep_never():
     """The low-load case (F_coh/(pR²) = 6 400): a packing of solid height 6.8 R under a
     piston at 87 R (E = 0.922) breathing by ±0.025 R at periods of 600 and 250 τ (≥ W: its
