@@ -86,18 +86,25 @@ def timed_jit(fn, *args, repeats: int = 5) -> float:
     return median_time(lambda: jax.block_until_ready(jitted(*args)), max(repeats, 5))
 
 
-def iteration_cost(model, state, repeats: int = 5) -> dict:
-    """One step of ``model`` at ``state`` at its K and at K = 1: the step's seconds and
-    one Jacobi iteration's, (t_K − t_1)/(K − 1), also in ns per contact slot."""
+def iteration_cost(model, state, repeats: int = 5, low: int = 1, high: int | None = None) -> dict:
+    """One step of ``model`` at ``state`` at its K, and one Jacobi iteration's seconds,
+    (t_high − t_low)/(high − low) from steps at K = ``high`` (default: the model's) and
+    ``low``, also in ns per contact slot."""
     K = model.solver.iterations
-    t_step = timed_jit(lambda m, s: step(m, s)[0].position, model, state, repeats=repeats)
-    t_step1 = timed_jit(
-        lambda m, s: step(with_solver(m, iterations=1), s)[0].position, model, state, repeats=repeats
-    )
-    per_iter = (t_step - t_step1) / (K - 1)
+    high = K if high is None else high
+
+    def at(k: int) -> float:
+        return timed_jit(
+            lambda m, s: step(with_solver(m, iterations=k), s)[0].position, model, state, repeats=repeats
+        )
+
+    t_step = at(K)
+    t_high = t_step if high == K else at(high)
+    per_iter = (t_high - at(low)) / (high - low)
     return {
         "scene_step_s": t_step,
         "K": K,
+        "iterations_compared": [low, high],
         "contact_slots": state.contacts.capacity,
         "jacobi_iteration_s": per_iter,
         "ns_per_slot_iteration": per_iter / state.contacts.capacity * 1e9,

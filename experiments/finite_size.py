@@ -33,7 +33,7 @@ import jax
 import numpy as np
 from benchlib import machine, read_json, write_json
 
-from cdjax import batch, report, study, sweep
+from cdjax import batch, io, report, study, sweep
 from cdjax import config as cfgmod
 from cdjax.params import use_precision
 from cdjax.statistics import mean_sem
@@ -128,6 +128,44 @@ def stage_numbers(stage: Stage, data: report.SweepData) -> dict:
         "dE": add[0]["dE"] if add else None,
         "dE_sem": add[0]["dE_sem"] if add else None,
         "wall_s": float(data.attrs.get("wall_time_s", float("nan"))),
+        "machine": machine(),
+        "jax": jax.__version__,
+    }
+
+
+def single_run_stage(name: str, side: float, path: Path) -> dict | None:
+    """A one-seed (0, 0) stage from a compaction file of the same experiment (the scale
+    bench's ``runs/scale/L200.h5``: configs/paper.toml at ``side``, seed 0), or None."""
+    if not path.exists():
+        return None
+    from cdjax.geometry import deposit_porosity
+
+    run = io.read_run(path)
+    if not run.results.get("blocked"):
+        return None
+    r = run.results
+    corner = {"mu_t": 0.0, "mu_n": 0.0, "E1": 0.0, "E1_sem": None, "all_blocked": True}
+    for key, field in (
+        ("porosity", "porosity"),
+        ("sigma_plus", "sigma_zz_plus"),
+        ("sigma_minus", "sigma_zz_minus"),
+        ("coordination", "coordination"),
+        ("steps", "steps"),
+    ):
+        corner[key], corner[f"{key}_sem"] = float(r[field]), None
+    corner["deposit_porosity"] = deposit_porosity(run.initial, (side, side))
+    corner["deposit_porosity_sem"] = None
+    return {
+        "stage": name,
+        "L": side,
+        "n": len(run.initial),
+        "n_seeds": 1,
+        "overrides": [f"scene.box=[{side}, {side}]"],
+        "source": str(path.relative_to(ROOT)),
+        "corners": [corner],
+        "dE": None,
+        "dE_sem": None,
+        "wall_s": float(r.get("wall_time_s", float("nan"))),
         "machine": machine(),
         "jax": jax.__version__,
     }
@@ -258,6 +296,13 @@ def main() -> None:
                 continue
             write_json(stage_dir / f"{name}.json", report.json_safe(run_stage(STAGES[name])))
     stages = {n: read_json(stage_dir / f"{n}.json") for n in STAGES if (stage_dir / f"{n}.json").exists()}
+    if "L200" not in stages:  # until the L200 stage has run: the scale bench's (0,0) seed 0
+        single = single_run_stage("L200_scale_seed0", 200.0, ROOT / "runs" / "scale" / "L200.h5")
+        if single is not None:
+            write_json(stage_dir / "L200_scale_seed0.json", report.json_safe(single))
+    extra = stage_dir / "L200_scale_seed0.json"
+    if "L200" not in stages and extra.exists():
+        stages["L200_scale_seed0"] = read_json(extra)
     if not stages:
         sys.exit("no finished stage yet")
     summary = summarize(stages)

@@ -9,8 +9,8 @@ Each side L runs in its own process (its peak RSS is its own), on configs/paper.
 K = 20, dt = 0.2 τ), and measures:
 
 * the deposit's and the scene's build time;
-* one Jacobi iteration in ns per contact slot (``(t_K − t_1)/(K − 1)`` of a jitted step,
-  median of ``--repeats``) at the deposit, at the blocked (0, 0) packing, and with the
+* one Jacobi iteration in ns per contact slot (``(t_60 − t_20)/40`` of a jitted step,
+  medians of ``--repeats``) at the deposit, at the blocked (0, 0) packing, and with the
   (1, 1) law on that packing (rolling and torsion rows built);
 * the (0, 0) compaction from the deposit to its blocked state (a checkpointed run,
   ``runs/scale/L{L}.h5``: an interrupted side resumes): wall time, steps, every chunk's
@@ -50,6 +50,9 @@ from cdjax.timestep import prepare
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "experiments" / "results" / "scale"
 RUNS = ROOT / "runs" / "scale"
+#: One iteration's cost from steps at K = 20 and K = 60: (t_60 − t_20)/40 (K = 1 against
+#: K = 20 scattered by 2× at N = 1015 between two passes).
+ITERATIONS = (20, 60)
 
 
 def side_config(side: float, *overrides: str) -> tuple[compaction.CompactionConfig, str]:
@@ -65,7 +68,7 @@ def packing_cost(config: compaction.CompactionConfig, positions: np.ndarray, rep
     by 25 steps so that the contact set and warm start are those of the packing)."""
     model, state = compaction.build(config, positions, overlap_tolerance=0.05)
     state, _ = simulate.advance(model, state, 25)
-    cost = iteration_cost(model, state, repeats)
+    cost = iteration_cost(model, state, repeats, low=ITERATIONS[0], high=ITERATIONS[1])
     cost["contacts_in_use"] = int(np.sum(np.asarray(state.contacts.valid)))
     return cost
 
@@ -109,7 +112,7 @@ def measure_timing(side: float, repeats: int) -> dict:
     model, state = study.scene(run)
     out = {"L": side, "n": config.n_particles, "repeats": repeats}
     out["deposit_state"] = packing_cost(config, run.initial[0], repeats)
-    dense = iteration_cost(model, state, repeats)
+    dense = iteration_cost(model, state, repeats, low=ITERATIONS[0], high=ITERATIONS[1])
     dense["contacts_in_use"] = int(np.sum(np.asarray(state.contacts.valid)))
     dense.update(working_set(model, state))
     out["dense_00"] = dense
@@ -187,21 +190,37 @@ def measure_side(side: float, repeats: int) -> dict:
 
 
 def chunk_costs(chunks: list[dict]) -> dict:
-    """Compile and buffer-growth costs from the chunks' times: a chunk that compiled
-    (the first, and each after the slots grew) minus the median of the others."""
+    """Compile and buffer-growth costs from the chunks' times: a chunk that compiled (the
+    first, and each after the slots grew) minus the median of the other chunks at the same
+    slot count (the step's cost grows with the slots).  With a warm compilation cache (a
+    side run before) the compiles are file reads."""
     if not chunks:
-        return {"compile_s": None, "growths": 0, "growth_s": []}
+        return {"compile_s": None, "growths": 0, "growth_s": [], "slots": []}
     seconds = np.array([c["seconds"] for c in chunks])
-    slots = [c["slots"] for c in chunks]
+    slots = np.array([c["slots"] for c in chunks])
     compiled = [0] + [k for k in range(1, len(chunks)) if slots[k] != slots[k - 1]]
-    steady = np.delete(seconds, compiled)
-    base = float(np.median(steady)) if len(steady) else 0.0
+
+    def extra(k: int) -> float:
+        same = [i for i in range(len(chunks)) if slots[i] == slots[k] and i not in compiled]
+        return float(seconds[k] - np.median(seconds[same])) if same else float("nan")
+
     return {
-        "compile_s": float(seconds[0] - base),
+        "compile_s": extra(0),
         "growths": len(compiled) - 1,
-        "growth_s": [float(seconds[k] - base) for k in compiled[1:]],
-        "slots": sorted(set(slots)),
+        "growth_s": [extra(k) for k in compiled[1:]],
+        "slots": sorted({int(x) for x in slots}),
     }
+
+
+def run_ns_per_slot_iteration(part: dict) -> float:
+    """The whole compaction's wall time per slot and iteration, Σ chunk seconds over
+    Σ steps·slots·K: every overhead included (detection, the rest test, series, compiles),
+    averaged over thousands of steps — steadier than one step's timing."""
+    chunks, previous, work, seconds = part["compaction"]["chunks"], 0, 0.0, 0.0
+    for c in chunks:
+        work += (c["steps"] - previous) * c["slots"] * part["dense_00"]["K"]
+        previous, seconds = c["steps"], seconds + c["seconds"]
+    return seconds / work * 1e9 if work else float("nan")
 
 
 def merge(parts: list[dict], timings: list[dict | None]) -> dict:
@@ -223,6 +242,10 @@ def merge(parts: list[dict], timings: list[dict | None]) -> dict:
         "ns_per_slot_iteration": [p["dense_00"]["ns_per_slot_iteration"] for p in parts],
         "ns_per_slot_iteration_ratio_to_smallest": [
             p["dense_00"]["ns_per_slot_iteration"] / base for p in parts
+        ],
+        "run_ns_per_slot_iteration": [run_ns_per_slot_iteration(p) for p in parts],
+        "run_ns_per_slot_iteration_ratio_to_smallest": [
+            run_ns_per_slot_iteration(p) / run_ns_per_slot_iteration(parts[0]) for p in parts
         ],
         "ns_per_slot_iteration_deposit": [p["deposit_state"]["ns_per_slot_iteration"] for p in parts],
         "problem_slot_mb": [p["dense_00"].get("problem_slot_mb") for p in parts],
@@ -262,6 +285,7 @@ def figure(bench: dict) -> None:
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.6))
     n = np.array(bench["n"])
+    a.semilogx(n, bench["run_ns_per_slot_iteration"], "k*-", label="whole compaction (all overheads)")
     a.semilogx(n, bench["ns_per_slot_iteration"], "o-", label="dense (0,0)")
     a.semilogx(n, bench["ns_per_slot_iteration_11"], "s-", label="(1,1) law, same packing")
     a.semilogx(n, bench["ns_per_slot_iteration_deposit"], "^-", label="deposit")
