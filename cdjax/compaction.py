@@ -10,8 +10,10 @@ end; the file format (HDF5) is :mod:`cdjax.io`'s.
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -179,11 +181,35 @@ def check_scene_size(config: CompactionConfig) -> None:
     and N against the box (an areal density must give at least one sphere)."""
     scene = config.scene
     check_box(scene.box, 1.0, config.solver.margin, where="scene.box")
+    need, have = memory_estimate(config.n_particles, config.solver.dtype), physical_memory()
+    if have is not None and need > 0.8 * have:
+        key = "scene.n_particles" if scene.n_particles is not None else "scene.areal_density"
+        raise InputError(
+            f"{key}: N = {config.n_particles} spheres need about {need / 1e9:.0f} GB "
+            f"(measured: 1.2 GB + 17 kB per sphere in float64), more than 80% of this machine's "
+            f"{have / 1e9:.0f} GB: use fewer spheres (a smaller scene.box) or a larger machine."
+        )
     if config.n_particles < 1:
         raise InputError(
             f"scene.areal_density = {scene.areal_density:g} R⁻² gives no sphere in a box of "
             f"{scene.area:g} R²: raise it or the box."
         )
+
+
+def memory_estimate(n_particles: int, dtype: Any) -> float:
+    """Bytes a compaction of ``n_particles`` needs at its peak (RSS), from the measured
+    1.25 GB at N = 1 015 and 2.31 GB at N = 64 960 in float64 (experiments/results/scale),
+    halved per sphere in float32."""
+    per_sphere = 1.7e4 if str(dtype) == "float64" else 0.9e4
+    return 1.2e9 + per_sphere * n_particles
+
+
+def physical_memory() -> float | None:
+    """This machine's memory in bytes (None where the OS does not say)."""
+    try:
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return None
 
 
 def deposit(config: CompactionConfig) -> np.ndarray:

@@ -133,3 +133,17 @@ def test_contact_keys_widen_above_46338_spheres():
     d[:, :2] -= 2.0 * side * np.round(d[:, :2] / (2.0 * side))
     np.testing.assert_allclose(np.linalg.norm(d, axis=1), 2.0, atol=1e-12)
     np.testing.assert_allclose(np.asarray(after.position), x, atol=1e-9)
+
+
+def test_a_scene_too_large_for_the_machine_is_refused_naming_the_key():
+    """N whose measured memory need (1.2 GB + 17 kB per sphere in float64) passes 80% of
+    the machine's memory is refused before anything is built."""
+    have = compaction.physical_memory()
+    if have is None:
+        pytest.skip("the OS does not report its memory")
+    side = float(np.ceil(np.sqrt(have / 1.7e4 / 1.624))) + 10.0
+    with pytest.raises(cdjax.InputError, match=r"scene\.areal_density: N = \d+ spheres need about"):
+        paper(f"scene.box=[{side}, {side}]")
+    with pytest.raises(cdjax.InputError, match=r"scene\.n_particles"):
+        paper(f"scene.n_particles={int(have / 1.7e4)}")
+    assert paper("scene.box=[400.0, 400.0]").n_particles == 259840  # 5.6 GB: fits 24 GB
