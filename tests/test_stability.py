@@ -147,10 +147,13 @@ def porosity(model, state) -> float:
 @pytest.mark.slow
 @pytest.mark.parametrize("dtype", DTYPES, ids=ids)
 def test_no_cohesion_no_friction_collapses_to_a_dense_packing(dtype):
+    """Collapses to E ≈ 0.37, and the piston's mean support over the last 200 τ is F: by its
+    momentum balance the error is M·Δv/(F·T) — over a 50 τ window one rattle of the
+    frictionless pile left 5.1% (seed 0; 0.4% over 200 τ; seeds 1–3: ≤ 1.3%)."""
     law = cdjax.ContactLaw(mu=0.0, mu_t=0.0, mu_n=0.0, f_coh=0.0, d_coh=0.05)
     model, state, info = compacted(dtype, law, 6000)
     assert porosity(model, state) < 0.5  # from a deposit at ~0.9
-    support = np.asarray(info.piston_support)[-500:]
+    support = np.asarray(info.piston_support)[-2000:]
     np.testing.assert_allclose(support.mean(), float(model.piston_load), rtol=0.05)
 
 
