@@ -19,8 +19,8 @@ The search for the first sphere hit looks only at the spheres whose centres lie 
 point, in a compiled ``lax.fori_loop``: O(N) in all (the paper's 1015 spheres and 65 000
 alike take seconds).  It finds the sphere an all-pairs search finds; the arithmetic on
 differently shaped arrays may round differently (by ≤ 5e-16 R; bitwise on the paper's
-scene).  A column holds at most a fixed number of spheres (about twice its mean); a deposit that overflows one
-is redone with twice the capacity (the capacity only bounds the search).
+scene).  A column holds at most a fixed number of spheres (about twice its mean); a
+deposit that overflows one is redone with twice the capacity (which only bounds the search).
 """
 
 from __future__ import annotations

@@ -10,7 +10,9 @@ and (1,1) with one seed; the depth check doubles N at L = 25 R (a deposit twice 
 at (0,0) and (1,1) with 4 seeds.  Each stage is one batched sweep (``runs/finite_size/
 STAGE.h5``, checkpointed: an interrupted stage resumes there) and saves its numbers when
 it finishes (``results/finite_size/stages/STAGE.json``; a rerun skips finished stages),
-so the study can be run stage by stage over several sittings.
+so the study can be run stage by stage over several sittings.  ``--only L100_diagonal``
+runs L = 100 R at (0,0) and (1,1) alone (half the full L100 stage's cost; the full stage
+replaces it in the summary once it has run).
 
 Per stage and corner: E (Eq. 5), E₁ = E − E(0,0) seed by seed, Eq. (7)'s ΔE, σ⁺/σ⁻ (units
 of p), coordination, the deposit's porosity, each mean ± SEM over seeds.  ``--report``
@@ -65,6 +67,7 @@ STAGES = {
         Stage("L50", 50.0, 4, CORNERS4),
         Stage("depth", 25.0, 4, CORNERS2, ("scene.n_particles=2030",)),
         Stage("L100", 100.0, 2, CORNERS4),
+        Stage("L100_diagonal", 100.0, 2, CORNERS2),  # (0,0) and (1,1) only: half of L100's cost
         Stage("L200", 200.0, 1, CORNERS2),
     )
 }
@@ -197,6 +200,8 @@ def extrapolate(side: np.ndarray, value: np.ndarray, sem: np.ndarray) -> dict | 
 
 
 def summarize(stages: dict[str, dict]) -> dict:
+    if "L100" in stages:  # the diagonal is a subset of the full stage
+        stages = {k: v for k, v in stages.items() if k != "L100_diagonal"}
     sizes = [s for name, s in stages.items() if name != "depth"]
     points = [
         {
@@ -290,7 +295,7 @@ def main() -> None:
     use_precision("float64")
     stage_dir = OUT / "stages"
     if not args.report:
-        for name in args.only or list(STAGES):
+        for name in args.only or [n for n in STAGES if n != "L100_diagonal"]:
             if (stage_dir / f"{name}.json").exists():
                 print(f"{name}: done before ({stage_dir / f'{name}.json'})")
                 continue
