@@ -37,6 +37,7 @@ from benchlib import machine, read_json, write_json
 
 from cdjax import batch, io, report, study, sweep
 from cdjax import config as cfgmod
+from cdjax.geometry import slab_porosity
 from cdjax.params import use_precision
 from cdjax.statistics import mean_sem
 
@@ -98,18 +99,40 @@ def run_stage(stage: Stage) -> dict:
     study.advance(run, mesh=batch.scene_mesh(jax.devices()), on_chunk=on_chunk)
     if not run.finished:
         sys.exit(f"{stage.name} interrupted: rerun to resume from {path}")
-    return stage_numbers(stage, report.load(path))
+    return stage_numbers(stage, report.load(path), bulk_porosities(path, stage.side))
 
 
-def stage_numbers(stage: Stage, data: report.SweepData) -> dict:
-    """Mean ± SEM over seeds of every corner's numbers (E₁ and ΔE paired by seed)."""
+#: The bulk slab, as fractions of the piston's height: away from the floor's layering and
+#: from the rough top surface the piston rests on.
+BULK = (0.25, 0.75)
+
+
+def bulk_porosities(path: Path, side: float) -> np.ndarray:
+    """Every scene's porosity of the slab BULK·H (H: its piston height) of the blocked
+    state in the sweep file ``path``, in the order of the sweep's fields (axes …, seeds)."""
+    arrays = io.read_sweep_checkpoint(path).state.arrays
+    values = [
+        slab_porosity(x, (side, side), BULK[0] * h, BULK[1] * h)
+        for x, h in zip(arrays["position"], np.ravel(arrays["piston_height"]), strict=True)
+    ]
+    return np.asarray(values)
+
+
+def stage_numbers(stage: Stage, data: report.SweepData, bulk: np.ndarray) -> dict:
+    """Mean ± SEM over seeds of every corner's numbers (E₁ and ΔE paired by seed);
+    ``bulk``: every scene's slab porosity (:func:`bulk_porosities`)."""
+    fields = dict(data.fields)
+    fields["bulk_porosity"] = bulk.reshape(fields["porosity"].shape)
+    data = dataclasses.replace(data, fields=fields)
     e00 = data.at("porosity", mu_t=0.0, mu_n=0.0)
+    b00 = data.at("bulk_porosity", mu_t=0.0, mu_n=0.0)
     corners = []
     for _, vals in data.grid():
         where = {"mu_t": vals["mu_t"], "mu_n": vals["mu_n"]}
         row: dict = dict(where)
         for key, field in (
             ("porosity", "porosity"),
+            ("bulk_porosity", "bulk_porosity"),
             ("sigma_plus", "sigma_zz_plus"),
             ("sigma_minus", "sigma_zz_minus"),
             ("coordination", "coordination"),
@@ -118,6 +141,7 @@ def stage_numbers(stage: Stage, data: report.SweepData) -> dict:
         ):
             row[key], row[f"{key}_sem"] = mean_sem(np.asarray(data.at(field, **where), float))
         row["E1"], row["E1_sem"] = mean_sem(data.at("porosity", **where) - e00)
+        row["E1_bulk"], row["E1_bulk_sem"] = mean_sem(data.at("bulk_porosity", **where) - b00)
         row["all_blocked"] = bool(np.all(data.at("blocked", **where)))
         corners.append(row)
     add = report.additivity(data)
@@ -157,6 +181,9 @@ def single_run_stage(name: str, side: float, path: Path) -> dict | None:
     ):
         corner[key], corner[f"{key}_sem"] = float(r[field]), None
     corner["deposit_porosity"] = deposit_porosity(run.initial, (side, side))
+    h = float(run.final_attrs["piston_height"])
+    corner["bulk_porosity"] = slab_porosity(run.final, (side, side), BULK[0] * h, BULK[1] * h)
+    corner["bulk_porosity_sem"], corner["E1_bulk"], corner["E1_bulk_sem"] = None, 0.0, None
     corner["deposit_porosity_sem"] = None
     return {
         "stage": name,
@@ -211,6 +238,10 @@ def summarize(stages: dict[str, dict]) -> dict:
             "mu_n": c["mu_n"],
             "porosity": c["porosity"],
             "porosity_sem": c["porosity_sem"],
+            "bulk_porosity": c.get("bulk_porosity"),
+            "bulk_porosity_sem": c.get("bulk_porosity_sem"),
+            "E1_bulk": c.get("E1_bulk"),
+            "E1_bulk_sem": c.get("E1_bulk_sem"),
             "E1": c["E1"],
             "E1_sem": c["E1_sem"],
             "sigma_plus": c["sigma_plus"],
@@ -227,8 +258,8 @@ def summarize(stages: dict[str, dict]) -> dict:
     for corner in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)):
         at = [p for p in points if (p["mu_t"], p["mu_n"]) == corner]
         side = np.array([p["L"] for p in at], float)
-        for key in ("porosity", "E1"):
-            value = np.array([p[key] for p in at], float)
+        for key in ("porosity", "E1", "bulk_porosity", "E1_bulk"):
+            value = np.array([np.nan if p[key] is None else p[key] for p in at], float)
             fit = extrapolate(side, value, np.array([p[f"{key}_sem"] or np.nan for p in at], float))
             if fit is None:
                 continue
@@ -291,10 +322,20 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--only", nargs="+", choices=list(STAGES), help="run these stages only")
     ap.add_argument("--report", action="store_true", help="summarize the finished stages only")
+    ap.add_argument(
+        "--recompute", action="store_true", help="recompute the finished stages' numbers from their run files"
+    )
     args = ap.parse_args()
     use_precision("float64")
     stage_dir = OUT / "stages"
-    if not args.report:
+    if args.recompute:
+        for name, stage in STAGES.items():
+            path = RUNS / f"{name}.h5"
+            if (stage_dir / f"{name}.json").exists() and path.exists():
+                numbers = stage_numbers(stage, report.load(path), bulk_porosities(path, stage.side))
+                numbers["wall_s"] = read_json(stage_dir / f"{name}.json")["wall_s"]
+                write_json(stage_dir / f"{name}.json", report.json_safe(numbers))
+    elif not args.report:
         for name in args.only or [n for n in STAGES if n != "L100_diagonal"]:
             if (stage_dir / f"{name}.json").exists():
                 print(f"{name}: done before ({stage_dir / f'{name}.json'})")

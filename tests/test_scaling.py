@@ -147,3 +147,14 @@ def test_a_scene_too_large_for_the_machine_is_refused_naming_the_key():
     with pytest.raises(cdjax.InputError, match=r"scene\.n_particles"):
         paper(f"scene.n_particles={int(have / 1.7e4)}")
     assert paper("scene.box=[400.0, 400.0]").n_particles == 259840  # 5.6 GB: fits 24 GB
+
+
+def test_slab_porosity_of_a_simple_cubic_lattice_is_exact():
+    """Spheres on a cubic lattice of spacing 2R: any slab of whole periods holds π/6 of
+    solid, whatever its offset (caps included); a slab between layers cut mid-sphere too."""
+    from cdjax.geometry import slab_porosity
+
+    ij = np.stack(np.meshgrid(np.arange(4), np.arange(4), np.arange(10), indexing="ij"), -1).reshape(-1, 3)
+    x = 2.0 * ij + 1.0
+    for low in (2.0, 2.3, 5.7):
+        assert slab_porosity(x, (8.0, 8.0), low, low + 6.0) == pytest.approx(1.0 - np.pi / 6.0, rel=1e-12)
