@@ -254,6 +254,16 @@ def summarize(stages: dict[str, dict]) -> dict:
         for s in sizes
         for c in s["corners"]
     ]
+    # a one-seed point's SEM, estimated from L = 25's seed scatter, self-averaging as 1/L
+    # (the standard deviation of a mean over N ∝ L² spheres)
+    reference = {(p["mu_t"], p["mu_n"]): p for p in points if p["L"] == 25.0 and p["n_seeds"] > 1}
+    for p in points:
+        ref = reference.get((p["mu_t"], p["mu_n"]))
+        if p["n_seeds"] == 1 and ref is not None:
+            for key in ("porosity", "bulk_porosity", "E1", "E1_bulk"):
+                if ref.get(f"{key}_sem") is not None and p.get(key) is not None:
+                    p[f"{key}_sem"] = ref[f"{key}_sem"] * np.sqrt(ref["n_seeds"]) * 25.0 / p["L"]
+            p["sem_estimated"] = True
     extrapolated = {}
     for corner in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)):
         at = [p for p in points if (p["mu_t"], p["mu_n"]) == corner]
@@ -277,6 +287,43 @@ def summarize(stages: dict[str, dict]) -> dict:
         "stages": sorted(stages),
         "command": "python experiments/finite_size.py",
     }
+
+
+def markdown(summary: dict) -> str:
+    """The points and the extrapolations as Markdown tables (``points.md``)."""
+
+    def pm(v: float | None, e: float | None, digits: int = 4) -> str:
+        if v is None:
+            return "—"
+        return f"{v:.{digits}f}" + (f" ± {e:.{digits}f}" if e is not None else "")
+
+    lines = [
+        "| L [R] | N | seeds | (μ_t, μ_n) | E (Eq. 5) | E bulk (0.25–0.75 H) | E₁ | E₁ bulk | σ⁺/p | σ⁻/p "
+        "| coordination | deposit E | blocked |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for p in sorted(summary["points"], key=lambda p: (p["L"], p["mu_t"], p["mu_n"])):
+        lines.append(
+            f"| {p['L']:g} | {p['n']} | {p['n_seeds']} | ({p['mu_t']:g}, {p['mu_n']:g}) "
+            f"| {pm(p['porosity'], p['porosity_sem'])} | {pm(p['bulk_porosity'], p['bulk_porosity_sem'])} "
+            f"| {pm(p['E1'], p['E1_sem'])} | {pm(p['E1_bulk'], p['E1_bulk_sem'])} "
+            f"| {pm(p['sigma_plus'], None, 2)} | {pm(p['sigma_minus'], None, 2)} "
+            f"| {pm(p['coordination'], None, 3)} "
+            f"| {pm(p['deposit_porosity'], None)} | {'yes' if p['all_blocked'] else 'NO'} |"
+        )
+    lines += ["", "| quantity (corner) | L → ∞ (E∞ + a/L) | a [R] | paper size − limit | in errors | sides |"]
+    lines.append("|---|---|---|---|---|---|")
+    for key, fit in summary["extrapolated"].items():
+        diff = fit.get("paper_size_minus_limit")
+        lines.append(
+            f"| {key} | {pm(fit['value'], fit['error'])} | {pm(fit['slope'], fit['slope_error'], 2)} "
+            f"| {pm(diff, None)} | {fit.get('in_errors', float('nan')):.1f} "
+            f"| {', '.join(f'{x:g}' for x in fit['sides'])} |"
+        )
+    add = summary["additivity"]
+    lines += ["", "| stage | ΔE (Eq. 7) |", "|---|---|"]
+    lines += [f"| {k} | {pm(v['dE'], v['dE_sem'])} |" for k, v in add.items() if v["dE"] is not None]
+    return "\n".join(lines) + "\n"
 
 
 def figure(summary: dict) -> None:
@@ -353,6 +400,7 @@ def main() -> None:
         sys.exit("no finished stage yet")
     summary = summarize(stages)
     write_json(OUT / "summary.json", report.json_safe(summary))
+    (OUT / "points.md").write_text(markdown(report.json_safe(summary)))
     figure(summary)
     print(json.dumps(summary["extrapolated"], indent=1))
 
