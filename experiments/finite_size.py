@@ -389,13 +389,14 @@ def main() -> None:
                 continue
             write_json(stage_dir / f"{name}.json", report.json_safe(run_stage(STAGES[name])))
     stages = {n: read_json(stage_dir / f"{n}.json") for n in STAGES if (stage_dir / f"{n}.json").exists()}
-    if "L200" not in stages:  # until the L200 stage has run: the scale bench's (0,0) seed 0
-        single = single_run_stage("L200_scale_seed0", 200.0, ROOT / "runs" / "scale" / "L200.h5")
-        if single is not None:
-            write_json(stage_dir / "L200_scale_seed0.json", report.json_safe(single))
-    extra = stage_dir / "L200_scale_seed0.json"
-    if "L200" not in stages and extra.exists():
-        stages["L200_scale_seed0"] = read_json(extra)
+    for side, full in ((100.0, "L100"), (200.0, "L200")):  # until a stage has run: the scale bench's seed 0
+        name = f"L{side:g}_scale_seed0"
+        if full not in stages:
+            single = single_run_stage(name, side, ROOT / "runs" / "scale" / f"L{side:g}.h5")
+            if single is not None:
+                write_json(stage_dir / f"{name}.json", report.json_safe(single))
+            if (stage_dir / f"{name}.json").exists():
+                stages[name] = read_json(stage_dir / f"{name}.json")
     if not stages:
         sys.exit("no finished stage yet")
     summary = summarize(stages)
