@@ -50,7 +50,13 @@ from cdjax.scene import check_box, make_scene
 #: The paper's scene (Bartels et al. 2005): N = 1015 spheres in a 25R × 25R box under a
 #: piston of 1000 ρR³ — per unit area 1015/625 = 1.624 spheres/R² and 1.6 ρR.
 PAPER_N_PARTICLES = 1015
-PAPER_PISTON_MASS = 1000.0
+
+
+def _given_or_per_area(given: float | None, per_area: float | None, area: float, paper: float) -> float:
+    """A quantity given as a number, or per unit floor area ``area`` [R²], else the paper's."""
+    if given is not None:
+        return given
+    return per_area * area if per_area is not None else paper
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,11 +93,7 @@ class SceneConfig:
     @property
     def n(self) -> int:
         """The number of spheres N (given, from the areal density, or the paper's)."""
-        if self.n_particles is not None:
-            return self.n_particles
-        if self.areal_density is not None:
-            return round(self.areal_density * self.area)
-        return PAPER_N_PARTICLES
+        return round(_given_or_per_area(self.n_particles, self.areal_density, self.area, PAPER_N_PARTICLES))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,11 +161,8 @@ class CompactionConfig:
     @property
     def piston_mass(self) -> float:
         """The piston's mass M, in ρR³ (see :class:`PistonConfig`)."""
-        if self.piston.mass is not None:
-            return self.piston.mass
-        if self.piston.mass_per_area is not None:
-            return self.piston.mass_per_area * self.scene.area
-        return PAPER_PISTON_MASS
+        p = self.piston
+        return _given_or_per_area(p.mass, p.mass_per_area, self.scene.area, PISTON_MASS.default)
 
 
 def check_consistency(config: CompactionConfig) -> None:
