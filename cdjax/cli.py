@@ -268,6 +268,22 @@ def _slim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _numbers(text: str, option: str) -> list[float]:
+    """ "0.8,0.75" → [0.8, 0.75], or an error naming ``option``."""
+    try:
+        return [float(v) for v in str(text).split(",")]
+    except ValueError:
+        raise InputError(f"{option} {text!r}: give numbers separated by commas, e.g. 0.8,0.75.") from None
+
+
+def _load_axis(text: str) -> tuple[str, list[float]]:
+    """ "pressure=0.0025,0.01" → ("pressure", [0.0025, 0.01])."""
+    name, sep, values = text.partition("=")
+    if not sep or not name.strip():
+        raise InputError(f"--load {text!r}: give NAME=V1,V2,..., e.g. pressure=0.000625,0.0025.")
+    return name.strip(), _numbers(values, f"--load {name.strip()}=")
+
+
 def _fit(args: argparse.Namespace) -> int:
     import jax
 
@@ -276,15 +292,21 @@ def _fit(args: argparse.Namespace) -> int:
 
     config, text = cfgmod.load(fit.FitConfig, args.config, args.set)
     groups = fit.parse_free(args.free)
-    targets = fit.Targets(porosity=args.target_porosity, sigma_zz_plus=args.target_sigma_plus)
-    targets.validate()
+    targets = fit.Targets(
+        porosity=_numbers(args.target_porosity, "--target-porosity"),
+        sigma_zz_plus=None
+        if args.target_sigma_plus is None
+        else _numbers(args.target_sigma_plus, "--target-sigma-plus"),
+        loads=[_load_axis(text) for text in args.load],
+        tolerance=None if args.tolerance is None else _numbers(args.tolerance, "--tolerance"),
+    )
+    targets.validate([n for g in groups for n in g])
     io.check_writable(args.out)
     _refuse_existing(args.out, args.overwrite)
     use_precision(config.solver.dtype, config.n_particles)
     f = config.fit
     print(
-        f"cdjax fit: free {[','.join(g) for g in groups]} -> porosity {targets.porosity}"
-        + ("" if targets.sigma_zz_plus is None else f", sigma_zz+/p {targets.sigma_zz_plus}")
+        f"cdjax fit: free {[','.join(g) for g in groups]} -> {targets.describe()}"
         + f"; N = {config.n_particles}, {f.seeds} seeds, horizon {f.horizon} τ, "
         f"smoothing {f.smoothing}, {f.optimizer}, device {jax.devices()[0].device_kind}",
         flush=True,
@@ -294,11 +316,12 @@ def _fit(args: argparse.Namespace) -> int:
         fit.save(args.out, config, text, result)
         st = result.steps[-1]
         values = ", ".join(f"{','.join(g)} = {v:.4f}" for g, v in zip(result.groups, st.values, strict=True))
-        grads = ", ".join(f"{v:+.3g}" for v in st.gradient_porosity)
+        means = ", ".join(f"{m:.4f} ± {e:.4f}" for m, e in zip(st.means, st.sems, strict=True))
+        sigma = ", ".join(f"{m:.3f}" for m in st.sigma_means)
+        grads = "; ".join(", ".join(f"{v:+.3g}" for v in row) for row in st.gradient_porosity)
         print(
-            f"  step {len(result.steps):3d}  {values}  E = {st.mean:.4f} ± {st.sem:.4f}  "
-            f"sigma+ = {float(st.sigma_zz_plus.mean()):.3f}  dE/dθ = [{grads}]  loss = {st.loss:.3g}  "
-            f"{st.wall_s:.0f} s",
+            f"  step {len(result.steps):3d}  {values}  E = {means}  sigma+ = {sigma}  "
+            f"dE/dθ = [{grads}]  loss = {st.loss:.3g}  {st.wall_s:.0f} s",
             flush=True,
         )
 
@@ -380,8 +403,21 @@ def _parser() -> argparse.ArgumentParser:
     ft = sub.add_parser("fit", help="fit friction thresholds to a target porosity (autodiff + optax)")
     ft.add_argument("config", help="TOML config with a [fit] section, e.g. configs/fit-small.toml")
     ft.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
-    ft.add_argument("--target-porosity", type=float, required=True, help="target mean porosity E* in (0, 1)")
-    ft.add_argument("--target-sigma-plus", type=float, help="also fit the mean σ⁺_zz (units of p)")
+    ft.add_argument(
+        "--target-porosity",
+        required=True,
+        help="target mean porosity E* in (0, 1); with --load one per load point, comma-separated",
+    )
+    ft.add_argument("--target-sigma-plus", help="also fit the mean σ⁺_zz (units of p; one per load point)")
+    ft.add_argument(
+        "--load",
+        action="append",
+        default=[],
+        metavar="NAME=V1,V2,...",
+        help="the load axis the targets lie on: a grid parameter and one value per target, e.g. "
+        "pressure=0.000625,0.0025,0.01,0.04; repeat to zip more (dt=0.2,0.2,0.1,0.05)",
+    )
+    ft.add_argument("--tolerance", help="porosity tolerance, one or one per target (default fit.tolerance)")
     ft.add_argument(
         "--free",
         action="append",

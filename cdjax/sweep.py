@@ -73,9 +73,14 @@ GRID_PARAMETERS: dict[str, str] = {
 _SECTIONS: dict[str, type] = {"law": ContactLaw, "piston": PistonConfig, "solver": SolverOptions}
 
 
+def grid_parameter(name: str) -> Param:
+    """The declaration of grid parameter ``name`` in its section (unit, valid interval)."""
+    return dict(params_of(_SECTIONS[GRID_PARAMETERS[name]]))[name]
+
+
 def _axis_field(name: str) -> object:
     """The ``[sweep]`` field of grid parameter ``name``: its own declaration as a list."""
-    param = dict(params_of(_SECTIONS[GRID_PARAMETERS[name]]))[name]
+    param = grid_parameter(name)
     doc = f"grid values of {GRID_PARAMETERS[name]}.{name} ({param.doc}); absent or []: not on the grid"
     return param.listing((), doc, empty=True).field()
 
@@ -237,9 +242,10 @@ def points(config: SweepConfig) -> list[ScenePoint]:
     return [ScenePoint(values, seed) for values in grid_points(config) for seed in seeds]
 
 
-def scene_config(config: SweepConfig, values: Mapping[str, float], seed: int) -> CompactionConfig:
+def scene_config(config: CompactionConfig, values: Mapping[str, float], seed: int) -> CompactionConfig:
     """The single compaction of the sweep's scene with gridded parameters ``values``
-    (names of :data:`GRID_PARAMETERS`; others keep the sweep's) and deposit ``seed``."""
+    (names of :data:`GRID_PARAMETERS`; others keep the sweep's) and deposit ``seed``
+    (any compaction config: a fit's load points are made the same way)."""
     fields = {f.name: getattr(config, f.name) for f in dataclasses.fields(CompactionConfig)}
     for section in _SECTIONS:
         changes = {k: v for k, v in values.items() if GRID_PARAMETERS.get(k) == section}

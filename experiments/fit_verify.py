@@ -342,18 +342,18 @@ def _fit_stage(
 
 
 def _step_record(st: fit.Step) -> dict:
-    """One fit iteration as saved in ``partial.json``."""
-    sigma_mean, sigma_sem = mean_sem(st.sigma_zz_plus)
+    """One fit iteration (at one load point) as saved in ``partial.json``."""
+    sigma_mean, sigma_sem = mean_sem(st.sigma_zz_plus[0])
     return {
         "values": st.values.tolist(),
         "porosity_mean": st.mean,
         "porosity_sem": st.sem,
         "sigma_zz_plus_mean": sigma_mean,
         "sigma_zz_plus_sem": sigma_sem,
-        "porosity": st.porosity.tolist(),
-        "sigma_zz_plus": st.sigma_zz_plus.tolist(),
-        "gradient_porosity": st.gradient_porosity.tolist(),
-        "gradient_sigma_zz_plus": st.gradient_sigma.tolist(),
+        "porosity": st.porosity[0].tolist(),
+        "sigma_zz_plus": st.sigma_zz_plus[0].tolist(),
+        "gradient_porosity": st.gradient_porosity[0].tolist(),
+        "gradient_sigma_zz_plus": st.gradient_sigma[0].tolist(),
         "kind": st.kind,
         "wall_s": st.wall_s,
     }

@@ -52,7 +52,7 @@ def test_small_fit_converges_to_the_value_that_made_the_target(porosity_at: dict
     assert len(result.steps) <= 6
     # the derivative points the right way (porosity grows with rolling friction) and
     # the autodiff Newton step was used
-    assert result.steps[0].gradient_porosity[0] > 0
+    assert result.steps[0].gradient_porosity[0, 0] > 0
     assert result.steps[0].kind == "newton"
 
 
@@ -416,7 +416,7 @@ def test_two_target_fit_measures_its_jacobian_before_calling_the_point_determine
     signs_e, signs_s = np.array([-1.0, 1.0, -1.0, 1.0]), np.array([-1.0, -1.0, 1.0, 1.0])
 
     def objective(true: np.ndarray):
-        def prepared(config, groups, derivative=True):
+        def prepared(config, groups, derivative=True, points=({},)):
             def evaluate(values, states):
                 e, s = 0.7 + true[0] @ values, 1.4 + true[1] @ values
                 skew = np.array([[0.1, 0.05], [45.0, -221.0]])  # what pathwise derivatives say

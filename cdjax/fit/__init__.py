@@ -44,11 +44,11 @@ its own: ``from cdjax.fit import surrogate``).
 
 from __future__ import annotations
 
-from cdjax.fit.baselines import bisection, verify
+from cdjax.fit.baselines import bisection, minimize, verify
 from cdjax.fit.loop import fit
 from cdjax.fit.objective import Scenes, build_batch, evaluator, prepared
 from cdjax.fit.residuals import Determination, Step, determination, secant_jacobian
-from cdjax.fit.results import FitResult, save
+from cdjax.fit.results import FitResult, read_steps, save
 from cdjax.fit.settings import FitConfig, FitSettings, Optimizer, SeedAverage, Targets, parse_free
 from cdjax.fit.steps import gauss_newton, safeguarded_newton
 
@@ -68,8 +68,10 @@ __all__ = [
     "evaluator",
     "fit",
     "gauss_newton",
+    "minimize",
     "parse_free",
     "prepared",
+    "read_steps",
     "safeguarded_newton",
     "save",
     "secant_jacobian",

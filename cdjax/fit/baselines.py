@@ -1,15 +1,21 @@
-"""The derivative-free baseline on the fit's own objective (:func:`bisection`) and the
-check of a fitted value with the exact laws on fresh deposits (:func:`verify`)."""
+"""The derivative-free baselines on the fit's own objective (:func:`bisection`, scipy's
+optimisers: :func:`minimize`) and the check of a fitted value with the exact laws on
+fresh deposits (:func:`verify`)."""
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable, Sequence
 
 import numpy as np
+from scipy import optimize
 
 from cdjax import batch, sweep
 from cdjax.compaction import CompactionConfig
-from cdjax.fit import objective
+from cdjax.errors import InputError
+from cdjax.fit import loop, objective, residuals
+from cdjax.fit.residuals import Step
+from cdjax.fit.results import FitResult
 from cdjax.fit.settings import FitConfig, Targets
 
 
@@ -27,6 +33,8 @@ def bisection(
     Returns (value, simulations used, [(value, mean porosity) …]); value is NaN when
     the target is not bracketed by the ends (unreachable).
     """
+    if targets.n_points != 1 or targets.sigma_zz_plus is not None:
+        raise InputError("bisection fits one value to one porosity target at one load: use cdjax.fit.fit.")
     upper = config.fit.upper if upper is None else upper
     evaluate, scenes = objective.prepared(config, (group,), derivative=False)
     history: list[tuple[float, float]] = []
@@ -34,7 +42,7 @@ def bisection(
     def mean_at(x: float) -> float:
         e = float(np.mean(evaluate(np.array([x]), scenes)[0]))
         history.append((x, e))
-        return e - targets.porosity
+        return e - targets.porosity[0]
 
     seeds = config.fit.seeds
     r_lo, r_hi = mean_at(lower), mean_at(upper)
@@ -53,6 +61,80 @@ def bisection(
         else:
             upper = mid
     return 0.5 * (lower + upper), seeds * len(history), history
+
+
+def minimize(
+    config: FitConfig,
+    groups: tuple[tuple[str, ...], ...],
+    targets: Targets,
+    start: np.ndarray,
+    max_simulations: int,
+    method: str = "Nelder-Mead",
+    on_step: Callable[[FitResult], None] | None = None,
+    known: Sequence[Step] = (),
+) -> FitResult:
+    """A derivative-free optimiser of scipy (``method``: "Nelder-Mead" or "Powell") on the
+    fit's loss Σ ((mean − target)/tolerance)², on the fit's own objective without tangents
+    (same deposits, horizon, load points): the library baseline of a fit.
+
+    The free values are kept in [0, ``fit.upper``] (scipy's bounds); Nelder–Mead starts
+    from the simplex ``start`` + ``fit.max_step`` along each value (scipy's default, 5% of
+    the start, is below the scale ``fit.min_step`` on which the objective is resolved) and
+    stops when the simplex is smaller than ``min_step / 2``.  The run ends when a point
+    meets every target (the same rule as :func:`cdjax.fit.fit`, whose verdict it then
+    gets: converged or undetermined), when the optimiser stops on its own ("not
+    converged": its best point misses), or when the next point would pass
+    ``max_simulations`` ("not converged").  ``known`` as in :func:`cdjax.fit.fit`.
+    """
+    settings = config.fit
+    targets.validate([n for g in groups for n in g])
+    evaluated = loop.evaluation(config, groups, targets, tangents=False, known=known)
+    per_point = targets.n_points * settings.seeds
+    result = FitResult(groups=groups, targets=targets, steps=[])
+
+    class _StopSearchError(Exception):
+        pass
+
+    def objective_loss(x: np.ndarray) -> float:
+        if result.simulations + per_point > max_simulations:
+            raise _StopSearchError("budget")
+        step = dataclasses.replace(evaluated(np.clip(np.asarray(x, float), 0.0, settings.upper)), kind=method)
+        result.steps.append(step)
+        if on_step is not None:
+            on_step(result)
+        if residuals.met(step, targets, settings):
+            raise _StopSearchError("met")
+        return step.loss
+
+    g = len(groups)
+    start = np.clip(np.asarray(start, float), 0.0, settings.upper)
+    options: dict = {"maxfev": max_simulations // per_point}
+    if method == "Nelder-Mead":
+        simplex = np.vstack([start, start + settings.max_step * np.eye(g)])
+        options |= {"initial_simplex": np.clip(simplex, 0.0, settings.upper), "xatol": settings.min_step / 2}
+        options |= {"fatol": 1.0}  # (the loss is in units of the tolerances: < 1 is met)
+    try:
+        optimize.minimize(
+            objective_loss, start, method=method, bounds=[(0.0, settings.upper)] * g, options=options
+        )
+        why = f"{method} stopped on its own"
+    except _StopSearchError as stop:
+        why = str(stop)
+    if why == "met":
+        best = result.steps.pop()  # the meeting point ends the trajectory (its probes go before it)
+        result.steps.append(dataclasses.replace(best, kind=""))
+        loop.conclude(result, evaluated, settings)
+    else:
+        best = min(result.steps, key=lambda st: st.loss)
+        result.status = "not converged"
+        reason = f"the next point would pass {max_simulations} simulations" if why == "budget" else why
+        result.message = (
+            f"{reason} after {len(result.steps)} points; best {residuals.outcome_text(best, targets)} at "
+            + ", ".join(f"{','.join(gr)} = {v:.4f}" for gr, v in zip(groups, best.values, strict=True))
+        )
+    if on_step is not None:
+        on_step(result)
+    return result
 
 
 def verify(config: FitConfig, fitted: dict[str, float], seeds: int, first_seed: int) -> dict[str, np.ndarray]:
@@ -75,4 +157,4 @@ def verify(config: FitConfig, fitted: dict[str, float], seeds: int, first_seed: 
     return {k: v.reshape(-1) for k, v in sweep.results(c, models, states, progress, initial).items()}
 
 
-__all__ = ["bisection", "verify"]
+__all__ = ["bisection", "minimize", "verify"]

@@ -11,9 +11,18 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from cdjax.fit import objective
-from cdjax.fit.residuals import Determination, Step, determination, loss, met, secant_jacobian
+from cdjax.fit.residuals import (
+    Determination,
+    Step,
+    determination,
+    loss,
+    met,
+    outcome_text,
+    residuals,
+    secant_jacobian,
+)
 from cdjax.fit.results import FitResult
-from cdjax.fit.settings import FitConfig, FitSettings, Targets, targets_of
+from cdjax.fit.settings import FitConfig, FitSettings, Optimizer, Targets, targets_of
 from cdjax.fit.steps import STOPS, rule_for
 
 
@@ -24,17 +33,21 @@ def fit(
     start: np.ndarray | None = None,
     on_step: Callable[[FitResult], None] | None = None,
     stop: Callable[[], bool] | None = None,
+    known: Sequence[Step] = (),
 ) -> FitResult:
     """Fit the free ``groups`` to ``targets`` (the package docstring).
 
     ``start``: the free values to start from (default: the config's law, the first
     name of each group).  ``on_step`` is called after every iteration (progress,
     writing the result file); the fit ends ("interrupted") when ``stop()`` is true.
+    ``known``: the steps of an interrupted fit of the same problem (same config, free
+    values, targets and start): the objective is deterministic, so the fit retraces
+    them without simulating and goes on from where they end.
     """
-    targets.validate()
+    targets.validate([n for g in groups for n in g])
     settings = config.fit
-    evaluate, scenes = objective.prepared(config, groups)
-    evaluated = functools.partial(_evaluated, evaluate, scenes, targets, settings)
+    tangents = settings.optimizer != Optimizer.SECANT
+    evaluated = evaluation(config, groups, targets, tangents, known)
     values = np.array(
         [getattr(config.law, g[0]) for g in groups] if start is None else start, dtype=np.float64
     )
@@ -47,8 +60,10 @@ def fit(
         step = evaluated(values)
         result.steps.append(step)
         if met(step, targets, settings):
-            _conclude(result, evaluated, settings)
+            conclude(result, evaluated, settings)
             break
+        if not tangents and secant_jacobian(result.steps, targets, settings) is None:
+            result.steps[-1:-1] = _jacobian_probes(evaluated, values, settings)
         delta, rule_state, step.kind = rule.update(result.steps, rule_state, targets, settings)
         proposal = values + delta
         at_bound = ((values <= 0.0) & (proposal < 0.0)) | (
@@ -78,6 +93,34 @@ def fit(
     return result
 
 
+def evaluation(
+    config: FitConfig,
+    groups: tuple[tuple[str, ...], ...],
+    targets: Targets,
+    tangents: bool = True,
+    known: Sequence[Step] = (),
+) -> Callable[[np.ndarray], Step]:
+    """The fit's objective as a function of the free values (G,) → :class:`Step`: one
+    batched simulation of every load point × deposit (with the free values' tangents,
+    or without: NaN derivatives at the cost of a plain simulation), reusing the steps
+    of ``known`` at the same values."""
+    evaluate, scenes = objective.prepared(config, groups, tangents, targets.points)
+    return _reusing(known, functools.partial(_evaluated, evaluate, scenes, targets, config.fit))
+
+
+def _reusing(known: Sequence[Step], evaluated: Callable[[np.ndarray], Step]) -> Callable[[np.ndarray], Step]:
+    """``evaluated`` that returns a copy of the step of ``known`` at the same values
+    (bitwise) instead of simulating it again."""
+
+    def at(values: np.ndarray) -> Step:
+        for st in known:
+            if np.array_equal(st.values, values):
+                return dataclasses.replace(st, kind="")
+        return evaluated(values)
+
+    return at
+
+
 def _evaluated(
     evaluate: Callable[[np.ndarray, objective.Scenes], tuple[np.ndarray, ...]],
     scenes: objective.Scenes,
@@ -85,17 +128,20 @@ def _evaluated(
     settings: FitSettings,
     at: np.ndarray,
 ) -> Step:
-    """The step at free values ``at`` (G,): the seeds' outcomes, their derivatives
-    combined over the seeds (``fit.seed_average``), the loss and its gradient."""
+    """The step at free values ``at`` (G,): the seeds' outcomes at each load point, their
+    derivatives combined over the seeds (``fit.seed_average``; NaN from an evaluator
+    without tangents), the loss and its gradient."""
     average = np.median if settings.seed_average == "median" else np.mean
+    p, g = targets.n_points, len(at)
     t0 = time.perf_counter()
-    e, s, de, ds = evaluate(at, scenes)
+    e, s, *d = evaluate(at, scenes)
+    de, ds = d if d else (np.full((len(e), g), np.nan),) * 2
     step = Step(
         values=at.copy(),
-        porosity=e,
-        sigma_zz_plus=s,
-        gradient_porosity=average(de, axis=0),
-        gradient_sigma=average(ds, axis=0),
+        porosity=e.reshape(p, -1),
+        sigma_zz_plus=s.reshape(p, -1),
+        gradient_porosity=average(de.reshape(p, -1, g), axis=1),
+        gradient_sigma=average(ds.reshape(p, -1, g), axis=1),
         loss=0.0,
         wall_s=time.perf_counter() - t0,
     )
@@ -103,13 +149,15 @@ def _evaluated(
     return step
 
 
-def _conclude(result: FitResult, evaluated: Callable[[np.ndarray], Step], settings: FitSettings) -> None:
+def conclude(result: FitResult, evaluated: Callable[[np.ndarray], Step], settings: FitSettings) -> None:
     """The verdict on a fit whose last step meets its targets (:func:`_verdict`).  With
     several free values it needs a measured Jacobian: where the steps so far do not span
     the free values, each is probed first (the probes go before the fitted point, which
     stays the last step)."""
     step = result.steps[-1]
-    if len(result.groups) > 1 and secant_jacobian(result.steps, result.targets, settings) is None:
+    pathwise = np.all(np.isfinite(step.gradient_porosity))  # (NaN: a fit without tangents)
+    needs = len(result.groups) > 1 or not pathwise
+    if needs and secant_jacobian(result.steps, result.targets, settings) is None:
         result.steps[-1:-1] = _jacobian_probes(evaluated, step.values, settings)
     result.status, result.message, result.determination = _verdict(
         result.groups, step, result.targets, settings, result.steps
@@ -141,21 +189,35 @@ def _unreachable(result: FitResult, at_bound: np.ndarray, settings: FitSettings)
         return (
             f"cannot reach the target: {','.join(groups[0])} at its {side} bound "
             f"{values[0]:g} gives mean porosity {step.mean:.4f} ± {step.sem:.4f}, and moving "
-            f"into [0, {settings.upper}] takes it further from {targets.porosity}"
+            f"into [0, {settings.upper}] takes it further from {targets.porosity[0]}"
         )
     if step.kind == "saturated":
-        best = min(result.steps, key=lambda st: abs(st.mean - targets.porosity))
+        best = min(result.steps, key=lambda st: abs(st.mean - targets.porosity[0]))
         tried = sorted({round(float(st.values[0]), 4) for st in result.steps})
         return (
             f"cannot reach the target: the mean porosity saturates at {best.mean:.4f} ± "
             f"{best.sem:.4f} ({','.join(groups[0])} = {best.values[0]:.4g}) short of "
-            f"{targets.porosity}; no value tried in [0, {settings.upper}] ({tried}) "
+            f"{targets.porosity[0]}; no value tried in [0, {settings.upper}] ({tried}) "
             f"comes closer"
+        )
+    if step.kind == "least squares":
+        r = residuals(step, targets, settings)
+        missed = [
+            f"{name} off by {res:+.4g} (tolerance {tol:g})"
+            for name, res, tol in zip(targets_of(targets), r.residual, r.tolerance, strict=True)
+            if abs(res) > tol
+        ]
+        fitted = ", ".join(f"{','.join(g)} = {v:.4f}" for g, v in zip(groups, values, strict=True))
+        return (
+            f"cannot meet every target: the least-squares best fit {fitted} gives "
+            f"{outcome_text(step, targets)}, with {'; '.join(missed)}, and the secant step from "
+            f"there is shorter than fit.min_step / 2 = {settings.min_step / 2:g} and misses them "
+            "too: the law's curve does not pass through the targets within their tolerances"
         )
     which = [",".join(g) for g, b in zip(groups, at_bound, strict=True) if b]
     return (
         f"cannot reach the target: {which} at its bound {values[at_bound].tolist()} gives "
-        f"mean porosity {step.mean:.4f} ± {step.sem:.4f} and the gradient still points out "
+        f"{outcome_text(step, targets)} and the gradient still points out "
         f"of the range [0, {settings.upper}]"
     )
 
@@ -177,9 +239,7 @@ def _verdict(
     source = " (secant Jacobian)" if secant is not None else " (pathwise Jacobian)"
     names = [",".join(g) for g in groups]
     fitted = ", ".join(f"{n} = {v:.4f}" for n, v in zip(names, step.values, strict=True))
-    met_ = f"mean porosity {step.mean:.4f} ± {step.sem:.4f} (sem)"
-    if targets.sigma_zz_plus is not None:
-        met_ += f", sigma+ {float(np.mean(step.sigma_zz_plus)):.3f} ± {step.sigma_sem:.3f} p"
+    met_ = outcome_text(step, targets)
     along = ", ".join(f"{c:+.2f} {n}" for c, n in zip(d.direction, names, strict=True))
     if len(groups) > 1 and d.reason in ("fewer targets than free values", "singular"):
         return (
@@ -211,4 +271,4 @@ def _verdict(
     return "converged", f"target met: {met_}; fitted {fitted} (sampling error unknown: {why})", d
 
 
-__all__ = ["fit"]
+__all__ = ["conclude", "evaluation", "fit"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import NamedTuple
 
 import jax
@@ -13,8 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
-from cdjax import batch, buffers, derivatives
-from cdjax.compaction import build, deposit
+from cdjax import batch, buffers, derivatives, sweep
+from cdjax.compaction import build, check_consistency, deposit
 from cdjax.errors import InputError
 from cdjax.fit.settings import FitConfig, FitSettings
 from cdjax.model import Model, State
@@ -22,22 +22,35 @@ from cdjax.params import Rows
 
 
 class Scenes(NamedTuple):
-    """The scenes a fit's objective runs: stacked models and their initial states."""
+    """The scenes a fit's objective runs: stacked models and their initial states, load
+    point-major (scene k·S + s: load point k, deposit s of S)."""
 
     models: Model
     states: State
 
 
-def build_batch(config: FitConfig) -> Scenes:
-    """The scenes of the fit's seeds: models with every row and the laws of temperature
-    ``fit.smoothing``, and their deposits with buffers for the whole horizon."""
+#: The grid values of each load point of a fit (:attr:`cdjax.fit.Targets.points`).
+Points = tuple[Mapping[str, float], ...]
+
+
+def build_batch(config: FitConfig, points: Points = ({},)) -> Scenes:
+    """The scenes of the fit's seeds at each load point: models with every row and the
+    laws of temperature ``fit.smoothing``, and their deposits (one per seed, the same at
+    every load point: common random numbers) with buffers for the whole horizon.
+    ``points``: the grid values of each load point (:func:`cdjax.sweep.scene_config`;
+    ``({},)``: the config's own load)."""
+    deposits = {}
     models, states = [], []
-    for k in range(config.fit.seeds):
-        scene = dataclasses.replace(config.scene, seed=config.scene.seed + k)
-        c = dataclasses.replace(config, scene=scene)
-        m, s = build(c, deposit(c), rows=Rows())
-        models.append(derivatives.smoothed(m, config.fit.smoothing))
-        states.append(s)
+    for values in points:
+        for k in range(config.fit.seeds):
+            seed = config.scene.seed + k
+            c = sweep.scene_config(config, values, seed)
+            check_consistency(c)
+            if seed not in deposits:
+                deposits[seed] = deposit(c)
+            m, s = build(c, deposits[seed], rows=Rows())
+            models.append(derivatives.smoothed(m, config.fit.smoothing))
+            states.append(s)
     states = buffers.sized_for_compaction(models, states, config.fit.neighbor_factor)
     return Scenes(batch.stack(models), batch.stack(states))
 
@@ -95,10 +108,11 @@ def evaluator(
 
 
 def prepared(
-    config: FitConfig, groups: tuple[tuple[str, ...], ...], derivative: bool = True
+    config: FitConfig, groups: tuple[tuple[str, ...], ...], derivative: bool = True, points: Points = ({},)
 ) -> tuple[Callable, Scenes]:
-    """The compiled :func:`evaluator` and the scenes of a fit, shared by fits whose
-    simulations are the same (they differ only in targets or optimizer settings)."""
+    """The compiled :func:`evaluator` and the scenes of a fit at load ``points``, shared by
+    fits whose simulations are the same (they differ only in targets or optimizer
+    settings)."""
     f = config.fit
     simulation = dataclasses.replace(
         config,
@@ -106,11 +120,15 @@ def prepared(
             seeds=f.seeds, horizon=f.horizon, smoothing=f.smoothing, neighbor_factor=f.neighbor_factor
         ),
     )
-    return _prepared(simulation, groups, derivative)
+    key = tuple(tuple(sorted(p.items())) for p in points)
+    return _prepared(simulation, groups, derivative, key)
 
 
 @functools.lru_cache(maxsize=4)
 def _prepared(
-    config: FitConfig, groups: tuple[tuple[str, ...], ...], derivative: bool
+    config: FitConfig,
+    groups: tuple[tuple[str, ...], ...],
+    derivative: bool,
+    points: tuple[tuple[tuple[str, float], ...], ...],
 ) -> tuple[Callable, Scenes]:
-    return evaluator(config, groups, derivative), build_batch(config)
+    return evaluator(config, groups, derivative), build_batch(config, tuple(dict(p) for p in points))

@@ -15,34 +15,81 @@ from cdjax.statistics import mean_sem
 
 @dataclasses.dataclass
 class Step:
-    """One iteration of a fit (means over the seeds; per-seed values alongside)."""
+    """One iteration of a fit at P load points and S deposits: the seeds' outcomes and
+    their seed-combined derivatives (one load point may be given as (S,) and (G,) arrays)."""
 
     values: np.ndarray  # (G,) free values
-    porosity: np.ndarray  # (S,)
-    sigma_zz_plus: np.ndarray  # (S,) [p]
-    gradient_porosity: np.ndarray  # (G,) dE/d value, median (or mean) over the seeds
-    gradient_sigma: np.ndarray  # (G,)
+    porosity: np.ndarray  # (P, S)
+    sigma_zz_plus: np.ndarray  # (P, S) [p]
+    gradient_porosity: np.ndarray  # (P, G) dE/d value, median (or mean) over the seeds
+    gradient_sigma: np.ndarray  # (P, G)
     loss: float
     wall_s: float
     gradient_loss: np.ndarray | None = None  # (G,) d loss / d values, pathwise
     kind: str = ""  # step from here: adam, newton, secant, bisection, capped, probe, gauss-newton,
     # secant gauss-newton; "jacobian probe": a point beside the fitted one, for the verdict
-    # (or why the fit stopped: unreachable, saturated)
+    # (or why the fit stopped: unreachable, saturated, least squares)
+
+    def __post_init__(self) -> None:
+        for name in ("porosity", "sigma_zz_plus", "gradient_porosity", "gradient_sigma"):
+            setattr(self, name, np.atleast_2d(np.asarray(getattr(self, name), np.float64)))
+
+    @property
+    def means(self) -> np.ndarray:
+        """(P,) mean porosity over the seeds at each load point [-]."""
+        return np.mean(self.porosity, axis=1)
+
+    @property
+    def sems(self) -> np.ndarray:
+        """(P,) standard errors of :attr:`means` (:func:`cdjax.statistics.mean_sem`)."""
+        return np.array([mean_sem(row)[1] for row in self.porosity])
+
+    @property
+    def sigma_means(self) -> np.ndarray:
+        """(P,) mean σ⁺_zz over the seeds at each load point [p]."""
+        return np.mean(self.sigma_zz_plus, axis=1)
+
+    @property
+    def sigma_sems(self) -> np.ndarray:
+        """(P,) standard errors of :attr:`sigma_means` [p]."""
+        return np.array([mean_sem(row)[1] for row in self.sigma_zz_plus])
 
     @property
     def mean(self) -> float:
-        """Mean porosity over the seeds [-]."""
-        return float(np.mean(self.porosity))
+        """The mean porosity of a step at one load point [-] (:attr:`means` at several)."""
+        return float(self._one(self.means))
 
     @property
     def sem(self) -> float:
-        """Standard error of the mean porosity [-] (:func:`cdjax.statistics.mean_sem`)."""
-        return mean_sem(self.porosity)[1]
+        """Its standard error [-]."""
+        return float(self._one(self.sems))
 
     @property
     def sigma_sem(self) -> float:
-        """Standard error of the mean σ⁺_zz [p]."""
-        return mean_sem(self.sigma_zz_plus)[1]
+        """The standard error of the mean σ⁺_zz at one load point [p]."""
+        return float(self._one(self.sigma_sems))
+
+    def _one(self, per_point: np.ndarray) -> float:
+        if len(per_point) != 1:
+            raise ValueError(
+                f"a step at {len(per_point)} load points has one value per point: use means/sems."
+            )
+        return float(per_point[0])
+
+
+def outcome_text(step: Step, targets: Targets) -> str:
+    """The step's seed means ± SEM of the targeted outcomes, for messages: "mean porosity
+    0.7512 ± 0.0031 (sem)[, sigma+ 1.402 ± 0.021 p]", one value per load point."""
+
+    def joined(means: np.ndarray, sems: np.ndarray, digits: int) -> str:
+        return ", ".join(f"{m:.{digits}f} ± {e:.{digits}f}" for m, e in zip(means, sems, strict=True))
+
+    text = f"mean porosity {joined(step.means, step.sems, 4)} (sem)"
+    if targets.sigma_zz_plus is not None:
+        text += f", sigma+ {joined(step.sigma_means, step.sigma_sems, 3)} p"
+    if targets.loads:
+        text += " at " + "; ".join(f"{n} " + ", ".join(f"{v:g}" for v in vs) for n, vs in targets.loads)
+    return text
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,11 +105,18 @@ class Residuals:
 
 
 def residuals(step: Step, targets: Targets, settings: FitSettings) -> Residuals:
-    """The residuals of ``step`` at ``targets``, with the tolerances of ``settings``."""
-    rows = [(step.porosity, targets.porosity, settings.tolerance, step.gradient_porosity)]
+    """The residuals of ``step`` at ``targets``, with the tolerances of ``settings``: the
+    porosity at each load point, then σ⁺_zz at each when it is a target."""
+    tolerance = targets.porosity_tolerance(settings.tolerance)
+    rows = [
+        (step.porosity[k], targets.porosity[k], tolerance[k], step.gradient_porosity[k])
+        for k in range(targets.n_points)
+    ]
     if targets.sigma_zz_plus is not None:
-        sigma = (step.sigma_zz_plus, targets.sigma_zz_plus, settings.sigma_tolerance, step.gradient_sigma)
-        rows.append(sigma)
+        rows += [
+            (step.sigma_zz_plus[k], target, settings.sigma_tolerance, step.gradient_sigma[k])
+            for k, target in enumerate(targets.sigma_zz_plus)
+        ]
     return Residuals(
         residual=np.array([float(np.mean(v)) - t for v, t, _, _ in rows]),
         tolerance=np.array([tol for _, _, tol, _ in rows]),
@@ -136,15 +190,22 @@ class Determination:
 
 
 def determination(step: Step, targets: Targets, jacobian: np.ndarray | None = None) -> Determination:
-    """The free values' sampling error at ``step``: the covariance Σ of the mean targets
-    over the deposits (porosity, and σ⁺_zz when it is a target, with their correlation:
-    they come from the same deposits) mapped through the seed-combined Jacobian J
-    (targets × free values), C = J⁻¹ Σ J⁻ᵀ (as many targets as values; (Jᵀ Σ⁻¹ J)⁻¹
-    with more).  Values along a direction in which the
-    targets hardly change (a ridge of equal targets) get a large error.  ``jacobian``
-    replaces J (e.g. :func:`secant_jacobian`: the pathwise one overestimates slopes)."""
+    """The free values' sampling error at ``step``: :func:`sampling_error` of its targets'
+    per-deposit values (porosity at each load point, and σ⁺_zz when it is a target: they
+    come from the same deposits, so their correlation counts) through the seed-combined
+    Jacobian, or through ``jacobian`` (e.g. :func:`secant_jacobian`: the pathwise one
+    overestimates slopes)."""
     r = residuals(step, targets, FitSettings())
-    jac = r.jacobian if jacobian is None else np.asarray(jacobian, np.float64)
+    return sampling_error(r.per_seed, r.jacobian if jacobian is None else jacobian)
+
+
+def sampling_error(per_seed: np.ndarray, jacobian: np.ndarray) -> Determination:
+    """How well T targets pin G free values down: the covariance Σ of the mean targets
+    over the S deposits (``per_seed`` (T, S)) mapped through the Jacobian J (T, G),
+    C = J⁻¹ Σ J⁻ᵀ (as many targets as values; (Jᵀ Σ⁻¹ J)⁻¹ with more).  Values along a
+    direction in which the targets hardly change (a ridge of equal targets) get a large
+    error."""
+    jac = np.asarray(jacobian, np.float64)
     t, g = jac.shape
     ok = np.all(np.isfinite(jac))
     _, sv, vt = np.linalg.svd(np.nan_to_num(jac))
@@ -153,8 +214,8 @@ def determination(step: Step, targets: Targets, jacobian: np.ndarray | None = No
         return Determination(np.full(g, np.inf), direction, float("inf"), "fewer targets than free values")
     if not ok or sv[-1] <= 1e-12 * sv[0] or sv[0] == 0:
         return Determination(np.full(g, np.inf), direction, float("inf"), "singular")
-    n = r.per_seed.shape[1]
-    sigma = np.atleast_2d(np.cov(r.per_seed)) / n if n > 1 else np.full((t, t), np.nan)
+    n = per_seed.shape[1]
+    sigma = np.atleast_2d(np.cov(per_seed)) / n if n > 1 else np.full((t, t), np.nan)
     if not np.all(np.isfinite(sigma)) or np.any(np.diag(sigma) <= 0):
         return Determination(np.full(g, np.nan), direction, float("nan"), "unknown")
     if t == g:  # C = J⁻¹ Σ J⁻ᵀ (Σ may be singular: perfectly correlated targets)
@@ -173,7 +234,9 @@ __all__ = [
     "determination",
     "loss",
     "met",
+    "outcome_text",
     "residuals",
     "resolved",
+    "sampling_error",
     "secant_jacobian",
 ]

@@ -11,6 +11,7 @@ import numpy as np
 from cdjax import io
 from cdjax.fit.residuals import Determination, Step
 from cdjax.fit.settings import FitConfig, Targets
+from cdjax.io.common import decoded
 
 
 @dataclasses.dataclass
@@ -34,47 +35,79 @@ class FitResult:
 
     @property
     def simulations(self) -> int:
-        """Simulations run so far: one per seed and step (probes included)."""
-        return sum(len(s.porosity) for s in self.steps)
+        """Simulations run so far: one per seed, load point and step (probes included)."""
+        return sum(s.porosity.size for s in self.steps)
 
 
 def save(path: str | Path, config: FitConfig, config_text: str, result: FitResult) -> None:
     """Write the fit's trajectory so far to the fit file ``path`` (atomic; layout in
-    :func:`cdjax.io.write_fit`): one row per step, per-seed values (S columns), the
-    gradients per unit of each free value (G columns).  Raises
+    :func:`cdjax.io.write_fit`): one row per step, per load point (P) and seed (S) values,
+    the gradients per unit of each free value (G columns).  Raises
     :class:`~cdjax.errors.InputError` if ``path``'s folder does not exist."""
     steps = result.steps
-    g = len(result.groups)
-    s = config.fit.seeds
+    g, p, s = len(result.groups), result.targets.n_points, config.fit.seeds
 
-    def rows(get: Callable[[Step], object], width: int | None) -> np.ndarray:
-        shape = (0,) if width is None else (0, width)
-        return np.array([get(st) for st in steps]) if steps else np.zeros(shape)
+    def rows(get: Callable[[Step], object], *shape: int) -> np.ndarray:
+        return np.array([get(st) for st in steps]) if steps else np.zeros((0, *shape))
 
-    sigma = result.targets.sigma_zz_plus
+    targets = result.targets
     attrs = {
         "message": result.message,
         "free": [",".join(group) for group in result.groups],
-        "target_porosity": result.targets.porosity,
-        "target_sigma_zz_plus": np.nan if sigma is None else sigma,
+        "target_porosity": np.array(targets.porosity),
+        "target_sigma_zz_plus": np.full(p, np.nan)
+        if targets.sigma_zz_plus is None
+        else targets.sigma_zz_plus,
+        "target_tolerance": targets.porosity_tolerance(config.fit.tolerance),
+        "load_axes": [name for name, _ in targets.loads],
         "simulations": result.simulations,
     }
     if result.determination is not None:
         attrs["fitted_sem"] = result.determination.sem
     datasets = {
         "seeds": config.scene.seed + np.arange(config.fit.seeds),
+        "loads": np.array([v for _, v in targets.loads]).reshape(len(targets.loads), p),
         "values": rows(lambda st: st.values, g),
-        "porosity": rows(lambda st: st.porosity, s),
-        "sigma_zz_plus": rows(lambda st: st.sigma_zz_plus, s),
-        "gradient_porosity": rows(lambda st: st.gradient_porosity, g),
-        "gradient_sigma_zz_plus": rows(lambda st: st.gradient_sigma, g),
+        "porosity": rows(lambda st: st.porosity, p, s),
+        "sigma_zz_plus": rows(lambda st: st.sigma_zz_plus, p, s),
+        "gradient_porosity": rows(lambda st: st.gradient_porosity, p, g),
+        "gradient_sigma_zz_plus": rows(lambda st: st.gradient_sigma, p, g),
         "step_kind": np.array([st.kind for st in steps], dtype=str),
-        "porosity_mean": rows(lambda st: st.mean, None),
-        "porosity_sem": rows(lambda st: st.sem, None),
-        "loss": rows(lambda st: st.loss, None),
-        "wall_s": rows(lambda st: st.wall_s, None),
+        "porosity_mean": rows(lambda st: st.means, p),
+        "porosity_sem": rows(lambda st: st.sems, p),
+        "loss": rows(lambda st: st.loss),
+        "wall_s": rows(lambda st: st.wall_s),
     }
     io.write_fit(path, config, config_text, result.status, attrs, datasets)
 
 
-__all__ = ["FitResult", "save"]
+def read_steps(path: str | Path) -> list[Step]:
+    """The evaluated steps stored in fit file ``path`` (each with its per-seed values and
+    seed-combined derivatives): a fit's ``known`` steps to resume it from
+    (:func:`cdjax.fit.fit`).  Version-1 files (one load point) are read as P = 1."""
+    data = io.read_fit(path)
+    n = len(data["values"])
+
+    def per_point(name: str) -> np.ndarray:  # (n, P, ·), version 1: (n, ·)
+        a = np.asarray(data[name], np.float64)
+        return a[:, None] if a.ndim == 2 else a
+
+    porosity, sigma = per_point("porosity"), per_point("sigma_zz_plus")
+    dp, ds = per_point("gradient_porosity"), per_point("gradient_sigma_zz_plus")
+    kinds = [decoded(k) for k in np.asarray(data["step_kind"]).tolist()]
+    return [
+        Step(
+            values=np.asarray(data["values"][k], np.float64),
+            porosity=porosity[k],
+            sigma_zz_plus=sigma[k],
+            gradient_porosity=dp[k],
+            gradient_sigma=ds[k],
+            loss=float(data["loss"][k]),
+            wall_s=float(data["wall_s"][k]),
+            kind=kinds[k],
+        )
+        for k in range(n)
+    ]
+
+
+__all__ = ["FitResult", "read_steps", "save"]

@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-from collections.abc import Sequence
+import functools
+from collections.abc import Mapping, Sequence
+
+import numpy as np
 
 from cdjax import derivatives
 from cdjax.compaction import CompactionConfig
@@ -18,6 +21,9 @@ class Optimizer(enum.StrEnum):
 
     ADAM = "adam"  #: optax's adam
     GAUSS_NEWTON = "gauss-newton"  #: Gauss–Newton from the same Jacobian, capped at fit.max_step
+    #: Gauss–Newton from secants alone: no tangents (a plain simulation per scene), each
+    #: free value probed by fit.min_step first
+    SECANT = "secant"
 
 
 class SeedAverage(enum.StrEnum):
@@ -34,7 +40,12 @@ class FitSettings:
 
     seeds: int = SEEDS.field(doc="deposits per evaluation, seeds scene.seed, scene.seed + 1, …")
     horizon: float = Param(
-        800.0, "τ", "fixed simulated time of every run, long enough to block", interval=POSITIVE
+        800.0,
+        "τ",
+        "fixed simulated time of every run at solver.dt, long enough to block: every scene runs "
+        "round(horizon/solver.dt) steps, so a load point with a smaller gridded dt runs a "
+        "proportionally shorter time (dt ∝ p^-½ keeps pace with the compaction's own time ∝ p^-½)",
+        interval=POSITIVE,
     ).field()
     smoothing: float = SMOOTHING.field(doc="temperature of the smoothed laws in the fit runs (0: exact)")
     # (Param.field returns a dataclasses.field: an enum default is immutable)
@@ -83,18 +94,118 @@ class FitConfig(CompactionConfig):
     fit: FitSettings = FitSettings()
 
 
+def _floats(value: float | Sequence[float] | None) -> tuple[float, ...] | None:
+    if value is None:
+        return None
+    return (float(value),) if np.ndim(value) == 0 else tuple(float(v) for v in value)
+
+
 @dataclasses.dataclass(frozen=True)
 class Targets:
-    """What to fit: a mean porosity E* [-] and optionally a mean σ⁺_zz [p]."""
+    """What to fit: a mean porosity E*_k [-] at each of P load points, optionally a mean
+    σ⁺_zz [p] at each, with a tolerance per porosity target.
 
-    porosity: float
-    sigma_zz_plus: float | None = None
+    ``loads`` names the load axis: grid parameters (:data:`cdjax.sweep.GRID_PARAMETERS`,
+    e.g. ``{"pressure": (6.25e-4, 0.0025, 0.01, 0.04), "dt": (0.2, 0.2, 0.1, 0.05)}``),
+    each with one value per load point (zipped, as ``sweep.zip``); the k-th target is the
+    seed-mean porosity of the config with those values.  Without ``loads`` there is one
+    point: the config's own load.  Single numbers are one-point tuples, so
+    ``Targets(porosity=0.75)`` is one target at the config's load.
 
-    def validate(self) -> None:
-        if not 0 < self.porosity < 1:
-            raise InputError(f"the target porosity must lie in (0, 1), got {self.porosity}.")
-        if self.sigma_zz_plus is not None and not self.sigma_zz_plus >= 0:
-            raise InputError(f"the target σ⁺_zz must be >= 0 (units of p), got {self.sigma_zz_plus}.")
+    ``tolerance`` (one per porosity target, or one for all) replaces ``fit.tolerance``;
+    σ⁺ targets use ``fit.sigma_tolerance``.
+    """
+
+    porosity: tuple[float, ...]
+    sigma_zz_plus: tuple[float, ...] | None = None
+    loads: tuple[tuple[str, tuple[float, ...]], ...] = ()
+    tolerance: tuple[float, ...] | None = None
+
+    def __init__(
+        self,
+        porosity: float | Sequence[float],
+        sigma_zz_plus: float | Sequence[float] | None = None,
+        loads: Mapping[str, Sequence[float]] | Sequence[tuple[str, Sequence[float]]] = (),
+        tolerance: float | Sequence[float] | None = None,
+    ) -> None:
+        items = loads.items() if isinstance(loads, Mapping) else loads
+        set_ = functools.partial(object.__setattr__, self)  # (frozen: normalised once, here)
+        set_("porosity", _floats(porosity))
+        set_("sigma_zz_plus", _floats(sigma_zz_plus))
+        set_("loads", tuple((str(name), _floats(values)) for name, values in items))
+        set_("tolerance", _floats(tolerance))
+
+    @property
+    def n_points(self) -> int:
+        """P, the number of load points (1 without ``loads``)."""
+        return len(self.porosity)
+
+    @property
+    def points(self) -> tuple[dict[str, float], ...]:
+        """The grid values of each load point (``{}`` for the config's own load)."""
+        return tuple({name: v[k] for name, v in self.loads} for k in range(self.n_points))
+
+    def porosity_tolerance(self, default: float) -> np.ndarray:
+        """(P,) the porosity tolerances: ``tolerance`` or ``default`` (fit.tolerance) each."""
+        tol = self.tolerance if self.tolerance is not None else (default,)
+        return np.broadcast_to(np.asarray(tol, np.float64), (self.n_points,))
+
+    def describe(self) -> str:
+        """ "porosity 0.75" or "porosity 0.81, 0.78 at pressure 0.000625, 0.0025" """
+        text = "porosity " + ", ".join(f"{e:g}" for e in self.porosity)
+        if self.sigma_zz_plus is not None:
+            text += ", sigma_zz+/p " + ", ".join(f"{s:g}" for s in self.sigma_zz_plus)
+        return text + "".join(f" at {n} " + ", ".join(f"{v:g}" for v in vs) for n, vs in self.loads)
+
+    def validate(self, free: Sequence[str] = ()) -> None:
+        """Refuse targets that cannot be fitted (one line naming the field); ``free``: the
+        free parameters' names (a load axis cannot be one of them)."""
+        from cdjax.sweep import GRID_PARAMETERS, grid_parameter  # (it imports the compaction)
+
+        p = self.n_points
+        if p == 0:
+            raise InputError("give at least one target porosity.")
+        for e in self.porosity:
+            if not 0 < e < 1:
+                raise InputError(f"the target porosity must lie in (0, 1), got {e}.")
+        if self.sigma_zz_plus is not None:
+            if len(self.sigma_zz_plus) != p:
+                raise InputError(
+                    f"{len(self.sigma_zz_plus)} σ⁺_zz targets for {p} porosity targets: "
+                    "give one per load point."
+                )
+            if not all(s >= 0 for s in self.sigma_zz_plus):
+                raise InputError(f"the target σ⁺_zz must be >= 0 (units of p), got {self.sigma_zz_plus}.")
+        if self.tolerance is not None:
+            if len(self.tolerance) not in (1, p):
+                raise InputError(
+                    f"{len(self.tolerance)} tolerances for {p} targets: give one, or one per target."
+                )
+            if not all(t > 0 for t in self.tolerance):
+                raise InputError(f"the tolerances must be > 0, got {self.tolerance}.")
+        if p > 1 and not self.loads:
+            raise InputError(
+                f"{p} target porosities at one load: name the load axis they lie on "
+                "(--load pressure=V1,V2,…; Targets(loads=…))."
+            )
+        names = [n for n, _ in self.loads]
+        for name, values in self.loads:
+            if name not in GRID_PARAMETERS:
+                raise InputError(
+                    f"load axis {name!r} is not a grid parameter: choose from {', '.join(GRID_PARAMETERS)}."
+                )
+            if names.count(name) > 1:
+                raise InputError(f"load axis {name!r} is named twice.")
+            if name in free:
+                raise InputError(f"{name!r} is both free and a load axis: it can only be one of the two.")
+            grid_parameter(name).listing((), "").check(f"load axis {name}", list(values))
+            if len(values) != p:
+                raise InputError(
+                    f"load axis {name!r} has {len(values)} values for {p} targets: give one per target."
+                )
+        points = [tuple(v[k] for _, v in self.loads) for k in range(p)]
+        if self.loads and len(set(points)) < p:
+            raise InputError(f"the load axis {'/'.join(names)} lists a load point twice: {points}.")
 
 
 def parse_free(free: Sequence[str]) -> tuple[tuple[str, ...], ...]:
@@ -106,8 +217,12 @@ def parse_free(free: Sequence[str]) -> tuple[tuple[str, ...], ...]:
 
 
 def targets_of(targets: Targets) -> list[str]:
-    """The names of the targets: "porosity" [, "sigma_zz_plus"]."""
-    return ["porosity"] + ([] if targets.sigma_zz_plus is None else ["sigma_zz_plus"])
+    """The names of the targets, one per residual row: "porosity" [, "sigma_zz_plus"] at
+    one load point; "porosity@k" … [, "sigma_zz_plus@k" …] at several."""
+    kinds = ["porosity"] + ([] if targets.sigma_zz_plus is None else ["sigma_zz_plus"])
+    if targets.n_points == 1:
+        return kinds
+    return [f"{kind}@{k}" for kind in kinds for k in range(targets.n_points)]
 
 
 __all__ = ["FitConfig", "FitSettings", "Optimizer", "SeedAverage", "Targets", "parse_free", "targets_of"]

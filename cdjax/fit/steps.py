@@ -33,7 +33,7 @@ class StepRule(NamedTuple):
 
 
 #: Kinds of step with which a rule says the target cannot be reached (the fit ends).
-STOPS = ("unreachable", "saturated")
+STOPS = ("unreachable", "saturated", "least squares")
 
 
 def _no_state(values: np.ndarray, settings: FitSettings) -> None:
@@ -74,14 +74,22 @@ def _gauss_newton_update(
     history: Sequence[Step], state: RuleState, targets: Targets, settings: FitSettings
 ) -> tuple[np.ndarray, RuleState, str]:
     step = history[-1]
-    # one free value: no secant (the safeguarded rule takes one-target fits of one value)
-    secant = secant_jacobian(history, targets, settings) if len(step.values) > 1 else None
-    kind = "gauss-newton" if secant is None else "secant gauss-newton"
-    return gauss_newton(step, targets, settings, secant), state, kind
+    secant = secant_jacobian(history, targets, settings)
+    delta = gauss_newton(step, targets, settings, secant)
+    if secant is not None and np.all(np.abs(delta) < 0.5 * settings.min_step):
+        r = residuals(step, targets, settings)
+        if np.any(np.abs(r.residual + secant @ delta) > r.tolerance):
+            # the secant plane's least-squares point is here, closer than the objective
+            # resolves, and even the plane misses a target there: no step can do better
+            return np.zeros_like(delta), state, "least squares"
+    return delta, state, "gauss-newton" if secant is None else "secant gauss-newton"
 
 
 #: :func:`gauss_newton` with the secant Jacobian once the evaluated points span the free
-#: values, the pathwise one before.
+#: values, the pathwise one before; "least squares" (a stop) where the secant step is
+#: shorter than ``fit.min_step / 2`` and the secant plane misses a target even after it.
+#: With ``fit.optimizer = "secant"`` the fit probes each free value by ``min_step`` first,
+#: so the Jacobian is the secant's from the start (no tangents: :func:`cdjax.fit.fit`).
 GAUSS_NEWTON = StepRule(_no_state, _gauss_newton_update)
 
 #: Iterations without progress after which a target outside every bracket is given up.
@@ -107,9 +115,9 @@ class _Points(NamedTuple):
 def _points(history: Sequence[Step], targets: Targets, settings: FitSettings) -> _Points:
     last = history[-1]
     x = float(last.values[0])
-    r = last.mean - targets.porosity
+    r = last.mean - targets.porosity[0]
     xs = np.array([float(h.values[0]) for h in history])
-    rs = np.array([h.mean - targets.porosity for h in history])
+    rs = np.array([h.mean - targets.porosity[0] for h in history])
     below, above = xs[rs < 0], xs[rs > 0]
     bracket = None
     if len(below) and len(above):
@@ -200,7 +208,7 @@ def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitS
     "saturated" (step 0).  Returns (step, kind).
     """
     p = _points(history, targets, settings)
-    step, kind = _proposal(p, float(history[-1].gradient_porosity[0]), settings)
+    step, kind = _proposal(p, float(history[-1].gradient_porosity[0, 0]), settings)
     return _guarded(p, step, kind, settings)
 
 
@@ -217,10 +225,15 @@ SAFEGUARDED_NEWTON = StepRule(_no_state, _safeguarded_newton_update)
 
 def rule_for(settings: FitSettings, n_free: int, targets: Targets) -> StepRule:
     """The rule of ``fit.optimizer`` for ``n_free`` free values: adam, or Gauss–Newton —
-    safeguarded for one free value and a porosity target alone."""
+    safeguarded for one free value and one porosity target (one load point, no σ⁺)."""
     if settings.optimizer == Optimizer.ADAM:
         return ADAM
-    if n_free == 1 and targets.sigma_zz_plus is None:
+    if (
+        settings.optimizer == Optimizer.GAUSS_NEWTON
+        and n_free == 1
+        and targets.n_points == 1
+        and targets.sigma_zz_plus is None
+    ):
         return SAFEGUARDED_NEWTON
     return GAUSS_NEWTON
 

@@ -28,7 +28,7 @@ C = TypeVar("C")
 KINDS: dict[str, tuple[str, str]] = {
     "compaction": ("cdjax.compaction", "cdjax compact"),
     "sweep": ("cdjax.sweep/2", "cdjax sweep"),
-    "fit": ("cdjax.fit", "cdjax fit"),
+    "fit": ("cdjax.fit/2", "cdjax fit"),
     "batch": ("cdjax.batch", "a study script (cdjax.io.write_batch)"),
 }
 FORMAT = KINDS["compaction"][0]
@@ -38,7 +38,8 @@ BATCH_FORMAT = KINDS["batch"][0]
 
 #: Earlier formats of a kind that this cdjax still reads.  "cdjax.sweep" (version 1):
 #: the (μ_t, μ_n) grid only, no ``axes`` attribute (its axes are ``mu_t``, ``mu_n``).
-OLDER_FORMATS: dict[str, tuple[str, ...]] = {"sweep": ("cdjax.sweep",)}
+#: "cdjax.fit" (version 1): one load point, per-seed rows (n, S) and (n, G).
+OLDER_FORMATS: dict[str, tuple[str, ...]] = {"sweep": ("cdjax.sweep",), "fit": ("cdjax.fit",)}
 
 
 # --- opening, checking, writing -------------------------------------------------------

@@ -27,16 +27,20 @@ def write_fit(
 
     file attributes as for a compaction file plus ``status`` ("running", "converged",
     "undetermined", "unreachable", "not converged", "interrupted"), ``message``, ``free`` (the groups, e.g.
-    "mu_t" or "mu_t,mu_n", one string each), ``target_porosity``,
-    ``target_sigma_zz_plus`` (NaN if none), ``simulations``, ``fitted_sem`` (G,) (the
-    last values' sampling error, once converged or undetermined); datasets, one row per
-    iteration: ``values`` (n, G), ``porosity`` and ``sigma_zz_plus`` (n, S) per seed,
-    ``porosity_mean``, ``porosity_sem``, ``loss``, ``wall_s`` (n,),
-    ``gradient_porosity`` and ``gradient_sigma_zz_plus`` (n, G) (seed means, per unit
-    of each free value), ``step_kind`` (n,) (the step taken from that row: adam,
-    newton, secant, bisection, capped, gauss-newton, secant gauss-newton; "jacobian probe"
-    for a point beside the fitted one, measured for the verdict; empty on the last, or
-    why the fit stopped: unreachable, saturated); ``seeds`` (S,).
+    "mu_t" or "mu_t,mu_n", one string each), ``target_porosity`` (P,) (one per load point),
+    ``target_sigma_zz_plus`` (P,) (NaN if none), ``target_tolerance`` (P,), ``load_axes``
+    (the load axis's grid parameters, empty for one point at the config's load),
+    ``simulations``, ``fitted_sem`` (G,) (the last values' sampling error, once converged
+    or undetermined); datasets: ``loads`` (A, P) (each load axis's values), ``seeds``
+    (S,), and one row per iteration: ``values`` (n, G), ``porosity`` and ``sigma_zz_plus``
+    (n, P, S) per load point and seed, ``porosity_mean``, ``porosity_sem`` (n, P),
+    ``loss``, ``wall_s`` (n,), ``gradient_porosity`` and ``gradient_sigma_zz_plus``
+    (n, P, G) (seed-combined, per unit of each free value; NaN in a fit without tangents),
+    ``step_kind`` (n,) (the step taken from that row: adam, newton, secant, bisection,
+    capped, gauss-newton, secant gauss-newton; "jacobian probe" for a point beside the
+    one it precedes, measured for a secant Jacobian; empty on the last, or why the fit
+    stopped: unreachable, saturated, least squares).  Format "cdjax.fit" (version 1)
+    had one load point: rows (n, S) and (n, G), scalar targets.
     """
     with atomic_h5(path) as f:
         write_header(f, config, config_text, status, FIT_FORMAT)

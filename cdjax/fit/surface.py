@@ -1,0 +1,261 @@
+"""The grid surrogate of several free values and several targets: tabulate, interpolate,
+minimise, confirm.
+
+The derivative-free baseline of a compaction-curve fit (targets at P load points, G free
+values), run with the sweep alone:
+
+1. one sweep over a regular grid of the free values × the load points on the fit's own
+   deposits, each scene run to the blocked state (:func:`table`: the seed means of every
+   targeted outcome at every grid node);
+2. each outcome interpolated multilinearly over the grid; the loss
+   Σ ((f(θ) + b − t)/tol)² (b: the bias correction, 0 at first) minimised over the grid's
+   box (a dense lattice, then L-BFGS-B from its best point);
+3. one confirming batch at the minimiser on the same deposits (``confirm``): met within
+   every tolerance → "converged"; else the bias b becomes the confirmed values minus the
+   interpolant there (the surrogate is corrected where it was wrong) and step 2 is
+   repeated, at most ``confirmations`` batches in all.
+
+Where even the surrogate's best point misses a target by more than twice its tolerance
+the targets are "unreachable" within the grid's box (the message names the missed ones).
+A converged point also carries :func:`cdjax.fit.determination` with the interpolant's
+Jacobian and the confirmation's per-deposit values: whether the targets determine the
+values (``"undetermined"`` and the ridge direction otherwise, as the gradient fit says).
+
+One grid serves every target curve on the same load points (the grid's cost, G^d nodes ×
+P loads × S deposits, is paid once); its resolution bounds the first interpolation's
+error, which the confirmations correct.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from scipy import interpolate, optimize
+
+from cdjax.errors import InputError
+from cdjax.fit.residuals import Determination, sampling_error
+from cdjax.fit.settings import Targets
+from cdjax.report import SweepData
+
+#: Lattice points per free value of the first minimisation (before L-BFGS-B).
+LATTICE = {1: 2001, 2: 201, 3: 61}
+
+
+@dataclasses.dataclass(frozen=True)
+class Table:
+    """Outcomes on a regular grid of G free values: ``axes`` (G ascending arrays) and the
+    per-deposit values ``outcomes`` (T, n_1, …, n_G, S) of the T targeted outcomes
+    (porosity at each of ``n_points`` load points, then σ⁺_zz at each when it is a
+    target), with ``steps`` (P, n_1, …, n_G, S) the time steps each scene took."""
+
+    axes: tuple[np.ndarray, ...]
+    outcomes: np.ndarray
+    n_points: int = 1
+    steps: np.ndarray | None = None
+
+    @property
+    def means(self) -> np.ndarray:
+        """(T, n_1, …, n_G) seed means."""
+        return np.mean(self.outcomes, axis=-1)
+
+    @property
+    def simulations(self) -> int:
+        """Scenes the grid ran: one per node, load point and deposit (σ⁺ rows are the
+        same scenes as the porosity rows)."""
+        return int(np.prod(self.outcomes.shape[1:]) * self.n_points)
+
+
+def table(data: SweepData, groups: Sequence[Sequence[str]], targets: Targets) -> Table:
+    """The grid of ``groups``' values (each group's names share one value: a tied group
+    takes the diagonal) × ``targets``' load points in sweep ``data``, every scene blocked.
+    The sweep must grid each free value and hold every load point."""
+    axes = []
+    for group in groups:
+        if group[0] not in data.parameters:
+            raise InputError(
+                f"{group[0]} is not gridded in this sweep (gridded: {list(data.parameters)}): "
+                "list it in [sweep]."
+            )
+        axes.append(np.unique(np.asarray(data.values[group[0]], np.float64)))
+    kinds = ["porosity"] + ([] if targets.sigma_zz_plus is None else ["sigma_zz_plus"])
+    shape = tuple(len(a) for a in axes)
+    out = np.full((len(kinds) * targets.n_points, *shape, data.n_seeds), np.nan)
+    steps = np.full((targets.n_points, *shape, data.n_seeds), np.nan)
+    for node in np.ndindex(*shape):
+        where = {
+            n: float(axes[g][i]) for g, (group, i) in enumerate(zip(groups, node, strict=True)) for n in group
+        }
+        for k, load in enumerate(targets.points):
+            idx = data.index(**where, **load)
+            if idx is None:
+                raise InputError(
+                    f"the sweep has no (single) scene group at {where | load}: grid the free values "
+                    "× the load points."
+                )
+            if not np.all(data.fields["blocked"][idx]):
+                raise InputError(
+                    f"the sweep's scenes at {where | load} are not all blocked: finish it "
+                    "(cdjax sweep --resume FILE)."
+                )
+            for j, kind in enumerate(kinds):
+                out[j * targets.n_points + k][node] = data.fields[kind][idx]
+            if "steps" in data.fields:
+                steps[k][node] = data.fields["steps"][idx]
+    return Table(tuple(axes), out, targets.n_points, steps if "steps" in data.fields else None)
+
+
+@dataclasses.dataclass
+class SurfaceResult:
+    """A surrogate fit: ``status`` "converged", "undetermined", "unreachable" or "not
+    converged", the ``values`` (G,) it ended at, each confirmation (values, per-deposit
+    outcomes (T, S)) and the determination of the last one."""
+
+    values: np.ndarray
+    status: str
+    message: str
+    grid_simulations: int
+    confirm_simulations: int = 0
+    confirmed: list[tuple[np.ndarray, np.ndarray]] = dataclasses.field(default_factory=list)
+    determination: Determination | None = None
+
+    @property
+    def simulations(self) -> int:
+        return self.grid_simulations + self.confirm_simulations
+
+
+def _interpolant(grid: Table) -> Callable[[np.ndarray], np.ndarray]:
+    """θ (..., G) → the multilinear interpolation of the T seed means (..., T)."""
+    means = np.moveaxis(grid.means, 0, -1)  # (n_1, …, n_G, T)
+    f = interpolate.RegularGridInterpolator(grid.axes, means, method="linear")
+    return lambda x: f(np.clip(x, [a[0] for a in grid.axes], [a[-1] for a in grid.axes]))
+
+
+def _loss(
+    f: Callable[[np.ndarray], np.ndarray],
+    bias: np.ndarray,
+    target: np.ndarray,
+    tolerance: np.ndarray,
+    x: np.ndarray,
+) -> np.ndarray:
+    """Σ ((f(θ) + b − t)/tol)² at points ``x`` (..., G)."""
+    return np.sum(((f(x) + bias - target) / tolerance) ** 2, axis=-1)
+
+
+def _minimise(loss: Callable[[np.ndarray], np.ndarray], axes: tuple[np.ndarray, ...]) -> np.ndarray:
+    """The minimiser of ``loss`` over the axes' box: the best point of a dense lattice,
+    polished by L-BFGS-B (the loss is piecewise smooth: the lattice finds its basin)."""
+    g = len(axes)
+    lattice = np.stack(
+        np.meshgrid(*(np.linspace(a[0], a[-1], LATTICE.get(g, 21)) for a in axes), indexing="ij"), -1
+    ).reshape(-1, g)
+    start = lattice[int(np.argmin(loss(lattice)))]
+    bounds = [(float(a[0]), float(a[-1])) for a in axes]
+    polished = optimize.minimize(lambda x: float(loss(x[None])[0]), start, method="L-BFGS-B", bounds=bounds)
+    return polished.x if polished.fun <= float(loss(start[None])[0]) else start
+
+
+def fit(
+    grid: Table,
+    names: Sequence[str],
+    target: np.ndarray,
+    tolerance: np.ndarray,
+    confirm: Callable[[np.ndarray], np.ndarray],
+    confirmations: int = 3,
+    determined: float = 0.1,
+) -> SurfaceResult:
+    """Fit on the surrogate of ``grid`` (module docstring): ``target`` and ``tolerance``
+    (T,) in the rows of the table; ``confirm(values)`` → per-deposit outcomes (T, S) on
+    the grid's deposits (a fit objective without tangents, or a sweep to the blocked
+    state); ``names`` of the free values (messages); ``determined`` as ``fit.determined``."""
+    target, tolerance = np.asarray(target, float), np.asarray(tolerance, float)
+    if confirmations < 1:
+        raise InputError(f"confirmations must be >= 1, got {confirmations}.")
+    if target.shape != (grid.outcomes.shape[0],) or tolerance.shape != target.shape:
+        raise InputError(f"{len(target)} targets for a table of {grid.outcomes.shape[0]} outcomes.")
+    f = _interpolant(grid)
+    result = SurfaceResult(
+        values=np.full(len(names), np.nan),
+        status="not converged",
+        message="",
+        grid_simulations=grid.simulations,
+    )
+    bias = np.zeros_like(target)
+    for _ in range(confirmations):
+        theta = _minimise(functools.partial(_loss, f, bias, target, tolerance), grid.axes)
+        predicted = f(theta[None])[0] + bias
+        result.values = theta
+        if not result.confirmed and np.any(np.abs(predicted - target) > 2 * tolerance):
+            result.status = "unreachable"
+            result.message = (
+                f"cannot meet the targets within the grid's box: its best point {_named(names, theta)} "
+                f"is predicted {_misses(predicted - target, tolerance)}"
+            )
+            return result
+        per_seed = np.asarray(confirm(theta), float)
+        result.confirm_simulations += grid.n_points * per_seed.shape[1]
+        result.confirmed.append((theta.copy(), per_seed))
+        mean = per_seed.mean(axis=1)
+        if np.all(np.abs(mean - target) <= tolerance):
+            result.status, result.message = _verdict(
+                f, grid, names, theta, per_seed, target, determined, result
+            )
+            return result
+        bias = mean - f(theta[None])[0]
+    result.message = (
+        f"no confirmation within the tolerances in {confirmations} batch(es): last "
+        f"{_named(names, result.values)} "
+        f"gave {_misses(result.confirmed[-1][1].mean(axis=1) - target, tolerance)}; refine the grid"
+    )
+    return result
+
+
+def _verdict(
+    f: Callable[[np.ndarray], np.ndarray],
+    grid: Table,
+    names: Sequence[str],
+    theta: np.ndarray,
+    per_seed: np.ndarray,
+    target: np.ndarray,
+    determined: float,
+    result: SurfaceResult,
+) -> tuple[str, str]:
+    """Converged or undetermined: the confirmation's scatter through the interpolant's
+    Jacobian (central differences of half a grid cell)."""
+    g = len(theta)
+    jac = np.empty((len(target), g))
+    for i, axis in enumerate(grid.axes):
+        h = 0.5 * float(np.min(np.diff(axis)))
+        e = np.zeros(g)
+        e[i] = h
+        jac[:, i] = (f((theta + e)[None])[0] - f((theta - e)[None])[0]) / (2 * h)
+    d = sampling_error(per_seed, jac)
+    result.determination = d
+    fitted = ", ".join(f"{n} = {v:.4f} ± {e:.2g}" for n, v, e in zip(names, theta, d.sem, strict=True))
+    if g > 1 and (d.reason or d.worst > determined):
+        along = ", ".join(f"{c:+.2f} {n}" for c, n in zip(d.direction, names, strict=True))
+        return "undetermined", (
+            f"targets met at {_named(names, theta)}, but they do not determine {list(names)}: along "
+            f"({along}) the sampling error allows ±{d.worst:.2g} (interpolant's Jacobian)"
+        )
+    return "converged", f"targets met, confirmed on {per_seed.shape[1]} deposits: {fitted} (sampling error)"
+
+
+def _named(names: Sequence[str], values: np.ndarray) -> str:
+    return ", ".join(f"{n} = {v:.4f}" for n, v in zip(names, values, strict=True))
+
+
+def _misses(residual: np.ndarray, tolerance: np.ndarray) -> str:
+    return (
+        "; ".join(
+            f"target {k} off by {r:+.4f} (tolerance {t:g})"
+            for k, (r, t) in enumerate(zip(residual, tolerance, strict=True))
+            if abs(r) > t
+        )
+        or "within every tolerance"
+    )
+
+
+__all__ = ["LATTICE", "SurfaceResult", "Table", "fit", "table"]

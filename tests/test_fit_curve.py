@@ -1,0 +1,292 @@
+"""Fits to a compaction curve (targets at several loads): the scenes of each load point,
+Gauss–Newton with pathwise and with secant-only Jacobians on objectives with known
+answers, the verdicts (converged, unreachable at the least-squares point, undetermined
+along the named direction), the fit file and the command line."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cdjax import InputError, fit, io
+from cdjax import config as cfgmod
+from cdjax.cli import main
+from cdjax.model import State
+
+SMALL = [
+    "scene.n_particles=40",
+    "scene.box=[6.0, 6.0]",
+    "piston.mass=57.6",
+    "solver.iterations=20",
+    "fit.seeds=2",
+    "fit.horizon=100.0",
+    "fit.max_iterations=8",
+]
+#: Four loads F_coh/(pR²) = 1600, 400, 100, 25, with dt ∝ p^-½ above the paper's load.
+LOADS = {"pressure": (6.25e-4, 2.5e-3, 1e-2, 4e-2), "dt": (0.2, 0.2, 0.1, 0.05)}
+#: Per-seed scatter about the seed mean (4 deposits; zero mean, so the means are exact).
+PATTERN = np.array([-1.0, 1.0, -1.0, 1.0])
+
+
+def _config(*extra: str) -> tuple[fit.FitConfig, str]:
+    return cfgmod.load(fit.FitConfig, "configs/fit-small.toml", [*SMALL, *extra])
+
+
+def linear_curve(offset: np.ndarray, slope: np.ndarray, tangents_seen: list[bool] | None = None) -> Callable:
+    """A stand-in for :func:`cdjax.fit.objective.prepared`: at load point k the porosity is
+    ``offset[k] + slope[k] @ values`` (P,), (P, G), scattered by ±0.003 over 4 deposits;
+    its pathwise derivatives are the slopes (``tangents_seen`` records whether each
+    evaluator was asked for them)."""
+
+    def prepared(config, groups, derivative=True, points=({},)):
+        assert len(points) == len(offset)
+        if tangents_seen is not None:
+            tangents_seen.append(derivative)
+
+        def evaluate(values, scenes):
+            e = (offset + slope @ values)[:, None] + 0.003 * PATTERN  # (P, S)
+            s = 1.4 + 0.0 * e
+            out = (e.ravel(), s.ravel())
+            if not derivative:
+                return out
+            jac = np.repeat(slope, len(PATTERN), axis=0)  # (P·S, G)
+            return (*out, jac, np.zeros_like(jac))
+
+        return evaluate, None
+
+    return prepared
+
+
+def test_targets_at_several_loads_are_validated() -> None:
+    free = ["mu_t", "mu_n"]
+    good = fit.Targets(porosity=[0.8, 0.75, 0.7, 0.6], loads=LOADS)
+    good.validate(free)
+    assert good.n_points == 4 and good.points[3] == {"pressure": 0.04, "dt": 0.05}
+    assert fit.Targets(porosity=0.75).points == ({},)
+    bad = [
+        (fit.Targets(porosity=[0.8, 0.7]), "name the load axis"),
+        (fit.Targets(porosity=[0.8, 0.7], loads={"pressure": [0.01]}), "one per target"),
+        (fit.Targets(porosity=[0.8, 0.7], loads={"weight": [1.0, 2.0]}), "not a grid parameter"),
+        (fit.Targets(porosity=[0.8, 0.7], loads={"mu_t": [1.0, 2.0]}), "both free and a load axis"),
+        (fit.Targets(porosity=[0.8, 0.7], loads={"pressure": [0.01, 0.01]}), "twice"),
+        (fit.Targets(porosity=[0.8, 1.7], loads={"pressure": [0.01, 0.02]}), r"\(0, 1\)"),
+        (fit.Targets(porosity=[0.8, 0.7], sigma_zz_plus=[1.0], loads={"pressure": [0.01, 0.02]}), "σ⁺_zz"),
+        (
+            fit.Targets(porosity=[0.8, 0.7], loads={"pressure": [0.01, 0.02]}, tolerance=[0.1] * 3),
+            "tolerances",
+        ),
+        (fit.Targets(porosity=[0.8, 0.7], loads={"pressure": [0.01, 0.02]}, tolerance=-0.1), "> 0"),
+    ]
+    for targets, match in bad:
+        with pytest.raises(InputError, match=match):
+            targets.validate(free)
+    with pytest.raises(InputError, match=r"load axis pressure\[1\] must be > 0"):
+        fit.Targets(porosity=[0.8, 0.7], loads={"pressure": [0.01, -1.0]}).validate(free)
+    # a load point that makes an invalid scene is refused with the scene's own message
+    config, _ = _config()
+    with pytest.raises(InputError, match=r"piston\.max_speed"):
+        fit.build_batch(config, ({"pressure": 0.0025, "max_speed": 1e-4},))
+
+
+def test_each_load_point_runs_the_same_deposits_at_its_own_load() -> None:
+    config, _ = _config()
+    points = ({"pressure": 0.0025, "dt": 0.1}, {"pressure": 0.01, "dt": 0.05})
+    scenes = fit.build_batch(config, points)
+    s = config.fit.seeds
+    area = 6.0 * 6.0
+    load = np.asarray(scenes.models.piston_load)
+    np.testing.assert_allclose(load, np.repeat([0.0025 * area, 0.01 * area], s))
+    np.testing.assert_allclose(np.asarray(scenes.models.solver.dt), np.repeat([0.1, 0.05], s))
+    states: State = scenes.states
+    x = np.asarray(states.position)
+    np.testing.assert_array_equal(x[:s], x[s:])  # common deposits across the loads
+    assert not np.array_equal(x[0], x[1])  # … and different ones across the seeds
+
+
+def test_curve_fit_of_two_values_finds_the_values_that_made_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Porosities at 4 loads, linear in (μ_t, μ_n) with load-dependent slopes (rolling
+    matters more at low load): Gauss–Newton meets the targets at the truth, and the
+    verdict's errors are the deposits' scatter through the slopes (overdetermined)."""
+    offset = np.array([0.70, 0.66, 0.58, 0.48])
+    slope = np.array([[0.20, 0.08], [0.18, 0.06], [0.12, 0.05], [0.05, 0.03]])
+    truth = np.array([0.4, 0.7])
+    monkeypatch.setattr(fit.objective, "prepared", linear_curve(offset, slope))
+    config, _ = _config("fit.optimizer='gauss-newton'", "fit.tolerance=0.002")
+    targets = fit.Targets(porosity=offset + slope @ truth, loads=LOADS)
+    r = fit.fit(config, (("mu_t",), ("mu_n",)), targets, start=np.array([1.0, 0.1]))
+    assert r.status == "converged", r.message
+    assert np.array(list(r.fitted.values())) == pytest.approx(truth, abs=0.02)
+    # the weighted least-squares covariance of 4 targets over 2 values, SEM 0.003/√4·…
+    sigma = np.cov(0.003 * np.tile(PATTERN, (4, 1))) / 4
+    expected = np.sqrt(np.diag(np.linalg.pinv(slope.T @ np.linalg.pinv(sigma) @ slope)))
+    assert r.determination is not None
+    assert r.determination.sem == pytest.approx(expected, rel=0.3)
+    assert r.simulations == 4 * 4 * len(r.steps)
+
+
+def test_a_curve_the_law_cannot_pass_through_is_unreachable_at_its_least_squares_point(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """One free value, two loads whose targets want opposite changes: the fit stops at
+    the least-squares value (the mean of the two wanted values here) and says which
+    targets it misses."""
+    offset, slope = np.array([0.70, 0.60]), np.array([[0.1], [0.1]])
+    monkeypatch.setattr(fit.objective, "prepared", linear_curve(offset, slope))
+    config, _ = _config("fit.optimizer='gauss-newton'", "fit.min_step=0.05")
+    # wanted: μ_t = 0.5 at the first load, 1.5 at the second; least squares: 1.0
+    targets = fit.Targets(porosity=[0.75, 0.75], loads={"pressure": [0.001, 0.01]})
+    r = fit.fit(config, (("mu_t",),), targets, start=np.array([0.2]))
+    assert r.status == "unreachable", r.message
+    assert r.steps[-1].kind == "least squares"
+    assert r.fitted["mu_t"] == pytest.approx(1.0, abs=0.03)
+    assert "least-squares best fit" in r.message and "porosity@0 off by" in r.message
+
+
+def test_secant_fit_carries_no_tangents(monkeypatch: pytest.MonkeyPatch) -> None:
+    """fit.optimizer = "secant": the evaluator runs without tangents; each value is probed
+    by min_step first, and the fit ends where the pathwise one does."""
+    offset = np.array([0.70, 0.66, 0.58, 0.48])
+    slope = np.array([[0.20, 0.08], [0.18, 0.06], [0.12, 0.05], [0.05, 0.03]])
+    truth = np.array([0.4, 0.7])
+    seen: list[bool] = []
+    monkeypatch.setattr(fit.objective, "prepared", linear_curve(offset, slope, seen))
+    config, _ = _config("fit.optimizer='secant'", "fit.tolerance=0.002")
+    targets = fit.Targets(porosity=offset + slope @ truth, loads=LOADS)
+    r = fit.fit(config, (("mu_t",), ("mu_n",)), targets, start=np.array([1.0, 0.1]))
+    assert seen == [False]
+    assert r.status == "converged", r.message
+    assert np.array(list(r.fitted.values())) == pytest.approx(truth, abs=0.02)
+    assert [st.kind for st in r.steps[:2]] == ["jacobian probe", "jacobian probe"]
+    assert np.all(np.isnan(r.steps[0].gradient_porosity))
+    assert "secant Jacobian" in r.message
+
+
+def test_a_curve_that_fixes_one_combination_leaves_the_other_undetermined(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Every load's porosity depends on μ_t + 2 μ_n alone: the fit meets the curve and
+    names the free direction (2, −1)/√5 instead of returning one point as the answer."""
+    offset = np.array([0.70, 0.66, 0.58, 0.48])
+    slope = np.outer([0.20, 0.18, 0.12, 0.05], [1.0, 2.0])
+    monkeypatch.setattr(fit.objective, "prepared", linear_curve(offset, slope))
+    config, _ = _config("fit.optimizer='gauss-newton'")
+    targets = fit.Targets(porosity=offset + slope @ np.array([0.4, 0.3]), loads=LOADS)
+    r = fit.fit(config, (("mu_t",), ("mu_n",)), targets, start=np.array([0.3, 0.3]))
+    assert r.status == "undetermined", r.message
+    assert r.determination is not None
+    direction = r.determination.direction * np.sign(r.determination.direction[0])
+    assert direction == pytest.approx(np.array([2.0, -1.0]) / np.sqrt(5.0), abs=1e-6)
+    assert "(+0.89 mu_t, -0.45 mu_n)" in r.message or "(-0.89 mu_t, +0.45 mu_n)" in r.message
+
+
+def test_fit_file_and_command_line_with_a_load_axis(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    offset, slope = np.array([0.70, 0.60]), np.array([[0.1], [0.08]])
+    monkeypatch.setattr(fit.objective, "prepared", linear_curve(offset, slope))
+    out = tmp_path / "fit.h5"
+    args = ["fit", "configs/fit-small.toml", *[a for s in SMALL for a in ("--set", s)], "--free", "mu_t"]
+    args += ["--set", "fit.optimizer='gauss-newton'", "--out", str(out)]
+    code = main([*args, "--target-porosity", "0.75,0.64", "--load", "pressure=0.001,0.01"])
+    assert code == 0, capsys.readouterr()
+    data = io.read_fit(out)
+    n = len(data["values"])
+    assert data["porosity"].shape == (n, 2, 4) and data["porosity_mean"].shape == (n, 2)
+    assert data["gradient_porosity"].shape == (n, 2, 1)
+    assert data["target_porosity"] == pytest.approx([0.75, 0.64])
+    assert data["load_axes"] == ["pressure"] and data["loads"].tolist() == [[0.001, 0.01]]
+    assert data["porosity_mean"][-1] == pytest.approx([0.75, 0.64], abs=0.01)
+    for bad, match in (
+        (["--target-porosity", "0.75,x", "--load", "pressure=0.001,0.01"], "numbers separated by commas"),
+        (["--target-porosity", "0.75,0.64", "--load", "pressure"], "NAME=V1,V2"),
+        (["--target-porosity", "0.75,0.64"], "name the load axis"),
+    ):
+        assert main([*args, "--overwrite", *bad]) == 2
+        assert match in capsys.readouterr().err
+
+
+def test_nelder_mead_baseline_meets_the_curve_within_its_budget_or_says_it_did_not(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    offset = np.array([0.70, 0.66, 0.58, 0.48])
+    slope = np.array([[0.20, 0.08], [0.18, 0.06], [0.12, 0.05], [0.05, 0.03]])
+    truth = np.array([0.4, 0.7])
+    seen: list[bool] = []
+    monkeypatch.setattr(fit.objective, "prepared", linear_curve(offset, slope, seen))
+    config, _ = _config("fit.tolerance=0.005")
+    targets = fit.Targets(porosity=offset + slope @ truth, loads=LOADS)
+    groups, start = (("mu_t",), ("mu_n",)), np.array([1.0, 0.1])
+    r = fit.minimize(config, groups, targets, start, max_simulations=200 * 16)
+    assert seen == [False]  # no tangents
+    assert r.status in ("converged", "undetermined"), r.message
+    assert np.all(np.abs(r.steps[-1].means - targets.porosity) <= 0.005)
+    assert r.simulations <= 200 * 16
+    few = fit.minimize(config, groups, targets, start, max_simulations=3 * 16)
+    assert few.status == "not converged" and "would pass 48 simulations" in few.message
+    assert few.simulations == 3 * 16
+
+
+def test_an_interrupted_fit_resumes_from_its_file_without_simulating_again(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    offset = np.array([0.70, 0.66, 0.58, 0.48])
+    slope = np.array([[0.20, 0.08], [0.18, 0.06], [0.12, 0.05], [0.05, 0.03]])
+    truth = np.array([0.4, 0.7])
+    calls: list[np.ndarray] = []
+    made = linear_curve(offset, slope)
+
+    def counting(*args, **kwargs):
+        evaluate, scenes = made(*args, **kwargs)
+        return (lambda values, s: (calls.append(values.copy()), evaluate(values, s))[1]), scenes
+
+    monkeypatch.setattr(fit.objective, "prepared", counting)
+    config, text = _config("fit.optimizer='secant'", "fit.tolerance=0.002")
+    targets = fit.Targets(porosity=offset + slope @ truth, loads=LOADS)
+    groups, start = (("mu_t",), ("mu_n",)), np.array([1.0, 0.1])
+    whole = fit.fit(config, groups, targets, start=start)
+    n_whole = len(calls)
+    calls.clear()
+    path = tmp_path / "fit.h5"
+    ticks = iter(range(100))
+    cut = fit.fit(
+        config,
+        groups,
+        targets,
+        start=start,
+        on_step=lambda r: fit.save(path, config, text, r),
+        stop=lambda: next(ticks) >= 1,
+    )
+    assert cut.status == "interrupted" and len(calls) < n_whole
+    calls.clear()
+    known = fit.read_steps(path)
+    assert [st.kind for st in known] == [st.kind for st in cut.steps]
+    resumed = fit.fit(config, groups, targets, start=start, known=known)
+    assert len(calls) == n_whole - len(known)  # only the new points were simulated
+    assert resumed.status == whole.status and resumed.fitted == whole.fitted
+    assert [st.kind for st in resumed.steps] == [st.kind for st in whole.steps]
+
+
+@pytest.mark.slow
+def test_two_load_fit_of_the_small_scene_recovers_the_value_that_made_its_curve() -> None:
+    """The real simulation: the small scene's porosity at two loads made by μ_t = 0.2
+    (fit.seeds = 2 deposits, the 100 τ horizon of test_fit's small fit), fitted from
+    μ_t = 0.05 with tangents."""
+    config, _ = _config("fit.optimizer='gauss-newton'", "fit.tolerance=2e-4")
+    points = ({"pressure": 0.0025}, {"pressure": 0.01})
+    evaluate, scenes = fit.prepared(config, (("mu_t",),), points=points)
+
+    def means(mu_t: float) -> np.ndarray:
+        return evaluate(np.array([mu_t]), scenes)[0].reshape(2, -1).mean(axis=1)
+
+    made = means(0.2)
+    assert np.all(made > means(0.0) + 1e-3)  # μ_t matters at both loads
+    assert made[1] < made[0]  # and the heavier load packs denser
+    targets = fit.Targets(porosity=made, loads={"pressure": [0.0025, 0.01]})
+    r = fit.fit(config, (("mu_t",),), targets, start=np.array([0.05]))
+    assert r.status == "converged", r.message
+    assert np.abs(r.steps[-1].means - made).max() <= 2e-4
+    assert r.fitted["mu_t"] == pytest.approx(0.2, abs=0.05)
+    assert r.steps[0].kind == "gauss-newton" and r.steps[0].gradient_porosity.shape == (2, 1)
