@@ -86,7 +86,7 @@ def fit(
         result.status = "not converged"
         last = result.steps[-1]
         result.message = (
-            f"no convergence in {settings.max_iterations} iterations: mean porosity {last.mean:.4f}"
+            f"no convergence in {settings.max_iterations} iterations: {outcome_text(last, targets)}"
         )
     if on_step is not None:
         on_step(result)

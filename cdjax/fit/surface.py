@@ -68,9 +68,12 @@ class Table:
         return int(np.prod(self.outcomes.shape[1:]) * self.n_points)
 
 
-def table(data: SweepData, groups: Sequence[Sequence[str]], targets: Targets) -> Table:
+def table(
+    data: SweepData, groups: Sequence[Sequence[str]], targets: Targets, require_blocked: bool = True
+) -> Table:
     """The grid of ``groups``' values (each group's names share one value: a tied group
-    takes the diagonal) × ``targets``' load points in sweep ``data``, every scene blocked.
+    takes the diagonal) × ``targets``' load points in sweep ``data``, every scene blocked
+    (``require_blocked``; else every scene finished: blocked or at ``rest.max_time``).
     The sweep must grid each free value and hold every load point."""
     axes = []
     for group in groups:
@@ -95,9 +98,10 @@ def table(data: SweepData, groups: Sequence[Sequence[str]], targets: Targets) ->
                     f"the sweep has no (single) scene group at {where | load}: grid the free values "
                     "× the load points."
                 )
-            if not np.all(data.fields["blocked"][idx]):
+            wanted = "blocked" if require_blocked else "finished"
+            if not np.all(data.fields[wanted][idx]):
                 raise InputError(
-                    f"the sweep's scenes at {where | load} are not all blocked: finish it "
+                    f"the sweep's scenes at {where | load} are not all {wanted}: finish it "
                     "(cdjax sweep --resume FILE)."
                 )
             for j, kind in enumerate(kinds):

@@ -1,0 +1,413 @@
+"""Calibrating (μ_t, μ_n) to a compaction curve: four methods side by side (issue 34).
+
+    python experiments/calibration.py                  # every unfinished stage, in order
+    python experiments/calibration.py --only truths grid
+    python experiments/calibration.py --report         # summary.json, table.md, figures
+
+The fit scene (configs/fit.toml: N = 300 in 13.6R × 13.6R, float64, K = 20) at four loads
+F_coh/(pR²) = 1600, 400, 100, 25 (p = 6.25e-4 … 0.04 F_coh/R²; dt = 0.2, 0.2, 0.1, 0.05 τ:
+0.2·(p₀/p)^½ above the paper's p₀, as the pressure study), free values (μ_t, μ_n):
+
+* ``truths``: four hidden truths, each a compaction curve measured on 16 deposits of
+  their own (seeds 500–515), every scene run to the blocked state; their means are the
+  targets (one per load, tolerance 0.01 each) and fix the fits' horizon.
+* ``grid``: the surrogate's grid, μ_t × μ_n ∈ {0, 0.2, 0.5, 1, 2}² × the 4 loads on the
+  fits' 8 deposits (seeds 0–7), to the blocked state.
+* per truth, from (μ_t, μ_n) = (0.5, 0.5) on the same 8 deposits: (i) ``gradient`` —
+  ``cdjax fit`` (Gauss–Newton, pathwise Jacobian until the secant spans); (ii)
+  ``surrogate`` — :mod:`cdjax.fit.surface` on the grid, confirming batches to the blocked
+  state; (iii) ``secant`` — the same Gauss–Newton from secants alone, no tangents; (iv)
+  ``nelder-mead`` — scipy's, no tangents, capped at 3× (i)'s simulations.  Each fit's file
+  (``runs/calibration/fit_*.h5``) is its checkpoint: an interrupted fit resumes without
+  simulating its points again.
+* every answer verified on 16 fresh deposits (seeds 1000–1015) at all 4 loads, to the
+  blocked state: the largest |mean − target| over the loads.
+* ``sigma``: identifiability — the secant fit of one truth again with σ⁺_zz added as a
+  target at every load.
+
+Stages are saved as they finish (``results/calibration/stages/*.json``); sweeps are
+checkpointed run files in ``runs/calibration/`` (rerun to resume).  Costs: simulations
+(scenes run) and wall time on the idle 2-core machine, compile time apart (the first
+evaluation of each compiled objective minus the median of the others).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import benchlib  # noqa: F401 (first: one XLA CPU device per core)
+import jax
+import numpy as np
+from benchlib import machine, read_json, write_json
+
+from cdjax import batch, fit, report, study, sweep
+from cdjax import config as cfgmod
+from cdjax.fit import surface
+from cdjax.params import use_precision
+from cdjax.statistics import mean_sem
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "experiments" / "results" / "calibration"
+STAGES = OUT / "stages"
+RUNS = ROOT / "runs" / "calibration"
+
+GRID_CONFIG = ROOT / "configs" / "fit-grid.toml"
+FIT_CONFIG = ROOT / "configs" / "fit.toml"
+TRUTHS = ((0.1, 0.1), (0.3, 0.6), (0.6, 0.2), (1.0, 1.0))
+COHESION_NUMBERS = (1600.0, 400.0, 100.0, 25.0)  # F_coh/(pR²)
+PRESSURE = tuple(1.0 / c for c in COHESION_NUMBERS)  # [F_coh/R²]
+DT = (0.2, 0.2, 0.1, 0.05)  # [τ]
+LOADS = {"pressure": PRESSURE, "dt": DT}
+GROUPS = (("mu_t",), ("mu_n",))
+NAMES = ("mu_t", "mu_n")
+START = np.array([0.5, 0.5])
+TOLERANCE = 0.01
+GRID = (0.0, 0.2, 0.5, 1.0, 2.0)
+TRUTH_SEED, TRUTH_SEEDS = 500, 16
+VERIFY_SEED, VERIFY_SEEDS = 1000, 16
+BUDGET_FACTOR = 3  # Nelder–Mead's simulations at most this × the gradient fit's
+METHODS = ("gradient", "surrogate", "secant", "nelder-mead")
+
+
+def _list(values) -> str:
+    return "[" + ", ".join(f"{float(v)!r}" for v in values) + "]"
+
+
+def load_axes() -> list[str]:
+    return [f"sweep.pressure={_list(PRESSURE)}", f"sweep.dt={_list(DT)}"]
+
+
+def sweep_stage(name: str, overrides: list[str]) -> report.SweepData:
+    """Run (or resume) the checkpointed sweep ``runs/calibration/NAME.h5`` of the fit
+    scene (configs/fit-grid.toml with ``overrides``) to the end."""
+    config, text = cfgmod.load(sweep.SweepConfig, GRID_CONFIG, overrides)
+    RUNS.mkdir(parents=True, exist_ok=True)
+    path = RUNS / f"{name}.h5"
+    resumed = path.exists()
+    run = study.resume(path, study.Kind.SWEEP) if resumed else study.new_sweep(config, text, path)
+    print(f"{name}: {config.n_scenes} scenes{' (resumed)' if resumed else ''}", flush=True)
+    t0 = time.perf_counter()
+
+    def on_chunk(states, progress, rate: float) -> None:
+        steps = [p.steps for p in progress.scenes]
+        print(
+            f"  {name}: {progress.n_finished}/{len(steps)} finished, steps {min(steps)}..{max(steps)}, "
+            f"{rate:.0f} scene-steps/s, {time.perf_counter() - t0:.0f} s",
+            flush=True,
+        )
+
+    study.advance(run, mesh=batch.scene_mesh(jax.devices()), on_chunk=on_chunk)
+    if not run.finished:
+        sys.exit(f"{name} interrupted: rerun to resume from {path}")
+    return report.load(path)
+
+
+def at_values(values: np.ndarray, first_seed: int, seeds: int) -> list[str]:
+    """Overrides of one (μ_t, μ_n) point × the 4 loads on ``seeds`` deposits."""
+    return [
+        f"sweep.mu_t=[{float(values[0])!r}]",
+        f"sweep.mu_n=[{float(values[1])!r}]",
+        "sweep.zip=['pressure,dt']",
+        *load_axes(),
+        f"sweep.seeds={seeds}",
+        f"scene.seed={first_seed}",
+    ]
+
+
+def curve(data: report.SweepData, field: str = "porosity") -> np.ndarray:
+    """(loads, seeds) of a one-point sweep over the 4 loads."""
+    return np.array(
+        [data.fields[field][data.index(pressure=p, dt=d)] for p, d in zip(PRESSURE, DT, strict=True)]
+    )
+
+
+# --- stages ---------------------------------------------------------------------------
+
+
+def stage_truths() -> dict:
+    overrides = [
+        f"sweep.mu_t={_list([t[0] for t in TRUTHS])}",
+        f"sweep.mu_n={_list([t[1] for t in TRUTHS])}",
+        "sweep.zip=['mu_t,mu_n', 'pressure,dt']",
+        *load_axes(),
+        f"sweep.seeds={TRUTH_SEEDS}",
+        f"scene.seed={TRUTH_SEED}",
+    ]
+    data = sweep_stage("truths", overrides)
+    out = {"seeds": [TRUTH_SEED, TRUTH_SEED + TRUTH_SEEDS - 1], "truths": []}
+    for mu_t, mu_n in TRUTHS:
+        rows = {}
+        for field in ("porosity", "sigma_zz_plus", "coordination", "steps", "blocked"):
+            rows[field] = [
+                data.fields[field][data.index(mu_t=mu_t, mu_n=mu_n, pressure=p, dt=d)]
+                for p, d in zip(PRESSURE, DT, strict=True)
+            ]
+        porosity = np.array(rows["porosity"])
+        sigma = np.array(rows["sigma_zz_plus"])
+        steps = np.array(rows["steps"])
+        out["truths"].append(
+            {
+                "mu_t": mu_t,
+                "mu_n": mu_n,
+                "porosity": [mean_sem(r)[0] for r in porosity],
+                "porosity_sem": [mean_sem(r)[1] for r in porosity],
+                "sigma_zz_plus": [mean_sem(r)[0] for r in sigma],
+                "sigma_zz_plus_sem": [mean_sem(r)[1] for r in sigma],
+                "coordination": [float(np.mean(r)) for r in rows["coordination"]],
+                "blocked_steps_median": [float(np.median(r)) for r in steps],
+                "blocked_steps_max": [float(np.max(r)) for r in steps],
+                "all_blocked": bool(np.all(rows["blocked"])),
+            }
+        )
+    all_steps = np.concatenate([np.ravel(data.fields["steps"])])
+    out["blocked_steps_p95"] = float(np.percentile(all_steps, 95))
+    out["horizon_steps"] = int(np.ceil(out["blocked_steps_p95"] / 250.0) * 250)
+    out["horizon_tau"] = out["horizon_steps"] * DT[0]
+    out["fraction_blocked_by_horizon"] = float(np.mean(all_steps <= out["horizon_steps"]))
+    return out
+
+
+def stage_grid() -> dict:
+    overrides = [
+        f"sweep.mu_t={_list(GRID)}",
+        f"sweep.mu_n={_list(GRID)}",
+        "sweep.zip=['pressure,dt']",
+        *load_axes(),
+        f"sweep.seeds={fit_seeds()}",
+        "scene.seed=0",
+    ]
+    data = sweep_stage("grid", overrides)
+    # scenes that reached rest.max_time unblocked keep their frozen porosity (counted)
+    table = surface.table(data, GROUPS, fit.Targets(porosity=[0.5] * 4, loads=LOADS), require_blocked=False)
+    return {
+        "n_not_blocked": int(np.sum(~np.asarray(data.fields["blocked"], bool))),
+        "grid": list(GRID),
+        "simulations": table.simulations,
+        "scene_steps": float(np.sum(table.steps)) if table.steps is not None else None,
+        "means": table.means.tolist(),  # (loads, mu_t, mu_n)
+        "all_blocked": bool(np.all(data.fields["blocked"])),
+        "wall_s": float(data.attrs.get("wall_time_s", np.nan)),
+    }
+
+
+def fit_seeds() -> int:
+    """The fits' deposits (seeds 0 … fit.seeds − 1): the grid's and the confirmations' too."""
+    return cfgmod.load(fit.FitConfig, FIT_CONFIG)[0].fit.seeds
+
+
+def fit_config(optimizer: str, horizon: float) -> fit.FitConfig:
+    config, _ = cfgmod.load(
+        fit.FitConfig,
+        FIT_CONFIG,
+        [
+            f"fit.optimizer='{optimizer}'",
+            f"fit.horizon={horizon!r}",
+            f"fit.tolerance={TOLERANCE}",
+            "fit.max_iterations=10",
+        ],
+    )
+    return config
+
+
+def targets_of(truth: dict, sigma: bool = False) -> fit.Targets:
+    return fit.Targets(
+        porosity=truth["porosity"],
+        sigma_zz_plus=truth["sigma_zz_plus"] if sigma else None,
+        loads=LOADS,
+        tolerance=TOLERANCE,
+    )
+
+
+def record(result: fit.FitResult, method: str, t: int) -> dict:
+    walls = [st.wall_s for st in result.steps]
+    d = result.determination
+    return {
+        "truth": t,
+        "method": method,
+        "status": result.status,
+        "message": result.message,
+        "fitted": [float(v) for v in result.steps[-1].values],
+        "simulations": result.simulations,
+        "evaluations": len(result.steps),
+        "wall_s_steps": walls,
+        "kinds": [st.kind for st in result.steps],
+        "values": [st.values.tolist() for st in result.steps],
+        "means": [st.means.tolist() for st in result.steps],
+        "fitted_sem": None if d is None else d.sem.tolist(),
+        "worst_sem": None if d is None else d.worst,
+        "worst_direction": None if d is None else d.direction.tolist(),
+    }
+
+
+def stage_fit(t: int, method: str, truths: dict, sigma: bool = False) -> dict:
+    truth = truths["truths"][t]
+    targets = targets_of(truth, sigma)
+    horizon = truths["horizon_tau"]
+    name = f"fit_t{t}_{method}" + ("_sigma" if sigma else "")
+    path = RUNS / f"{name}.h5"
+    RUNS.mkdir(parents=True, exist_ok=True)
+    known = fit.read_steps(path) if path.exists() else []
+    optimizer = {"gradient": "gauss-newton", "secant": "secant", "nelder-mead": "secant"}[method]
+    config = fit_config(optimizer, horizon)
+    text = f"# experiments/calibration.py {name}\n"
+
+    def on_step(result: fit.FitResult) -> None:
+        fit.save(path, config, text, result)
+        st = result.steps[-1]
+        print(
+            f"  {name} {len(result.steps)}: {np.round(st.values, 4).tolist()} "
+            f"E = {np.round(st.means, 4).tolist()} "
+            f"loss {st.loss:.3g} ({st.wall_s:.0f} s, {st.kind})",
+            flush=True,
+        )
+
+    print(f"{name}: truth {truth['mu_t'], truth['mu_n']}, {len(known)} known steps", flush=True)
+    if method == "nelder-mead":
+        gradient = read_json(STAGES / f"fit_t{t}_gradient.json")
+        if gradient is None:
+            sys.exit(f"{name} needs fit_t{t}_gradient first (its budget is 3x that fit's simulations)")
+        budget = BUDGET_FACTOR * gradient["simulations"]
+        result = fit.minimize(config, GROUPS, targets, START, budget, on_step=on_step, known=known)
+    else:
+        result = fit.fit(config, GROUPS, targets, start=START, on_step=on_step, known=known)
+    out = record(result, method, t)
+    out["horizon_tau"] = horizon
+    if method == "nelder-mead":
+        out["budget"] = budget
+    print(f"{name}: {result.status}: {result.message}", flush=True)
+    return out
+
+
+def stage_surrogate(t: int, truths: dict) -> dict:
+    truth = truths["truths"][t]
+    targets = targets_of(truth)
+    data = report.load(RUNS / "grid.h5")
+    table = surface.table(data, GROUPS, targets, require_blocked=False)
+    confirmed: list[dict] = []
+
+    def confirm(theta: np.ndarray) -> np.ndarray:
+        k = len(confirmed)
+        d = sweep_stage(f"confirm_t{t}_{k}", at_values(theta, 0, fit_seeds()))
+        per_seed = curve(d)
+        confirmed.append(
+            {
+                "values": theta.tolist(),
+                "means": per_seed.mean(axis=1).tolist(),
+                "wall_s": float(d.attrs.get("wall_time_s", np.nan)),
+                "scene_steps": float(np.sum(d.fields["steps"])),
+            }
+        )
+        return per_seed
+
+    r = surface.fit(table, NAMES, np.array(truth["porosity"]), np.full(4, TOLERANCE), confirm)
+    d = r.determination
+    return {
+        "truth": t,
+        "method": "surrogate",
+        "status": r.status,
+        "message": r.message,
+        "fitted": r.values.tolist(),
+        "simulations": r.simulations,
+        "grid_simulations": r.grid_simulations,
+        "confirm_simulations": r.confirm_simulations,
+        "confirmations": confirmed,
+        "fitted_sem": None if d is None else d.sem.tolist(),
+        "worst_sem": None if d is None else d.worst,
+        "worst_direction": None if d is None else d.direction.tolist(),
+    }
+
+
+def stage_verify(t: int, method: str, truths: dict, fitted: list[float]) -> dict:
+    data = sweep_stage(f"verify_t{t}_{method}", at_values(np.array(fitted), VERIFY_SEED, VERIFY_SEEDS))
+    porosity = curve(data)
+    target = np.array(truths["truths"][t]["porosity"])
+    means = porosity.mean(axis=1)
+    return {
+        "truth": t,
+        "method": method,
+        "fitted": fitted,
+        "means": means.tolist(),
+        "sems": [mean_sem(r)[1] for r in porosity],
+        "errors": (means - target).tolist(),
+        "verified_max_abs_error": float(np.max(np.abs(means - target))),
+        "all_blocked": bool(np.all(data.fields["blocked"])),
+        "within_0_01": bool(np.max(np.abs(means - target)) <= 0.01),
+    }
+
+
+# --- driver ---------------------------------------------------------------------------
+
+
+def save_stage(name: str, data: dict) -> dict:
+    write_json(STAGES / f"{name}.json", {**data, "machine": machine(), "jax": jax.__version__})
+    return data
+
+
+def stage(name: str, make) -> dict:
+    done = read_json(STAGES / f"{name}.json")
+    if done is not None:
+        return done
+    t0 = time.perf_counter()
+    data = make()
+    data["stage_wall_s"] = time.perf_counter() - t0
+    return save_stage(name, data)
+
+
+def plan() -> list[str]:
+    names = ["truths", "grid"]
+    for t in range(len(TRUTHS)):
+        for m in METHODS:
+            names += [f"fit_t{t}_{m}", f"verify_t{t}_{m}"]
+    return [*names, f"fit_t{min(1, len(TRUTHS) - 1)}_secant_sigma"]
+
+
+def run(name: str) -> dict | None:
+    truths = read_json(STAGES / "truths.json")
+    if name == "truths":
+        return stage(name, stage_truths)
+    if name == "grid":
+        return stage(name, stage_grid)
+    if truths is None:
+        sys.exit(f"{name} needs the truths stage first")
+    parts = name.split("_")
+    t = int(parts[1][1:])
+    if name.startswith("verify_"):
+        method = parts[2]
+        answer = read_json(STAGES / f"fit_t{t}_{method}.json")
+        if answer is None:
+            sys.exit(f"{name} needs fit_t{t}_{method} first")
+        if answer["status"] not in ("converged", "undetermined"):
+            return None  # nothing to verify: the fit gave no answer
+        return stage(name, lambda: stage_verify(t, method, truths, answer["fitted"]))
+    if name.endswith("_surrogate"):
+        if read_json(STAGES / "grid.json") is None:
+            sys.exit(f"{name} needs the grid stage first")
+        return stage(name, lambda: stage_surrogate(t, truths))
+    method = parts[2]
+    return stage(name, lambda: stage_fit(t, method, truths, sigma=name.endswith("_sigma")))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--only", nargs="+", help="run these stages only (names: see --list)")
+    ap.add_argument("--list", action="store_true", help="list the stages and whether each is done")
+    ap.add_argument("--report", action="store_true", help="summarize the finished stages only")
+    args = ap.parse_args()
+    if args.list:
+        for name in plan():
+            print(f"{name:28s} {'done' if (STAGES / f'{name}.json').exists() else '-'}")
+        return
+    if not args.report:
+        use_precision("float64")
+        for name in args.only or plan():
+            run(name)
+    import calibration_report
+
+    calibration_report.write(OUT, STAGES)
+
+
+if __name__ == "__main__":
+    main()
