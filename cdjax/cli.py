@@ -290,19 +290,60 @@ def _fit(args: argparse.Namespace) -> int:
     from cdjax import config as cfgmod
     from cdjax import fit, io, study
 
-    config, text = cfgmod.load(fit.FitConfig, args.config, args.set)
-    groups = fit.parse_free(args.free)
-    targets = fit.Targets(
-        porosity=_numbers(args.target_porosity, "--target-porosity"),
-        sigma_zz_plus=None
-        if args.target_sigma_plus is None
-        else _numbers(args.target_sigma_plus, "--target-sigma-plus"),
-        loads=[_load_axis(text) for text in args.load],
-        tolerance=None if args.tolerance is None else _numbers(args.tolerance, "--tolerance"),
-    )
-    targets.validate([n for g in groups for n in g])
-    io.check_writable(args.out)
-    _refuse_existing(args.out, args.overwrite)
+    known: list[fit.Step] = []
+    start = None
+    if args.resume:
+        given = [
+            o
+            for o, v in (
+                ("CONFIG", args.config),
+                ("--set", args.set),
+                ("--free", args.free),
+                ("--target-porosity", args.target_porosity),
+                ("--load", args.load),
+            )
+            if v
+        ]
+        if given:
+            raise InputError(
+                f"--resume continues a fit with its stored config and targets: give no {', '.join(given)}."
+            )
+        stored = fit.read(args.resume, "`cdjax fit --resume`")
+        if stored.status not in ("running", "interrupted"):
+            raise InputError(f"{args.resume} holds a finished fit ({stored.status}): nothing to resume.")
+        config, text, groups, targets = stored.config, stored.text, stored.groups, stored.targets
+        known, start = stored.steps, stored.start
+        args.out = args.out or args.resume
+        io.check_writable(args.out)
+        if Path(args.out).resolve() != Path(args.resume).resolve():
+            _refuse_existing(args.out, args.overwrite)
+        print(f"resuming {args.resume}: {len(known)} steps known", flush=True)
+    else:
+        missing = [
+            o
+            for o, v in (
+                ("CONFIG", args.config),
+                ("--free", args.free),
+                ("--target-porosity", args.target_porosity),
+                ("--out", args.out),
+            )
+            if not v
+        ]
+        if missing:
+            raise InputError(f"give {', '.join(missing)} (or --resume FILE.h5).")
+        config, text = cfgmod.load(fit.FitConfig, args.config, args.set)
+        groups = fit.parse_free(args.free)
+        targets = fit.Targets(
+            porosity=_numbers(args.target_porosity, "--target-porosity"),
+            sigma_zz_plus=None
+            if args.target_sigma_plus is None
+            else _numbers(args.target_sigma_plus, "--target-sigma-plus"),
+            loads=[_load_axis(item) for item in args.load],
+            tolerance=None if args.tolerance is None else _numbers(args.tolerance, "--tolerance"),
+        )
+        targets.validate([n for g in groups for n in g])
+        io.check_writable(args.out)
+        _refuse_existing(args.out, args.overwrite, f"cdjax fit --resume {args.out}")
     use_precision(config.solver.dtype, config.n_particles)
     f = config.fit
     print(
@@ -326,7 +367,7 @@ def _fit(args: argparse.Namespace) -> int:
         )
 
     with study.interruptible() as interrupted:
-        result = fit.fit(config, groups, targets, on_step=on_step, stop=interrupted)
+        result = fit.fit(config, groups, targets, start=start, on_step=on_step, stop=interrupted, known=known)
     print(f"{result.status}: {result.message}; {result.simulations} simulations -> {args.out}")
     return 0 if result.status == "converged" else 4
 
@@ -401,11 +442,10 @@ def _parser() -> argparse.ArgumentParser:
     _overwrite_flag(sl)
     sl.set_defaults(func=_slim)
     ft = sub.add_parser("fit", help="fit friction thresholds to a target porosity (autodiff + optax)")
-    ft.add_argument("config", help="TOML config with a [fit] section, e.g. configs/fit-small.toml")
+    ft.add_argument("config", nargs="?", help="TOML config with a [fit] section, e.g. configs/fit-small.toml")
     ft.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     ft.add_argument(
         "--target-porosity",
-        required=True,
         help="target mean porosity E* in (0, 1); with --load one per load point, comma-separated",
     )
     ft.add_argument("--target-sigma-plus", help="also fit the mean σ⁺_zz (units of p; one per load point)")
@@ -421,10 +461,14 @@ def _parser() -> argparse.ArgumentParser:
     ft.add_argument(
         "--free",
         action="append",
-        required=True,
         help="a free parameter (mu, mu_t, mu_n, f_coh, d_coh); repeat for more; 'mu_t,mu_n' ties them",
     )
-    ft.add_argument("--out", required=True, help="result file (HDF5), rewritten after every step")
+    ft.add_argument("--out", help="result file (HDF5), rewritten after every step")
+    ft.add_argument(
+        "--resume",
+        metavar="FILE",
+        help="continue the interrupted fit stored in FILE (its steps are not run again)",
+    )
     ft.add_argument("--cpu-devices", type=int, default=0, help=CPU_DEVICES_HELP)
     _overwrite_flag(ft)
     ft.set_defaults(func=_fit)

@@ -269,6 +269,54 @@ def test_an_interrupted_fit_resumes_from_its_file_without_simulating_again(
     assert [st.kind for st in resumed.steps] == [st.kind for st in whole.steps]
 
 
+def test_command_line_resumes_an_interrupted_fit(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """`cdjax fit --resume F.h5` goes on with the stored config, targets and start from
+    the stored steps; a finished fit, or --resume with new targets, is refused."""
+    offset, slope = np.array([0.70, 0.60]), np.array([[0.1], [0.08]])
+    calls: list[np.ndarray] = []
+    made = linear_curve(offset, slope)
+
+    def counting(*args, **kwargs):
+        evaluate, scenes = made(*args, **kwargs)
+        return (lambda values, s: (calls.append(values.copy()), evaluate(values, s))[1]), scenes
+
+    monkeypatch.setattr(fit.objective, "prepared", counting)
+    out = tmp_path / "fit.h5"
+    args = ["fit", "configs/fit-small.toml", *[a for s in SMALL for a in ("--set", s)], "--free", "mu_t"]
+    args += ["--set", "fit.optimizer='secant'", "--out", str(out), "--target-porosity", "0.75,0.64"]
+    args += ["--load", "pressure=0.001,0.01", "--tolerance", "0.002"]
+    assert main(args) == 0
+    whole = io.read_fit(out)
+    n_whole = len(calls)
+    # the same fit cut after its first iteration (what Ctrl-C leaves: status "interrupted")
+    config, text = _config("fit.optimizer='secant'")
+    targets = fit.Targets(porosity=[0.75, 0.64], loads={"pressure": [0.001, 0.01]}, tolerance=0.002)
+    ticks = iter(range(100))
+    cut = fit.fit(
+        config,
+        (("mu_t",),),
+        targets,
+        on_step=lambda r: fit.save(out, config, text, r),
+        stop=lambda: next(ticks) >= 0,
+    )
+    assert cut.status == "interrupted" and io.read_fit(out)["status"] == "interrupted"
+    calls.clear()
+    assert main(["fit", "--resume", str(out)]) == 0
+    assert len(calls) == n_whole - len(cut.steps)
+    resumed = io.read_fit(out)
+    assert resumed["status"] == "converged"
+    np.testing.assert_array_equal(resumed["values"], whole["values"])
+    assert "resuming" in capsys.readouterr().out
+    assert main(["fit", "--resume", str(out)]) == 2
+    assert "finished fit (converged): nothing to resume" in capsys.readouterr().err
+    assert main(["fit", "--resume", str(out), "--free", "mu_n"]) == 2
+    assert "give no --free" in capsys.readouterr().err
+    assert main(["fit", "configs/fit-small.toml", "--free", "mu_t", "--out", str(tmp_path / "g.h5")]) == 2
+    assert "give --target-porosity" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_two_load_fit_of_the_small_scene_recovers_the_value_that_made_its_curve() -> None:
     """The real simulation: the small scene's porosity at two loads made by μ_t = 0.2

@@ -13,20 +13,31 @@ seed's can be 10⁵ times the slope of the seed-averaged curve, see
 pathwise derivatives worse, not better); a fitted value is verified with the exact laws
 to the blocked state on fresh seeds (:func:`verify`, ``experiments/fit_verify.py``).
 
+**Targets** (:class:`Targets`): a mean porosity E* — or a compaction curve, one E*_k at
+each of P load points on a load axis of grid parameters (``loads={"pressure": (…),
+"dt": (…)}``, zipped like ``sweep.zip``) — optionally with σ⁺*_k, each with its tolerance.
+The objective then runs the P load points × ``fit.seeds`` deposits in one batch (the same
+deposits at every load point and every iteration).
+
 **Free values and loss.** Free parameters are groups of law parameters that share one
 value (``"mu_t"``, or ``"mu_t,mu_n"`` for μ_t = μ_n = μ̃), kept in [0, ``fit.upper``] by
-projection after each step.  The loss is ((Ē − E*)/tol_E)² [+ ((σ̄⁺ − σ⁺*)/tol_σ)²].
+projection after each step.  The loss is Σ_k ((Ē_k − E*_k)/tol_k)² [+ Σ_k ((σ̄⁺_k −
+σ⁺*_k)/tol_σ)²].
 
 **Step.** optax's ``adam`` (default) or a Gauss–Newton step (``fit.optimizer =
 "gauss-newton"``, capped at ``fit.max_step``) from the Jacobian — the secant one through
 the evaluated points once they span the free values (:func:`secant_jacobian`), the
-pathwise one before; for one free value and a porosity target it is safeguarded:
-:func:`safeguarded_newton`.
+pathwise one before; for one free value and one porosity target it is safeguarded:
+:func:`safeguarded_newton`.  ``fit.optimizer = "secant"`` is the same Gauss–Newton
+without tangents: each free value is probed by ``fit.min_step`` first, and every run is a
+plain simulation.
 
 **Stop.** A fit stops when every target is met within its tolerance ("converged"), when
 a parameter sits on a bound and the step points outwards (confirmed by a secant for one
 free value, twice in a row for several; "unreachable", with the porosity at the bound),
-or after ``fit.max_iterations`` ("not converged").  Several free values that meet their
+when the secant step is shorter than ``fit.min_step / 2`` and the secant plane still misses a
+target (several targets the law cannot meet together: "unreachable" at their least-squares
+point), or after ``fit.max_iterations`` ("not converged").  Several free values that meet their
 targets but are not pinned down by them within the objective's sampling error
 (``fit.determined``, :func:`determination`, with the secant Jacobian of the evaluated
 points — where they do not span the free values yet, each value is first probed by
@@ -37,9 +48,11 @@ returning one point of it as the answer.
 :mod:`~cdjax.fit.objective` (the compiled simulation), :mod:`~cdjax.fit.residuals` (what
 a step says about the targets), :mod:`~cdjax.fit.steps` (the step rules),
 :mod:`~cdjax.fit.loop` (:func:`fit` and its verdict), :mod:`~cdjax.fit.results` (the
-result and its file), :mod:`~cdjax.fit.baselines` (bisection, verification) and
-:mod:`~cdjax.fit.surrogate` (the derivative-free baseline on a sweep's grid; imported on
-its own: ``from cdjax.fit import surrogate``).
+result and its file; :func:`read_steps` to resume), :mod:`~cdjax.fit.baselines`
+(bisection, scipy's optimisers, verification), :mod:`~cdjax.fit.surrogate` (the
+derivative-free baseline on a sweep's grid of one free value) and
+:mod:`~cdjax.fit.surface` (its generalisation to several free values and targets; both
+imported on their own: ``from cdjax.fit import surface``).
 """
 
 from __future__ import annotations
@@ -48,7 +61,7 @@ from cdjax.fit.baselines import bisection, minimize, verify
 from cdjax.fit.loop import fit
 from cdjax.fit.objective import Scenes, build_batch, evaluator, prepared
 from cdjax.fit.residuals import Determination, Step, determination, secant_jacobian
-from cdjax.fit.results import FitResult, read_steps, save
+from cdjax.fit.results import FitResult, StoredFit, read, read_steps, save
 from cdjax.fit.settings import FitConfig, FitSettings, Optimizer, SeedAverage, Targets, parse_free
 from cdjax.fit.steps import gauss_newton, safeguarded_newton
 
@@ -61,6 +74,7 @@ __all__ = [
     "Scenes",
     "SeedAverage",
     "Step",
+    "StoredFit",
     "Targets",
     "bisection",
     "build_batch",
@@ -71,6 +85,7 @@ __all__ = [
     "minimize",
     "parse_free",
     "prepared",
+    "read",
     "read_steps",
     "safeguarded_newton",
     "save",

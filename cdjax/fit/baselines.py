@@ -90,7 +90,8 @@ def minimize(
     targets.validate([n for g in groups for n in g])
     evaluated = loop.evaluation(config, groups, targets, tangents=False, known=known)
     per_point = targets.n_points * settings.seeds
-    result = FitResult(groups=groups, targets=targets, steps=[])
+    start = np.clip(np.asarray(start, float), 0.0, settings.upper)
+    result = FitResult(groups=groups, targets=targets, steps=[], start=start)
 
     class _StopSearchError(Exception):
         pass
@@ -107,7 +108,6 @@ def minimize(
         return step.loss
 
     g = len(groups)
-    start = np.clip(np.asarray(start, float), 0.0, settings.upper)
     options: dict = {"maxfev": max_simulations // per_point}
     if method == "Nelder-Mead":
         simplex = np.vstack([start, start + settings.max_step * np.eye(g)])

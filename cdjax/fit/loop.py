@@ -52,7 +52,7 @@ def fit(
         [getattr(config.law, g[0]) for g in groups] if start is None else start, dtype=np.float64
     )
     values = np.clip(values, 0.0, settings.upper)
-    result = FitResult(groups=groups, targets=targets, steps=[])
+    result = FitResult(groups=groups, targets=targets, steps=[], start=values.copy())
     rule = rule_for(settings, len(groups), targets)
     rule_state = rule.init(values, settings)
     outward = 0  # consecutive steps that point out of the range at a bound

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from cdjax import io
+from cdjax.errors import FileFormatError
 from cdjax.fit.residuals import Determination, Step
 from cdjax.fit.settings import FitConfig, Targets
 from cdjax.io.common import decoded
@@ -26,6 +27,8 @@ class FitResult:
     message: str = ""
     #: the free values' sampling error behind a "converged" or "undetermined" verdict
     determination: Determination | None = None
+    #: the free values the fit started from (G,)
+    start: np.ndarray | None = None
 
     @property
     def fitted(self) -> dict[str, float]:
@@ -64,6 +67,8 @@ def save(path: str | Path, config: FitConfig, config_text: str, result: FitResul
     }
     if result.determination is not None:
         attrs["fitted_sem"] = result.determination.sem
+    if result.start is not None:
+        attrs["start"] = np.asarray(result.start, np.float64)
     datasets = {
         "seeds": config.scene.seed + np.arange(config.fit.seeds),
         "loads": np.array([v for _, v in targets.loads]).reshape(len(targets.loads), p),
@@ -110,4 +115,47 @@ def read_steps(path: str | Path) -> list[Step]:
     ]
 
 
-__all__ = ["FitResult", "read_steps", "save"]
+@dataclasses.dataclass(frozen=True)
+class StoredFit:
+    """What a fit file holds to go on with the fit: its config (and TOML text), the free
+    groups, the targets, the start values and the steps evaluated so far."""
+
+    config: FitConfig
+    text: str
+    groups: tuple[tuple[str, ...], ...]
+    targets: Targets
+    start: np.ndarray
+    steps: list[Step]
+    status: str
+
+
+def read(path: str | Path, reader: str | None = None) -> StoredFit:
+    """The fit stored in fit file ``path`` (:class:`StoredFit`), to resume it with
+    ``fit(s.config, s.groups, s.targets, start=s.start, known=s.steps)``.  Raises
+    :class:`~cdjax.errors.FileFormatError` for a file of version 1 or without its start."""
+    config, text = io.read_config(path, "fit", FitConfig, reader)
+    data = io.read_fit(path)
+    if "start" not in data or "load_axes" not in data:
+        raise FileFormatError(
+            f"{path}: a fit file of an earlier cdjax (no start values stored): it cannot be resumed."
+        )
+    sigma = np.atleast_1d(np.asarray(data["target_sigma_zz_plus"], np.float64))
+    targets = Targets(
+        porosity=np.atleast_1d(data["target_porosity"]),
+        sigma_zz_plus=None if np.all(np.isnan(sigma)) else sigma,
+        loads=list(zip(list(data["load_axes"]), np.asarray(data["loads"]), strict=True)),
+        tolerance=np.atleast_1d(data["target_tolerance"]),
+    )
+    groups = tuple(tuple(str(g).split(",")) for g in data["free"])
+    return StoredFit(
+        config=config,
+        text=text,
+        groups=groups,
+        targets=targets,
+        start=np.atleast_1d(np.asarray(data["start"], np.float64)),
+        steps=read_steps(path),
+        status=str(data["status"]),
+    )
+
+
+__all__ = ["FitResult", "StoredFit", "read", "read_steps", "save"]
