@@ -167,3 +167,30 @@ def profile_step(config, repeats: int) -> dict:
         "gather_project_share_of_iteration": t_gather / K / per_iter,
         "ns_per_contact_update_single": per_iter / state.contacts.capacity * 1e9,
     }
+
+
+def run_sweep(name: str, config, text: str, path: Path, what: str = "") -> None:
+    """Run (or resume) the checkpointed sweep of ``config`` in run file ``path`` to its
+    end over every device, printing progress per chunk (``what``: the scenes, for the
+    first line); exits (status 1, the file kept) if it was interrupted: rerun to resume."""
+    import sys
+
+    from cdjax import batch, study
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    resumed = path.exists()
+    run = study.resume(path, study.Kind.SWEEP) if resumed else study.new_sweep(config, text, path)
+    print(f"{name}: {config.n_scenes} scenes{what}{' (resumed)' if resumed else ''}", flush=True)
+    t0 = time.perf_counter()
+
+    def on_chunk(states, progress, rate: float) -> None:
+        steps = [p.steps for p in progress.scenes]
+        print(
+            f"  {name}: {progress.n_finished}/{len(steps)} finished, steps {min(steps)}..{max(steps)}, "
+            f"{rate:.0f} scene-steps/s, {time.perf_counter() - t0:.0f} s",
+            flush=True,
+        )
+
+    study.advance(run, mesh=batch.scene_mesh(jax.devices()), on_chunk=on_chunk)
+    if not run.finished:
+        sys.exit(f"{name} interrupted: rerun to resume from {path}")

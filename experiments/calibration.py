@@ -41,10 +41,10 @@ from pathlib import Path
 import benchlib  # noqa: F401 (first: one XLA CPU device per core)
 import jax
 import numpy as np
-from benchlib import machine, read_json, write_json
+from benchlib import machine, read_json, run_sweep, write_json
 
-from cdjax import batch, fit, report, study, sweep
 from cdjax import config as cfgmod
+from cdjax import fit, report, sweep
 from cdjax.fit import surface
 from cdjax.params import use_precision
 from cdjax.statistics import mean_sem
@@ -84,24 +84,8 @@ def sweep_stage(name: str, overrides: list[str]) -> report.SweepData:
     """Run (or resume) the checkpointed sweep ``runs/calibration/NAME.h5`` of the fit
     scene (configs/fit-grid.toml with ``overrides``) to the end."""
     config, text = cfgmod.load(sweep.SweepConfig, GRID_CONFIG, overrides)
-    RUNS.mkdir(parents=True, exist_ok=True)
     path = RUNS / f"{name}.h5"
-    resumed = path.exists()
-    run = study.resume(path, study.Kind.SWEEP) if resumed else study.new_sweep(config, text, path)
-    print(f"{name}: {config.n_scenes} scenes{' (resumed)' if resumed else ''}", flush=True)
-    t0 = time.perf_counter()
-
-    def on_chunk(states, progress, rate: float) -> None:
-        steps = [p.steps for p in progress.scenes]
-        print(
-            f"  {name}: {progress.n_finished}/{len(steps)} finished, steps {min(steps)}..{max(steps)}, "
-            f"{rate:.0f} scene-steps/s, {time.perf_counter() - t0:.0f} s",
-            flush=True,
-        )
-
-    study.advance(run, mesh=batch.scene_mesh(jax.devices()), on_chunk=on_chunk)
-    if not run.finished:
-        sys.exit(f"{name} interrupted: rerun to resume from {path}")
+    run_sweep(name, config, text, path)
     return report.load(path)
 
 

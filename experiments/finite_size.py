@@ -27,16 +27,15 @@ import argparse
 import dataclasses
 import json
 import sys
-import time
 from pathlib import Path
 
 import benchlib  # noqa: F401 (first: one XLA CPU device per core)
 import jax
 import numpy as np
-from benchlib import machine, read_json, write_json
+from benchlib import machine, read_json, run_sweep, write_json
 
-from cdjax import batch, io, report, study, sweep
 from cdjax import config as cfgmod
+from cdjax import io, report, sweep
 from cdjax.geometry import slab_porosity
 from cdjax.params import use_precision
 from cdjax.statistics import mean_sem
@@ -77,28 +76,9 @@ STAGES = {
 def run_stage(stage: Stage) -> dict:
     """Run (or resume) the stage's sweep to the end and return its numbers."""
     config, text = cfgmod.load(sweep.SweepConfig, ROOT / "configs" / "paper.toml", stage.overrides)
-    RUNS.mkdir(parents=True, exist_ok=True)
     path = RUNS / f"{stage.name}.h5"
-    resumed = path.exists()
-    run = study.resume(path, study.Kind.SWEEP) if resumed else study.new_sweep(config, text, path)
-    print(
-        f"{stage.name}: {config.n_scenes} scenes of N = {config.n_particles} in "
-        f"{stage.side:g}R x {stage.side:g}R{' (resumed)' if resumed else ''}",
-        flush=True,
-    )
-    t0 = time.perf_counter()
-
-    def on_chunk(states, progress, rate: float) -> None:
-        steps = [p.steps for p in progress.scenes]
-        print(
-            f"  {stage.name}: {progress.n_finished}/{len(steps)} finished, steps {min(steps)}..{max(steps)}, "
-            f"{rate:.0f} scene-steps/s, {time.perf_counter() - t0:.0f} s",
-            flush=True,
-        )
-
-    study.advance(run, mesh=batch.scene_mesh(jax.devices()), on_chunk=on_chunk)
-    if not run.finished:
-        sys.exit(f"{stage.name} interrupted: rerun to resume from {path}")
+    what = f" of N = {config.n_particles} in {stage.side:g}R x {stage.side:g}R"
+    run_sweep(stage.name, config, text, path, what)
     return stage_numbers(stage, report.load(path), bulk_porosities(path, stage.side))
 
 

@@ -73,3 +73,17 @@ max_time = 300.0
 chunk = 100
 series_every = 10
 """
+
+
+#: configs/fit-small.toml cut to 40 spheres in 6R × 6R, K = 20, 2 deposits, a 100 τ horizon
+#: (the piston's descent, before the collapse: there the outcome is smooth in μ_t, see
+#: experiments/gradient_quality.py) — the fit tests' scene (``--set`` overrides).
+SMALL_FIT = [
+    "scene.n_particles=40",
+    "scene.box=[6.0, 6.0]",
+    "piston.mass=57.6",
+    "solver.iterations=20",
+    "fit.seeds=2",
+    "fit.horizon=100.0",
+    "fit.max_iterations=8",
+]

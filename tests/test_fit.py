@@ -10,22 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from multidevice import run_on_cpu_devices
+from scenes import SMALL_FIT
 
 from cdjax import InputError, batch, fit, io
 from cdjax import config as cfgmod
 from cdjax.cli import main
 
-#: 40 spheres in 6R × 6R, K = 20, 2 deposits; a 100 τ horizon (the piston's descent,
-#: before the collapse: there the outcome is smooth in μ_t, see gradient_quality.py).
-SMALL = [
-    "scene.n_particles=40",
-    "scene.box=[6.0, 6.0]",
-    "piston.mass=57.6",
-    "solver.iterations=20",
-    "fit.seeds=2",
-    "fit.horizon=100.0",
-    "fit.max_iterations=8",
-]
+SMALL = SMALL_FIT
 
 
 def _config(*extra: str) -> tuple[fit.FitConfig, str]:

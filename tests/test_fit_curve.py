@@ -10,21 +10,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scenes import SMALL_FIT
 
 from cdjax import InputError, fit, io
 from cdjax import config as cfgmod
 from cdjax.cli import main
 from cdjax.model import State
 
-SMALL = [
-    "scene.n_particles=40",
-    "scene.box=[6.0, 6.0]",
-    "piston.mass=57.6",
-    "solver.iterations=20",
-    "fit.seeds=2",
-    "fit.horizon=100.0",
-    "fit.max_iterations=8",
-]
+SMALL = SMALL_FIT
 #: Four loads F_coh/(pR²) = 1600, 400, 100, 25, with dt ∝ p^-½ above the paper's load.
 LOADS = {"pressure": (6.25e-4, 2.5e-3, 1e-2, 4e-2), "dt": (0.2, 0.2, 0.1, 0.05)}
 #: Per-seed scatter about the seed mean (4 deposits; zero mean, so the means are exact).
@@ -58,6 +51,21 @@ def linear_curve(offset: np.ndarray, slope: np.ndarray, tangents_seen: list[bool
         return evaluate, None
 
     return prepared
+
+
+def counting(prepared: Callable, calls: list[np.ndarray]) -> Callable:
+    """``prepared`` whose evaluators append the values of every simulation to ``calls``."""
+
+    def wrapped(*args, **kwargs):
+        evaluate, scenes = prepared(*args, **kwargs)
+
+        def counted(values, s):
+            calls.append(values.copy())
+            return evaluate(values, s)
+
+        return counted, scenes
+
+    return wrapped
 
 
 def test_targets_at_several_loads_are_validated() -> None:
@@ -236,13 +244,7 @@ def test_an_interrupted_fit_resumes_from_its_file_without_simulating_again(
     slope = np.array([[0.20, 0.08], [0.18, 0.06], [0.12, 0.05], [0.05, 0.03]])
     truth = np.array([0.4, 0.7])
     calls: list[np.ndarray] = []
-    made = linear_curve(offset, slope)
-
-    def counting(*args, **kwargs):
-        evaluate, scenes = made(*args, **kwargs)
-        return (lambda values, s: (calls.append(values.copy()), evaluate(values, s))[1]), scenes
-
-    monkeypatch.setattr(fit.objective, "prepared", counting)
+    monkeypatch.setattr(fit.objective, "prepared", counting(linear_curve(offset, slope), calls))
     config, text = _config("fit.optimizer='secant'", "fit.tolerance=0.002")
     targets = fit.Targets(porosity=offset + slope @ truth, loads=LOADS)
     groups, start = (("mu_t",), ("mu_n",)), np.array([1.0, 0.1])
@@ -276,13 +278,7 @@ def test_command_line_resumes_an_interrupted_fit(
     the stored steps; a finished fit, or --resume with new targets, is refused."""
     offset, slope = np.array([0.70, 0.60]), np.array([[0.1], [0.08]])
     calls: list[np.ndarray] = []
-    made = linear_curve(offset, slope)
-
-    def counting(*args, **kwargs):
-        evaluate, scenes = made(*args, **kwargs)
-        return (lambda values, s: (calls.append(values.copy()), evaluate(values, s))[1]), scenes
-
-    monkeypatch.setattr(fit.objective, "prepared", counting)
+    monkeypatch.setattr(fit.objective, "prepared", counting(linear_curve(offset, slope), calls))
     out = tmp_path / "fit.h5"
     args = ["fit", "configs/fit-small.toml", *[a for s in SMALL for a in ("--set", s)], "--free", "mu_t"]
     args += ["--set", "fit.optimizer='secant'", "--out", str(out), "--target-porosity", "0.75,0.64"]
