@@ -174,7 +174,23 @@ def stage_grid() -> dict:
         "means": table.means.tolist(),  # (loads, mu_t, mu_n)
         "all_blocked": bool(np.all(data.fields["blocked"])),
         "wall_s": float(data.attrs.get("wall_time_s", np.nan)),
+        # per deposit (loads, mu_t, mu_n, seeds): the identifiability of every observable
+        "per_seed": {field: on_grid(data, field).tolist() for field in OBSERVABLES},
     }
+
+
+#: The observables a calibration could target (the sweep's result fields).
+OBSERVABLES = ("porosity", "sigma_zz_plus", "coordination")
+
+
+def on_grid(data: report.SweepData, field: str) -> np.ndarray:
+    """(loads, μ_t, μ_n, seeds) of ``field`` on the grid sweep."""
+    return np.array(
+        [
+            [[data.fields[field][data.index(mu_t=a, mu_n=b, pressure=p, dt=d)] for b in GRID] for a in GRID]
+            for p, d in zip(PRESSURE, DT, strict=True)
+        ]
+    )
 
 
 def fit_seeds() -> int:

@@ -125,6 +125,51 @@ def figure(out: Path, stages: Path, rows: list[dict]) -> None:
     save_figure(fig, out / "calibration.png")
 
 
+def identifiability(stages: Path) -> list[dict] | None:
+    """At each truth, how well the 8-deposit objective of each set of observables (at the
+    4 loads) determines (μ_t, μ_n): the grid's per-deposit scatter at the nearest node
+    through the multilinear interpolant's Jacobian (central differences of half the
+    smaller neighbouring cell; :func:`cdjax.fit.sampling_error`) — from the grid alone,
+    no simulation more."""
+    from cdjax.fit import sampling_error, surface
+
+    grid = read_json(stages / "grid.json")
+    if grid is None or "per_seed" not in grid:
+        return None
+    axes = (np.array(grid["grid"]), np.array(grid["grid"]))
+    sets = {
+        "porosity": ("porosity",),
+        "porosity + sigma+": ("porosity", "sigma_zz_plus"),
+        "porosity + coordination": ("porosity", "coordination"),
+        "porosity + sigma+ + coordination": ("porosity", "sigma_zz_plus", "coordination"),
+    }
+    out = []
+    for truth in TRUTHS:
+        theta = np.array(truth, float)
+        node = tuple(int(np.argmin(np.abs(a - v))) for a, v in zip(axes, theta, strict=True))
+        row: dict = {"truth": list(truth), "node": [float(axes[g][i]) for g, i in enumerate(node)]}
+        for label, fields in sets.items():
+            values = np.concatenate([np.asarray(grid["per_seed"][f]) for f in fields])  # (T, n, n, S)
+            f = surface._interpolant(surface.Table(axes, values))
+            jac = np.empty((values.shape[0], 2))
+            for i, a in enumerate(axes):
+                k = int(np.searchsorted(a, theta[i]))
+                h = 0.5 * float(np.min(np.diff(a)[max(k - 1, 0) : k + 1]))
+                e = np.zeros(2)
+                e[i] = h
+                jac[:, i] = (f((theta + e)[None])[0] - f((theta - e)[None])[0]) / (2 * h)
+            d = sampling_error(values[(slice(None), *node)], jac)
+            row[label] = {
+                "sem": d.sem.tolist(),
+                "worst": d.worst,
+                "direction": d.direction.tolist(),
+                "reason": d.reason,
+                "determined": bool(d.reason == "" and d.worst <= 0.1),
+            }
+        out.append(row)
+    return out
+
+
 def write(out: Path, stages: Path) -> None:
     rows = fits(stages)
     truths = read_json(stages / "truths.json")
@@ -135,7 +180,8 @@ def write(out: Path, stages: Path) -> None:
         "horizon_tau": None if truths is None else truths["horizon_tau"],
         "tolerance": TOLERANCE,
         "cohesion_numbers": list(COHESION_NUMBERS),
-        "grid": read_json(stages / "grid.json"),
+        "grid": {k: v for k, v in (read_json(stages / "grid.json") or {}).items() if k != "per_seed"},
+        "identifiability": identifiability(stages),
     }
     write_json(out / "summary.json", summary)
     (out / "table.md").write_text(table(rows))

@@ -20,8 +20,10 @@ from cdjax.model import State
 SMALL = SMALL_FIT
 #: Four loads F_coh/(pR²) = 1600, 400, 100, 25, with dt ∝ p^-½ above the paper's load.
 LOADS = {"pressure": (6.25e-4, 2.5e-3, 1e-2, 4e-2), "dt": (0.2, 0.2, 0.1, 0.05)}
-#: Per-seed scatter about the seed mean (4 deposits; zero mean, so the means are exact).
-PATTERN = np.array([-1.0, 1.0, -1.0, 1.0])
+#: Per-deposit scatter about the seed means, 8 deposits: ±0.003 in the sign patterns of rows
+#: 1… of an 8 × 8 Hadamard matrix — zero mean and uncorrelated across load points, so the
+#: seed means are exact and the deposits' covariance is diagonal (0.003² per target).
+NOISE = 0.003 * np.array([[(-1.0) ** bin(i & j).count("1") for j in range(8)] for i in range(1, 8)])
 
 
 def _config(*extra: str) -> tuple[fit.FitConfig, str]:
@@ -40,12 +42,12 @@ def linear_curve(offset: np.ndarray, slope: np.ndarray, tangents_seen: list[bool
             tangents_seen.append(derivative)
 
         def evaluate(values, scenes):
-            e = (offset + slope @ values)[:, None] + 0.003 * PATTERN  # (P, S)
+            e = (offset + slope @ values)[:, None] + NOISE[: len(offset)]  # (P, S)
             s = 1.4 + 0.0 * e
             out = (e.ravel(), s.ravel())
             if not derivative:
                 return out
-            jac = np.repeat(slope, len(PATTERN), axis=0)  # (P·S, G)
+            jac = np.repeat(slope, NOISE.shape[1], axis=0)  # (P·S, G)
             return (*out, jac, np.zeros_like(jac))
 
         return evaluate, None
@@ -128,11 +130,11 @@ def test_curve_fit_of_two_values_finds_the_values_that_made_it(monkeypatch: pyte
     assert r.status == "converged", r.message
     assert np.array(list(r.fitted.values())) == pytest.approx(truth, abs=0.02)
     # the weighted least-squares covariance of 4 targets over 2 values, SEM 0.003/√4·…
-    sigma = np.cov(0.003 * np.tile(PATTERN, (4, 1))) / 4
+    sigma = np.cov(NOISE[:4]) / 8
     expected = np.sqrt(np.diag(np.linalg.pinv(slope.T @ np.linalg.pinv(sigma) @ slope)))
     assert r.determination is not None
     assert r.determination.sem == pytest.approx(expected, rel=0.3)
-    assert r.simulations == 4 * 4 * len(r.steps)
+    assert r.simulations == 4 * 8 * len(r.steps)
 
 
 def test_a_curve_the_law_cannot_pass_through_is_unreachable_at_its_least_squares_point(
@@ -202,7 +204,7 @@ def test_fit_file_and_command_line_with_a_load_axis(
     assert code == 0, capsys.readouterr()
     data = io.read_fit(out)
     n = len(data["values"])
-    assert data["porosity"].shape == (n, 2, 4) and data["porosity_mean"].shape == (n, 2)
+    assert data["porosity"].shape == (n, 2, 8) and data["porosity_mean"].shape == (n, 2)
     assert data["gradient_porosity"].shape == (n, 2, 1)
     assert data["target_porosity"] == pytest.approx([0.75, 0.64])
     assert data["load_axes"] == ["pressure"] and data["loads"].tolist() == [[0.001, 0.01]]
@@ -227,14 +229,14 @@ def test_nelder_mead_baseline_meets_the_curve_within_its_budget_or_says_it_did_n
     config, _ = _config("fit.tolerance=0.005")
     targets = fit.Targets(porosity=offset + slope @ truth, loads=LOADS)
     groups, start = (("mu_t",), ("mu_n",)), np.array([1.0, 0.1])
-    r = fit.minimize(config, groups, targets, start, max_simulations=200 * 16)
+    r = fit.minimize(config, groups, targets, start, max_simulations=200 * 32)
     assert seen == [False]  # no tangents
     assert r.status in ("converged", "undetermined"), r.message
     assert np.all(np.abs(r.steps[-1].means - targets.porosity) <= 0.005)
-    assert r.simulations <= 200 * 16
-    few = fit.minimize(config, groups, targets, start, max_simulations=3 * 16)
-    assert few.status == "not converged" and "would pass 48 simulations" in few.message
-    assert few.simulations == 3 * 16
+    assert r.simulations <= 200 * 32
+    few = fit.minimize(config, groups, targets, start, max_simulations=3 * 32)
+    assert few.status == "not converged" and "would pass 96 simulations" in few.message
+    assert few.simulations == 3 * 32
 
 
 def test_an_interrupted_fit_resumes_from_its_file_without_simulating_again(

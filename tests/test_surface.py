@@ -12,21 +12,25 @@ from cdjax.fit import surface
 from cdjax.io import SweepData
 
 AXES = (np.array([0.0, 0.25, 0.5, 1.0, 2.0]), np.array([0.0, 0.5, 1.0, 2.0]))
-#: ±0.003 about the seed means on 4 deposits
-PATTERN = np.array([-1.0, 1.0, -1.0, 1.0]) * 0.003
+#: Per-deposit scatter about the seed means, 8 deposits: ±0.003 in the sign patterns of rows
+#: 1… of an 8 × 8 Hadamard matrix — zero mean and uncorrelated across load points, so the
+#: seed means are exact and the deposits' covariance is diagonal (0.003² per target).
+NOISE = 0.003 * np.array([[(-1.0) ** bin(i & j).count("1") for j in range(8)] for i in range(1, 8)])
 
 
 def _table(outcome) -> surface.Table:
     """The (T,) outcomes ``outcome(θ)`` at every node of AXES, 4 deposits each."""
     nodes = np.stack(np.meshgrid(*AXES, indexing="ij"), -1)  # (5, 4, 2)
     means = np.moveaxis(np.array([[outcome(x) for x in row] for row in nodes]), -1, 0)  # (T, 5, 4)
-    return surface.Table(AXES, means[..., None] + PATTERN, n_points=means.shape[0])
+    noise = NOISE[: means.shape[0]].reshape(-1, 1, 1, 8)
+    return surface.Table(AXES, means[..., None] + noise, n_points=means.shape[0])
 
 
 def _confirming(outcome, calls: list[np.ndarray]):
     def confirm(theta: np.ndarray) -> np.ndarray:
         calls.append(theta.copy())
-        return np.asarray(outcome(theta))[:, None] + PATTERN
+        out = np.asarray(outcome(theta))
+        return out[:, None] + NOISE[: len(out)]
 
     return confirm
 
@@ -47,10 +51,10 @@ def test_a_linear_curve_is_fitted_exactly_with_one_confirmation() -> None:
     )
     assert r.status == "converged", r.message
     assert r.values == pytest.approx(truth, abs=1e-4)
-    assert len(calls) == 1 and r.confirm_simulations == 4 * 4
-    assert r.grid_simulations == 5 * 4 * 4 * 4  # nodes × loads × deposits
+    assert len(calls) == 1 and r.confirm_simulations == 4 * 8
+    assert r.grid_simulations == 5 * 4 * 4 * 8  # nodes × loads × deposits
     # the sampling error: the deposits' scatter through the slopes (4 targets, 2 values)
-    sigma = np.cov(np.tile(PATTERN, (4, 1))) / 4
+    sigma = np.cov(NOISE[:4]) / 8
     expected = np.sqrt(np.diag(np.linalg.pinv(SLOPE.T @ np.linalg.pinv(sigma) @ SLOPE)))
     assert r.determination is not None and r.determination.sem == pytest.approx(expected, rel=1e-6)
 
@@ -107,7 +111,7 @@ def test_table_reads_a_sweep_of_the_free_values_times_the_load_points() -> None:
     mu_t, mu_n = np.array([0.0, 1.0]), np.array([0.0, 0.5, 1.0])
     pressure, dt = np.array([0.0025, 0.01]), np.array([0.2, 0.1])
     porosity = 0.6 + mu_t[:, None, None, None] * 0.1 + mu_n[None, :, None, None] * 0.05
-    porosity = porosity - pressure[None, None, :, None] * 10 + PATTERN  # (2, 3, 2, 4)
+    porosity = porosity - pressure[None, None, :, None] * 10 + NOISE[0, :4]  # (2, 3, 2, 4)
     data = SweepData(
         axes=(("mu_t",), ("mu_n",), ("pressure", "dt")),
         values={"mu_t": mu_t, "mu_n": mu_n, "pressure": pressure, "dt": dt},

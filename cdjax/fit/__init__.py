@@ -60,7 +60,7 @@ from __future__ import annotations
 from cdjax.fit.baselines import bisection, minimize, verify
 from cdjax.fit.loop import fit
 from cdjax.fit.objective import Scenes, build_batch, evaluator, prepared
-from cdjax.fit.residuals import Determination, Step, determination, secant_jacobian
+from cdjax.fit.residuals import Determination, Step, determination, sampling_error, secant_jacobian
 from cdjax.fit.results import FitResult, StoredFit, read, read_steps, save
 from cdjax.fit.settings import FitConfig, FitSettings, Optimizer, SeedAverage, Targets, parse_free
 from cdjax.fit.steps import gauss_newton, safeguarded_newton
@@ -88,6 +88,7 @@ __all__ = [
     "read",
     "read_steps",
     "safeguarded_newton",
+    "sampling_error",
     "save",
     "secant_jacobian",
     "verify",

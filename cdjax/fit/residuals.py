@@ -204,7 +204,9 @@ def sampling_error(per_seed: np.ndarray, jacobian: np.ndarray) -> Determination:
     over the S deposits (``per_seed`` (T, S)) mapped through the Jacobian J (T, G),
     C = J⁻¹ Σ J⁻ᵀ (as many targets as values; (Jᵀ Σ⁻¹ J)⁻¹ with more).  Values along a
     direction in which the targets hardly change (a ridge of equal targets) get a large
-    error."""
+    error.  With as many targets as deposits or more (T ≥ S) the T × T covariance cannot be
+    estimated (rank ≤ S − 1: its inverse would call unobserved directions exact), so only
+    its diagonal is used (the targets' correlation left out)."""
     jac = np.asarray(jacobian, np.float64)
     t, g = jac.shape
     ok = np.all(np.isfinite(jac))
@@ -216,6 +218,8 @@ def sampling_error(per_seed: np.ndarray, jacobian: np.ndarray) -> Determination:
         return Determination(np.full(g, np.inf), direction, float("inf"), "singular")
     n = per_seed.shape[1]
     sigma = np.atleast_2d(np.cov(per_seed)) / n if n > 1 else np.full((t, t), np.nan)
+    if t >= n:
+        sigma = np.diag(np.diag(sigma))
     if not np.all(np.isfinite(sigma)) or np.any(np.diag(sigma) <= 0):
         return Determination(np.full(g, np.nan), direction, float("nan"), "unknown")
     if t == g:  # C = J⁻¹ Σ J⁻ᵀ (Σ may be singular: perfectly correlated targets)
