@@ -6,9 +6,11 @@ Where: ``$CDJAX_JAX_CACHE`` if set (``off`` turns the cache off), else
 JAX module is imported (:mod:`cdjax.model`), unless the program has set
 ``jax_compilation_cache_dir`` itself — then that one is used, as it is.  A cache hit is the
 same executable, so results do not change (JAX keys an entry by the program, the backend,
-the flags and the JAX version).  The cache keeps at most :data:`MAX_BYTES` (JAX evicts the
-least recently used entries) and stores every program, the small ones too (a compaction
-runs ~290 of them: 7.8 s of compiling per process).  A size limit or minimum compile time
+the flags and the JAX version).  The cache keeps at most :data:`MAX_BYTES`: when a process
+turns it on, :func:`prune` removes the oldest entries beyond that, once (JAX's own size
+limit would rescan the whole folder at every write — with the thousands of small entries
+a sweep's build writes, minutes per sweep), and stores every program, the small ones too
+(a compaction runs ~290 of them: 7.8 s of compiling per process).  A size limit or minimum compile time
 the program set itself is kept.  The setting is process-wide: a program's own JIT
 functions are cached there too.  A folder cdjax cannot write to leaves the cache off.
 
@@ -62,14 +64,42 @@ def enable(path: str | Path) -> Path:
     if not _writable(folder):
         raise OSError(f"compilation cache folder {folder} is not writable: choose another with {ENV}=DIR")
     jax.config.update("jax_compilation_cache_dir", str(folder))
-    # JAX's defaults (stores programs compiling ≥ 1 s, no size limit): a program's own
-    # choice is kept
+    # JAX's default (stores programs compiling ≥ 1 s): a program's own choice is kept
     if jax.config.jax_persistent_cache_min_compile_time_secs == 1.0:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
-    if jax.config.jax_compilation_cache_max_size == -1:
-        jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)
+    if jax.config.jax_compilation_cache_max_size == -1:  # (no limit of the program's own)
+        prune(folder, MAX_BYTES)
     _restart()
     return folder
+
+
+#: Suffix of JAX's cache entries and of the access-time files its size limit keeps.
+_ENTRY, _ATIME = "-cache", "-atime"
+
+
+def prune(folder: str | Path, max_bytes: int) -> int:
+    """Remove the oldest entries (by the time they were written) of the cache ``folder``
+    until its entries take at most ``max_bytes``; returns how many were removed.  One scan
+    of the folder (entries other processes remove meanwhile are skipped)."""
+    entries = []
+    with os.scandir(folder) as it:
+        for e in it:
+            if e.name.endswith(_ENTRY):
+                try:
+                    st = e.stat()
+                except FileNotFoundError:
+                    continue
+                entries.append((st.st_mtime_ns, st.st_size, Path(e.path)))
+    total = sum(size for _, size, _ in entries)
+    removed = 0
+    for _, size, path in sorted(entries):
+        if total <= max_bytes:
+            break
+        for p in (path, path.with_name(path.name.removesuffix(_ENTRY) + _ATIME)):
+            p.unlink(missing_ok=True)
+        total -= size
+        removed += 1
+    return removed
 
 
 def disable() -> None:
@@ -102,4 +132,13 @@ def enable_default() -> Path | None:
         return None
 
 
-__all__ = ["ENV", "MAX_BYTES", "MIN_COMPILE_SECONDS", "default_dir", "disable", "enable", "enable_default"]
+__all__ = [
+    "ENV",
+    "MAX_BYTES",
+    "MIN_COMPILE_SECONDS",
+    "default_dir",
+    "disable",
+    "enable",
+    "enable_default",
+    "prune",
+]

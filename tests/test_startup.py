@@ -41,6 +41,27 @@ def test_a_folder_the_program_chose_is_kept():
     assert compilation_cache.enable_default() == Path(current)
 
 
+def test_prune_removes_the_oldest_entries_beyond_the_limit(tmp_path):
+    """Ten 1000-byte entries written one after another (with their access-time files):
+    pruned to 4500 bytes, the six oldest go, the four newest and unrelated files stay."""
+    for k in range(10):
+        (tmp_path / f"k{k}-cache").write_bytes(b"x" * 1000)
+        (tmp_path / f"k{k}-atime").write_bytes(b"t" * 8)
+        os.utime(tmp_path / f"k{k}-cache", ns=(k * 10**9, k * 10**9))
+    (tmp_path / "other").write_bytes(b"y" * 5000)
+    assert compilation_cache.prune(tmp_path, 4500) == 6
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == sorted(["other"] + [f"k{k}-{s}" for k in range(6, 10) for s in ("cache", "atime")])
+    assert compilation_cache.prune(tmp_path, 4500) == 0
+
+
+def test_enabling_the_cache_leaves_jaxs_per_write_size_limit_off(tmp_path):
+    """JAX's size limit rescans the folder at every write (minutes per sweep with its
+    thousands of small entries): cdjax prunes once instead."""
+    code = "import jax, cdjax.model; print(jax.config.jax_compilation_cache_max_size)"
+    assert _python(code, {"CDJAX_JAX_CACHE": str(tmp_path / "c")}) == "-1"
+
+
 def _python(code: str, env: dict[str, str]) -> str:
     done = subprocess.run(
         [sys.executable, "-c", code],
