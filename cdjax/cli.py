@@ -300,7 +300,9 @@ def _fit(args: argparse.Namespace) -> int:
                 ("--set", args.set),
                 ("--free", args.free),
                 ("--target-porosity", args.target_porosity),
+                ("--target-sigma-plus", args.target_sigma_plus),
                 ("--load", args.load),
+                ("--tolerance", args.tolerance),
             )
             if v
         ]

@@ -198,8 +198,8 @@ def fit_seeds() -> int:
     return cfgmod.load(fit.FitConfig, FIT_CONFIG)[0].fit.seeds
 
 
-def fit_config(optimizer: str, horizon: float) -> fit.FitConfig:
-    config, _ = cfgmod.load(
+def fit_config(optimizer: str, horizon: float) -> tuple[fit.FitConfig, str]:
+    return cfgmod.load(
         fit.FitConfig,
         FIT_CONFIG,
         [
@@ -209,7 +209,6 @@ def fit_config(optimizer: str, horizon: float) -> fit.FitConfig:
             "fit.max_iterations=10",
         ],
     )
-    return config
 
 
 def targets_of(truth: dict, sigma: bool = False) -> fit.Targets:
@@ -249,10 +248,16 @@ def stage_fit(t: int, method: str, truths: dict, sigma: bool = False) -> dict:
     name = f"fit_t{t}_{method}" + ("_sigma" if sigma else "")
     path = RUNS / f"{name}.h5"
     RUNS.mkdir(parents=True, exist_ok=True)
-    known = fit.read_steps(path) if path.exists() else []
     optimizer = {"gradient": "gauss-newton", "secant": "secant", "nelder-mead": "secant"}[method]
-    config = fit_config(optimizer, horizon)
-    text = f"# experiments/calibration.py {name}\n"
+    config, text = fit_config(optimizer, horizon)
+    known = []
+    if path.exists():  # an interrupted fit of this stage: only if it is the same problem
+        stored = fit.read(path)
+        same = stored.targets == targets.normalized(config.fit.tolerance)
+        same = same and np.array_equal(stored.start, np.clip(START, 0, config.fit.upper))
+        if not (same and stored.config == config):
+            sys.exit(f"{path} holds another fit (targets, start or config differ): remove it to rerun {name}")
+        known = stored.steps
 
     def on_step(result: fit.FitResult) -> None:
         fit.save(path, config, text, result)

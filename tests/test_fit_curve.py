@@ -32,7 +32,7 @@ def _config(*extra: str) -> tuple[fit.FitConfig, str]:
 
 def linear_curve(offset: np.ndarray, slope: np.ndarray, tangents_seen: list[bool] | None = None) -> Callable:
     """A stand-in for :func:`cdjax.fit.objective.prepared`: at load point k the porosity is
-    ``offset[k] + slope[k] @ values`` (P,), (P, G), scattered by ±0.003 over 4 deposits;
+    ``offset[k] + slope[k] @ values`` (P,), (P, G), scattered by ±0.003 over 8 deposits (NOISE);
     its pathwise derivatives are the slopes (``tangents_seen`` records whether each
     evaluator was asked for them)."""
 
@@ -123,7 +123,8 @@ def test_curve_fit_of_two_values_finds_the_values_that_made_it(monkeypatch: pyte
     offset = np.array([0.70, 0.66, 0.58, 0.48])
     slope = np.array([[0.20, 0.08], [0.18, 0.06], [0.12, 0.05], [0.05, 0.03]])
     truth = np.array([0.4, 0.7])
-    monkeypatch.setattr(fit.objective, "prepared", linear_curve(offset, slope))
+    calls: list[np.ndarray] = []
+    monkeypatch.setattr(fit.objective, "prepared", counting(linear_curve(offset, slope), calls))
     config, _ = _config("fit.optimizer='gauss-newton'", "fit.tolerance=0.002")
     targets = fit.Targets(porosity=offset + slope @ truth, loads=LOADS)
     r = fit.fit(config, (("mu_t",), ("mu_n",)), targets, start=np.array([1.0, 0.1]))
@@ -134,7 +135,7 @@ def test_curve_fit_of_two_values_finds_the_values_that_made_it(monkeypatch: pyte
     expected = np.sqrt(np.diag(np.linalg.pinv(slope.T @ np.linalg.pinv(sigma) @ slope)))
     assert r.determination is not None
     assert r.determination.sem == pytest.approx(expected, rel=0.3)
-    assert r.simulations == 4 * 8 * len(r.steps)
+    assert r.simulations == 4 * 8 * len(calls)  # every load point × deposit of every evaluation
 
 
 def test_a_curve_the_law_cannot_pass_through_is_unreachable_at_its_least_squares_point(
@@ -153,6 +154,26 @@ def test_a_curve_the_law_cannot_pass_through_is_unreachable_at_its_least_squares
     assert r.steps[-1].kind == "least squares"
     assert r.fitted["mu_t"] == pytest.approx(1.0, abs=0.03)
     assert "least-squares best fit" in r.message and "porosity@0 off by" in r.message
+
+
+def test_a_reachable_curve_is_met_where_its_least_squares_point_misses(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Three loads with one slope, targets off the model by (−0.9, −0.9, +0.9) tolerances at
+    μ_t = 0.5: there every target is met, while the least-squares point (0.003 further) misses
+    the third by 1.2 tolerances — the fit must step to the point that meets them all
+    ("secant minimax"), not stop "unreachable"."""
+    offset, slope = np.array([0.70, 0.66, 0.58]), np.array([[0.1], [0.1], [0.1]])
+    monkeypatch.setattr(fit.objective, "prepared", linear_curve(offset, slope))
+    config, _ = _config("fit.optimizer='gauss-newton'", "fit.tolerance=0.01")
+    made = offset + slope @ np.array([0.5])
+    targets = fit.Targets(
+        porosity=made + np.array([0.009, 0.009, -0.009]), loads={"pressure": [1e-3, 1e-2, 4e-2]}
+    )
+    r = fit.fit(config, (("mu_t",),), targets, start=np.array([0.25]))  # (a step of 0.28 < max_step)
+    assert r.status == "converged", r.message
+    assert [st.kind for st in r.steps] == ["gauss-newton", "secant minimax", ""]
+    assert np.all(np.abs(r.steps[-1].means - np.array(targets.porosity)) <= 0.01)
 
 
 def test_secant_fit_carries_no_tangents(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -237,6 +258,13 @@ def test_nelder_mead_baseline_meets_the_curve_within_its_budget_or_says_it_did_n
     few = fit.minimize(config, groups, targets, start, max_simulations=3 * 32)
     assert few.status == "not converged" and "would pass 96 simulations" in few.message
     assert few.simulations == 3 * 32
+    with pytest.raises(InputError, match="less than one evaluation"):
+        fit.minimize(config, groups, targets, start, max_simulations=7)  # (fit.seeds = 2 here)
+    with pytest.raises(InputError, match="choose one of"):
+        fit.minimize(config, groups, targets, start, max_simulations=320, method="BFGS")
+    # from the upper bound the simplex reaches inwards: its vertices are three distinct points
+    edge = fit.minimize(config, groups, targets, np.array([2.0, 0.1]), max_simulations=3 * 32)
+    assert len({tuple(st.values) for st in edge.steps}) == 3
 
 
 def test_an_interrupted_fit_resumes_from_its_file_without_simulating_again(
@@ -247,13 +275,19 @@ def test_an_interrupted_fit_resumes_from_its_file_without_simulating_again(
     truth = np.array([0.4, 0.7])
     calls: list[np.ndarray] = []
     monkeypatch.setattr(fit.objective, "prepared", counting(linear_curve(offset, slope), calls))
-    config, text = _config("fit.optimizer='secant'", "fit.tolerance=0.002")
+    for optimizer in ("secant", "gauss-newton", "adam"):
+        _resume_retraces(optimizer, offset, slope, truth, calls, tmp_path)
+
+
+def _resume_retraces(optimizer, offset, slope, truth, calls, tmp_path) -> None:
+    config, text = _config(f"fit.optimizer='{optimizer}'", "fit.tolerance=0.002", "fit.learning_rate=0.2")
     targets = fit.Targets(porosity=offset + slope @ truth, loads=LOADS)
     groups, start = (("mu_t",), ("mu_n",)), np.array([1.0, 0.1])
+    calls.clear()
     whole = fit.fit(config, groups, targets, start=start)
     n_whole = len(calls)
     calls.clear()
-    path = tmp_path / "fit.h5"
+    path = tmp_path / f"fit-{optimizer}.h5"
     ticks = iter(range(100))
     cut = fit.fit(
         config,

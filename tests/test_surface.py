@@ -19,7 +19,7 @@ NOISE = 0.003 * np.array([[(-1.0) ** bin(i & j).count("1") for j in range(8)] fo
 
 
 def _table(outcome) -> surface.Table:
-    """The (T,) outcomes ``outcome(θ)`` at every node of AXES, 4 deposits each."""
+    """The (T,) outcomes ``outcome(θ)`` at every node of AXES, 8 deposits each (NOISE)."""
     nodes = np.stack(np.meshgrid(*AXES, indexing="ij"), -1)  # (5, 4, 2)
     means = np.moveaxis(np.array([[outcome(x) for x in row] for row in nodes]), -1, 0)  # (T, 5, 4)
     noise = NOISE[: means.shape[0]].reshape(-1, 1, 1, 8)
@@ -78,14 +78,14 @@ def test_confirmations_correct_a_coarse_grid_on_a_curved_surface() -> None:
     assert 1 < len(calls) <= 3
 
 
-def test_targets_outside_the_grids_reach_are_unreachable_without_a_confirmation() -> None:
+def test_targets_outside_the_grids_reach_are_unreachable_after_one_confirmation() -> None:
     def linear(x: np.ndarray) -> np.ndarray:
         return OFFSET + SLOPE @ x
 
     calls: list[np.ndarray] = []
     target = linear(np.array([0.4, 0.7])) + np.array([0.05, 0.0, 0.0, -0.05])  # no θ gives it
     r = surface.fit(_table(linear), ["mu_t", "mu_n"], target, np.full(4, 0.005), _confirming(linear, calls))
-    assert r.status == "unreachable" and not calls
+    assert r.status == "unreachable" and len(calls) == 1
     assert "target 0 off by" in r.message and "target 3 off by" in r.message
 
 

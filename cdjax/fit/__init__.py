@@ -35,9 +35,11 @@ plain simulation.
 **Stop.** A fit stops when every target is met within its tolerance ("converged"), when
 a parameter sits on a bound and the step points outwards (confirmed by a secant for one
 free value, twice in a row for several; "unreachable", with the porosity at the bound),
-when the secant step is shorter than ``fit.min_step / 2`` and the secant plane still misses a
-target (several targets the law cannot meet together: "unreachable" at their least-squares
-point), or after ``fit.max_iterations`` ("not converged").  Several free values that meet their
+when the secant step is shorter than ``fit.min_step / 2`` and no point of the secant plane
+within ``fit.max_step`` meets every target (several targets the law cannot meet together:
+"unreachable" at their least-squares point; where such a point exists and the
+least-squares one misses, the step goes there: "secant minimax"), or after
+``fit.max_iterations`` ("not converged").  Several free values that meet their
 targets but are not pinned down by them within the objective's sampling error
 (``fit.determined``, :func:`determination`, with the secant Jacobian of the evaluated
 points — where they do not span the free values yet, each value is first probed by

@@ -63,6 +63,10 @@ def bisection(
     return 0.5 * (lower + upper), seeds * len(history), history
 
 
+#: The scipy methods :func:`minimize` runs (bounded, derivative-free).
+METHODS = ("Nelder-Mead", "Powell")
+
+
 def minimize(
     config: FitConfig,
     groups: tuple[tuple[str, ...], ...],
@@ -84,12 +88,20 @@ def minimize(
     meets every target (the same rule as :func:`cdjax.fit.fit`, whose verdict it then
     gets: converged or undetermined), when the optimiser stops on its own ("not
     converged": its best point misses), or when the next point would pass
-    ``max_simulations`` ("not converged").  ``known`` as in :func:`cdjax.fit.fit`.
+    ``max_simulations`` ("not converged"; the message names the best point, which need not
+    be the last).  ``known`` as in :func:`cdjax.fit.fit`.
     """
     settings = config.fit
     targets.validate([n for g in groups for n in g])
-    evaluated = loop.evaluation(config, groups, targets, tangents=False, known=known)
+    if method not in METHODS:
+        raise InputError(f"method {method!r}: choose one of {', '.join(METHODS)}.")
     per_point = targets.n_points * settings.seeds
+    if max_simulations < per_point:
+        raise InputError(
+            f"max_simulations = {max_simulations} is less than one evaluation ({per_point} simulations: "
+            f"{targets.n_points} load point(s) × fit.seeds = {settings.seeds})."
+        )
+    evaluated = loop.evaluation(config, groups, targets, tangents=False, known=known)
     start = np.clip(np.asarray(start, float), 0.0, settings.upper)
     result = FitResult(groups=groups, targets=targets, steps=[], start=start)
 
@@ -108,10 +120,12 @@ def minimize(
         return step.loss
 
     g = len(groups)
-    options: dict = {"maxfev": max_simulations // per_point}
+    options: dict = {"maxfev": 10**6, "maxiter": 10**6}  # (the budget above is the limit)
     if method == "Nelder-Mead":
-        simplex = np.vstack([start, start + settings.max_step * np.eye(g)])
-        options |= {"initial_simplex": np.clip(simplex, 0.0, settings.upper), "xatol": settings.min_step / 2}
+        # each vertex max_step from the start, inwards where that would leave the range
+        inwards = np.where(start + settings.max_step <= settings.upper, 1.0, -1.0)
+        simplex = np.vstack([start, start + settings.max_step * np.diag(inwards)])
+        options |= {"initial_simplex": simplex, "xatol": settings.min_step / 2}
         options |= {"fatol": 1.0}  # (the loss is in units of the tolerances: < 1 is met)
     try:
         optimize.minimize(

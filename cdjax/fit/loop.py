@@ -42,7 +42,9 @@ def fit(
     writing the result file); the fit ends ("interrupted") when ``stop()`` is true.
     ``known``: the steps of an interrupted fit of the same problem (same config, free
     values, targets and start): the objective is deterministic, so the fit retraces
-    them without simulating and goes on from where they end.
+    them without simulating and goes on from where they end.  (``fit.max_iterations``
+    counts the iterations; the probes of a secant Jacobian come on top: G simulations
+    batches each time they are needed.)
     """
     targets.validate([n for g in groups for n in g])
     settings = config.fit
@@ -105,17 +107,23 @@ def evaluation(
     or without: NaN derivatives at the cost of a plain simulation), reusing the steps
     of ``known`` at the same values."""
     evaluate, scenes = objective.prepared(config, groups, tangents, targets.points)
-    return _reusing(known, functools.partial(_evaluated, evaluate, scenes, targets, config.fit))
+    evaluated = functools.partial(_evaluated, evaluate, scenes, targets, config.fit)
+    return _reusing(known, evaluated, targets, config.fit)
 
 
-def _reusing(known: Sequence[Step], evaluated: Callable[[np.ndarray], Step]) -> Callable[[np.ndarray], Step]:
+def _reusing(
+    known: Sequence[Step], evaluated: Callable[[np.ndarray], Step], targets: Targets, settings: FitSettings
+) -> Callable[[np.ndarray], Step]:
     """``evaluated`` that returns a copy of the step of ``known`` at the same values
-    (bitwise) instead of simulating it again."""
+    (bitwise) instead of simulating it again (its loss and the loss's gradient computed
+    again from its outcomes: a fit file does not store the gradient)."""
 
     def at(values: np.ndarray) -> Step:
         for st in known:
             if np.array_equal(st.values, values):
-                return dataclasses.replace(st, kind="")
+                step = dataclasses.replace(st, kind="")
+                step.loss, step.gradient_loss = loss(step, targets, settings)
+                return step
         return evaluated(values)
 
     return at
@@ -210,9 +218,11 @@ def _unreachable(result: FitResult, at_bound: np.ndarray, settings: FitSettings)
         fitted = ", ".join(f"{','.join(g)} = {v:.4f}" for g, v in zip(groups, values, strict=True))
         return (
             f"cannot meet every target: the least-squares best fit {fitted} gives "
-            f"{outcome_text(step, targets)}, with {'; '.join(missed)}, and the secant step from "
-            f"there is shorter than fit.min_step / 2 = {settings.min_step / 2:g} and misses them "
-            "too: the law's curve does not pass through the targets within their tolerances"
+            f"{outcome_text(step, targets)}, with {'; '.join(missed)}; the secant step from there "
+            f"is shorter than fit.min_step / 2 = {settings.min_step / 2:g} and no point of the secant "
+            f"plane within fit.max_step = {settings.max_step:g} meets every target: the law's curve "
+            "does not pass through the targets within their tolerances (targets measured on other "
+            "deposits also differ by those deposits' sampling error)"
         )
     which = [",".join(g) for g, b in zip(groups, at_bound, strict=True) if b]
     return (

@@ -62,8 +62,8 @@ def evaluator(
     mesh: Mesh | None = None,
     layout: batch.Layout | None = None,
 ) -> Callable[[np.ndarray, Scenes], tuple[np.ndarray, ...]]:
-    """(values (G,), :class:`Scenes`) → per-scene porosity and σ⁺_zz (S,),
-    and (``derivative``) their Jacobians (S, G).
+    """(values (G,), :class:`Scenes`) → per-scene porosity and σ⁺_zz (P·S,: load point-
+    major), and (``derivative``) their Jacobians (P·S, G).
 
     Compiled once per buffer size; the models are arguments, so scenes may differ in any
     array parameter (their loads, say).  The scenes are split over the devices of ``mesh``
@@ -75,7 +75,7 @@ def evaluator(
     names = tuple(n for g in groups for n in g)
     column = np.array([k for k, g in enumerate(groups) for _ in g])
     n_steps = round(config.fit.horizon / config.solver.dt)
-    tie = np.eye(len(groups))[column]  # (P, G): names ← groups
+    tie = np.eye(len(groups))[column]  # (names, G): names ← groups
     if derivative:  # (one tangent per free value, not per name: μ̃ of μ_t = μ_n costs one)
         g = derivatives.jacobian_function(names, n_steps, "forward", tie=tie)
 

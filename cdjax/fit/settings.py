@@ -64,7 +64,11 @@ class FitSettings:
     ).field()
     max_iterations: int = Param(20, "-", "optimizer steps at most", kind=int, interval=AT_LEAST_ONE).field()
     tolerance: float = Param(
-        0.01, "-", "|mean porosity − target| that counts as met", interval=POSITIVE
+        0.01,
+        "-",
+        "|mean porosity − target| that counts as met (a target's own tolerance, Targets.tolerance "
+        "or --tolerance, replaces it)",
+        interval=POSITIVE,
     ).field()
     sigma_tolerance: float = Param(
         0.1, "p", "|mean σ⁺_zz − target| that counts as met", interval=POSITIVE
@@ -149,6 +153,13 @@ class Targets:
         """(P,) the porosity tolerances: ``tolerance`` or ``default`` (fit.tolerance) each."""
         tol = self.tolerance if self.tolerance is not None else (default,)
         return np.broadcast_to(np.asarray(tol, np.float64), (self.n_points,))
+
+    def normalized(self, default_tolerance: float) -> Targets:
+        """The same targets with one tolerance per porosity target (``default_tolerance``,
+        fit.tolerance, where none was given): as a fit file stores them."""
+        return Targets(
+            self.porosity, self.sigma_zz_plus, self.loads, self.porosity_tolerance(default_tolerance)
+        )
 
     def describe(self) -> str:
         """ "porosity 0.75" or "porosity 0.81, 0.78 at pressure 0.000625, 0.0025" """

@@ -7,12 +7,14 @@ tell a step that points out of the range at a bound."""
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
 import optax
+from scipy import optimize
 
 from cdjax.fit.residuals import Step, residuals, resolved, secant_jacobian
 from cdjax.fit.settings import FitSettings, Optimizer, Targets
@@ -76,18 +78,46 @@ def _gauss_newton_update(
     step = history[-1]
     secant = secant_jacobian(history, targets, settings)
     delta = gauss_newton(step, targets, settings, secant)
-    if secant is not None and np.all(np.abs(delta) < 0.5 * settings.min_step):
+    if secant is not None:
         r = residuals(step, targets, settings)
         if np.any(np.abs(r.residual + secant @ delta) > r.tolerance):
-            # the secant plane's least-squares point is here, closer than the objective
-            # resolves, and even the plane misses a target there: no step can do better
-            return np.zeros_like(delta), state, "least squares"
+            # the plane's least-squares point misses a target: a point of the plane that
+            # meets every one (if one is within max_step) is the better step
+            minimax, worst = minimax_step(r.residual, r.tolerance, secant, settings.max_step)
+            if worst <= 1.0:
+                return minimax, state, "secant minimax"
+            if np.all(np.abs(delta) < 0.5 * settings.min_step):
+                # no point of the plane meets them all and its least-squares point is
+                # here, closer than the objective resolves: no step can do better
+                return np.zeros_like(delta), state, "least squares"
     return delta, state, "gauss-newton" if secant is None else "secant gauss-newton"
+
+
+def minimax_step(
+    residual: np.ndarray, tolerance: np.ndarray, jacobian: np.ndarray, cap: float
+) -> tuple[np.ndarray, float]:
+    """The step δ (|δ_j| ≤ ``cap``) that minimises the largest residual in units of its
+    tolerance on the linear model r + J δ, and that largest value (≤ 1: every target met
+    on the model) — a linear program (scipy's HiGHS)."""
+    t, g = jacobian.shape
+    scaled, jac = residual / tolerance, jacobian / tolerance[:, None]
+    ones = np.ones((t, 1))
+    a_ub = np.vstack([np.hstack([jac, -ones]), np.hstack([-jac, -ones])])
+    b_ub = np.concatenate([-scaled, scaled])
+    cost = np.zeros(g + 1)
+    cost[-1] = 1.0
+    bounds = [(-cap, cap)] * g + [(0.0, None)]
+    solved = optimize.linprog(cost, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs")
+    if not solved.success:
+        return np.zeros(g), float("inf")
+    return solved.x[:g], float(solved.x[-1])
 
 
 #: :func:`gauss_newton` with the secant Jacobian once the evaluated points span the free
 #: values, the pathwise one before; "least squares" (a stop) where the secant step is
-#: shorter than ``fit.min_step / 2`` and the secant plane misses a target even after it.
+#: shorter than ``fit.min_step / 2`` and no point of the secant plane within ``max_step``
+#: meets every target ("secant minimax": the step to such a point where the
+#: least-squares one misses a target).
 #: With ``fit.optimizer = "secant"`` the fit probes each free value by ``min_step`` first,
 #: so the Jacobian is the secant's from the start (no tangents: :func:`cdjax.fit.fit`).
 GAUSS_NEWTON = StepRule(_no_state, _gauss_newton_update)
@@ -207,6 +237,8 @@ def safeguarded_newton(history: Sequence[Step], targets: Targets, settings: FitS
     turned over), the porosity saturates short of the target inside the range: kind
     "saturated" (step 0).  Returns (step, kind).
     """
+    tolerance = float(targets.porosity_tolerance(settings.tolerance)[0])  # the target's own
+    settings = dataclasses.replace(settings, tolerance=tolerance)
     p = _points(history, targets, settings)
     step, kind = _proposal(p, float(history[-1].gradient_porosity[0, 0]), settings)
     return _guarded(p, step, kind, settings)
@@ -247,6 +279,7 @@ __all__ = [
     "STOPS",
     "StepRule",
     "gauss_newton",
+    "minimax_step",
     "rule_for",
     "safeguarded_newton",
 ]

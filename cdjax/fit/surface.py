@@ -15,8 +15,11 @@ values), run with the sweep alone:
    interpolant there (the surrogate is corrected where it was wrong) and step 2 is
    repeated, at most ``confirmations`` batches in all.
 
-Where even the surrogate's best point misses a target by more than twice its tolerance
-the targets are "unreachable" within the grid's box (the message names the missed ones).
+Where the least-squares point misses a target, a lattice point that meets every target
+(on the surrogate) is taken instead, if there is one.  Where even the bias-corrected
+surrogate's best point misses a target by more than twice its tolerance (judged after the
+first confirmation: the interpolant alone can be off by a tolerance) the targets are
+"unreachable" within the grid's box (the message names the missed ones).
 A converged point also carries :func:`cdjax.fit.determination` with the interpolant's
 Jacobian and the confirmation's per-deposit values: whether the targets determine the
 values (``"undetermined"`` and the ridge direction otherwise, as the gradient fit says).
@@ -148,13 +151,17 @@ def _loss(
     return np.sum(((f(x) + bias - target) / tolerance) ** 2, axis=-1)
 
 
+def _lattice(axes: tuple[np.ndarray, ...]) -> np.ndarray:
+    """(points, G): a dense regular lattice over the axes' box (:data:`LATTICE` per value)."""
+    g = len(axes)
+    mesh = np.meshgrid(*(np.linspace(a[0], a[-1], LATTICE.get(g, 21)) for a in axes), indexing="ij")
+    return np.stack(mesh, -1).reshape(-1, g)
+
+
 def _minimise(loss: Callable[[np.ndarray], np.ndarray], axes: tuple[np.ndarray, ...]) -> np.ndarray:
     """The minimiser of ``loss`` over the axes' box: the best point of a dense lattice,
     polished by L-BFGS-B (the loss is piecewise smooth: the lattice finds its basin)."""
-    g = len(axes)
-    lattice = np.stack(
-        np.meshgrid(*(np.linspace(a[0], a[-1], LATTICE.get(g, 21)) for a in axes), indexing="ij"), -1
-    ).reshape(-1, g)
+    lattice = _lattice(axes)
     start = lattice[int(np.argmin(loss(lattice)))]
     bounds = [(float(a[0]), float(a[-1])) for a in axes]
     polished = optimize.minimize(lambda x: float(loss(x[None])[0]), start, method="L-BFGS-B", bounds=bounds)
@@ -190,12 +197,21 @@ def fit(
     for _ in range(confirmations):
         theta = _minimise(functools.partial(_loss, f, bias, target, tolerance), grid.axes)
         predicted = f(theta[None])[0] + bias
+        if np.any(np.abs(predicted - target) > tolerance):
+            # the least-squares point misses a target: a point that meets them all, if any
+            lattice = _lattice(grid.axes)
+            worst = np.max(np.abs(f(lattice) + bias - target) / tolerance, axis=-1)
+            if worst.min() <= 1.0:
+                theta = lattice[int(np.argmin(worst))]
+                predicted = f(theta[None])[0] + bias
         result.values = theta
-        if not result.confirmed and np.any(np.abs(predicted - target) > 2 * tolerance):
+        # (judged after one confirmation: the interpolant alone can be off by a tolerance)
+        if result.confirmed and np.any(np.abs(predicted - target) > 2 * tolerance):
             result.status = "unreachable"
             result.message = (
                 f"cannot meet the targets within the grid's box: its best point {_named(names, theta)} "
-                f"is predicted {_misses(predicted - target, tolerance)}"
+                f"(bias-corrected by {len(result.confirmed)} confirmation(s)) is predicted "
+                f"{_misses(predicted - target, tolerance)}"
             )
             return result
         per_seed = np.asarray(confirm(theta), float)
@@ -227,16 +243,18 @@ def _verdict(
     result: SurfaceResult,
 ) -> tuple[str, str]:
     """Converged or undetermined: the confirmation's scatter through the interpolant's
-    Jacobian (central differences of half a grid cell)."""
+    Jacobian (differences over half the smallest grid cell, one-sided at the box's edge)."""
     g = len(theta)
     jac = np.empty((len(target), g))
     for i, axis in enumerate(grid.axes):
         h = 0.5 * float(np.min(np.diff(axis)))
-        e = np.zeros(g)
-        e[i] = h
-        jac[:, i] = (f((theta + e)[None])[0] - f((theta - e)[None])[0]) / (2 * h)
+        hi, lo = theta.copy(), theta.copy()
+        hi[i], lo[i] = min(theta[i] + h, axis[-1]), max(theta[i] - h, axis[0])
+        jac[:, i] = (f(hi[None])[0] - f(lo[None])[0]) / (hi[i] - lo[i])
     d = sampling_error(per_seed, jac)
     result.determination = d
+    if d.reason == "unknown":  # fewer than 2 deposits, or no scatter: the error is not known
+        return "converged", f"targets met at {_named(names, theta)} (sampling error unknown: {d.reason})"
     fitted = ", ".join(f"{n} = {v:.4f} ± {e:.2g}" for n, v, e in zip(names, theta, d.sem, strict=True))
     if g > 1 and (d.reason or d.worst > determined):
         along = ", ".join(f"{c:+.2f} {n}" for c, n in zip(d.direction, names, strict=True))
