@@ -268,6 +268,11 @@ def _slim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _given(*options: tuple[str, object]) -> list[str]:
+    """The names of the (name, value) ``options`` that were given (a value, a non-empty list)."""
+    return [name for name, value in options if value]
+
+
 def _numbers(text: str, option: str) -> list[float]:
     """ "0.8,0.75" → [0.8, 0.75], or an error naming ``option``."""
     try:
@@ -293,19 +298,15 @@ def _fit(args: argparse.Namespace) -> int:
     known: list[fit.Step] = []
     start = None
     if args.resume:
-        given = [
-            o
-            for o, v in (
-                ("CONFIG", args.config),
-                ("--set", args.set),
-                ("--free", args.free),
-                ("--target-porosity", args.target_porosity),
-                ("--target-sigma-plus", args.target_sigma_plus),
-                ("--load", args.load),
-                ("--tolerance", args.tolerance),
-            )
-            if v
-        ]
+        given = _given(
+            ("CONFIG", args.config),
+            ("--set", args.set),
+            ("--free", args.free),
+            ("--target-porosity", args.target_porosity),
+            ("--target-sigma-plus", args.target_sigma_plus),
+            ("--load", args.load),
+            ("--tolerance", args.tolerance),
+        )
         if given:
             raise InputError(
                 f"--resume continues a fit with its stored config and targets: give no {', '.join(given)}."
@@ -321,16 +322,13 @@ def _fit(args: argparse.Namespace) -> int:
             _refuse_existing(args.out, args.overwrite)
         print(f"resuming {args.resume}: {len(known)} steps known", flush=True)
     else:
-        missing = [
-            o
-            for o, v in (
-                ("CONFIG", args.config),
-                ("--free", args.free),
-                ("--target-porosity", args.target_porosity),
-                ("--out", args.out),
-            )
-            if not v
-        ]
+        required = (
+            ("CONFIG", args.config),
+            ("--free", args.free),
+            ("--target-porosity", args.target_porosity),
+            ("--out", args.out),
+        )
+        missing = [name for name, _ in required if name not in _given(*required)]
         if missing:
             raise InputError(f"give {', '.join(missing)} (or --resume FILE.h5).")
         config, text = cfgmod.load(fit.FitConfig, args.config, args.set)

@@ -13,6 +13,12 @@ from cdjax.fit.settings import FitSettings, Targets
 from cdjax.statistics import mean_sem
 
 
+def _per_point(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(P,) means and standard errors over the seeds of per-seed ``values`` (P, S)."""
+    pairs = np.array([mean_sem(row) for row in values], np.float64).reshape(-1, 2)
+    return pairs[:, 0], pairs[:, 1]
+
+
 @dataclasses.dataclass
 class Step:
     """One iteration of a fit at P load points and S deposits: the seeds' outcomes and
@@ -37,22 +43,22 @@ class Step:
     @property
     def means(self) -> np.ndarray:
         """(P,) mean porosity over the seeds at each load point [-]."""
-        return np.mean(self.porosity, axis=1)
+        return _per_point(self.porosity)[0]
 
     @property
     def sems(self) -> np.ndarray:
         """(P,) standard errors of :attr:`means` (:func:`cdjax.statistics.mean_sem`)."""
-        return np.array([mean_sem(row)[1] for row in self.porosity])
+        return _per_point(self.porosity)[1]
 
     @property
     def sigma_means(self) -> np.ndarray:
         """(P,) mean σ⁺_zz over the seeds at each load point [p]."""
-        return np.mean(self.sigma_zz_plus, axis=1)
+        return _per_point(self.sigma_zz_plus)[0]
 
     @property
     def sigma_sems(self) -> np.ndarray:
         """(P,) standard errors of :attr:`sigma_means` [p]."""
-        return np.array([mean_sem(row)[1] for row in self.sigma_zz_plus])
+        return _per_point(self.sigma_zz_plus)[1]
 
     @property
     def mean(self) -> float:
