@@ -46,7 +46,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from cdjax import buffers
+from cdjax import ahead, buffers
+from cdjax._pytree import replace
 from cdjax.model import Model, State
 from cdjax.timestep import StepInfo, step
 
@@ -293,6 +294,7 @@ def advance(
     mesh: Mesh | None = None,
     layout: Layout | None = None,
     callback: Callable[[State, list[StepInfo]], None] | None = None,
+    compile_ahead: bool = True,
 ) -> tuple[State, list[StepInfo]]:
     """Advance scene b of a stacked batch by exactly ``n_steps[b]`` valid steps.
 
@@ -306,6 +308,9 @@ def advance(
         :attr:`Layout.MAP` for one scene per device, e.g. a single scene).
       callback: called after every chunk with the states and, per scene, that chunk's
         infos of applied steps.
+      compile_ahead: once a scene's contacts fill :data:`cdjax.ahead.AHEAD_AT` of the
+        contact buffer, compile the chunk for the size the buffer will grow to in a
+        background thread (:mod:`cdjax.ahead`; results are the same either way).
 
     Returns:
       The states and, per scene, the infos of its applied steps (stacked along axis 0).
@@ -324,29 +329,28 @@ def advance(
     # a MAP chunk skips the steps past a scene's budget at no cost, so every call can run
     # one compiled length; under VMAP they would be computed and discarded
     length = chunk if layout is Layout.MAP else int(max(1, min(chunk, int(budget.max(initial=0)))))
+    chunks = ahead.programs(run_chunk, (length, mesh, layout))
     done = np.zeros(size, np.int64)
     pieces: list[list[StepInfo]] = [[] for _ in range(size)]
     while np.any(done < budget):
         todo = np.zeros(padded, np.int64)
         todo[:size] = np.minimum(length, budget - done)
         order = _selection(todo, size, n_dev, layout)
-        new, info, applied = run_chunk(
-            *on_mesh(
-                (
-                    _permute(models_p, order),
-                    _permute(pad(states, padded), order),
-                    jnp.asarray(todo[order], jnp.int32),
-                ),
-                mesh,
+        args = on_mesh(
+            (
+                _permute(models_p, order),
+                _permute(pad(states, padded), order),
+                jnp.asarray(todo[order], jnp.int32),
             ),
-            length,
             mesh,
-            layout,
         )
+        new, info, applied = chunks(*args)
         states, chunk_infos, failed, n_ok = _taken(states, new, info, applied, order, todo[:size])
         for b in range(size):
             pieces[b].append(chunk_infos[b])
         done += n_ok
+        if compile_ahead and not failed:
+            _compile_next_size(chunks, args, chunk_infos, models_p.n_spheres)
         if failed:
             states = buffers.grow(unstack(models), states, failed)
         if callback is not None:
@@ -355,6 +359,23 @@ def advance(
         empty = empty_info(take(models, 0), take(states, 0))
         return states, [empty for _ in range(size)]
     return states, [_concat(p) for p in pieces]
+
+
+def _compile_next_size(chunks: ahead.Programs, args: tuple, infos: list[StepInfo], n_spheres: int) -> None:
+    """Compile the chunk ``args`` ran for the contact buffer it will grow to
+    (:func:`cdjax.buffers.next_contact_slots`) once a scene's contacts in ``infos`` fill
+    :data:`cdjax.ahead.AHEAD_AT` of it."""
+    models, states, todo = args
+    capacity = states.contacts.capacity
+    peak = max((int(np.max(i.n_contacts, initial=0)) for i in infos), default=0)
+    if peak < ahead.AHEAD_AT * capacity:
+        return
+    slots = buffers.next_contact_slots(capacity, n_spheres)
+    grown = jax.tree_util.tree_map(
+        lambda a: jax.ShapeDtypeStruct((a.shape[0], slots, *a.shape[2:]), a.dtype, sharding=a.sharding),
+        states.contacts,
+    )
+    chunks.prepare((models, replace(states, contacts=grown), todo))
 
 
 def _taken(

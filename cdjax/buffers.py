@@ -60,6 +60,14 @@ def contact_slots(needed: int, n_spheres: int, current: int = 0) -> int:
     )
 
 
+def next_contact_slots(capacity: int, n_spheres: int) -> int:
+    """The slots a buffer of ``capacity`` grows to when its contacts first outgrow it by
+    one (:func:`contact_slots`): ``⌈CONTACT_GROWTH · capacity⌉`` once the buffer holds
+    more than a few dozen slots, so also when they outgrow it by up to ~20% — the size a
+    program is compiled ahead for (:mod:`cdjax.ahead`)."""
+    return contact_slots(capacity + 1, n_spheres, capacity)
+
+
 def allocate_neighbors(
     model: Model,
     position: jax.Array,
