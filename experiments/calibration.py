@@ -362,9 +362,14 @@ def stage(name: str, make) -> dict:
 
 
 def plan() -> list[str]:
+    """The stages in the order they run: the surrogate fits first (the grid's simulations
+    serve all four truths), then the other methods truth by truth, cheapest first; Nelder–Mead
+    after the gradient fit whose simulations cap it."""
     names = ["truths", "grid"]
     for t in range(len(TRUTHS)):
-        for m in METHODS:
+        names += [f"fit_t{t}_surrogate", f"verify_t{t}_surrogate"]
+    for t in range(len(TRUTHS)):
+        for m in ("secant", "gradient", "nelder-mead"):
             names += [f"fit_t{t}_{m}", f"verify_t{t}_{m}"]
     return [*names, f"fit_t{min(1, len(TRUTHS) - 1)}_secant_sigma"]
 

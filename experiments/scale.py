@@ -14,8 +14,8 @@ K = 20, dt = 0.2 τ), and measures:
   (1, 1) law on that packing (rolling and torsion rows built);
 * the (0, 0) compaction from the deposit to its blocked state (a checkpointed run,
   ``runs/scale/L{L}.h5``: an interrupted side resumes): wall time, steps, every chunk's
-  time and contact slots — so the compile time (first chunk minus a steady one) and each
-  buffer growth's cost;
+  time and contact slots (kept across sittings in ``runs/scale/L{L}.chunks.json``) — so
+  the compile time (first chunk minus a steady one) and each buffer growth's cost;
 * peak RSS of the process and the bytes of the live XLA arrays at the blocked packing;
   the time and size of a checkpoint (the run file).
 
@@ -154,13 +154,15 @@ def measure_side(side: float, repeats: int) -> dict:
     path = RUNS / f"L{side:g}.h5"
     found = path.exists() and study.resume(path, study.Kind.COMPACTION)
     run = found if found else study.new_compaction(config, text, path, overwrite=True)
-    chunks: list[dict] = []
     start_steps = run.progress.scenes[0].steps
+    record = path.with_suffix(".chunks.json")
+    chunks = earlier_chunks(record, start_steps) if found else []
 
     def on_chunk(states, progress, steps_per_second: float) -> None:
         p = progress.scenes[0]
         seconds = (p.steps - (chunks[-1]["steps"] if chunks else start_steps)) / steps_per_second
         chunks.append({"seconds": seconds, "steps": p.steps, "slots": int(states.contacts.capacity)})
+        write_json(record, chunks)
         print(f"  L = {side:g}: {p.steps} steps, {seconds:.2f} s, {chunks[-1]['slots']} slots", flush=True)
 
     study.advance(run, on_chunk=on_chunk)
@@ -187,6 +189,15 @@ def measure_side(side: float, repeats: int) -> dict:
     out["dense_11_law_on_00_packing"] = packing_cost(config11, final, repeats)
     out["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # (kB on Linux)
     return out
+
+
+def earlier_chunks(record: Path, resumed_at: int) -> list[dict]:
+    """The chunks a resumed run took in its earlier sittings (``runs/scale/L{L}.chunks.json``,
+    written after every chunk), up to the checkpoint it resumes from: chunks past it were
+    lost with their sitting and are run again."""
+    if not record.exists():
+        return []
+    return [c for c in read_json(record) if c["steps"] <= resumed_at]
 
 
 def chunk_costs(chunks: list[dict]) -> dict:
