@@ -294,7 +294,7 @@ def advance(
     mesh: Mesh | None = None,
     layout: Layout | None = None,
     callback: Callable[[State, list[StepInfo]], None] | None = None,
-    compile_ahead: bool = True,
+    compile_ahead: bool | None = None,
 ) -> tuple[State, list[StepInfo]]:
     """Advance scene b of a stacked batch by exactly ``n_steps[b]`` valid steps.
 
@@ -310,7 +310,8 @@ def advance(
         infos of applied steps.
       compile_ahead: once a scene's contacts fill :data:`cdjax.ahead.AHEAD_AT` of the
         contact buffer, compile the chunk for the size the buffer will grow to in a
-        background thread (:mod:`cdjax.ahead`; results are the same either way).
+        background thread (:mod:`cdjax.ahead`; results are the same either way).  Default:
+        on unless ``CDJAX_COMPILE_AHEAD=off`` (:func:`cdjax.ahead.enabled`).
 
     Returns:
       The states and, per scene, the infos of its applied steps (stacked along axis 0).
@@ -329,6 +330,7 @@ def advance(
     # a MAP chunk skips the steps past a scene's budget at no cost, so every call can run
     # one compiled length; under VMAP they would be computed and discarded
     length = chunk if layout is Layout.MAP else int(max(1, min(chunk, int(budget.max(initial=0)))))
+    compile_ahead = ahead.enabled() if compile_ahead is None else compile_ahead
     chunks = ahead.programs(run_chunk, (length, mesh, layout))
     done = np.zeros(size, np.int64)
     pieces: list[list[StepInfo]] = [[] for _ in range(size)]
@@ -371,9 +373,10 @@ def _compile_next_size(chunks: ahead.Programs, args: tuple, infos: list[StepInfo
     if peak < ahead.AHEAD_AT * capacity:
         return
     slots = buffers.next_contact_slots(capacity, n_spheres)
+    # the shapes of buffers.grow's resize, on the batch's sharding
+    shapes = jax.eval_shape(jax.vmap(lambda c: buffers.resize_contacts(c, slots)), states.contacts)
     grown = jax.tree_util.tree_map(
-        lambda a: jax.ShapeDtypeStruct((a.shape[0], slots, *a.shape[2:]), a.dtype, sharding=a.sharding),
-        states.contacts,
+        lambda s, a: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=a.sharding), shapes, states.contacts
     )
     chunks.prepare((models, replace(states, contacts=grown), todo))
 

@@ -138,13 +138,6 @@ class OutputConfig:
         interval=AT_LEAST_ONE,
     ).field()
     checkpoint_minutes: float = Param(5.0, "min", "wall time between checkpoints", interval=POSITIVE).field()
-    compile_ahead: bool = Param(
-        True,
-        "-",
-        "compile the chunk for the next contact-buffer size in the background before the "
-        "buffer grows (cdjax.ahead; results unchanged)",
-        kind=bool,
-    ).field()
 
     def validate(self, prefix: str) -> None:
         if self.chunk % self.series_every:
@@ -208,15 +201,7 @@ def run(
             ]
         )
         t0 = time.perf_counter()
-        states, infos = batch.advance(
-            models,
-            states,
-            budgets,
-            chunk=output.chunk,
-            mesh=mesh,
-            layout=layout,
-            compile_ahead=output.compile_ahead,
-        )
+        states, infos = batch.advance(models, states, budgets, chunk=output.chunk, mesh=mesh, layout=layout)
         jax.block_until_ready(states)
         elapsed = time.perf_counter() - t0
         progress.wall_time += elapsed

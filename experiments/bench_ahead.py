@@ -6,7 +6,7 @@ An 8-scene sweep of the paper's scene (configs/fig5.toml: (μ_t, μ_n) ∈ {0, 0
 from the deposit to ``--max-time`` τ — long enough for the shared contact buffer to grow
 twice (1 277 → 1 916 → 2 874 slots near 220 τ and 410 τ) — as ``cdjax sweep`` processes
 with JAX's persistent compilation cache off (every process compiles everything, as a first
-run does), ``output.compile_ahead`` on and off, interleaved ``--repeats`` times.  Per
+run does), compiling ahead on and off (``CDJAX_COMPILE_AHEAD``), interleaved ``--repeats`` times.  Per
 process: its wall time and the run's wall time (the CLI's).  The porosities of the two
 modes must agree bitwise.  Output: experiments/results/compile_ahead.json.
 """
@@ -37,13 +37,17 @@ USER_ENV = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
 
 def process(ahead: bool, max_time: float, out: Path) -> dict:
     """One ``cdjax sweep`` process: wall time, the run's wall time, the porosities."""
-    sets = [*SCENES, f"rest.max_time={max_time!r}", f"output.compile_ahead={str(ahead).lower()}"]
+    sets = [*SCENES, f"rest.max_time={max_time!r}"]
     cmd = ["cdjax", "sweep", "configs/fig5.toml", "--out", str(out)]
     for s in sets:
         cmd += ["--set", s]
     t0 = time.perf_counter()
     done = subprocess.run(
-        cmd, cwd=ROOT, env={**USER_ENV, "CDJAX_JAX_CACHE": "off"}, capture_output=True, text=True
+        cmd,
+        cwd=ROOT,
+        env={**USER_ENV, "CDJAX_JAX_CACHE": "off", "CDJAX_COMPILE_AHEAD": "on" if ahead else "off"},
+        capture_output=True,
+        text=True,
     )
     wall = time.perf_counter() - t0
     if done.returncode not in (0, NOT_BLOCKED):  # the scenes stop at max_time unblocked

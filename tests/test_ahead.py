@@ -4,6 +4,8 @@ without it."""
 
 from __future__ import annotations
 
+import logging
+
 import jax
 import numpy as np
 from test_neighbors import N_ROW, N_STEPS, _overflow_scene, _with_contact_slots
@@ -16,40 +18,74 @@ SLOTS = N_ROW
 CHUNK = 5
 
 
-def _run(compile_ahead: bool) -> tuple[object, object, list[int]]:
+class ChunkCompiles(logging.Handler):
+    """The threads that compiled (or read from the persistent cache) a chunk program."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.threads: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if record.getMessage().startswith("Compiling jit(run_chunk)"):
+            self.threads.append(record.threadName)
+
+
+def _run(compile_ahead: bool) -> dict:
+    """The overflow scene from an empty jit cache: its final state, infos, buffer sizes,
+    which threads compiled its chunks, and the compile-ahead hits."""
+    jax.clear_caches()
+    ahead._PROGRAMS.clear()
     model, state = _overflow_scene()
-    sizes: list[int] = []
-    states, infos = batch.advance(
-        batch.stack([model]),
-        batch.stack([_with_contact_slots(model, state, SLOTS)]),
-        [N_STEPS],
-        chunk=CHUNK,
-        mesh=batch.scene_mesh(jax.devices()[:1]),
-        callback=lambda s, _: sizes.append(s.contacts.capacity),
-        compile_ahead=compile_ahead,
-    )
-    return states, infos[0], sizes
-
-
-def test_next_size_is_the_size_a_growth_by_one_contact_takes():
-    for capacity, n in ((10, 12), (1277, 1015), (2874, 1015), (730818, 259840)):
-        assert buffers.next_contact_slots(capacity, n) == buffers.contact_slots(capacity + 1, n, capacity)
-    # large buffers: the same size for an overflow by up to ~20%
-    assert buffers.contact_slots(1400, 1015, 1277) == buffers.next_contact_slots(1277, 1015) == 1916
-
-
-def test_growth_runs_the_program_compiled_ahead_and_changes_nothing():
-    plain, plain_info, plain_sizes = _run(compile_ahead=False)
     mesh = batch.scene_mesh(jax.devices()[:1])
-    chunks = ahead.programs(batch.run_chunk, (CHUNK, mesh, batch.Layout.MAP))
-    hits = chunks.hits
-    got, info, sizes = _run(compile_ahead=True)
+    sizes: list[int] = []
+    compiles = ChunkCompiles()
+    logger = logging.getLogger("jax")
+    logger.addHandler(compiles)
+    logged = jax.config.jax_log_compiles
+    jax.config.update("jax_log_compiles", True)  # (not the context manager: it is per thread)
+    try:
+        states, infos = batch.advance(
+            batch.stack([model]),
+            batch.stack([_with_contact_slots(model, state, SLOTS)]),
+            [N_STEPS],
+            chunk=CHUNK,
+            mesh=mesh,
+            callback=lambda s, _: sizes.append(s.contacts.capacity),
+            compile_ahead=compile_ahead,
+        )
+    finally:
+        jax.config.update("jax_log_compiles", logged)
+        logger.removeHandler(compiles)
+    programs = ahead.programs(batch.run_chunk, (CHUNK, mesh, batch.Layout.MAP))
+    return {
+        "states": states,
+        "info": infos[0],
+        "sizes": sizes,
+        "threads": compiles.threads,
+        "hits": programs.hits,
+        "started": programs.started,
+    }
+
+
+def test_next_size_is_what_an_overflow_by_up_to_a_fifth_grows_to():
+    assert buffers.next_contact_slots(1277, 1015) == 1916  # the paper scene's first growth
+    for needed in (1278, 1400, 1526):  # a buffer of 1277 outgrown by one contact … by 19%
+        assert buffers.contact_slots(needed, 1015, 1277) == 1916
+    assert buffers.next_contact_slots(SLOTS, N_ROW + 2) == buffers.contact_slots(SLOTS + 1, N_ROW + 2, SLOTS)
+
+
+def test_the_growth_compiles_nothing_on_the_main_thread_and_changes_nothing():
+    plain = _run(compile_ahead=False)
+    got = _run(compile_ahead=True)
     grown = buffers.next_contact_slots(SLOTS, N_ROW + 2)
-    assert plain_sizes == sizes and sizes[-1] == grown  # one growth, to the size compiled ahead
-    assert chunks.hits - hits >= 1  # the chunks after the growth ran the program compiled ahead
-    assert int(got.step[0]) == N_STEPS
-    np.testing.assert_array_equal(np.asarray(got.position), np.asarray(plain.position))
-    np.testing.assert_array_equal(np.asarray(info.n_contacts), np.asarray(plain_info.n_contacts))
+    assert plain["sizes"] == got["sizes"] and got["sizes"][-1] == grown  # one growth, to that size
+    # without: both sizes compiled on the main thread; with: the grown one in the background,
+    # and the chunk after the growth ran it
+    assert plain["threads"] == ["MainThread", "MainThread"] and plain["hits"] == plain["started"] == 0
+    assert got["threads"] == ["MainThread", "cdjax-compile-ahead"] and got["hits"] == got["started"] == 1
+    assert int(got["states"].step[0]) == N_STEPS
+    jax.tree_util.tree_map(np.testing.assert_array_equal, got["states"], plain["states"])
+    jax.tree_util.tree_map(np.testing.assert_array_equal, got["info"], plain["info"])
 
 
 def test_no_compile_ahead_while_the_buffer_is_roomy():
@@ -58,16 +94,22 @@ def test_no_compile_ahead_while_the_buffer_is_roomy():
     roomy = 4 * N_ROW  # N_ROW + 1 contacts at most: 28% of it
     mesh = batch.scene_mesh(jax.devices()[:1])
     chunks = ahead.programs(batch.run_chunk, (CHUNK, mesh, batch.Layout.MAP))
-    before = chunks.n_prepared
+    before = chunks.started
     states, _ = batch.advance(
         batch.stack([model]),
         batch.stack([_with_contact_slots(model, state, roomy)]),
         [N_STEPS],
         chunk=CHUNK,
         mesh=mesh,
+        compile_ahead=True,
     )
     assert states.contacts.capacity == roomy
-    assert chunks.n_prepared == before
+    assert chunks.started == before
+
+
+def test_the_environment_turns_it_off():
+    assert ahead.enabled({}) and ahead.enabled({ahead.ENV: "on"})
+    assert not ahead.enabled({ahead.ENV: "off"}) and not ahead.enabled({ahead.ENV: " OFF "})
 
 
 EXIT_WHILE_COMPILING = """
@@ -82,7 +124,7 @@ def many_ops(x):
 
 programs = ahead.Programs(jax.jit(many_ops), ())
 programs.prepare((jax.ShapeDtypeStruct((64,), jnp.float32),))
-print("prepared", programs.n_prepared, flush=True)
+print("started", programs.started, flush=True)
 sys.exit(0)
 """
 
@@ -97,4 +139,4 @@ def test_a_process_ending_during_a_compile_ahead_exits_cleanly():
         [sys.executable, "-c", EXIT_WHILE_COMPILING], capture_output=True, text=True, timeout=300
     )
     assert done.returncode == 0, done.stderr[-2000:]
-    assert "prepared 1" in done.stdout
+    assert "started 1" in done.stdout
