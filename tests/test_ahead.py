@@ -30,9 +30,10 @@ class ChunkCompiles(logging.Handler):
             self.threads.append(record.threadName)
 
 
-def _run(compile_ahead: bool) -> dict:
-    """The overflow scene from an empty jit cache: its final state, infos, buffer sizes,
-    which threads compiled its chunks, and the compile-ahead hits."""
+def _run(compile_ahead: bool, slots: int = SLOTS) -> dict:
+    """The overflow scene with ``slots`` contact slots from an empty jit cache: its final
+    state, infos, buffer sizes, which threads compiled its chunks, and the compiles
+    started ahead and used."""
     jax.clear_caches()
     ahead._PROGRAMS.clear()
     model, state = _overflow_scene()
@@ -46,7 +47,7 @@ def _run(compile_ahead: bool) -> dict:
     try:
         states, infos = batch.advance(
             batch.stack([model]),
-            batch.stack([_with_contact_slots(model, state, SLOTS)]),
+            batch.stack([_with_contact_slots(model, state, slots)]),
             [N_STEPS],
             chunk=CHUNK,
             mesh=mesh,
@@ -90,21 +91,10 @@ def test_the_growth_compiles_nothing_on_the_main_thread_and_changes_nothing():
 
 def test_no_compile_ahead_while_the_buffer_is_roomy():
     """Contacts that fill the buffer below AHEAD_AT start no background compile."""
-    model, state = _overflow_scene()
     roomy = 4 * N_ROW  # N_ROW + 1 contacts at most: 28% of it
-    mesh = batch.scene_mesh(jax.devices()[:1])
-    chunks = ahead.programs(batch.run_chunk, (CHUNK, mesh, batch.Layout.MAP))
-    before = chunks.started
-    states, _ = batch.advance(
-        batch.stack([model]),
-        batch.stack([_with_contact_slots(model, state, roomy)]),
-        [N_STEPS],
-        chunk=CHUNK,
-        mesh=mesh,
-        compile_ahead=True,
-    )
-    assert states.contacts.capacity == roomy
-    assert chunks.started == before
+    got = _run(compile_ahead=True, slots=roomy)
+    assert set(got["sizes"]) == {roomy}
+    assert got["started"] == 0 and got["threads"] == ["MainThread"]
 
 
 def test_the_environment_turns_it_off():
