@@ -15,7 +15,9 @@ from cdjax import ahead, batch, buffers
 #: The overflow scene's contact buffer: its N_ROW floor contacts (from step 6) fill it
 #: (≥ AHEAD_AT), and the pair's collision (step ~12) outgrows it by one.
 SLOTS = N_ROW
-CHUNK = 5
+#: Steps per chunk: a length no other test compiles, so this file's chunk programs are its own
+#: (no jax.clear_caches, which would make every later test in the process compile again).
+CHUNK = 4
 
 
 class ChunkCompiles(logging.Handler):
@@ -31,10 +33,8 @@ class ChunkCompiles(logging.Handler):
 
 
 def _run(compile_ahead: bool, slots: int = SLOTS) -> dict:
-    """The overflow scene with ``slots`` contact slots from an empty jit cache: its final
-    state, infos, buffer sizes, which threads compiled its chunks, and the compiles
-    started ahead and used."""
-    jax.clear_caches()
+    """The overflow scene with ``slots`` contact slots: its final state, infos, buffer
+    sizes, which threads compiled its chunks, and the compiles started ahead and used."""
     ahead._PROGRAMS.clear()
     model, state = _overflow_scene()
     mesh = batch.scene_mesh(jax.devices()[:1])
@@ -76,14 +76,15 @@ def test_next_size_is_what_an_overflow_by_up_to_a_fifth_grows_to():
 
 
 def test_the_growth_compiles_nothing_on_the_main_thread_and_changes_nothing():
-    plain = _run(compile_ahead=False)
+    """With compiling ahead, the grown size's chunk is compiled in the background and the
+    chunk after the growth compiles nothing; a run without it then finds both programs in
+    jit's cache (the program compiled ahead is the one jit uses) and gives the same run."""
     got = _run(compile_ahead=True)
+    plain = _run(compile_ahead=False)
     grown = buffers.next_contact_slots(SLOTS, N_ROW + 2)
     assert plain["sizes"] == got["sizes"] and got["sizes"][-1] == grown  # one growth, to that size
-    # without: both sizes compiled on the main thread; with: the grown one in the background,
-    # and the chunk after the growth ran it
-    assert plain["threads"] == ["MainThread", "MainThread"] and plain["hits"] == plain["started"] == 0
     assert got["threads"] == ["MainThread", "cdjax-compile-ahead"] and got["hits"] == got["started"] == 1
+    assert plain["threads"] == [] and plain["hits"] == plain["started"] == 0
     assert int(got["states"].step[0]) == N_STEPS
     jax.tree_util.tree_map(np.testing.assert_array_equal, got["states"], plain["states"])
     jax.tree_util.tree_map(np.testing.assert_array_equal, got["info"], plain["info"])
@@ -94,7 +95,7 @@ def test_no_compile_ahead_while_the_buffer_is_roomy():
     roomy = 4 * N_ROW  # N_ROW + 1 contacts at most: 28% of it
     got = _run(compile_ahead=True, slots=roomy)
     assert set(got["sizes"]) == {roomy}
-    assert got["started"] == 0 and got["threads"] == ["MainThread"]
+    assert got["started"] == 0 and "cdjax-compile-ahead" not in got["threads"]
 
 
 def test_the_environment_turns_it_off():

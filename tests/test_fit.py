@@ -308,6 +308,8 @@ def test_fit_deposits_split_over_two_devices_equal_one_device() -> None:
     assert result["plain_diff"] < 1e-10
 
 
+# slow (38 s from a fresh clone): with the long checks, which CI runs
+@pytest.mark.slow
 def test_fit_objective_is_the_same_under_vmap_as_under_lax_map() -> None:
     """The accelerator layout (every kernel over all deposits at once) computes the same
     objective and pathwise Jacobian as the CPU one (deposit after deposit), on CPU."""

@@ -14,6 +14,8 @@ import cdjax
 from cdjax import batch, polish
 
 
+# slow (25 s from a fresh clone): with the long checks, which CI runs
+@pytest.mark.slow
 def test_polish_of_a_column_measures_the_load_and_leaves_it_in_place():
     """A column of 5 under a piston carrying F (cohesion 1 at every contact, load 1 per
     unit area of its 10R × 10R box): every contact is compressive, so σ_zz = σ⁺_zz = p

@@ -107,6 +107,8 @@ def test_a_per_area_run_file_records_the_numbers_it_implies(tmp_path: Path):
         assert "piston.mass_per_area" in f["config"].attrs and "scene.areal_density" in f["config"].attrs
 
 
+# slow (20 s from a fresh clone): with the long checks, which CI runs
+@pytest.mark.slow
 def test_contact_keys_widen_above_46338_spheres():
     """A square layer of 216 × 216 touching spheres on the floor (N = 46 656: the keys
     i·(N+2) + j pass 2³¹): every contact is found with int64 keys — 2N sphere pairs and N
