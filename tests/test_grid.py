@@ -134,6 +134,8 @@ def test_grid_errors_name_the_key(text: str, message: str):
         grid(text)
 
 
+# The tests of a run grid (its sweep ≈ 50 s from a fresh clone) are slow: with the long
+# checks, which CI runs.
 @pytest.fixture(scope="module")
 def ran(tmp_path_factory: pytest.TempPathFactory) -> tuple[sweep.SweepConfig, dict, object]:
     config = grid()
@@ -144,6 +146,7 @@ def ran(tmp_path_factory: pytest.TempPathFactory) -> tuple[sweep.SweepConfig, di
     return config, res, path
 
 
+@pytest.mark.slow
 def test_frictionless_sliding_decouples_the_torques(ran):
     """μ = 0: no tangential impulse, so no torque on translation: the rolling and
     torsion laws act on the angular velocities alone and the packing is the same,
@@ -156,6 +159,7 @@ def test_frictionless_sliding_decouples_the_torques(ran):
     assert np.all(e[1, 1] - e[1, 0] > 0.02)  # rolling friction with sliding friction: looser
 
 
+@pytest.mark.slow
 def test_stresses_in_units_of_each_scenes_pressure(ran):
     """Blocked scenes carry their own load: σ_zz = p within the rest criterion's force
     balance (a normalisation by the sweep's [piston] pressure would be off by 4 at p = 0.04)."""
@@ -165,6 +169,7 @@ def test_stresses_in_units_of_each_scenes_pressure(ran):
     np.testing.assert_allclose(res["sigma_zz"][blocked], 1.0, atol=config.rest.force_balance + 0.02)
 
 
+@pytest.mark.slow
 def test_file_layout_and_report_of_an_nd_grid(ran, tmp_path):
     config, res, path = ran
     with h5py.File(path) as f:
@@ -184,6 +189,7 @@ def test_file_layout_and_report_of_an_nd_grid(ran, tmp_path):
     assert written == {"points.md", "summary.json", "interactions.md", "grid.png"}
 
 
+@pytest.mark.slow
 def test_version_1_sweep_files_still_read(ran, tmp_path):
     """A file of format "cdjax.sweep" (no ``axes``: the μ_t × μ_n grid) reads as before."""
     _, res, _ = ran
