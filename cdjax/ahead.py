@@ -86,7 +86,7 @@ class Programs:
     def __call__(self, *args: Any) -> Any:
         future = self._compiling.pop(signature(args), None)
         if future is not None:
-            future.exception()  # wait; a failed compile ahead is compiled (and raised) by the call
+            # wait for it; a failed compile ahead is compiled again (and raised) by the call
             self.hits += future.exception() is None
         return self.fn(*args, *self.static)
 

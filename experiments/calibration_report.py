@@ -128,8 +128,8 @@ def figure(out: Path, stages: Path, rows: list[dict]) -> None:
 def identifiability(stages: Path) -> list[dict] | None:
     """At each truth, how well the 8-deposit objective of each set of observables (at the
     4 loads) determines (μ_t, μ_n): the grid's per-deposit scatter at the nearest node
-    through the multilinear interpolant's Jacobian (central differences of half the
-    smaller neighbouring cell; :func:`cdjax.fit.sampling_error`) — from the grid alone,
+    through the multilinear interpolant's Jacobian (:func:`cdjax.fit.surface.jacobian`, as the
+    surrogate fit's verdict; :func:`cdjax.fit.sampling_error`) — from the grid alone,
     no simulation more."""
     from cdjax.fit import sampling_error, surface
 
@@ -150,15 +150,8 @@ def identifiability(stages: Path) -> list[dict] | None:
         row: dict = {"truth": list(truth), "node": [float(axes[g][i]) for g, i in enumerate(node)]}
         for label, fields in sets.items():
             values = np.concatenate([np.asarray(grid["per_seed"][f]) for f in fields])  # (T, n, n, S)
-            f = surface._interpolant(surface.Table(axes, values))
-            jac = np.empty((values.shape[0], 2))
-            for i, a in enumerate(axes):
-                k = int(np.searchsorted(a, theta[i]))
-                h = 0.5 * float(np.min(np.diff(a)[max(k - 1, 0) : k + 1]))
-                e = np.zeros(2)
-                e[i] = h
-                jac[:, i] = (f((theta + e)[None])[0] - f((theta - e)[None])[0]) / (2 * h)
-            d = sampling_error(values[(slice(None), *node)], jac)
+            f = surface.interpolant(surface.Table(axes, values))
+            d = sampling_error(values[(slice(None), *node)], surface.jacobian(f, axes, theta))
             row[label] = {
                 "sem": d.sem.tolist(),
                 "worst": d.worst,

@@ -133,7 +133,7 @@ class SurfaceResult:
         return self.grid_simulations + self.confirm_simulations
 
 
-def _interpolant(grid: Table) -> Callable[[np.ndarray], np.ndarray]:
+def interpolant(grid: Table) -> Callable[[np.ndarray], np.ndarray]:
     """θ (..., G) → the multilinear interpolation of the T seed means (..., T)."""
     means = np.moveaxis(grid.means, 0, -1)  # (n_1, …, n_G, T)
     f = interpolate.RegularGridInterpolator(grid.axes, means, method="linear")
@@ -158,10 +158,12 @@ def _lattice(axes: tuple[np.ndarray, ...]) -> np.ndarray:
     return np.stack(mesh, -1).reshape(-1, g)
 
 
-def _minimise(loss: Callable[[np.ndarray], np.ndarray], axes: tuple[np.ndarray, ...]) -> np.ndarray:
-    """The minimiser of ``loss`` over the axes' box: the best point of a dense lattice,
-    polished by L-BFGS-B (the loss is piecewise smooth: the lattice finds its basin)."""
-    lattice = _lattice(axes)
+def _minimise(
+    loss: Callable[[np.ndarray], np.ndarray], axes: tuple[np.ndarray, ...], lattice: np.ndarray
+) -> np.ndarray:
+    """The minimiser of ``loss`` over the axes' box: the best point of the dense
+    ``lattice`` (:func:`_lattice`), polished by L-BFGS-B (the loss is piecewise smooth: the
+    lattice finds its basin)."""
     start = lattice[int(np.argmin(loss(lattice)))]
     bounds = [(float(a[0]), float(a[-1])) for a in axes]
     polished = optimize.minimize(lambda x: float(loss(x[None])[0]), start, method="L-BFGS-B", bounds=bounds)
@@ -186,7 +188,7 @@ def fit(
         raise InputError(f"confirmations must be >= 1, got {confirmations}.")
     if target.shape != (grid.outcomes.shape[0],) or tolerance.shape != target.shape:
         raise InputError(f"{len(target)} targets for a table of {grid.outcomes.shape[0]} outcomes.")
-    f = _interpolant(grid)
+    f = interpolant(grid)
     result = SurfaceResult(
         values=np.full(len(names), np.nan),
         status="not converged",
@@ -194,13 +196,14 @@ def fit(
         grid_simulations=grid.simulations,
     )
     bias = np.zeros_like(target)
+    lattice = _lattice(grid.axes)
+    on_lattice = f(lattice)  # (the interpolant there, for every batch: only the bias changes)
     for _ in range(confirmations):
-        theta = _minimise(functools.partial(_loss, f, bias, target, tolerance), grid.axes)
+        theta = _minimise(functools.partial(_loss, f, bias, target, tolerance), grid.axes, lattice)
         predicted = f(theta[None])[0] + bias
         if np.any(np.abs(predicted - target) > tolerance):
             # the least-squares point misses a target: a point that meets them all, if any
-            lattice = _lattice(grid.axes)
-            worst = np.max(np.abs(f(lattice) + bias - target) / tolerance, axis=-1)
+            worst = np.max(np.abs(on_lattice + bias - target) / tolerance, axis=-1)
             if worst.min() <= 1.0:
                 theta = lattice[int(np.argmin(worst))]
                 predicted = f(theta[None])[0] + bias
@@ -232,6 +235,20 @@ def fit(
     return result
 
 
+def jacobian(
+    f: Callable[[np.ndarray], np.ndarray], axes: tuple[np.ndarray, ...], theta: np.ndarray
+) -> np.ndarray:
+    """(T, G) Jacobian of the interpolant ``f`` (:func:`interpolant`) at ``theta``:
+    differences over half the smallest grid cell of each axis, one-sided at the box's edge."""
+    columns = []
+    for i, axis in enumerate(axes):
+        h = 0.5 * float(np.min(np.diff(axis)))
+        hi, lo = theta.copy(), theta.copy()
+        hi[i], lo[i] = min(theta[i] + h, axis[-1]), max(theta[i] - h, axis[0])
+        columns.append((f(hi[None])[0] - f(lo[None])[0]) / (hi[i] - lo[i]))
+    return np.stack(columns, axis=-1)
+
+
 def _verdict(
     f: Callable[[np.ndarray], np.ndarray],
     grid: Table,
@@ -245,13 +262,7 @@ def _verdict(
     """Converged or undetermined: the confirmation's scatter through the interpolant's
     Jacobian (differences over half the smallest grid cell, one-sided at the box's edge)."""
     g = len(theta)
-    jac = np.empty((len(target), g))
-    for i, axis in enumerate(grid.axes):
-        h = 0.5 * float(np.min(np.diff(axis)))
-        hi, lo = theta.copy(), theta.copy()
-        hi[i], lo[i] = min(theta[i] + h, axis[-1]), max(theta[i] - h, axis[0])
-        jac[:, i] = (f(hi[None])[0] - f(lo[None])[0]) / (hi[i] - lo[i])
-    d = sampling_error(per_seed, jac)
+    d = sampling_error(per_seed, jacobian(f, grid.axes, theta))
     result.determination = d
     if d.reason == "unknown":  # fewer than 2 deposits, or no scatter: the error is not known
         return "converged", f"targets met at {_named(names, theta)} (sampling error unknown: {d.reason})"
@@ -280,4 +291,4 @@ def _misses(residual: np.ndarray, tolerance: np.ndarray) -> str:
     )
 
 
-__all__ = ["LATTICE", "SurfaceResult", "Table", "fit", "table"]
+__all__ = ["LATTICE", "SurfaceResult", "Table", "fit", "interpolant", "jacobian", "table"]
