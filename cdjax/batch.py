@@ -46,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from cdjax import ahead, buffers
+from cdjax import ahead, buffers, slots
 from cdjax._pytree import replace
 from cdjax.model import Model, State
 from cdjax.timestep import StepInfo, step
@@ -143,21 +143,23 @@ def on_mesh(tree: T, mesh: Mesh) -> T:
 
 
 def steps_chunk(
-    model: Model, state: State, length: int, n_steps: jax.Array | int
+    model: Model, state: State, length: int, n_steps: jax.Array | int, sized: bool = False
 ) -> tuple[State, StepInfo, jax.Array]:
     """Up to ``n_steps`` of ``length`` steps of one scene (not jitted: :func:`run_chunk` maps it
     over the scenes of a batch).
 
     Steps are taken under ``lax.cond``: once a step overflows or ``n_steps`` are done,
     the remaining iterations of the scan cost nothing (outside ``vmap``, which turns the
-    condition into a select).  Skipped steps report an all-zero info.
+    condition into a select).  Skipped steps report an all-zero info.  ``sized``: each
+    step on its slot class (:func:`cdjax.slots.sized_step`; outside ``vmap`` only, which
+    would compute every class), else on the whole contact buffer.
     """
     _, info_shape = jax.eval_shape(step, model, state)
     skipped = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), info_shape)
     Carry = tuple[State, jax.Array]
 
     def apply(current: State) -> tuple[State, StepInfo, jax.Array]:
-        new, info = step(model, current)
+        new, info = slots.sized_step(model, current) if sized else step(model, current)
         good = ~info.overflow
         kept = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), new, current)
         return kept, info, good
@@ -222,7 +224,7 @@ def map_padded(mapped: Callable[..., T], shared: tuple, scenes: tuple, mesh: Mes
     return jax.tree_util.tree_map(lambda a: a[:n], out)
 
 
-@functools.partial(jax.jit, static_argnames=("length", "mesh", "layout"))
+@functools.partial(jax.jit, static_argnames=("length", "mesh", "layout", "sized"))
 def run_chunk(
     model: Model,
     state: State,
@@ -230,14 +232,16 @@ def run_chunk(
     length: int,
     mesh: Mesh,
     layout: Layout = Layout.MAP,
+    sized: bool = False,
 ) -> tuple[State, StepInfo, jax.Array]:
     """Up to ``n_steps[b]`` steps of every scene b, in one compiled program.
 
     ``model`` and ``state`` are stacked batches whose size is a multiple of the mesh
     size.  Returns the stacked states, infos (B, length) and ``applied`` (B, length),
-    with the semantics of :func:`steps_chunk` per scene.
+    with the semantics of :func:`steps_chunk` per scene (``sized``: on slot classes, in
+    :attr:`Layout.MAP` only).
     """
-    chunk = functools.partial(steps_chunk, length=length)
+    chunk = functools.partial(steps_chunk, length=length, sized=sized and layout is Layout.MAP)
     return map_scenes(lambda m, s, n: chunk(m, s, n_steps=n), mesh, layout)(model, state, n_steps)
 
 
@@ -295,6 +299,7 @@ def advance(
     layout: Layout | None = None,
     callback: Callable[[State, list[StepInfo]], None] | None = None,
     compile_ahead: bool | None = None,
+    slot_classes: bool | None = None,
 ) -> tuple[State, list[StepInfo]]:
     """Advance scene b of a stacked batch by exactly ``n_steps[b]`` valid steps.
 
@@ -312,6 +317,9 @@ def advance(
         contact buffer, compile the chunk for the size the buffer will grow to in a
         background thread (:mod:`cdjax.ahead`; results are the same either way).  Default:
         on unless ``CDJAX_COMPILE_AHEAD=off`` (:func:`cdjax.ahead.enabled`).
+      slot_classes: in :attr:`Layout.MAP`, each step on the smallest slot class that holds
+        its contacts (:mod:`cdjax.slots`; the same results to round-off).  Default: off
+        unless ``CDJAX_SLOT_CLASSES=on`` (:func:`cdjax.slots.enabled`).
 
     Returns:
       The states and, per scene, the infos of its applied steps (stacked along axis 0).
@@ -331,7 +339,8 @@ def advance(
     # one compiled length; under VMAP they would be computed and discarded
     length = chunk if layout is Layout.MAP else int(max(1, min(chunk, int(budget.max(initial=0)))))
     compile_ahead = ahead.enabled() if compile_ahead is None else compile_ahead
-    chunks = ahead.programs(run_chunk, (length, mesh, layout))
+    sized = slots.enabled() if slot_classes is None else slot_classes
+    chunks = ahead.programs(run_chunk, (length, mesh, layout, sized))
     done = np.zeros(size, np.int64)
     pieces: list[list[StepInfo]] = [[] for _ in range(size)]
     while np.any(done < budget):

@@ -346,8 +346,26 @@ def stage_verify(t: int, method: str, truths: dict, fitted: list[float]) -> dict
 # --- driver ---------------------------------------------------------------------------
 
 
+def engine_commit() -> str:
+    """The commit of the cdjax that runs this study (with "+changes" if its tree differs)."""
+    import subprocess
+
+    import cdjax
+
+    where = Path(cdjax.__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=where, capture_output=True, text=True, check=True)
+        dirty = subprocess.run(["git", "status", "--porcelain", "cdjax"], cwd=where, capture_output=True, text=True)
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head.stdout.strip() + ("+changes" if dirty.stdout.strip() else "")
+
+
 def save_stage(name: str, data: dict) -> dict:
-    write_json(STAGES / f"{name}.json", {**data, "machine": machine(), "jax": jax.__version__})
+    write_json(
+        STAGES / f"{name}.json",
+        {**data, "machine": machine(), "jax": jax.__version__, "engine_commit": engine_commit()},
+    )
     return data
 
 

@@ -11,6 +11,7 @@ import numpy as np
 from test_neighbors import N_ROW, N_STEPS, _overflow_scene, _with_contact_slots
 
 from cdjax import ahead, batch, buffers
+from cdjax import slots as slot_classes
 
 #: The overflow scene's contact buffer: its N_ROW floor contacts (from step 6) fill it
 #: (≥ AHEAD_AT), and the pair's collision (step ~12) outgrows it by one.
@@ -57,7 +58,7 @@ def _run(compile_ahead: bool, slots: int = SLOTS) -> dict:
     finally:
         jax.config.update("jax_log_compiles", logged)
         logger.removeHandler(compiles)
-    programs = ahead.programs(batch.run_chunk, (CHUNK, mesh, batch.Layout.MAP))
+    programs = ahead.programs(batch.run_chunk, (CHUNK, mesh, batch.Layout.MAP, slot_classes.enabled()))
     return {
         "states": states,
         "info": infos[0],
