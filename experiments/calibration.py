@@ -353,12 +353,15 @@ def engine_commit() -> str:
     import cdjax
 
     where = Path(cdjax.__file__).resolve().parents[1]
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], cwd=where, capture_output=True, text=True, check=True).stdout
+
     try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=where, capture_output=True, text=True, check=True)
-        dirty = subprocess.run(["git", "status", "--porcelain", "cdjax"], cwd=where, capture_output=True, text=True)
+        head, dirty = git("rev-parse", "HEAD"), git("status", "--porcelain", "cdjax")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
-    return head.stdout.strip() + ("+changes" if dirty.stdout.strip() else "")
+    return head.strip() + ("+changes" if dirty.strip() else "")
 
 
 def save_stage(name: str, data: dict) -> dict:
