@@ -49,7 +49,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from cdjax import ahead, buffers, slots
 from cdjax._pytree import replace
 from cdjax.model import Model, State
-from cdjax.timestep import StepInfo, step
+from cdjax.timestep import StepInfo, step, zero_info
 
 T = TypeVar("T")
 
@@ -154,8 +154,7 @@ def steps_chunk(
     step on its slot class (:func:`cdjax.slots.sized_step`; outside ``vmap`` only, which
     would compute every class), else on the whole contact buffer.
     """
-    _, info_shape = jax.eval_shape(step, model, state)
-    skipped = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), info_shape)
+    skipped = zero_info(model, state)
     Carry = tuple[State, jax.Array]
 
     def apply(current: State) -> tuple[State, StepInfo, jax.Array]:
@@ -339,7 +338,8 @@ def advance(
     # one compiled length; under VMAP they would be computed and discarded
     length = chunk if layout is Layout.MAP else int(max(1, min(chunk, int(budget.max(initial=0)))))
     compile_ahead = ahead.enabled() if compile_ahead is None else compile_ahead
-    sized = slots.enabled() if slot_classes is None else slot_classes
+    # (under VMAP every step runs on the whole buffer: one program whatever was asked)
+    sized = (slots.enabled() if slot_classes is None else slot_classes) and layout is Layout.MAP
     chunks = ahead.programs(run_chunk, (length, mesh, layout, sized))
     done = np.zeros(size, np.int64)
     pieces: list[list[StepInfo]] = [[] for _ in range(size)]
@@ -381,9 +381,9 @@ def _compile_next_size(chunks: ahead.Programs, args: tuple, infos: list[StepInfo
     peak = max((int(np.max(i.n_contacts, initial=0)) for i in infos), default=0)
     if peak < ahead.AHEAD_AT * capacity:
         return
-    slots = buffers.next_contact_slots(capacity, n_spheres)
+    grown_slots = buffers.next_contact_slots(capacity, n_spheres)
     # the shapes of buffers.grow's resize, on the batch's sharding
-    shapes = jax.eval_shape(jax.vmap(lambda c: buffers.resize_contacts(c, slots)), states.contacts)
+    shapes = jax.eval_shape(jax.vmap(lambda c: buffers.resize_contacts(c, grown_slots)), states.contacts)
     grown = jax.tree_util.tree_map(
         lambda s, a: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=a.sharding), shapes, states.contacts
     )

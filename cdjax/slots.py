@@ -2,32 +2,38 @@
 
 The Jacobi iterations go over every slot of a contact buffer, used or not, and a batch's
 scenes share one buffer sized for its densest scene (:func:`cdjax.buffers.share`): in
-the Fig. 5 grid a (1, 1) scene holds ~1 150 contacts in the 2 874 slots that (0, 0)
-needs, and a compaction's buffer is sized for its end (≈ 2.4 contacts per sphere) from
-its start (≈ 1).  So a step takes a *prefix* of the buffer: the slots are sorted by key
-with the empty ones last (:class:`cdjax.model.ContactSet`), so the first C_k slots hold
+the Fig. 5 grid a blocked (1, 1) scene holds ~1 090 sphere pairs in contact (coordination
+2.14, experiments/results/fig5/summary.json) in the 2 874 slots that (0, 0) needs, and a
+compaction's buffer is sized for its end (≈ 2.4 contacts per sphere) from its start (≈ 1).
+So a step takes a *prefix* of the buffer: the slots are sorted by key with the empty ones
+last (:class:`cdjax.model.ContactSet`), so the first C_k slots hold
 every contact whenever there are at most C_k.  The prefix sizes form a geometric ladder
 (:func:`ladder`: ratio :data:`RATIO` from N — a loose deposit's ≈ 1 contact per sphere —
 or :data:`MIN_SLOTS`, up to the buffer's capacity).  A step runs on the smallest class with
 room for the last step's contacts plus :data:`MARGIN` (``lax.switch``: only that branch
 runs) and is padded back to the buffer; if its contacts outgrow the class after all, it is
-redone on the whole buffer, whose overflow is the ordinary one (:func:`cdjax.batch.advance`
+redone in the class of the contacts it found — the whole buffer at most, whose overflow is
+the ordinary one (:func:`cdjax.batch.advance`
 grows the buffer and redoes the step).
 
 The class is chosen from the scene's own contacts, so a scene's trajectory no longer
 depends on the buffer its batch shares with other scenes.  It does depend on the class at
 the level of rounding: sums over contacts (the solver's reductions, the stress) are taken
-over arrays of another length, and a chaotic packing then ends elsewhere.
+over arrays of another length.  Measured on 16 deposits at (0, 0) and (1, 0) of the Fig. 5
+grid, on against off: porosity differences −6e-7 ± 2.5e-6 and −2e-7 ± 2e-7, σ⁺ within
+0.05%, the stop within one chunk — no bias (experiments/results/slot_classes.json, "bias").
 
-**Off by default**, because on the 2-core CPU it did not pay where it mattered
-(``python experiments/bench_slot_classes.py`` → experiments/results/slot_classes.json): a
-sparse scene in a dense buffer (1 551 contacts in 2 874 slots) steps in 0.83× the time, but
-the Fig. 5 batch 2 500 steps into its compaction (contacts 1 551–2 422, median 1 945) ran
-its chunk in 1.00× (0.88–1.05 over the rounds).  A third of a step (contact detection over
-the neighbour list, the bodies' arrays) does not shrink with the slots, most of the batch's
-scenes sit in the top classes, and the dispatch costs part of the rest.  For batches whose
-scenes differ more in their contacts (loads spanning decades) it may:
-``CDJAX_SLOT_CLASSES=on`` or ``advance(slot_classes=True)``.  Under ``vmap`` a
+**Off by default**, because on the 2-core CPU it did not pay for a whole sweep
+(``python experiments/bench_slot_classes.py`` → experiments/results/slot_classes.json): the
+(1, 1) scene 2 500 steps into its compaction, 1 132 contacts in the 2 874 slots of the
+batch, steps in 0.61× the time, and the chunk of the Fig. 5 grid's 36 scenes then runs in
+0.87× (rounds 0.82–0.88; 0.96× at 300 steps, when one class holds every scene), but every
+buffer size compiles one copy of the step per class: the 32-scene sweep of (0, 0) and
+(1, 0) on 16 deposits took 288 s of run against 271 s (318 s against 289 s per process,
+compiles included).  A third of a step (contact detection over the neighbour list, the
+bodies' arrays) does not shrink with the slots.  For long runs of batches whose scenes
+differ in their contacts (a grid over friction or load), with a warm compilation cache, it
+can pay: ``CDJAX_SLOT_CLASSES=on`` or ``advance(slot_classes=True)``.  Under ``vmap`` a
 ``lax.switch`` on a per-scene index computes every branch, so :attr:`cdjax.batch.Layout.VMAP`
 always runs the whole buffer (:func:`cdjax.batch.steps_chunk`).
 """
@@ -45,7 +51,7 @@ import jax.numpy as jnp
 from cdjax._pytree import replace
 from cdjax.buffers import resize_contacts
 from cdjax.model import ContactSet, Model, State
-from cdjax.timestep import StepInfo, step
+from cdjax.timestep import StepInfo, step, zero_info
 
 #: Ratio of consecutive slot classes.  Each class is one more copy of the step in the
 #: compiled chunk (compile time), and a step wastes up to this factor of slots.
@@ -117,19 +123,19 @@ def sized_step(model: Model, state: State, classes: tuple[int, ...] | None = Non
         return step(model, state)
     top = len(classes) - 1
     branches = [functools.partial(in_class, model, size=size) for size in classes]
-    _, zero_info = jax.eval_shape(step, model, state)
-    zero_info = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), zero_info)
     Carry = tuple[jax.Array, State, StepInfo]
 
     def attempt(carry: Carry) -> Carry:
         k, _, _ = carry
         new, info = jax.lax.switch(k, branches, state)
-        # outgrown its class: once more on the whole buffer (-1: done)
-        again = jnp.where(info.contact_overflow & (k < top), top, -1)
+        # outgrown its class: once more in the class of all the contacts it found, which
+        # then holds them (-1: done; the whole buffer's overflow is the ordinary one)
+        again = jnp.where(info.contact_overflow & (k < top), choose(classes, info.n_contacts), -1)
         return again.astype(k.dtype), new, info
 
     first = choose(classes, jnp.sum(state.contacts.valid)).astype(jnp.int32)
-    _, new, info = jax.lax.while_loop(lambda c: c[0] >= 0, attempt, (first, state, zero_info))
+    start = (first, state, zero_info(model, state))
+    _, new, info = jax.lax.while_loop(lambda c: c[0] >= 0, attempt, start)
     return new, info
 
 

@@ -11,6 +11,7 @@ One step of length dt (Unger & Kertész's contact dynamics, implicit in the velo
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from cdjax import compensated
@@ -315,6 +316,13 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
     return new_state, info
 
 
+def zero_info(model: Model, state: State) -> StepInfo:
+    """An all-zero :class:`StepInfo` with the shapes of ``step(model, state)``'s (the info
+    of a step not taken)."""
+    _, shapes = jax.eval_shape(step, model, state)
+    return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+
+
 def moved(model: Model, state: State, displacement: Array, piston_displacement: Array) -> dict[str, Array]:
     """The state's positions after the step's displacements (x, y wrapped into the box):
     compensated sums where the state carries rounding remainders (float32)."""
@@ -358,4 +366,5 @@ __all__ = [
     "step_stress",
     "travel_rate",
     "warm_start",
+    "zero_info",
 ]

@@ -8,7 +8,8 @@ projection of all contacts, :func:`cdjax.solver.residual`) and the stress of Eq.
 ``output.series_every`` steps.  This times the chunk (:func:`cdjax.batch.run_chunk`, the
 program a sweep runs) with either or both replaced by zeros while it is traced: four
 programs compiled ahead (``lower().compile()``), then called in interleaved rounds on the
-same inputs — ``--batch`` scenes of configs/fig5.toml's grid, ``--into`` steps into their
+same inputs — the first ``--batch`` scenes of configs/fig5.toml's batch order (seed fastest:
+the default 8 are 2 grid points × 4 seeds), ``--into`` steps into their
 compaction, over one XLA CPU device per core.  The ratios to the full program are the most
 that computing the diagnostics only on sampled steps could save.
 
@@ -30,22 +31,25 @@ from benchlib import machine, scenes, write_json
 
 from cdjax import batch, buffers, solver, sweep, timestep
 from cdjax import config as cfgmod
+from cdjax.model import Model, State
 from cdjax.params import use_precision
-from cdjax.solver import Residual
+from cdjax.solver import Problem, Residual
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def no_residual(model, problem, p, v6) -> Residual:
+def no_residual(model: Model, problem: Problem, p: object, v6: jax.Array) -> Residual:
     zero = jnp.zeros((), v6.dtype)
     return Residual(max=zero, rms=zero)
 
 
-def no_stress(model, state) -> jax.Array:
+def no_stress(model: Model, state: State) -> jax.Array:
     return jnp.zeros((3, 3, 3), state.position.dtype)
 
 
-def compiled_variants(args: tuple, length: int, mesh, layout) -> dict[str, Callable]:
+def compiled_variants(
+    args: tuple, length: int, mesh: jax.sharding.Mesh, layout: batch.Layout
+) -> dict[str, Callable]:
     """The chunk compiled four times: with the residual and the stress, without either,
     without both (the module functions swapped only while tracing)."""
     real = (solver.residual, timestep.step_stress)

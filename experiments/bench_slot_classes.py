@@ -1,14 +1,14 @@
 """Slot classes (cdjax.slots) against the whole buffer: speed side by side, and the bias.
 
-    python experiments/bench_slot_classes.py [--seeds 16] [--repeats 5] [--stage chunk|sweep|report]
+    python experiments/bench_slot_classes.py [--seeds 16] [--repeats 5] [--stage step chunk sweep report]
 
 0. ``step``: one scene's step — the (1, 1) scene of seed 0, 2 500 steps into its
    compaction, its buffer padded to the 2 874 slots the (0, 0) scene needs then — on the
    whole buffer, on its class alone (:func:`cdjax.slots.in_class`) and by
    :func:`cdjax.slots.sized_step` (class chosen and dispatched), jitted apart and called in
    interleaved rounds on one device.
-1. ``chunk``: the chunk a sweep runs (:func:`cdjax.batch.run_chunk`, 36 scenes of
-   configs/fig5.toml's grid sharing one buffer, one XLA CPU device per core) compiled
+1. ``chunk``: the chunk a sweep runs (:func:`cdjax.batch.run_chunk`, the 36 grid points
+   of configs/fig5.toml for deposit seed 0 sharing one buffer, one XLA CPU device per core) compiled
    twice — steps on slot classes (``sized``) and on the whole buffer — and called in
    interleaved rounds, at two points of the compaction: 300 steps in (loose) and 2 500
    steps in (dense; the buffer grown on the way).
@@ -22,7 +22,9 @@
    another length, so a trajectory departs at the level of rounding and, the packing
    being chaotic, ends elsewhere: the question is whether the *mean* moves.
 
-Writes experiments/results/slot_classes.json (each stage's part of it).  Run it on an
+Writes experiments/results/slot_classes.json (each stage's part of it; the committed file
+holds the ``step`` and ``chunk`` stages: with slot classes off by default the ``sweep`` and
+``report`` stages, for a decision to turn them on, have not been run).  Run it on an
 otherwise idle machine.
 """
 
@@ -53,10 +55,18 @@ RUNS = ROOT / "runs" / "slot_classes"
 POINTS = ["sweep.mu_t=[0.0, 1.0]", "sweep.mu_n=[0.0]"]
 
 
-def step_stage(config_path: str, repeats: int = 25) -> dict:
-    config, _ = cfgmod.load(sweep.SweepConfig, config_path)
+def one_seed_grid(config_path: str) -> sweep.SweepConfig:
+    """The config's grid with one deposit seed (``scenes`` then gives its points in order)."""
+    config, _ = cfgmod.load(sweep.SweepConfig, config_path, ["sweep.seeds=1"])
     use_precision(config.solver.dtype)
-    model, state = scenes(config, 36)[35]  # (1, 1), seed 0
+    return config
+
+
+def step_stage(config_path: str, repeats: int = 25) -> dict:
+    config = one_seed_grid(config_path)
+    points = sweep.points(config)
+    k = next(i for i, p in enumerate(points) if p.values["mu_t"] == 1.0 and p.values["mu_n"] == 1.0)
+    model, state = scenes(config, len(points))[k]  # (1, 1), seed 0
     state, _ = simulate.advance(model, state, 2500)
     capacity = 2874
     state = replace(
@@ -97,9 +107,8 @@ def step_stage(config_path: str, repeats: int = 25) -> dict:
 
 
 def chunk_stage(config_path: str, repeats: int, length: int = 50) -> dict:
-    config, _ = cfgmod.load(sweep.SweepConfig, config_path)
-    use_precision(config.solver.dtype)
-    pairs = scenes(config, 36)
+    config = one_seed_grid(config_path)
+    pairs = scenes(config, 36)  # the 36 grid points of seed 0
     models = [m for m, _ in pairs]
     stacked_m = batch.stack(models)
     states = batch.stack(buffers.share(models, [s for _, s in pairs]))

@@ -38,7 +38,7 @@ def compare(before: report.SweepData, after: report.SweepData) -> list[dict]:
         key = (new["mu_t"], new["mu_n"])
         if key not in old:
             continue
-        row: dict = {"mu_t": key[0], "mu_n": key[1]}
+        row: dict[str, object] = {"mu_t": key[0], "mu_n": key[1]}
         for field in ("porosity", "sigma_zz_plus"):
             a, b = old[key], new
             diff = b[field] - a[field]
@@ -88,16 +88,23 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--before", nargs="+", required=True)
     parser.add_argument("--after", nargs="+", required=True)
+    parser.add_argument("--before-label", help="what the before files are (default: their names and folder)")
+    parser.add_argument("--after-label", help="what the after files are")
     parser.add_argument("--out", default=str(ROOT / "experiments" / "results" / "fig5" / "comparison"))
     args = parser.parse_args(argv)
     before, after = report.load(*args.before), report.load(*args.after)
     rows = compare(before, after)
     sb, sa = report.summary(before), report.summary(after)
     heads = {k: ((sb[k], sb[f"{k}_sem"]), (sa[k], sa[f"{k}_sem"])) for k in HEADLINES}
-    e = [abs(r["porosity"]["in_errors"]) for r in rows]
+    e = [abs(r["porosity"]["in_errors"]) for r in rows if math.isfinite(r["porosity"]["in_errors"])]
+
+    def named(paths: list[str], data: report.SweepData) -> str:
+        folders = sorted({str(Path(p).resolve().parent) for p in paths})
+        return f"{', '.join(Path(p).name for p in paths)} in {', '.join(folders)} ({data.n_seeds} seeds)"
+
     meta = {
-        "before": ", ".join(Path(p).name for p in args.before) + f" ({before.n_seeds} seeds)",
-        "after": ", ".join(Path(p).name for p in args.after) + f" ({after.n_seeds} seeds)",
+        "before": args.before_label or named(args.before, before),
+        "after": args.after_label or named(args.after, after),
         "points": len(rows),
         "porosity_abs_in_errors_max": max(e),
         "porosity_points_beyond_2_errors": int(sum(x > 2 for x in e)),
@@ -107,8 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     out.with_suffix(".json").write_text(
         json.dumps(report.json_safe({"meta": meta, "points": rows, "headlines": heads}), indent=1) + "\n"
     )
-    out.with_suffix(".md").write_text(markdown(rows, heads, meta))
-    print(markdown(rows, heads, meta))
+    text = markdown(rows, heads, meta)
+    out.with_suffix(".md").write_text(text)
+    print(text)
     print(json.dumps(meta, indent=1))
     return 0
 

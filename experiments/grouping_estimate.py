@@ -1,7 +1,7 @@
 """How many slot-steps a batch would save if its scenes did not share one contact buffer
 (issue 32, item 2: "a batch that does not pay for its densest scene").
 
-    python experiments/grouping_estimate.py PART.h5 [PART.h5 ...] [--groups 1 2 3 4 36]
+    python experiments/grouping_estimate.py PART.h5 [PART.h5 ...] [--groups 1 2 3 4 6 36]
 
 Replays the contact counts that a sweep's parts recorded (``series/scene_*/n_contacts``,
 sampled every ``output.series_every`` steps; each part one batch) through the buffer rule
@@ -26,6 +26,7 @@ Writes experiments/results/grouping_estimate.json.
 from __future__ import annotations
 
 import argparse
+import tomllib
 from pathlib import Path
 
 import h5py
@@ -43,8 +44,6 @@ def contact_series(path: str) -> tuple[list[np.ndarray], int, int]:
     with h5py.File(path, "r") as f:
         series = [np.asarray(f["series"][name]["n_contacts"]) for name in sorted(f["series"])]
         config = f.attrs["config"]
-    import tomllib
-
     text = config if isinstance(config, str) else config.decode()
     cfg = tomllib.loads(text)
     return series, int(cfg["output"]["series_every"]), int(cfg["scene"]["n_particles"])

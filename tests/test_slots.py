@@ -113,16 +113,21 @@ def test_a_buffer_that_overflows_overflows_as_before():
 
 @pytest.mark.slow  # (slot classes are off by default; CI's slow set runs these)
 def test_batch_runs_classes_and_equals_the_whole_buffer(monkeypatch: pytest.MonkeyPatch):
-    """A batch whose buffer has classes (MIN_SLOTS lowered for the small scenes) advances
-    to the state of the same batch run on the whole buffer, to round-off."""
+    """A batch whose buffer has classes (MIN_SLOTS lowered for the small scenes) and whose
+    scenes' contacts fit a smaller one advances, in the CPU's layout, to the state of the
+    same batch run on the whole buffer, to round-off."""
     laws = [(0.0, 0.0), (1.0, 1.0)]
     scenes = [scene(mu_t, mu_n, n=10, tree_seed=20 + k) for k, (mu_t, mu_n) in enumerate(laws)]
     models = [m for m, _ in scenes]
     states = [replace(s, contacts=buffers.resize_contacts(s.contacts, CAPACITY)) for _, s in scenes]
     stacked_m, stacked_s = batch.stack(models), batch.stack(buffers.share(models, states))
     monkeypatch.setattr(slots, "MIN_SLOTS", 8)
-    assert len(slots.ladder(CAPACITY, 10)) > 2
-    whole, _ = batch.advance(stacked_m, stacked_s, [30, 30], chunk=30, slot_classes=False)
-    sized, _ = batch.advance(stacked_m, stacked_s, [30, 30], chunk=30, slot_classes=True)
+    classes = slots.ladder(CAPACITY, 10)
+    assert len(classes) > 2
+    run = dict(chunk=30, layout=batch.Layout.MAP)
+    whole, _ = batch.advance(stacked_m, stacked_s, [30, 30], slot_classes=False, **run)
+    sized, _ = batch.advance(stacked_m, stacked_s, [30, 30], slot_classes=True, **run)
+    held = np.asarray(np.sum(np.asarray(sized.contacts.valid), axis=1), np.int32)
+    assert all(int(slots.choose(classes, n)) < len(classes) - 1 for n in held)  # (classes were used)
     np.testing.assert_allclose(np.asarray(sized.position), np.asarray(whole.position), atol=1e-11)
     np.testing.assert_array_equal(np.asarray(sized.contacts.key), np.asarray(whole.contacts.key))
