@@ -30,7 +30,7 @@ batch, steps in 0.61× the time, and the chunk of the Fig. 5 grid's 36 scenes th
 0.87× (rounds 0.82–0.88; 0.96× at 300 steps, when one class holds every scene), but every
 buffer size compiles one copy of the step per class: the 32-scene sweep of (0, 0) and
 (1, 0) on 16 deposits took 288 s of run against 271 s (318 s against 289 s per process,
-compiles included).  A third of a step (contact detection over the neighbour list, the
+compiles included; one run each).  A third of a step (contact detection over the neighbour list, the
 bodies' arrays) does not shrink with the slots.  For long runs of batches whose scenes
 differ in their contacts (a grid over friction or load), with a warm compilation cache, it
 can pay: ``CDJAX_SLOT_CLASSES=on`` or ``advance(slot_classes=True)``.  Under ``vmap`` a
