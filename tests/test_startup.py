@@ -102,6 +102,7 @@ def test_a_second_process_reads_the_compiled_programs(tmp_path):
     assert json.loads(first) == json.loads(second)
 
 
+@pytest.mark.slow  # (13 s of subprocess imports; CI's slow set runs it)
 def test_cdjax_loads_only_the_jax_md_it_needs_and_jax_md_still_imports_whole():
     code = (
         "import sys, cdjax.neighbors, cdjax.scene\n"

@@ -37,6 +37,7 @@ def test_interruptible_turns_signals_into_a_flag_and_restores_the_handlers() -> 
     assert signal.getsignal(signal.SIGTERM) is before
 
 
+@pytest.mark.slow  # (a subprocess run; CI's slow set runs it)
 def test_a_signal_stops_a_run_that_resumes_bitwise(tmp_path: Path) -> None:
     config = _config()
     text = cfgmod.dumps(config)
