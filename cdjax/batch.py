@@ -49,7 +49,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from cdjax import ahead, buffers, slots
 from cdjax._pytree import replace
 from cdjax.model import Model, State
-from cdjax.timestep import StepInfo, step, zero_info
+from cdjax.timestep import StepInfo, info_shapes, step, zero_info
 
 T = TypeVar("T")
 
@@ -179,8 +179,7 @@ def steps_chunk(
 
 def empty_info(model: Model, state: State) -> StepInfo:
     """Step infos of zero steps (arrays of length 0), e.g. of a run that did not move."""
-    _, info = jax.eval_shape(step, model, state)
-    return jax.tree_util.tree_map(lambda s: np.zeros((0, *s.shape), s.dtype), info)
+    return jax.tree_util.tree_map(lambda s: np.zeros((0, *s.shape), s.dtype), info_shapes(model, state))
 
 
 def map_scenes(fn: Callable[..., T], mesh: Mesh, layout: Layout, n_shared: int = 0) -> Callable[..., T]:

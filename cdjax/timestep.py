@@ -316,11 +316,15 @@ def step(model: Model, state: State) -> tuple[State, StepInfo]:
     return new_state, info
 
 
+def info_shapes(model: Model, state: State) -> StepInfo:
+    """The shapes and dtypes of ``step(model, state)``'s info (traced, not run)."""
+    return jax.eval_shape(step, model, state)[1]
+
+
 def zero_info(model: Model, state: State) -> StepInfo:
     """An all-zero :class:`StepInfo` with the shapes of ``step(model, state)``'s (the info
     of a step not taken)."""
-    _, shapes = jax.eval_shape(step, model, state)
-    return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+    return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), info_shapes(model, state))
 
 
 def moved(model: Model, state: State, displacement: Array, piston_displacement: Array) -> dict[str, Array]:
@@ -356,6 +360,7 @@ __all__ = [
     "StepInfo",
     "body_arrays",
     "bonded",
+    "info_shapes",
     "moved",
     "persisting",
     "piston_free_velocity",
