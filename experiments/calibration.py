@@ -238,7 +238,14 @@ def record(result: fit.FitResult, method: str, t: int) -> dict:
         "fitted_sem": None if d is None else d.sem.tolist(),
         "worst_sem": None if d is None else d.worst,
         "worst_direction": None if d is None else d.direction.tolist(),
+        "acceptable_region": region_of(result.region),
     }
+
+
+def region_of(box: fit.Region | None) -> list[list[float]] | None:
+    """[low, high] of an acceptable region (the values meeting every target within its
+    tolerance), for the stage files."""
+    return None if box is None else [np.asarray(box.low).tolist(), np.asarray(box.high).tolist()]
 
 
 def stage_fit(t: int, method: str, truths: dict, sigma: bool = False) -> dict:
@@ -296,6 +303,9 @@ def stage_surrogate(t: int, truths: dict) -> dict:
     def confirm(theta: np.ndarray) -> np.ndarray:
         k = len(confirmed)
         d = sweep_stage(f"confirm_t{t}_{k}", at_values(theta, 0, fit_seeds()))
+        stored = [float(np.unique(d.values[n])[0]) for n in NAMES]
+        if not np.allclose(stored, theta, rtol=0, atol=1e-12):  # a file of an earlier, other path
+            sys.exit(f"confirm_t{t}_{k}.h5 holds {stored}, not {theta.tolist()}: remove it to rerun")
         per_seed = curve(d)
         confirmed.append(
             {
@@ -322,6 +332,7 @@ def stage_surrogate(t: int, truths: dict) -> dict:
         "fitted_sem": None if d is None else d.sem.tolist(),
         "worst_sem": None if d is None else d.worst,
         "worst_direction": None if d is None else d.direction.tolist(),
+        "acceptable_region": region_of(r.region),
     }
 
 
@@ -347,7 +358,8 @@ def stage_verify(t: int, method: str, truths: dict, fitted: list[float]) -> dict
 
 
 def engine_commit() -> str:
-    """The commit of the cdjax that runs this study (with "+changes" if its tree differs)."""
+    """The commit of the cdjax that runs this study, with "+changes(files)" naming the files
+    of its tree that differ from it."""
     import subprocess
 
     import cdjax
@@ -361,7 +373,8 @@ def engine_commit() -> str:
         head, dirty = git("rev-parse", "HEAD"), git("status", "--porcelain", "cdjax")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
-    return head.strip() + ("+changes" if dirty.strip() else "")
+    changed = sorted(line[3:] for line in dirty.splitlines() if line.strip())
+    return head.strip() + (f"+changes({', '.join(changed)})" if changed else "")
 
 
 def save_stage(name: str, data: dict) -> dict:

@@ -23,8 +23,29 @@ def _wall(entry: dict) -> tuple[float | None, float | None]:
     return float(typical + sum(walls[1:])), float(walls[0] - typical)
 
 
+def idle_rate(stages: Path) -> float | None:
+    """Scene-steps per second of the surrogates' confirming sweeps (run to the blocked state on
+    the idle machine, as the grid's scenes): the rate that turns the grid's scene-steps into an
+    idle-machine wall time (the grid itself ran beside other work, so its own wall time is not
+    one). The confirmations sit near the truths, the grid's scenes all over its box: the rate
+    is an estimate, good to the spread of the confirmations' own rates."""
+    steps = wall = 0.0
+    for t in range(len(TRUTHS)):
+        entry = read_json(stages / f"fit_t{t}_surrogate.json") or {}
+        for c in entry.get("confirmations", []):
+            if c.get("wall_s") and c.get("scene_steps"):
+                steps, wall = steps + c["scene_steps"], wall + c["wall_s"]
+    return steps / wall if wall > 0 else None
+
+
+def grid_idle_wall(stages: Path) -> float | None:
+    """The grid's wall time on the idle machine [s], estimated at :func:`idle_rate`."""
+    grid, rate = read_json(stages / "grid.json") or {}, idle_rate(stages)
+    return None if rate is None or "scene_steps" not in grid else grid["scene_steps"] / rate
+
+
 def fits(stages: Path) -> list[dict]:
-    grid = read_json(stages / "grid.json") or {}
+    grid_wall = grid_idle_wall(stages)
     out = []
     for t in range(len(TRUTHS)):
         for method in METHODS:
@@ -34,7 +55,6 @@ def fits(stages: Path) -> list[dict]:
             check = read_json(stages / f"verify_t{t}_{method}.json")
             if method == "surrogate":
                 confirm = sum(c.get("wall_s") or 0.0 for c in entry.get("confirmations", []))
-                grid_wall = grid.get("wall_s")
                 wall, compile_s = (None if grid_wall is None else grid_wall + confirm), None
                 amortized = None if grid_wall is None else grid_wall / len(TRUTHS) + confirm
             else:
@@ -49,6 +69,7 @@ def fits(stages: Path) -> list[dict]:
                     "fitted": entry["fitted"],
                     "fitted_sem": entry.get("fitted_sem"),
                     "worst_sem": entry.get("worst_sem"),
+                    "acceptable_region": entry.get("acceptable_region"),
                     "verified_max_abs_error": None if check is None else check["verified_max_abs_error"],
                     "verified_errors": None if check is None else check["errors"],
                     "verified_all_blocked": None if check is None else check["all_blocked"],
@@ -65,18 +86,20 @@ def fits(stages: Path) -> list[dict]:
 
 def table(rows: list[dict]) -> str:
     lines = [
-        "| truth (μ_t, μ_n) | method | status | fitted (μ_t, μ_n) | ± | verified max error "
-        "| simulations | wall [s] |",
-        "|---|---|---|---|---|---|---|---|",
+        "| truth (μ_t, μ_n) | method | status | fitted (μ_t, μ_n) | ± | within tolerance "
+        "| verified max error | simulations | wall [s] |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         fitted = ", ".join(f"{v:.3f}" for v in r["fitted"])
         sem = "" if not r["fitted_sem"] else ", ".join(f"{v:.2g}" for v in r["fitted_sem"])
         err = "—" if r["verified_max_abs_error"] is None else f"{r['verified_max_abs_error']:.4f}"
         wall = "—" if r["wall_s"] is None else f"{r['wall_s']:.0f}"
+        box = r.get("acceptable_region")
+        region = "" if not box else " × ".join(f"{lo:.2f}…{hi:.2f}" for lo, hi in zip(*box, strict=True))
         lines.append(
-            f"| {tuple(r['truth'])} | {r['method']} | {r['status']} | ({fitted}) | {sem} | {err} | "
-            f"{r['simulations']} | {wall} |"
+            f"| {tuple(r['truth'])} | {r['method']} | {r['status']} | ({fitted}) | {sem} | {region} "
+            f"| {err} | {r['simulations']} | {wall} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -125,46 +148,94 @@ def figure(out: Path, stages: Path, rows: list[dict]) -> None:
     save_figure(fig, out / "calibration.png")
 
 
+#: What counts as meeting a target of each observable, for the acceptable regions: the
+#: study's porosity tolerance, fit.sigma_tolerance for σ⁺_zz [p], and 0.1 for the mean
+#: coordination number (an assumption: a measured one is hardly known better).
+OBSERVABLE_TOLERANCE = {"porosity": TOLERANCE, "sigma_zz_plus": 0.1, "coordination": 0.1}
+
+
+#: The observable sets of the identifiability analysis: (label, observables at the 4 loads,
+#: the porosity tolerance, the value known beforehand: None, or its index in (μ_t, μ_n)).
+OBSERVABLE_SETS = (
+    ("porosity", ("porosity",), TOLERANCE, None),
+    ("porosity, tolerance 0.005", ("porosity",), 0.005, None),
+    ("porosity + sigma+", ("porosity", "sigma_zz_plus"), TOLERANCE, None),
+    ("porosity + coordination", ("porosity", "coordination"), TOLERANCE, None),
+    ("porosity + sigma+ + coordination", ("porosity", "sigma_zz_plus", "coordination"), TOLERANCE, None),
+    ("porosity, mu_t known", ("porosity",), TOLERANCE, 0),
+    ("porosity, mu_n known", ("porosity",), TOLERANCE, 1),
+)
+
+
 def identifiability(stages: Path) -> list[dict] | None:
-    """At each truth, how well the 8-deposit objective of each set of observables (at the
-    4 loads) determines (μ_t, μ_n): the grid's per-deposit scatter at the nearest node
-    through the multilinear interpolant's Jacobian (:func:`cdjax.fit.surface.jacobian`, as the
-    surrogate fit's verdict; :func:`cdjax.fit.sampling_error`) — from the grid alone,
-    no simulation more."""
+    """At each truth, how well each set of observables (at the 4 loads; or the porosity
+    curve with one of the two values known) determines (μ_t, μ_n), from the grid alone
+    (no simulation more): (i) locally, the 8-deposit objective's scatter at the nearest
+    node through the multilinear interpolant's Jacobian (:func:`cdjax.fit.surface.jacobian`,
+    :func:`cdjax.fit.sampling_error`); (ii) over the grid's box, the acceptable region —
+    the values whose interpolated observables meet the truth's within their tolerances
+    (:data:`OBSERVABLE_TOLERANCE`; :func:`cdjax.fit.surface.region`, as the surrogate
+    fit's verdict).  Determined: both within ± 0.1.  The grid's means scatter by their
+    SEM, 0.002–0.006 in porosity, which bounds how small a tolerance means anything here."""
     from cdjax.fit import sampling_error, surface
 
     grid = read_json(stages / "grid.json")
     if grid is None or "per_seed" not in grid:
         return None
     axes = (np.array(grid["grid"]), np.array(grid["grid"]))
-    sets = {
-        "porosity": ("porosity",),
-        "porosity + sigma+": ("porosity", "sigma_zz_plus"),
-        "porosity + coordination": ("porosity", "coordination"),
-        "porosity + sigma+ + coordination": ("porosity", "sigma_zz_plus", "coordination"),
-    }
     out = []
     for truth in TRUTHS:
         theta = np.array(truth, float)
         node = tuple(int(np.argmin(np.abs(a - v))) for a, v in zip(axes, theta, strict=True))
         row: dict = {"truth": list(truth), "node": [float(axes[g][i]) for g, i in enumerate(node)]}
-        for label, fields in sets.items():
+        for label, fields, porosity_tolerance, known in OBSERVABLE_SETS:
             values = np.concatenate([np.asarray(grid["per_seed"][f]) for f in fields])  # (T, n, n, S)
             f = surface.interpolant(surface.Table(axes, values))
-            d = sampling_error(values[(slice(None), *node)], surface.jacobian(f, axes, theta))
+            jac = surface.jacobian(f, axes, theta)
+            lattice = None  # (the surrogate's, over the box)
+            if known is not None:  # the other value alone is free: a line through the truth
+                jac = np.delete(jac, known, axis=1)
+                free = axes[1 - known]
+                lattice = np.tile(theta, (surface.LATTICE[1], 1))
+                lattice[:, 1 - known] = np.linspace(free[0], free[-1], surface.LATTICE[1])
+            d = sampling_error(values[(slice(None), *node)], jac)
+            tolerance = np.repeat(
+                [porosity_tolerance if k == "porosity" else OBSERVABLE_TOLERANCE[k] for k in fields],
+                len(COHESION_NUMBERS),
+            )
+            box = surface.region(f, axes, f(theta[None])[0], tolerance, lattice=lattice)
             row[label] = {
                 "sem": d.sem.tolist(),
                 "worst": d.worst,
                 "direction": d.direction.tolist(),
                 "reason": d.reason,
-                "determined": bool(d.reason == "" and d.worst <= 0.1),
+                "acceptable_region": [box.low.tolist(), box.high.tolist()],
+                "determined": bool(d.reason == "" and d.worst <= 0.1 and np.all(box.half_width <= 0.1)),
             }
         out.append(row)
     return out
 
 
+def identifiability_table(rows: list[dict]) -> str:
+    """The acceptable regions of :func:`identifiability`, one row per truth."""
+    labels = [label for label, *_ in OBSERVABLE_SETS]
+    lines = [
+        "| truth (μ_t, μ_n) | " + " | ".join(labels) + " |",
+        "|---|" + "---|" * len(labels),
+    ]
+    for r in rows:
+        cells = []
+        for label in labels:
+            low, high = r[label]["acceptable_region"]
+            box = " × ".join(f"{lo:.2f}…{hi:.2f}" for lo, hi in zip(low, high, strict=True))
+            cells.append(box + (" ✓" if r[label]["determined"] else ""))
+        lines.append(f"| {tuple(r['truth'])} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def write(out: Path, stages: Path) -> None:
     rows = fits(stages)
+    grid = read_json(stages / "grid.json") or {}
     truths = read_json(stages / "truths.json")
     summary = {
         "command": "python experiments/calibration.py",
@@ -173,10 +244,24 @@ def write(out: Path, stages: Path) -> None:
         "horizon_tau": None if truths is None else truths["horizon_tau"],
         "tolerance": TOLERANCE,
         "cohesion_numbers": list(COHESION_NUMBERS),
-        "grid": {k: v for k, v in (read_json(stages / "grid.json") or {}).items() if k != "per_seed"},
+        "grid": {k: v for k, v in grid.items() if k != "per_seed"},
+        "grid_idle_wall_s_estimate": {
+            "value": grid_idle_wall(stages),
+            "scene_steps_per_s": idle_rate(stages),
+            "how": "the grid's scene-steps at the surrogates' confirming sweeps' idle rate; a surrogate "
+            "fit's wall_s is this plus its confirmations, wall_s_grid_amortized a quarter of it plus them",
+        },
         "identifiability": identifiability(stages),
     }
     write_json(out / "summary.json", summary)
-    (out / "table.md").write_text(table(rows))
+    ident = summary["identifiability"]
+    text = table(rows)
+    if ident:
+        text += (
+            "\nAcceptable regions μ_t × μ_n (every observable within its tolerance at the 4 loads, "
+            "on the grid's interpolant; ✓: determined to ± 0.1; with one value known, the other's range):\n\n"
+            + identifiability_table(ident)
+        )
+    (out / "table.md").write_text(text)
     figure(out, stages, rows)
     print(table(rows))

@@ -236,7 +236,7 @@ def test_determination_maps_the_objectives_sampling_error_through_the_jacobian()
     assert d.reason == ""
     assert d.sem == pytest.approx([sem_e / 0.1, sem_s / 2.0])
     assert d.worst == pytest.approx(max(sem_e / 0.1, sem_s / 2.0))
-    status, message, _ = fit.loop._verdict((("mu_t",), ("mu_n",)), st, targets, settings)
+    status, message, *_ = fit.loop._verdict((("mu_t",), ("mu_n",)), st, targets, settings)
     # 0.035, 0.029 < 0.1
     assert status == "converged" and f"mu_t = {st.values[0]:.4f} ± {sem_e / 0.1:.2g}" in message
     # correlated scatter (the same deposits are loose in both): the error of a
@@ -246,27 +246,66 @@ def test_determination_maps_the_objectives_sampling_error_through_the_jacobian()
     # a ridge: σ⁺ changes along the same direction as E (rolling and torsion trade off)
     ridge = _two([0.1, 0.05], [1.0, 0.5])
     assert fit.determination(ridge, targets).reason == "singular"
-    status, message, _ = fit.loop._verdict((("mu_t",), ("mu_n",)), ridge, targets, settings)
+    status, message, *_ = fit.loop._verdict((("mu_t",), ("mu_n",)), ridge, targets, settings)
     assert status == "undetermined" and "cannot fix" in message and "--free mu_t,mu_n" in message
     # nearly a ridge: finite but large along the direction of equal E, ∝ (−0.05, 0.1)
     near = _two([0.1, 0.05], [1.0, 0.6])
     d = fit.determination(near, targets)
     assert 0.1 < d.worst < np.inf
     assert np.abs(d.direction) == pytest.approx(np.array([0.447, 0.894]), abs=0.05)
-    status, message, _ = fit.loop._verdict((("mu_t",), ("mu_n",)), near, targets, settings)
+    status, message, *_ = fit.loop._verdict((("mu_t",), ("mu_n",)), near, targets, settings)
     assert status == "undetermined" and "ridge" in message and "fit.seeds" in message
     # two free values, one target: never determined
     one = fit.Targets(porosity=0.78)
     assert fit.determination(st, one).reason == "fewer targets than free values"
     # one free value: converged with its error (SEM / slope) in the message
     single = dataclasses.replace(_step(0.2, 0.70, 0.5), porosity=0.70 + 0.01 * np.array([-1.0, 1.0]))
-    status, message, _ = fit.loop._verdict((("mu_t",),), single, fit.Targets(porosity=0.70), settings)
+    status, message, *_ = fit.loop._verdict((("mu_t",),), single, fit.Targets(porosity=0.70), settings)
     assert status == "converged" and f"fitted mu_t = 0.2000 ± {0.01 / 0.5:.2g} " in message
     # one deposit: the sampling error is unknown, not zero
     lone = dataclasses.replace(single, porosity=np.array([0.70]), sigma_zz_plus=np.zeros(1))
     assert fit.determination(lone, fit.Targets(porosity=0.70)).reason == "unknown"
     message = fit.loop._verdict((("mu_t",),), lone, fit.Targets(porosity=0.70), settings)[1]
     assert "fitted mu_t = 0.2000 (sampling error unknown" in message
+
+
+def test_acceptable_region_is_the_bounding_box_of_the_linear_models_tolerance_polytope() -> None:
+    """Independent targets: each value within tolerance / slope of the fitted one, shifted
+    by the residual and cut at the bounds.  Parallel rows (a ridge): the tighter row
+    |2 δ_t + δ_n| ≤ 0.1 holds along the whole box, worked out by hand."""
+    box = fit.acceptable_region(
+        np.array([0.005, 0.0]),
+        np.array([0.01, 0.01]),
+        np.array([[0.1, 0.0], [0.0, 0.5]]),
+        np.array([0.5, 0.5]),
+        2.0,
+    )
+    assert box.low == pytest.approx([0.35, 0.48]) and box.high == pytest.approx([0.55, 0.52])
+    cut = fit.acceptable_region(
+        np.zeros(2), np.full(2, 0.01), np.diag([0.1, 0.5]), np.array([0.05, 1.99]), 2.0
+    )
+    assert cut.low == pytest.approx([0.0, 1.97]) and cut.high == pytest.approx([0.15, 2.0])
+    ridge = fit.acceptable_region(
+        np.zeros(2), np.full(2, 0.01), np.array([[0.1, 0.05], [0.2, 0.1]]), np.array([0.5, 0.5]), 2.0
+    )
+    assert ridge.low == pytest.approx([0.0, 0.0], abs=1e-9) and ridge.high == pytest.approx([0.8, 1.6])
+    assert ridge.half_width == pytest.approx([0.4, 0.8])
+    assert fit.acceptable_region(np.zeros(1), np.ones(1), np.array([[np.nan]]), np.array([0.5]), 2.0) is None
+
+
+def test_targets_met_over_a_wide_band_within_their_tolerances_leave_the_values_undetermined() -> None:
+    """Precise deposits (sampling error ±0.03 in μ_t) but a porosity tolerance of 0.01 on a
+    slope of 0.05 per unit μ_t: every μ_t within ±0.2 is as acceptable, which the verdict
+    says (and a tolerance of 0.002 pins μ_t to ±0.04: converged)."""
+    targets = fit.Targets(porosity=0.78, sigma_zz_plus=1.4)
+    st = _two([0.05, 0.0], [0.0, 2.0], spread_e=0.003)
+    status, message, d, box = fit.loop._verdict((("mu_t",), ("mu_n",)), st, targets, fit.FitSettings())
+    assert d.worst < 0.1 and box.half_width == pytest.approx([0.2, 0.05])
+    assert status == "undetermined" and "within their tolerances" in message and "mu_t 0…0.4" in message
+    tight = fit.FitSettings(tolerance=0.002)
+    status, message, _, box = fit.loop._verdict((("mu_t",), ("mu_n",)), st, targets, tight)
+    assert status == "converged" and box.half_width == pytest.approx([0.04, 0.05])
+    assert "within every tolerance on the linear model: mu_t 0.16…0.24" in message
 
 
 SHARDED_FIT = textwrap.dedent(
@@ -366,7 +405,7 @@ def test_secant_jacobian_measures_the_slope_of_the_seed_mean_objective() -> None
     true[:] = ridge
     skew = np.array([[0.1, 0.05], [-1.0, 0.9]])  # what the pathwise derivatives say
     hist = [at([0.5, 0.1], skew), at([0.3, 0.3], skew), at([0.25, 0.2], skew)]
-    status, message, _ = fit.loop._verdict((("mu_t",), ("mu_n",)), hist[-1], targets, settings, hist)
+    status, message, *_ = fit.loop._verdict((("mu_t",), ("mu_n",)), hist[-1], targets, settings, hist)
     assert status == "undetermined" and "cannot fix" in message
     # the pathwise Jacobian alone would have called the ridge point determined
     assert fit.loop._verdict((("mu_t",), ("mu_n",)), hist[-1], targets, settings)[0] == "converged"
@@ -391,7 +430,7 @@ def test_one_value_fit_reports_its_error_from_the_secant() -> None:
     settings = fit.FitSettings(min_step=0.05)
     secant = fit.secant_jacobian(history, fit.Targets(porosity=0.72), settings)
     assert secant is not None and 0.4 < secant[0, 0] < 0.7
-    status, message, _ = fit.loop._verdict(
+    status, message, *_ = fit.loop._verdict(
         (("mu_t",),), history[-1], fit.Targets(porosity=0.72), settings, history
     )
     assert status == "converged" and "secant Jacobian" in message
@@ -405,7 +444,8 @@ def test_two_target_fit_measures_its_jacobian_before_calling_the_point_determine
     """A linear objective over (μ_t, μ_n), met at the start: without a spanning secant the
     fit probes each value by min_step and judges from that.  A ridge (σ⁺ parallel to E),
     with pathwise derivatives that are not parallel (as on the fit scene), is called
-    "undetermined"; independent targets are "converged" with the secant's errors."""
+    "undetermined"; independent targets are "converged" with the secant's errors (with
+    tolerances tight enough that the values meeting them lie within ± fit.determined)."""
     signs_e, signs_s = np.array([-1.0, 1.0, -1.0, 1.0]), np.array([-1.0, -1.0, 1.0, 1.0])
 
     def objective(true: np.ndarray):
@@ -424,7 +464,9 @@ def test_two_target_fit_measures_its_jacobian_before_calling_the_point_determine
 
         return prepared
 
-    config, text = _config("fit.optimizer='gauss-newton'", "fit.min_step=0.05")
+    config, text = _config(
+        "fit.optimizer='gauss-newton'", "fit.min_step=0.05", "fit.tolerance=0.005", "fit.sigma_tolerance=0.05"
+    )
     start = np.array([0.36, 0.06])
     for true, status in (
         (np.array([[0.1, 0.05], [1.0, 0.5]]), "undetermined"),

@@ -37,19 +37,36 @@ def _confirming(outcome, calls: list[np.ndarray]):
 
 SLOPE = np.array([[0.20, 0.08], [0.18, 0.06], [0.12, 0.05], [0.05, 0.03]])
 OFFSET = np.array([0.70, 0.66, 0.58, 0.48])
+NAMES = ["mu_t", "mu_n"]
 
 
 def test_a_linear_curve_is_fitted_exactly_with_one_confirmation() -> None:
+    """At tolerances 0.0005 the targets pin (μ_t, μ_n) down; at 0.002 they are met over
+    μ_n ± 0.18 (the curves' rows are nearly parallel): undetermined, with the acceptable
+    region of the lattice equal to the linear model's tolerance polytope's bounding box
+    (:func:`cdjax.fit.acceptable_region`, a linear program) to two lattice spacings."""
     truth = np.array([0.4, 0.7])
 
     def linear(x: np.ndarray) -> np.ndarray:
         return OFFSET + SLOPE @ x
 
+    loose = surface.fit(_table(linear), NAMES, linear(truth), np.full(4, 0.002), _confirming(linear, []))
+    exact = fit.acceptable_region(np.zeros(4), np.full(4, 0.002), SLOPE, truth, 2.0)
+    assert loose.status == "undetermined" and "within its tolerance over mu_t 0.33…0.47" in loose.message
+    # (a thin polytope's corners fall between lattice points: two spacings of 0.01)
+    assert loose.region.low == pytest.approx(exact.low, abs=0.02)
+    assert loose.region.high == pytest.approx(exact.high, abs=0.02)
+    assert exact.half_width[1] > 0.1 > loose.determination.worst
     calls: list[np.ndarray] = []
     r = surface.fit(
-        _table(linear), ["mu_t", "mu_n"], linear(truth), np.full(4, 0.002), _confirming(linear, calls)
+        _table(linear), ["mu_t", "mu_n"], linear(truth), np.full(4, 0.0005), _confirming(linear, calls)
     )
     assert r.status == "converged", r.message
+    assert (
+        np.all(r.region.half_width <= 0.1)
+        and np.all(r.region.low <= truth)
+        and np.all(truth <= r.region.high)
+    )
     assert r.values == pytest.approx(truth, abs=1e-4)
     assert len(calls) == 1 and r.confirm_simulations == 4 * 8
     assert r.grid_simulations == 5 * 4 * 4 * 8  # nodes × loads × deposits
@@ -105,6 +122,26 @@ def test_a_ridge_of_equal_curves_is_undetermined() -> None:
     )
     assert r.status == "undetermined", r.message
     assert "mu_t" in r.message and "mu_n" in r.message
+
+
+def test_a_second_distant_answer_that_the_local_jacobian_cannot_see_is_undetermined() -> None:
+    """Outcomes that depend on μ_n through (μ_n − 1)²: (0.4, 0.5) and (0.4, 1.5) give the
+    same curve, yet at either the Jacobian is regular (rows (a_k, ∓b_k), differing
+    ratios) and the sampling error small — a curved ridge.  The acceptable region over
+    the grid's box spans both (on the interpolant, whose nodes at μ_n = 1, 2 put the mirror
+    point at 1.25): undetermined."""
+    a, b = np.array([0.2, 0.15, 0.1, 0.05]), np.array([0.02, 0.05, 0.1, 0.15])
+
+    def folded(x: np.ndarray) -> np.ndarray:
+        return OFFSET + a * x[0] + b * (x[1] - 1.0) ** 2
+
+    truth = np.array([0.4, 0.5])
+    r = surface.fit(
+        _table(folded), ["mu_t", "mu_n"], folded(truth), np.full(4, 0.002), _confirming(folded, [])
+    )
+    assert r.determination.worst < 0.1  # the local check alone would call it determined
+    assert r.region.low[1] <= 0.5 and r.region.high[1] >= 1.2
+    assert r.status == "undetermined" and "a ridge of acceptable values" in r.message, r.message
 
 
 def test_table_reads_a_sweep_of_the_free_values_times_the_load_points() -> None:

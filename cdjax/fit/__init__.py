@@ -44,7 +44,12 @@ targets but are not pinned down by them within the objective's sampling error
 (``fit.determined``, :func:`determination`, with the secant Jacobian of the evaluated
 points — where they do not span the free values yet, each value is first probed by
 ``fit.min_step``) end "undetermined": the fit names the ridge direction instead of
-returning one point of it as the answer.
+returning one point of it as the answer.  So do values met within the targets'
+tolerances over more than ± ``fit.determined`` on the linear model at the fitted point
+(:func:`acceptable_region`: the answers as acceptable as the fitted one).  Both checks
+are local; a ridge that curves away from the fitted point is seen only by a grid: the
+surrogate's verdict (:func:`cdjax.fit.surface.region`) and, measured on four hidden
+truths, ``experiments/calibration.py``.
 
 **Modules.** :mod:`~cdjax.fit.settings` (the ``[fit]`` parameters and the targets),
 :mod:`~cdjax.fit.objective` (the compiled simulation), :mod:`~cdjax.fit.residuals` (what
@@ -62,7 +67,15 @@ from __future__ import annotations
 from cdjax.fit.baselines import bisection, minimize, verify
 from cdjax.fit.loop import fit
 from cdjax.fit.objective import Scenes, build_batch, evaluator, prepared
-from cdjax.fit.residuals import Determination, Step, determination, sampling_error, secant_jacobian
+from cdjax.fit.residuals import (
+    Determination,
+    Region,
+    Step,
+    acceptable_region,
+    determination,
+    sampling_error,
+    secant_jacobian,
+)
 from cdjax.fit.results import FitResult, StoredFit, read, read_steps, save
 from cdjax.fit.settings import FitConfig, FitSettings, Optimizer, SeedAverage, Targets, parse_free
 from cdjax.fit.steps import gauss_newton, safeguarded_newton
@@ -73,11 +86,13 @@ __all__ = [
     "FitResult",
     "FitSettings",
     "Optimizer",
+    "Region",
     "Scenes",
     "SeedAverage",
     "Step",
     "StoredFit",
     "Targets",
+    "acceptable_region",
     "bisection",
     "build_batch",
     "determination",

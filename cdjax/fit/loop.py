@@ -13,7 +13,9 @@ import numpy as np
 from cdjax.fit import objective
 from cdjax.fit.residuals import (
     Determination,
+    Region,
     Step,
+    acceptable_region,
     determination,
     loss,
     met,
@@ -167,7 +169,7 @@ def conclude(result: FitResult, evaluated: Callable[[np.ndarray], Step], setting
     needs = len(result.groups) > 1 or not pathwise
     if needs and secant_jacobian(result.steps, result.targets, settings) is None:
         result.steps[-1:-1] = _jacobian_probes(evaluated, step.values, settings)
-    result.status, result.message, result.determination = _verdict(
+    result.status, result.message, result.determination, result.region = _verdict(
         result.groups, step, result.targets, settings, result.steps
     )
 
@@ -238,19 +240,27 @@ def _verdict(
     targets: Targets,
     settings: FitSettings,
     history: Sequence[Step] = (),
-) -> tuple[str, str, Determination]:
-    """Status, message and determination of a step that meets its targets: "converged",
-    or with several free values "undetermined" when the targets leave a direction of them
-    free within the objective's sampling error (:func:`determination`, with the secant
-    Jacobian of ``history`` where the evaluated points span the free values, else the
-    pathwise one)."""
+) -> tuple[str, str, Determination, Region | None]:
+    """Status, message, determination and acceptable region of a step that meets its
+    targets: "converged", or with several free values "undetermined" when the targets
+    leave a direction of them free within the objective's sampling error
+    (:func:`determination`, with the secant Jacobian of ``history`` where the evaluated
+    points span the free values, else the pathwise one) or when, on the linear model
+    through that Jacobian, every target is met within its tolerance over more than
+    ± ``fit.determined`` of a value (:func:`acceptable_region`: a ridge of acceptable
+    answers).  Both are local: a ridge that curves away from the fitted point is seen
+    only by a grid (:func:`cdjax.fit.surface.region`)."""
     secant = secant_jacobian(history, targets, settings)
     d = determination(step, targets, secant)
+    r = residuals(step, targets, settings)
+    jac = r.jacobian if secant is None else secant
+    box = acceptable_region(r.residual, r.tolerance, jac, step.values, settings.upper)
     source = " (secant Jacobian)" if secant is not None else " (pathwise Jacobian)"
     names = [",".join(g) for g in groups]
     fitted = ", ".join(f"{n} = {v:.4f}" for n, v in zip(names, step.values, strict=True))
     met_ = outcome_text(step, targets)
     along = ", ".join(f"{c:+.2f} {n}" for c, n in zip(d.direction, names, strict=True))
+    acceptable = "" if box is None else f"; within every tolerance on the linear model: {box.text(names)}"
     if len(groups) > 1 and d.reason in ("fewer targets than free values", "singular"):
         return (
             "undetermined",
@@ -260,6 +270,7 @@ def _verdict(
                 "add a target that separates them (--target-sigma-plus)"
             ),
             d,
+            box,
         )
     if len(groups) > 1 and d.reason == "" and d.worst > settings.determined:
         return (
@@ -268,17 +279,31 @@ def _verdict(
                 f"targets met ({met_}), but they do not determine {names}: along the direction "
                 f"({along}) the objective's sampling error allows ±{d.worst:.2g}{source} (fit.determined = "
                 f"{settings.determined}); the fitted point is one of a ridge of equally good "
-                "values: average more deposits (fit.seeds) or add a target that separates them"
+                f"values: average more deposits (fit.seeds) or add a target that separates them{acceptable}"
             ),
             d,
+            box,
+        )
+    if len(groups) > 1 and box is not None and np.max(box.half_width) > settings.determined:
+        return (
+            "undetermined",
+            (
+                f"targets met ({met_}) at {fitted}, but within their tolerances they do not determine "
+                f"{names}: on the linear model{source} every target is met over {box.text(names)} "
+                f"(±{np.max(box.half_width):.2g} > fit.determined = {settings.determined}): tighten the "
+                "tolerances, tie the values, fix one, or add a target that separates them"
+            ),
+            d,
+            box,
         )
     if d.reason == "":
         values = ", ".join(
             f"{n} = {v:.4f} ± {e:.2g}" for n, v, e in zip(names, step.values, d.sem, strict=True)
         )
-        return "converged", f"target met: {met_}; fitted {values} (sampling error{source})", d
+        message = f"target met: {met_}; fitted {values} (sampling error{source}){acceptable}"
+        return "converged", message, d, box
     why = "with fewer than 2 deposits" if d.reason == "unknown" else "without a usable derivative"
-    return "converged", f"target met: {met_}; fitted {fitted} (sampling error unknown: {why})", d
+    return "converged", f"target met: {met_}; fitted {fitted} (sampling error unknown: {why})", d, box
 
 
 __all__ = ["conclude", "evaluation", "fit"]

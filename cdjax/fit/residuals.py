@@ -8,6 +8,7 @@ import dataclasses
 from collections.abc import Sequence
 
 import numpy as np
+from scipy import optimize
 
 from cdjax.fit.settings import FitSettings, Targets
 from cdjax.statistics import mean_sem
@@ -205,14 +206,82 @@ def determination(step: Step, targets: Targets, jacobian: np.ndarray | None = No
     return sampling_error(r.per_seed, r.jacobian if jacobian is None else jacobian)
 
 
+@dataclasses.dataclass(frozen=True)
+class Region:
+    """The free values that meet every target within its tolerance — the answers as
+    acceptable as the fitted one: the bounding box ``low``, ``high`` (G,) of them.  Where
+    the targets leave a ridge it is long along the ridge.  From a grid surrogate over its
+    whole box (:func:`cdjax.fit.surface.region`: a curved ridge too) or from the linear
+    model at the fitted point (:func:`acceptable_region`)."""
+
+    low: np.ndarray
+    high: np.ndarray
+
+    @property
+    def half_width(self) -> np.ndarray:
+        """(G,) half the box's extent along each value."""
+        return 0.5 * (np.asarray(self.high) - np.asarray(self.low))
+
+    def text(self, names: Sequence[str]) -> str:
+        """ "mu_t 0.22…0.44, mu_n 0.15…2" for messages."""
+        return ", ".join(
+            f"{n} {lo:.3g}…{hi:.3g}" for n, lo, hi in zip(names, self.low, self.high, strict=True)
+        )
+
+
+def acceptable_region(
+    residual: np.ndarray, tolerance: np.ndarray, jacobian: np.ndarray, values: np.ndarray, upper: float
+) -> Region | None:
+    """The :class:`Region` of the linear model r + J (θ − θ̂) at the fitted values θ̂
+    (``values`` (G,), ``residual``, ``tolerance`` (T,), ``jacobian`` (T, G)): the θ in
+    [0, ``upper``]^G with every |r + J (θ − θ̂)| ≤ tolerance, each bound a linear program
+    (scipy's HiGHS); None where the model meets no target set (a non-finite Jacobian).
+    A linearisation: it follows a straight ridge to the box's edge, not a curved one."""
+    jac = np.asarray(jacobian, np.float64)
+    values = np.asarray(values, np.float64)
+    if not np.all(np.isfinite(jac)):
+        return None
+    a_ub = np.vstack([jac, -jac])
+    b_ub = np.concatenate([tolerance - residual + jac @ values, tolerance + residual - jac @ values])
+    bounds = [(0.0, upper)] * len(values)
+    low, high = np.empty_like(values), np.empty_like(values)
+    for g in range(len(values)):
+        for sign, out in ((1.0, low), (-1.0, high)):
+            cost = np.zeros_like(values)
+            cost[g] = sign
+            solved = optimize.linprog(cost, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs")
+            if not solved.success:
+                return None
+            out[g] = solved.x[g]
+    return Region(low, high)
+
+
+def mean_covariance(per_seed: np.ndarray) -> np.ndarray | None:
+    """(T, T) covariance of the seed means of T outcomes from their values on S deposits
+    (``per_seed`` (T, S)): the deposits' covariance over S.  With as many outcomes as
+    deposits or more (T ≥ S) the T × T covariance cannot be estimated (rank ≤ S − 1: its
+    inverse would call unobserved directions exact), so only its diagonal is kept (the
+    outcomes' correlation left out).  None with fewer than 2 deposits or no spread."""
+    per_seed = np.atleast_2d(np.asarray(per_seed, np.float64))
+    t, n = per_seed.shape
+    if n < 2:
+        return None
+    sigma = np.atleast_2d(np.cov(per_seed)) / n
+    if t >= n:
+        sigma = np.diag(np.diag(sigma))
+    if not np.all(np.isfinite(sigma)) or np.any(np.diag(sigma) <= 0):
+        return None
+    return sigma
+
+
 def sampling_error(per_seed: np.ndarray, jacobian: np.ndarray) -> Determination:
     """How well T targets pin G free values down: the covariance Σ of the mean targets
     over the S deposits (``per_seed`` (T, S)) mapped through the Jacobian J (T, G),
     C = J⁻¹ Σ J⁻ᵀ (as many targets as values; (Jᵀ Σ⁻¹ J)⁻¹ with more).  Values along a
     direction in which the targets hardly change (a ridge of equal targets) get a large
-    error.  With as many targets as deposits or more (T ≥ S) the T × T covariance cannot be
-    estimated (rank ≤ S − 1: its inverse would call unobserved directions exact), so only
-    its diagonal is used (the targets' correlation left out)."""
+    error (:func:`mean_covariance`: its diagonal only with as many targets as deposits or
+    more).  A linearisation at one point: a ridge that curves away from the Jacobian's
+    weakest direction is not seen (:func:`cdjax.fit.surface.region` follows it over a grid)."""
     jac = np.asarray(jacobian, np.float64)
     t, g = jac.shape
     ok = np.all(np.isfinite(jac))
@@ -222,11 +291,8 @@ def sampling_error(per_seed: np.ndarray, jacobian: np.ndarray) -> Determination:
         return Determination(np.full(g, np.inf), direction, float("inf"), "fewer targets than free values")
     if not ok or sv[-1] <= 1e-12 * sv[0] or sv[0] == 0:
         return Determination(np.full(g, np.inf), direction, float("inf"), "singular")
-    n = per_seed.shape[1]
-    sigma = np.atleast_2d(np.cov(per_seed)) / n if n > 1 else np.full((t, t), np.nan)
-    if t >= n:
-        sigma = np.diag(np.diag(sigma))
-    if not np.all(np.isfinite(sigma)) or np.any(np.diag(sigma) <= 0):
+    sigma = mean_covariance(per_seed)
+    if sigma is None:
         return Determination(np.full(g, np.nan), direction, float("nan"), "unknown")
     if t == g:  # C = J⁻¹ Σ J⁻ᵀ (Σ may be singular: perfectly correlated targets)
         inverse = np.linalg.inv(jac)
@@ -239,10 +305,13 @@ def sampling_error(per_seed: np.ndarray, jacobian: np.ndarray) -> Determination:
 
 __all__ = [
     "Determination",
+    "Region",
     "Residuals",
     "Step",
+    "acceptable_region",
     "determination",
     "loss",
+    "mean_covariance",
     "met",
     "outcome_text",
     "residuals",

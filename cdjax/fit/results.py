@@ -10,7 +10,7 @@ import numpy as np
 
 from cdjax import io
 from cdjax.errors import FileFormatError
-from cdjax.fit.residuals import Determination, Step
+from cdjax.fit.residuals import Determination, Region, Step
 from cdjax.fit.settings import FitConfig, Targets
 from cdjax.io.common import decoded
 
@@ -27,6 +27,9 @@ class FitResult:
     message: str = ""
     #: the free values' sampling error behind a "converged" or "undetermined" verdict
     determination: Determination | None = None
+    #: the free values that meet every target within its tolerance, on the linear model at
+    #: the fitted point (:func:`cdjax.fit.acceptable_region`), behind the same verdicts
+    region: Region | None = None
     #: the free values the fit started from (G,)
     start: np.ndarray | None = None
 
@@ -67,6 +70,8 @@ def save(path: str | Path, config: FitConfig, config_text: str, result: FitResul
     }
     if result.determination is not None:
         attrs["fitted_sem"] = result.determination.sem
+    if result.region is not None:
+        attrs["acceptable_low"], attrs["acceptable_high"] = result.region.low, result.region.high
     if result.start is not None:
         attrs["start"] = np.asarray(result.start, np.float64)
     datasets = {

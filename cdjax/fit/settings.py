@@ -85,7 +85,8 @@ class FitSettings:
         "-",
         "largest standard error of several fitted values along their worst-determined direction "
         "(the objective's sampling error through the Jacobian, in units of the free values: "
-        "dimensionless for the friction thresholds) with which they count as determined",
+        "dimensionless for the friction thresholds), and largest half-width of the values that meet "
+        "every target within its tolerance, with which they count as determined",
         interval=POSITIVE,
     ).field()
 

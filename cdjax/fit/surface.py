@@ -21,8 +21,11 @@ surrogate's best point misses a target by more than twice its tolerance (judged 
 first confirmation: the interpolant alone can be off by a tolerance) the targets are
 "unreachable" within the grid's box (the message names the missed ones).
 A converged point also carries :func:`cdjax.fit.determination` with the interpolant's
-Jacobian and the confirmation's per-deposit values: whether the targets determine the
-values (``"undetermined"`` and the ridge direction otherwise, as the gradient fit says).
+Jacobian and the confirmation's per-deposit values, and the :class:`Region` of values that
+meet every target within its tolerance over the whole box (the surrogate bias-corrected at
+the fitted point): whether the targets determine the values (``"undetermined"`` otherwise,
+naming the ridge's direction or the region's extent — a curved ridge the local Jacobian
+does not see).
 
 One grid serves every target curve on the same load points (the grid's cost, G^d nodes ×
 P loads × S deposits, is paid once); its resolution bounds the first interpolation's
@@ -39,7 +42,7 @@ import numpy as np
 from scipy import interpolate, optimize
 
 from cdjax.errors import InputError
-from cdjax.fit.residuals import Determination, sampling_error
+from cdjax.fit.residuals import Determination, Region, sampling_error
 from cdjax.fit.settings import Targets
 from cdjax.report import SweepData
 
@@ -127,10 +130,34 @@ class SurfaceResult:
     confirm_simulations: int = 0
     confirmed: list[tuple[np.ndarray, np.ndarray]] = dataclasses.field(default_factory=list)
     determination: Determination | None = None
+    region: Region | None = None
 
     @property
     def simulations(self) -> int:
         return self.grid_simulations + self.confirm_simulations
+
+
+def region(
+    f: Callable[[np.ndarray], np.ndarray],
+    axes: tuple[np.ndarray, ...],
+    target: np.ndarray,
+    tolerance: np.ndarray,
+    bias: np.ndarray | None = None,
+    lattice: np.ndarray | None = None,
+) -> Region | None:
+    """The :class:`~cdjax.fit.residuals.Region` where the surrogate ``f``
+    (:func:`interpolant`) + ``bias`` (T,) meets every ``target`` (T,) within its
+    ``tolerance`` (T,): the bounding box of those points of ``lattice`` (default
+    :func:`_lattice` of ``axes``, the box's resolution); None where none does.
+
+    Tolerances, not the sampling error, bound it: between the nodes of a coarse grid the
+    multilinear interpolant is off by more than the objective's sampling error (by a
+    fraction of a tolerance, which the confirmations correct at the fitted point only), so
+    a statistical region on it would measure interpolation error."""
+    points = _lattice(axes) if lattice is None else lattice
+    residual = f(points) + (0.0 if bias is None else bias) - np.asarray(target, float)
+    inside = points[np.all(np.abs(residual) <= np.asarray(tolerance, float), axis=-1)]
+    return None if len(inside) == 0 else Region(inside.min(axis=0), inside.max(axis=0))
 
 
 def interpolant(grid: Table) -> Callable[[np.ndarray], np.ndarray]:
@@ -222,9 +249,9 @@ def fit(
         result.confirmed.append((theta.copy(), per_seed))
         mean = per_seed.mean(axis=1)
         if np.all(np.abs(mean - target) <= tolerance):
-            result.status, result.message = _verdict(
-                f, grid, names, theta, per_seed, target, determined, result
-            )
+            bias = mean - f(theta[None])[0]  # (the surrogate through the confirmed point)
+            result.region = region(f, grid.axes, target, tolerance, bias, lattice)
+            result.status, result.message = _verdict(f, grid, names, theta, per_seed, determined, result)
             return result
         bias = mean - f(theta[None])[0]
     result.message = (
@@ -255,25 +282,38 @@ def _verdict(
     names: Sequence[str],
     theta: np.ndarray,
     per_seed: np.ndarray,
-    target: np.ndarray,
     determined: float,
     result: SurfaceResult,
 ) -> tuple[str, str]:
     """Converged or undetermined: the confirmation's scatter through the interpolant's
-    Jacobian (differences over half the smallest grid cell, one-sided at the box's edge)."""
+    Jacobian (differences over half the smallest grid cell, one-sided at the box's edge),
+    and over the whole box the :class:`Region` of values that meet every target within its
+    tolerance (``result.region``): with several free values, a worst direction or a region
+    wider than ± ``determined`` leaves them undetermined."""
     g = len(theta)
     d = sampling_error(per_seed, jacobian(f, grid.axes, theta))
     result.determination = d
     if d.reason == "unknown":  # fewer than 2 deposits, or no scatter: the error is not known
         return "converged", f"targets met at {_named(names, theta)} (sampling error unknown: {d.reason})"
     fitted = ", ".join(f"{n} = {v:.4f} ± {e:.2g}" for n, v, e in zip(names, theta, d.sem, strict=True))
+    where = f"targets met at {_named(names, theta)}, but they do not determine {list(names)}"
+    box = result.region
+    acceptable = "" if box is None else f"; every target is met within its tolerance over {box.text(names)}"
     if g > 1 and (d.reason or d.worst > determined):
         along = ", ".join(f"{c:+.2f} {n}" for c, n in zip(d.direction, names, strict=True))
         return "undetermined", (
-            f"targets met at {_named(names, theta)}, but they do not determine {list(names)}: along "
-            f"({along}) the sampling error allows ±{d.worst:.2g} (interpolant's Jacobian)"
+            f"{where}: along ({along}) the sampling error allows ±{d.worst:.2g} (interpolant's "
+            f"Jacobian){acceptable}"
         )
-    return "converged", f"targets met, confirmed on {per_seed.shape[1]} deposits: {fitted} (sampling error)"
+    if g > 1 and box is not None and np.any(box.half_width > determined):
+        return "undetermined", (
+            f"{where}: the surrogate meets every target within its tolerance over {box.text(names)} "
+            f"(±{np.max(box.half_width):.2g}: a ridge of acceptable values; the Jacobian at the fitted "
+            f"point sees ±{d.worst:.2g}): tie the values, fix one, or add a target that separates them"
+        )
+    return "converged", (
+        f"targets met, confirmed on {per_seed.shape[1]} deposits: {fitted} (sampling error){acceptable}"
+    )
 
 
 def _named(names: Sequence[str], values: np.ndarray) -> str:
@@ -291,4 +331,4 @@ def _misses(residual: np.ndarray, tolerance: np.ndarray) -> str:
     )
 
 
-__all__ = ["LATTICE", "SurfaceResult", "Table", "fit", "interpolant", "jacobian", "table"]
+__all__ = ["LATTICE", "SurfaceResult", "Table", "fit", "interpolant", "jacobian", "region", "table"]
