@@ -119,17 +119,20 @@ def test_each_load_point_runs_the_same_deposits_at_its_own_load() -> None:
 def test_curve_fit_of_two_values_finds_the_values_that_made_it(monkeypatch: pytest.MonkeyPatch) -> None:
     """Porosities at 4 loads, linear in (μ_t, μ_n) with load-dependent slopes (rolling
     matters more at low load): Gauss–Newton meets the targets at the truth, and the
-    verdict's errors are the deposits' scatter through the slopes (overdetermined)."""
+    verdict's errors are the deposits' scatter through the slopes (overdetermined).  The
+    rows are nearly parallel: a tolerance of 0.002 would accept μ_n ± 0.19
+    (undetermined); 0.0005 pins both within ± 0.1 (the acceptable region, which holds the truth)."""
     offset = np.array([0.70, 0.66, 0.58, 0.48])
     slope = np.array([[0.20, 0.08], [0.18, 0.06], [0.12, 0.05], [0.05, 0.03]])
     truth = np.array([0.4, 0.7])
     calls: list[np.ndarray] = []
     monkeypatch.setattr(fit.objective, "prepared", counting(linear_curve(offset, slope), calls))
-    config, _ = _config("fit.optimizer='gauss-newton'", "fit.tolerance=0.002")
+    config, _ = _config("fit.optimizer='gauss-newton'", "fit.tolerance=0.0005")
     targets = fit.Targets(porosity=offset + slope @ truth, loads=LOADS)
     r = fit.fit(config, (("mu_t",), ("mu_n",)), targets, start=np.array([1.0, 0.1]))
     assert r.status == "converged", r.message
     assert np.array(list(r.fitted.values())) == pytest.approx(truth, abs=0.02)
+    assert np.all(r.region.half_width <= 0.1) and np.all((r.region.low <= truth) & (truth <= r.region.high))
     # the weighted least-squares covariance of 4 targets over 2 values, SEM 0.003/√4·…
     sigma = np.cov(NOISE[:4]) / 8
     expected = np.sqrt(np.diag(np.linalg.pinv(slope.T @ np.linalg.pinv(sigma) @ slope)))
@@ -184,7 +187,7 @@ def test_secant_fit_carries_no_tangents(monkeypatch: pytest.MonkeyPatch) -> None
     truth = np.array([0.4, 0.7])
     seen: list[bool] = []
     monkeypatch.setattr(fit.objective, "prepared", linear_curve(offset, slope, seen))
-    config, _ = _config("fit.optimizer='secant'", "fit.tolerance=0.002")
+    config, _ = _config("fit.optimizer='secant'", "fit.tolerance=0.0005")
     targets = fit.Targets(porosity=offset + slope @ truth, loads=LOADS)
     r = fit.fit(config, (("mu_t",), ("mu_n",)), targets, start=np.array([1.0, 0.1]))
     assert seen == [False]
