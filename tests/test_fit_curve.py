@@ -159,6 +159,61 @@ def test_a_curve_the_law_cannot_pass_through_is_unreachable_at_its_least_squares
     assert "least-squares best fit" in r.message and "porosity@0 off by" in r.message
 
 
+def test_a_fit_of_two_values_stopped_at_a_bound_is_unreachable_only_where_the_box_cannot_help(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Porosities increasing in (μ_t, μ_n): targets 0.05 below E(0, 0) at every load are
+    out of reach — the bounded Gauss–Newton steps walk to (0, 0), where every missed
+    target lies below its outcome and moving either value inwards raises every outcome.
+    Targets on both sides of the outcomes at the bound (two below, two above): the local
+    model's best point within the box is at the bound, which says nothing of the rest of
+    the box — "not converged", pointing at the surrogate."""
+    offset = np.array([0.70, 0.66, 0.58, 0.48])
+    slope = np.array([[0.20, 0.08], [0.18, 0.06], [0.12, 0.05], [0.05, 0.03]])
+    monkeypatch.setattr(fit.objective, "prepared", linear_curve(offset, slope))
+    config, _ = _config("fit.optimizer='secant'")
+    start = np.array([0.5, 0.5])
+    below = fit.fit(
+        config, (("mu_t",), ("mu_n",)), fit.Targets(porosity=offset - 0.05, loads=LOADS), start=start
+    )
+    assert below.status == "unreachable", below.message
+    assert below.fitted == pytest.approx({"mu_t": 0.0, "mu_n": 0.0}) and below.steps[-1].kind == "bound"
+    assert "every target beyond it" in below.message
+    mixed = offset + np.array([-0.05, -0.05, 0.03, 0.03])
+    r = fit.fit(config, (("mu_t",), ("mu_n",)), fit.Targets(porosity=mixed, loads=LOADS), start=start)
+    assert r.status == "not converged" and r.steps[-1].kind == "bound", r.message
+    assert "start elsewhere, or fit on a grid" in r.message
+
+
+def test_gauss_newton_steps_are_the_bounded_least_squares_step() -> None:
+    """At (0.5, 0.5), |δ| ≤ max_step = 0.3: the step minimises the tolerance-weighted
+    residual over the box of allowed steps (checked against a fine lattice of it), where
+    clipping the unbounded −J⁺r (here (−0.96, +1.44) → (−0.3, +0.3)) does not."""
+    slope = np.array([[0.20, 0.08], [0.18, 0.06], [0.12, 0.05], [0.05, 0.03]])
+    values = np.array([0.5, 0.5])
+    settings = fit.FitSettings(max_step=0.3)
+    target = 0.7 + slope @ np.array([-0.46, 1.94])
+    step = fit.Step(
+        values=values,
+        porosity=(0.7 + slope @ values)[:, None] + NOISE[:4],
+        sigma_zz_plus=np.full((4, 8), 1.4),
+        gradient_porosity=slope,
+        gradient_sigma=np.zeros_like(slope),
+        loss=0.0,
+        wall_s=0.0,
+    )
+    targets = fit.Targets(porosity=target, loads=LOADS)
+    delta = fit.gauss_newton(step, targets, settings)
+
+    def cost(d: np.ndarray) -> np.ndarray:
+        return np.sum((0.7 + (values + d) @ slope.T - target) ** 2, axis=-1)
+
+    lattice = np.stack(np.meshgrid(*[np.linspace(-0.3, 0.3, 601)] * 2, indexing="ij"), -1).reshape(-1, 2)
+    best = lattice[np.argmin(cost(lattice))]
+    assert delta == pytest.approx(best, abs=2e-3)
+    assert cost(delta[None])[0] < cost(np.array([[-0.3, 0.3]]))[0]
+
+
 def test_a_reachable_curve_is_met_where_its_least_squares_point_misses(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

@@ -25,7 +25,8 @@ projection after each step.  The loss is Σ_k ((Ē_k − E*_k)/tol_k)² [+ Σ_k 
 σ⁺*_k)/tol_σ)²].
 
 **Step.** optax's ``adam`` (default) or a Gauss–Newton step (``fit.optimizer =
-"gauss-newton"``, capped at ``fit.max_step``) from the Jacobian — the secant one through
+"gauss-newton"``: the least-squares step within ± ``fit.max_step`` and the range
+[0, ``fit.upper``], a bounded linear least-squares problem) from the Jacobian — the secant one through
 the evaluated points once they span the free values (:func:`secant_jacobian`), the
 pathwise one before; for one free value and one porosity target it is safeguarded:
 :func:`safeguarded_newton`.  ``fit.optimizer = "secant"`` is the same Gauss–Newton
@@ -34,7 +35,10 @@ plain simulation.
 
 **Stop.** A fit stops when every target is met within its tolerance ("converged"), when
 a parameter sits on a bound and the step points outwards (confirmed by a secant for one
-free value, twice in a row for several; "unreachable", with the porosity at the bound),
+free value; "unreachable", with the porosity at the bound), when with several free values
+the bounded step is nil at a bound ("bound": "unreachable" where every missed target lies
+beyond the box for outcomes monotone in each value, else "not converged": the local model
+cannot see the rest of the box),
 when the secant step is shorter than ``fit.min_step / 2`` and no point of the secant plane
 within ``fit.max_step`` meets every target (several targets the law cannot meet together:
 "unreachable" at their least-squares point; where such a point exists and the

@@ -73,9 +73,13 @@ def fit(
         at_bound = ((values <= 0.0) & (proposal < 0.0)) | (
             (values >= settings.upper) & (proposal > settings.upper)
         )
-        outward = outward + 1 if np.any(at_bound) else 0
+        outward = outward + 1 if np.any(at_bound) else 0  # (adam: the Gauss–Newton steps stay inside)
+        if step.kind == "bound":
+            at_bound = (values <= 0.0) | (values >= settings.upper)
         if step.kind in STOPS or outward >= 2:
             result.status, result.message = "unreachable", _unreachable(result, at_bound, settings)
+            if step.kind not in STOPS[:3] and len(groups) > 1 and not _beyond_bounds(result, settings):
+                result.status, result.message = "not converged", _stuck(result, at_bound, settings)
             break
         values = np.clip(proposal, 0.0, settings.upper)
         if on_step is not None:
@@ -231,6 +235,43 @@ def _unreachable(result: FitResult, at_bound: np.ndarray, settings: FitSettings)
         f"cannot reach the target: {which} at its bound {values[at_bound].tolist()} gives "
         f"{outcome_text(step, targets)} and the gradient still points out "
         f"of the range [0, {settings.upper}]"
+        + (" (every target beyond it, the outcomes monotone in each value)" if len(groups) > 1 else "")
+    )
+
+
+def _beyond_bounds(result: FitResult, settings: FitSettings) -> bool:
+    """Whether the targets provably lie beyond the range [0, upper]^G at the last step
+    of a fit of several values stopped at a bound, for outcomes monotone in each value (as
+    the porosity in the friction thresholds): every value at a bound, every missed target
+    on the same side of its outcome, and moving each value inwards takes every missed
+    outcome further away (by the secant Jacobian's signs, else the pathwise one's) — then
+    no point of the box comes closer.  Otherwise the local model's best point at the bound
+    says nothing of the box: the targets may be met elsewhere in it."""
+    step = result.steps[-1]
+    r = residuals(step, result.targets, settings)
+    secant = secant_jacobian(result.steps, result.targets, settings)
+    jac = r.jacobian if secant is None else secant
+    missed = np.abs(r.residual) > r.tolerance
+    side = np.sign(r.residual[missed])
+    inward = np.where(step.values <= 0.0, 1.0, np.where(step.values >= settings.upper, -1.0, 0.0))
+    if not (len(side) and np.all(side == side[0]) and np.all(inward != 0) and np.all(np.isfinite(jac))):
+        return False
+    return bool(np.all(np.sign(jac[missed] * inward) == side[0]))  # inwards: each missed r grows
+
+
+def _stuck(result: FitResult, at_bound: np.ndarray, settings: FitSettings) -> str:
+    """The message of a fit of several values stopped at a bound without proof that the
+    targets are out of reach (:func:`_beyond_bounds`)."""
+    step = result.steps[-1]
+    r = residuals(step, result.targets, settings)
+    which = [",".join(g) for g, b in zip(result.groups, at_bound, strict=True) if b]
+    above, below = int(np.sum(r.residual < 0)), int(np.sum(r.residual > 0))
+    return (
+        f"stopped at the bound of {which} ({step.values[at_bound].tolist()}): the local linear model's "
+        f"best point within [0, {settings.upper}] is here; {outcome_text(step, result.targets)}, with "
+        f"{above} target(s) above and {below} below the outcomes — a local model cannot tell whether "
+        "the targets are met elsewhere in the box: start elsewhere, or fit on a grid "
+        "(cdjax.fit.surface), which sees all of it"
     )
 
 

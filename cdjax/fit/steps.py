@@ -35,7 +35,7 @@ class StepRule(NamedTuple):
 
 
 #: Kinds of step with which a rule says the target cannot be reached (the fit ends).
-STOPS = ("unreachable", "saturated", "least squares")
+STOPS = ("unreachable", "saturated", "least squares", "bound")
 
 
 def _no_state(values: np.ndarray, settings: FitSettings) -> None:
@@ -59,17 +59,31 @@ def _adam_update(
 ADAM = StepRule(_adam_init, _adam_update)
 
 
+def step_bounds(values: np.ndarray, settings: FitSettings) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) (G,) of a step δ from ``values``: |δ_j| ≤ ``fit.max_step`` and
+    values + δ within [0, ``fit.upper``]."""
+    return np.maximum(-settings.max_step, -values), np.minimum(settings.max_step, settings.upper - values)
+
+
 def gauss_newton(
     step: Step, targets: Targets, settings: FitSettings, jacobian: np.ndarray | None = None
 ) -> np.ndarray:
-    """Least-squares step −J⁺r on the residuals in units of their tolerances, each
-    parameter capped; J is ``jacobian`` (e.g. :func:`secant_jacobian`) or the step's
-    seed-combined pathwise derivative."""
+    """The Gauss–Newton step: the least-squares δ of r + J δ in units of the tolerances,
+    within :func:`step_bounds` (a bounded linear least-squares problem, scipy's BVLS: at a
+    bound the other values still take their best step, which a clipped −J⁺r would not);
+    J is ``jacobian`` (e.g. :func:`secant_jacobian`) or the step's seed-combined pathwise
+    derivative."""
     r = residuals(step, targets, settings)
     jac = r.jacobian if jacobian is None else jacobian
-    scale = r.tolerance[:, None]
-    delta = -np.linalg.lstsq(jac / scale, r.residual / r.tolerance, rcond=None)[0]
-    return np.clip(delta, -settings.max_step, settings.max_step)
+    low, high = step_bounds(step.values, settings)
+    a, b = jac / r.tolerance[:, None], -r.residual / r.tolerance
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        return np.zeros_like(step.values)
+    free = high > low  # (a value pinned at both ends of its range: no step)
+    delta = np.zeros_like(step.values)
+    if np.any(free):
+        delta[free] = optimize.lsq_linear(a[:, free], b, bounds=(low[free], high[free]), method="bvls").x
+    return delta
 
 
 def _gauss_newton_update(
@@ -78,27 +92,36 @@ def _gauss_newton_update(
     step = history[-1]
     secant = secant_jacobian(history, targets, settings)
     delta = gauss_newton(step, targets, settings, secant)
+    short = np.all(np.abs(delta) < 0.5 * settings.min_step)
     if secant is not None:
         r = residuals(step, targets, settings)
         if np.any(np.abs(r.residual + secant @ delta) > r.tolerance):
             # the plane's least-squares point misses a target: a point of the plane that
-            # meets every one (if one is within max_step) is the better step
-            minimax, worst = minimax_step(r.residual, r.tolerance, secant, settings.max_step)
+            # meets every one (if one is within the step's bounds) is the better step
+            low, high = step_bounds(step.values, settings)
+            minimax, worst = minimax_step(r.residual, r.tolerance, secant, low, high)
             if worst <= 1.0:
                 return minimax, state, "secant minimax"
-            if np.all(np.abs(delta) < 0.5 * settings.min_step):
+            if short and not _at_bound(step.values, settings):
                 # no point of the plane meets them all and its least-squares point is
                 # here, closer than the objective resolves: no step can do better
                 return np.zeros_like(delta), state, "least squares"
+    if short and _at_bound(step.values, settings):
+        # the local model's best point within the range is here, at its bound
+        return np.zeros_like(delta), state, "bound"
     return delta, state, "gauss-newton" if secant is None else "secant gauss-newton"
 
 
+def _at_bound(values: np.ndarray, settings: FitSettings) -> bool:
+    return bool(np.any((values <= 0.0) | (values >= settings.upper)))
+
+
 def minimax_step(
-    residual: np.ndarray, tolerance: np.ndarray, jacobian: np.ndarray, cap: float
+    residual: np.ndarray, tolerance: np.ndarray, jacobian: np.ndarray, low: np.ndarray, high: np.ndarray
 ) -> tuple[np.ndarray, float]:
-    """The step δ (|δ_j| ≤ ``cap``) that minimises the largest residual in units of its
-    tolerance on the linear model r + J δ, and that largest value (≤ 1: every target met
-    on the model) — a linear program (scipy's HiGHS)."""
+    """The step δ (``low`` ≤ δ ≤ ``high``, :func:`step_bounds`) that minimises the largest
+    residual in units of its tolerance on the linear model r + J δ, and that largest value
+    (≤ 1: every target met on the model) — a linear program (scipy's HiGHS)."""
     t, g = jacobian.shape
     scaled, jac = residual / tolerance, jacobian / tolerance[:, None]
     ones = np.ones((t, 1))
@@ -106,7 +129,7 @@ def minimax_step(
     b_ub = np.concatenate([-scaled, scaled])
     cost = np.zeros(g + 1)
     cost[-1] = 1.0
-    bounds = [(-cap, cap)] * g + [(0.0, None)]
+    bounds = [(float(lo), float(hi)) for lo, hi in zip(low, high, strict=True)] + [(0.0, None)]
     solved = optimize.linprog(cost, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs")
     if not solved.success:
         return np.zeros(g), float("inf")
