@@ -105,46 +105,91 @@ def table(rows: list[dict]) -> str:
 
 
 def figure(out: Path, stages: Path, rows: list[dict]) -> None:
+    """calibration.png: per truth, (top) each verified answer's curve minus the target with
+    the ±tolerance band, (bottom) the (μ_t, μ_n) plane — the region whose interpolated
+    porosity curve meets the truth's within the tolerance (grey), the truth (star), each
+    method's evaluated points and its answer; right: simulations per fit."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from figures import save_figure
 
+    from cdjax.fit import surface
+
     truths = read_json(stages / "truths.json")
+    grid = read_json(stages / "grid.json")
     if truths is None:
         return
-    fig, axes = plt.subplots(1, len(TRUTHS) + 1, figsize=(4 * (len(TRUTHS) + 1), 3.6))
+    n = len(TRUTHS)
+    fig, axes = plt.subplots(2, n + 1, figsize=(4 * (n + 1), 7.2))
     x = np.array(COHESION_NUMBERS)
-    for t, ax in enumerate(axes[:-1]):
-        truth = truths["truths"][t]
-        ax.errorbar(x, truth["porosity"], truth["porosity_sem"], fmt="ko-", label="target (16 deposits)")
-        ax.fill_between(
-            x, np.array(truth["porosity"]) - TOLERANCE, np.array(truth["porosity"]) + TOLERANCE, color="0.9"
-        )
+    colors = dict(zip(METHODS, ("C0", "C1", "C2", "C3"), strict=True))
+    if grid is not None and "per_seed" in grid:
+        nodes = np.array(grid["grid"])
+        f = surface.interpolant(surface.Table((nodes, nodes), np.asarray(grid["per_seed"]["porosity"])))
+        mt, mn = np.meshgrid(np.linspace(nodes[0], nodes[-1], 201), np.linspace(nodes[0], nodes[-1], 201))
+        plane = f(np.stack([mt, mn], -1))  # (201, 201, 4)
+    for t in range(n):
+        top, bottom = axes[0, t], axes[1, t]
+        top.axhspan(-TOLERANCE, TOLERANCE, color="0.9")
+        top.axhline(0.0, color="k", lw=0.8)
         for method in METHODS:
             check = read_json(stages / f"verify_t{t}_{method}.json")
             if check is not None:
-                ax.errorbar(
-                    x, check["means"], check["sems"], fmt=".--", capsize=2, label=f"{method} (verified)"
+                top.errorbar(
+                    x,
+                    check["errors"],
+                    check["sems"],
+                    fmt="o--",
+                    capsize=2,
+                    color=colors[method],
+                    label=f"{method}",
                 )
-        ax.set(
-            xscale="log", xlabel="F_coh/(pR²)", ylabel="porosity E", title=f"truth (μ_t, μ_n) = {TRUTHS[t]}"
+        top.set(
+            xscale="log",
+            xlabel="F_coh/(pR²)",
+            ylabel="verified E − target (16 fresh deposits)",
+            title=f"truth (μ_t, μ_n) = {TRUTHS[t]}",
+            ylim=(-0.03, 0.03),
         )
-        ax.legend(fontsize=7)
-    ax = axes[-1]
+        top.legend(fontsize=7)
+        if grid is not None and "per_seed" in grid:
+            target = f(np.array(TRUTHS[t], float)[None])[0]
+            inside = np.all(np.abs(plane - target) <= TOLERANCE, axis=-1)
+            bottom.contourf(mt, mn, inside.astype(float), levels=[0.5, 1.5], colors=["0.85"])
+        for r in rows:
+            if r["truth_index"] != t:
+                continue
+            entry = read_json(stages / f"fit_t{t}_{r['method']}.json") or {}
+            path = np.array(entry.get("values") or [c["values"] for c in entry.get("confirmations", [])])
+            if len(path):
+                bottom.plot(path[:, 0], path[:, 1], ".-", color=colors[r["method"]], lw=0.8, ms=3, alpha=0.7)
+            bottom.plot(*r["fitted"], "o", color=colors[r["method"]], label=f"{r['method']}: {r['status']}")
+        bottom.plot(*TRUTHS[t], "k*", ms=12, label="truth")
+        bottom.set(
+            xlabel="μ_t", ylabel="μ_n", xlim=(0, 2), ylim=(0, 2), title="porosity curve within 0.01 (grey)"
+        )
+        bottom.legend(fontsize=7)
+    ax = axes[0, -1]
     for k, method in enumerate(METHODS):
-        sims = [r["simulations"] for r in rows if r["method"] == method]
-        ts = [r["truth_index"] for r in rows if r["method"] == method]
-        ax.bar(np.array(ts) + 0.2 * (k - 1.5), sims, width=0.2, label=method)
+        mine = [r for r in rows if r["method"] == method]
+        ax.bar(
+            np.array([r["truth_index"] for r in mine]) + 0.2 * (k - 1.5),
+            [r["simulations"] for r in mine],
+            width=0.2,
+            label=method,
+            color=colors[method],
+        )
     ax.set(
         xlabel="truth (μ_t, μ_n)",
         ylabel="simulations",
         title=f"cost from (μ_t, μ_n) = {tuple(float(v) for v in START)}",
-        xticks=range(len(TRUTHS)),
+        xticks=range(n),
         xticklabels=[str(t) for t in TRUTHS],
     )
     ax.legend(fontsize=7)
+    axes[1, -1].axis("off")
     save_figure(fig, out / "calibration.png")
 
 
