@@ -152,6 +152,7 @@ def figure(out: Path, stages: Path, rows: list[dict]) -> None:
             ylabel="verified E − target (16 fresh deposits)",
             title=f"truth (μ_t, μ_n) = {TRUTHS[t]}",
             ylim=(-0.03, 0.03),
+            xlim=(15, 2500),
         )
         top.legend(fontsize=7)
         if grid is not None and "per_seed" in grid:
