@@ -78,7 +78,8 @@ def fit(
             at_bound = (values <= 0.0) | (values >= settings.upper)
         if step.kind in STOPS or outward >= 2:
             result.status, result.message = "unreachable", _unreachable(result, at_bound, settings)
-            if step.kind not in STOPS[:3] and len(groups) > 1 and not _beyond_bounds(result, settings):
+            at_a_bound = step.kind == "bound" or step.kind not in STOPS  # (not a 1-D or least-squares stop)
+            if at_a_bound and len(groups) > 1 and not _beyond_bounds(result, settings):
                 result.status, result.message = "not converged", _stuck(result, at_bound, settings)
             break
         values = np.clip(proposal, 0.0, settings.upper)
