@@ -163,26 +163,53 @@ def test_a_fit_of_two_values_stopped_at_a_bound_is_unreachable_only_where_the_bo
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     """Porosities increasing in (μ_t, μ_n): targets 0.05 below E(0, 0) at every load are
-    out of reach — the bounded Gauss–Newton steps walk to (0, 0), where every missed
-    target lies below its outcome and moving either value inwards raises every outcome.
-    Targets on both sides of the outcomes at the bound (two below, two above): the local
-    model's best point within the box is at the bound, which says nothing of the rest of
-    the box — "not converged", pointing at the surrogate."""
+    out of reach — the bounded Gauss–Newton steps walk to (0, 0), where a missed target
+    lies below its outcome and moving either value inwards raises it.  Targets off the
+    plane whose best point within the box is at μ_t = 0 with μ_n inside (0.33): the local
+    model's best point is held at a bound, which proves nothing of the rest of the box —
+    "not converged", pointing at the surrogate."""
     offset = np.array([0.70, 0.66, 0.58, 0.48])
     slope = np.array([[0.20, 0.08], [0.18, 0.06], [0.12, 0.05], [0.05, 0.03]])
     monkeypatch.setattr(fit.objective, "prepared", linear_curve(offset, slope))
     config, _ = _config("fit.optimizer='secant'")
-    start = np.array([0.5, 0.5])
-    below = fit.fit(
-        config, (("mu_t",), ("mu_n",)), fit.Targets(porosity=offset - 0.05, loads=LOADS), start=start
-    )
+    start, free = np.array([0.5, 0.5]), (("mu_t",), ("mu_n",))
+    below = fit.fit(config, free, fit.Targets(porosity=offset - 0.05, loads=LOADS), start=start)
     assert below.status == "unreachable", below.message
     assert below.fitted == pytest.approx({"mu_t": 0.0, "mu_n": 0.0}) and below.steps[-1].kind == "bound"
-    assert "every target beyond it" in below.message
-    mixed = offset + np.array([-0.05, -0.05, 0.03, 0.03])
-    r = fit.fit(config, (("mu_t",), ("mu_n",)), fit.Targets(porosity=mixed, loads=LOADS), start=start)
+    assert "a target beyond every bound" in below.message
+    off_plane = offset + slope @ np.array([-0.2, 0.8]) + np.array([0.02, 0.0, -0.02, 0.0])
+    r = fit.fit(config, free, fit.Targets(porosity=off_plane, loads=LOADS), start=start)
     assert r.status == "not converged" and r.steps[-1].kind == "bound", r.message
-    assert "start elsewhere, or fit on a grid" in r.message
+    assert r.fitted["mu_t"] == 0.0 and 0.2 < r.fitted["mu_n"] < 0.5
+    assert "the bounded Gauss–Newton step is nil" in r.message and "fit on a grid" in r.message
+
+
+def test_the_proof_that_targets_lie_beyond_the_box() -> None:
+    """fit.loop._beyond_bounds on a step at (0, 0) of outcomes increasing in both values:
+    one missed target below its outcome suffices (whatever the others want); a missed
+    target above its outcome is reachable inwards; a value inside the range, or a slope
+    whose change over min_step is within the target's sampling error, proves nothing."""
+    settings = fit.FitSettings(min_step=0.05)
+    targets = fit.Targets(porosity=[0.60, 0.80], loads={"pressure": [0.001, 0.01]})
+
+    def result(values, means, slopes) -> fit.FitResult:
+        step = fit.Step(
+            values=np.array(values),
+            porosity=np.array(means)[:, None] + 0.002 * np.array([[-1.0, 1.0, -1.0, 1.0]] * 2),
+            sigma_zz_plus=np.zeros((2, 4)),
+            gradient_porosity=np.array(slopes),
+            gradient_sigma=np.zeros((2, 2)),
+            loss=0.0,
+            wall_s=0.0,
+        )
+        return fit.FitResult(groups=(("mu_t",), ("mu_n",)), targets=targets, steps=[step])
+
+    up = [[0.2, 0.1], [0.2, 0.1]]
+    assert fit.loop._beyond_bounds(result([0.0, 0.0], [0.65, 0.70], up), settings)  # first: below E(0, 0)
+    assert not fit.loop._beyond_bounds(result([0.0, 0.0], [0.55, 0.70], up), settings)  # both above: inwards
+    assert not fit.loop._beyond_bounds(result([0.0, 0.3], [0.65, 0.70], up), settings)  # μ_n inside
+    flat = [[0.2, 0.001], [0.2, 0.1]]  # 0.001 × 0.05 is within the SEM 0.001
+    assert not fit.loop._beyond_bounds(result([0.0, 0.0], [0.65, 0.80], flat), settings)
 
 
 def test_gauss_newton_steps_are_the_bounded_least_squares_step() -> None:

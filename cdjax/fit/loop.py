@@ -69,17 +69,21 @@ def fit(
         if not tangents and secant_jacobian(result.steps, targets, settings) is None:
             result.steps[-1:-1] = _jacobian_probes(evaluated, values, settings)
         delta, rule_state, step.kind = rule.update(result.steps, rule_state, targets, settings)
+        if step.kind == "bound" and secant_jacobian(result.steps, targets, settings) is None:
+            # a stop on pathwise slopes alone (up to 40× the seed-mean slope): measure first
+            result.steps[-1:-1] = _jacobian_probes(evaluated, values, settings)
+            delta, rule_state, step.kind = rule.update(result.steps, rule_state, targets, settings)
         proposal = values + delta
         at_bound = ((values <= 0.0) & (proposal < 0.0)) | (
             (values >= settings.upper) & (proposal > settings.upper)
         )
-        outward = outward + 1 if np.any(at_bound) else 0  # (adam: the Gauss–Newton steps stay inside)
+        outward = outward + 1 if np.any(at_bound) else 0  # (adam; Gauss–Newton steps stay inside)
         if step.kind == "bound":
             at_bound = (values <= 0.0) | (values >= settings.upper)
         if step.kind in STOPS or outward >= 2:
             result.status, result.message = "unreachable", _unreachable(result, at_bound, settings)
-            at_a_bound = step.kind == "bound" or step.kind not in STOPS  # (not a 1-D or least-squares stop)
-            if at_a_bound and len(groups) > 1 and not _beyond_bounds(result, settings):
+            several_outward = step.kind not in STOPS and len(groups) > 1  # (adam, twice)
+            if (step.kind == "bound" or several_outward) and not _beyond_bounds(result, settings):
                 result.status, result.message = "not converged", _stuck(result, at_bound, settings)
             break
         values = np.clip(proposal, 0.0, settings.upper)
@@ -231,48 +235,71 @@ def _unreachable(result: FitResult, at_bound: np.ndarray, settings: FitSettings)
             "does not pass through the targets within their tolerances (targets measured on other "
             "deposits also differ by those deposits' sampling error)"
         )
-    which = [",".join(g) for g, b in zip(groups, at_bound, strict=True) if b]
     return (
-        f"cannot reach the target: {which} at its bound {values[at_bound].tolist()} gives "
-        f"{outcome_text(step, targets)} and the gradient still points out "
-        f"of the range [0, {settings.upper}]"
-        + (" (every target beyond it, the outcomes monotone in each value)" if len(groups) > 1 else "")
+        f"cannot reach the target: {_bound_names(result, at_bound)} at its bound "
+        f"{values[at_bound].tolist()} gives {outcome_text(step, targets)} and the gradient still "
+        f"points out of the range [0, {settings.upper}]"
+        + (
+            " (a target beyond every bound, the outcomes monotone in each value)"
+            if step.kind == "bound"
+            else ""
+        )
     )
 
 
+def _jacobian(history: Sequence[Step], targets: Targets, settings: FitSettings) -> np.ndarray | None:
+    """The Jacobian of the targets at the last of ``history``: the secant one where the
+    evaluated points span the free values, else the pathwise one; None where that is not
+    finite (a fit without tangents)."""
+    secant = secant_jacobian(history, targets, settings)
+    jac = residuals(history[-1], targets, settings).jacobian if secant is None else secant
+    return jac if np.all(np.isfinite(jac)) else None
+
+
 def _beyond_bounds(result: FitResult, settings: FitSettings) -> bool:
-    """Whether the targets provably lie beyond the range [0, upper]^G at the last step
-    of a fit of several values stopped at a bound, for outcomes monotone in each value (as
-    the porosity in the friction thresholds): every value at a bound, every missed target
-    on the same side of its outcome, and moving each value inwards takes every missed
-    outcome further away (by the secant Jacobian's signs, else the pathwise one's) — then
-    no point of the box comes closer.  Otherwise the local model's best point at the bound
-    says nothing of the box: the targets may be met elsewhere in it."""
+    """Whether some target provably lies beyond the range [0, upper]^G at the last step of
+    a fit stopped at a bound, for outcomes monotone in each value (as the porosity in the
+    friction thresholds): every value at a bound, and a missed target whose outcome moves
+    further from it when any value moves inwards (by the signs of the Jacobian,
+    :func:`_jacobian`; a slope whose change over ``fit.min_step`` is within the target's
+    sampling error counts as none) — then no point of the box meets it.  Otherwise the
+    local model's best point at the bound says nothing of the rest of the box."""
     step = result.steps[-1]
     r = residuals(step, result.targets, settings)
-    secant = secant_jacobian(result.steps, result.targets, settings)
-    jac = r.jacobian if secant is None else secant
-    missed = np.abs(r.residual) > r.tolerance
-    side = np.sign(r.residual[missed])
+    jac = _jacobian(result.steps, result.targets, settings)
     inward = np.where(step.values <= 0.0, 1.0, np.where(step.values >= settings.upper, -1.0, 0.0))
-    if not (len(side) and np.all(side == side[0]) and np.all(inward != 0) and np.all(np.isfinite(jac))):
+    if jac is None or np.any(inward == 0):
         return False
-    return bool(np.all(np.sign(jac[missed] * inward) == side[0]))  # inwards: each missed r grows
+    n = r.per_seed.shape[1]
+    sem = np.std(r.per_seed, axis=1, ddof=1) / np.sqrt(n) if n > 1 else np.zeros(len(r.residual))
+    resolved = np.abs(jac) * settings.min_step > np.reshape(sem, (-1, 1))
+    away = resolved & (np.sign(jac * inward) == np.sign(r.residual)[:, None])  # (T, G)
+    missed = np.abs(r.residual) > r.tolerance
+    return bool(np.any(missed & np.all(away, axis=1)))
+
+
+def _bound_names(result: FitResult, at_bound: np.ndarray) -> list[str]:
+    return [",".join(g) for g, b in zip(result.groups, at_bound, strict=True) if b]
 
 
 def _stuck(result: FitResult, at_bound: np.ndarray, settings: FitSettings) -> str:
-    """The message of a fit of several values stopped at a bound without proof that the
-    targets are out of reach (:func:`_beyond_bounds`)."""
+    """The message of a fit stopped at a bound without proof that a target is out of reach
+    (:func:`_beyond_bounds`)."""
     step = result.steps[-1]
     r = residuals(step, result.targets, settings)
-    which = [",".join(g) for g, b in zip(result.groups, at_bound, strict=True) if b]
-    above, below = int(np.sum(r.residual < 0)), int(np.sum(r.residual > 0))
+    missed = np.abs(r.residual) > r.tolerance
+    above, below = int(np.sum(missed & (r.residual < 0))), int(np.sum(missed & (r.residual > 0)))
+    why = (
+        f"the bounded Gauss–Newton step is nil here: the local linear model's best point within "
+        f"[0, {settings.upper}]"
+        if step.kind == "bound"
+        else f"the step points out of [0, {settings.upper}] twice"
+    )
     return (
-        f"stopped at the bound of {which} ({step.values[at_bound].tolist()}): the local linear model's "
-        f"best point within [0, {settings.upper}] is here; {outcome_text(step, result.targets)}, with "
-        f"{above} target(s) above and {below} below the outcomes — a local model cannot tell whether "
-        "the targets are met elsewhere in the box: start elsewhere, or fit on a grid "
-        "(cdjax.fit.surface), which sees all of it"
+        f"stopped at the bound of {_bound_names(result, at_bound)} ({step.values[at_bound].tolist()}): "
+        f"{why}; {outcome_text(step, result.targets)}, with {above} missed target(s) above and "
+        f"{below} below the outcomes — a local model cannot tell whether the targets are met "
+        "elsewhere in the box: start elsewhere, or fit on a grid (cdjax.fit.surface), which sees all of it"
     )
 
 
@@ -295,8 +322,13 @@ def _verdict(
     secant = secant_jacobian(history, targets, settings)
     d = determination(step, targets, secant)
     r = residuals(step, targets, settings)
-    jac = r.jacobian if secant is None else secant
-    box = acceptable_region(r.residual, r.tolerance, jac, step.values, settings.upper)
+    jac = _jacobian(list(history) or [step], targets, settings)
+    # (one value's region from pathwise slopes alone, up to 40× too steep, would be too narrow)
+    box = (
+        None
+        if jac is None or (secant is None and len(groups) == 1)
+        else acceptable_region(r.residual, r.tolerance, jac, step.values, settings.upper)
+    )
     source = " (secant Jacobian)" if secant is not None else " (pathwise Jacobian)"
     names = [",".join(g) for g in groups]
     fitted = ", ".join(f"{n} = {v:.4f}" for n, v in zip(names, step.values, strict=True))
@@ -326,7 +358,7 @@ def _verdict(
             d,
             box,
         )
-    if len(groups) > 1 and box is not None and np.max(box.half_width) > settings.determined:
+    if len(groups) > 1 and box is not None and box.wider_than(settings.determined):
         return (
             "undetermined",
             (

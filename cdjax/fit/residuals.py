@@ -34,8 +34,8 @@ class Step:
     wall_s: float
     gradient_loss: np.ndarray | None = None  # (G,) d loss / d values, pathwise
     kind: str = ""  # step from here: adam, newton, secant, bisection, capped, probe, gauss-newton,
-    # secant gauss-newton; "jacobian probe": a point beside the fitted one, for the verdict
-    # (or why the fit stopped: unreachable, saturated, least squares)
+    # secant gauss-newton, secant minimax; "jacobian probe": a point beside the fitted one, for
+    # the verdict (or why the fit stopped: unreachable, saturated, least squares, bound)
 
     def __post_init__(self) -> None:
         for name in ("porosity", "sigma_zz_plus", "gradient_porosity", "gradient_sigma"):
@@ -222,6 +222,11 @@ class Region:
         """(G,) half the box's extent along each value."""
         return 0.5 * (np.asarray(self.high) - np.asarray(self.low))
 
+    def wider_than(self, determined: float) -> bool:
+        """Whether the values are not determined by it: a half-width above ``determined``
+        (``fit.determined``) along some value."""
+        return bool(np.max(self.half_width) > determined)
+
     def text(self, names: Sequence[str]) -> str:
         """ "mu_t 0.22…0.44, mu_n 0.15…2" for messages."""
         return ", ".join(
@@ -235,8 +240,9 @@ def acceptable_region(
     """The :class:`Region` of the linear model r + J (θ − θ̂) at the fitted values θ̂
     (``values`` (G,), ``residual``, ``tolerance`` (T,), ``jacobian`` (T, G)): the θ in
     [0, ``upper``]^G with every |r + J (θ − θ̂)| ≤ tolerance, each bound a linear program
-    (scipy's HiGHS); None where the model meets no target set (a non-finite Jacobian).
-    A linearisation: it follows a straight ridge to the box's edge, not a curved one."""
+    (scipy's HiGHS), clipped to the range; None where there is no such θ (the targets not
+    met at θ̂ nor near it) or the Jacobian is not finite.  A linearisation over the whole
+    range: it follows a straight ridge to the box's edge, not a curved one."""
     jac = np.asarray(jacobian, np.float64)
     values = np.asarray(values, np.float64)
     if not np.all(np.isfinite(jac)):
@@ -253,7 +259,7 @@ def acceptable_region(
             if not solved.success:
                 return None
             out[g] = solved.x[g]
-    return Region(low, high)
+    return Region(np.clip(low, 0.0, upper), np.clip(high, 0.0, upper))
 
 
 def mean_covariance(per_seed: np.ndarray) -> np.ndarray | None:

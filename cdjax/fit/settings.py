@@ -20,7 +20,8 @@ class Optimizer(enum.StrEnum):
     """The step of a fit iteration."""
 
     ADAM = "adam"  #: optax's adam
-    GAUSS_NEWTON = "gauss-newton"  #: Gauss–Newton from the same Jacobian, capped at fit.max_step
+    #: Gauss–Newton from the same Jacobian, within ± fit.max_step and [0, fit.upper]
+    GAUSS_NEWTON = "gauss-newton"
     #: Gauss–Newton from secants alone: no tangents (a plain simulation per scene), each
     #: free value probed by fit.min_step first
     SECANT = "secant"

@@ -2,8 +2,9 @@
 ``GradientTransformation``: ``init`` makes the rule's state from the start values,
 ``update`` turns the trajectory so far into the change of the free values, the new state
 and the kind of step taken.  The fit loop projects every step onto [0, ``fit.upper``]
-(:func:`cdjax.fit.fit`), so the rules propose unprojected changes: the loop needs them to
-tell a step that points out of the range at a bound."""
+(:func:`cdjax.fit.fit`); adam and the one-value rule propose unprojected changes (the loop
+tells a step that points out of the range at a bound from them), the Gauss–Newton rule
+steps within the range and says "bound" where its step is nil at one."""
 
 from __future__ import annotations
 
@@ -78,12 +79,18 @@ def gauss_newton(
     low, high = step_bounds(step.values, settings)
     a, b = jac / r.tolerance[:, None], -r.residual / r.tolerance
     if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
-        return np.zeros_like(step.values)
-    free = high > low  # (a value pinned at both ends of its range: no step)
-    delta = np.zeros_like(step.values)
-    if np.any(free):
-        delta[free] = optimize.lsq_linear(a[:, free], b, bounds=(low[free], high[free]), method="bvls").x
-    return delta
+        raise FloatingPointError(
+            f"the fit's Jacobian or residuals at {step.values.tolist()} are not finite: "
+            f"J = {jac.tolist()}, r = {r.residual.tolist()}"
+        )
+    solved = optimize.lsq_linear(a, b, bounds=(low, high), method="bvls")
+    return np.clip(solved.x, low, high)  # (BVLS can return a bound missed by round-off)
+
+
+def _pinned(values: np.ndarray, delta: np.ndarray, settings: FitSettings) -> np.ndarray:
+    """(G,) values at a bound of the range that the step leaves there."""
+    held = 1e-9 * settings.min_step  # (round-off of a step held at the bound)
+    return ((values <= 0.0) & (delta <= held)) | ((values >= settings.upper) & (delta >= -held))
 
 
 def _gauss_newton_update(
@@ -92,28 +99,25 @@ def _gauss_newton_update(
     step = history[-1]
     secant = secant_jacobian(history, targets, settings)
     delta = gauss_newton(step, targets, settings, secant)
-    short = np.all(np.abs(delta) < 0.5 * settings.min_step)
+    r = residuals(step, targets, settings)
+    jac = r.jacobian if secant is None else secant
+    if np.all(np.abs(r.residual + jac @ delta) <= r.tolerance):  # the model meets every target
+        return delta, state, "gauss-newton" if secant is None else "secant gauss-newton"
     if secant is not None:
-        r = residuals(step, targets, settings)
-        if np.any(np.abs(r.residual + secant @ delta) > r.tolerance):
-            # the plane's least-squares point misses a target: a point of the plane that
-            # meets every one (if one is within the step's bounds) is the better step
-            low, high = step_bounds(step.values, settings)
-            minimax, worst = minimax_step(r.residual, r.tolerance, secant, low, high)
-            if worst <= 1.0:
-                return minimax, state, "secant minimax"
-            if short and not _at_bound(step.values, settings):
-                # no point of the plane meets them all and its least-squares point is
-                # here, closer than the objective resolves: no step can do better
-                return np.zeros_like(delta), state, "least squares"
-    if short and _at_bound(step.values, settings):
-        # the local model's best point within the range is here, at its bound
-        return np.zeros_like(delta), state, "bound"
+        # the plane's least-squares point misses a target: a point of the plane that meets
+        # every one (if one is within the step's bounds) is the better step
+        minimax, worst = minimax_step(r.residual, r.tolerance, secant, *step_bounds(step.values, settings))
+        if worst <= 1.0:
+            return minimax, state, "secant minimax"
+    if np.all(np.abs(delta) < 0.5 * settings.min_step):
+        if np.any(_pinned(step.values, delta, settings)):
+            # the model's best point within the range is here, held at a bound of it
+            return np.zeros_like(delta), state, "bound"
+        if secant is not None:
+            # no point of the plane meets them all and its least-squares point is
+            # here, closer than the objective resolves: no step can do better
+            return np.zeros_like(delta), state, "least squares"
     return delta, state, "gauss-newton" if secant is None else "secant gauss-newton"
-
-
-def _at_bound(values: np.ndarray, settings: FitSettings) -> bool:
-    return bool(np.any((values <= 0.0) | (values >= settings.upper)))
 
 
 def minimax_step(
@@ -133,14 +137,15 @@ def minimax_step(
     solved = optimize.linprog(cost, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs")
     if not solved.success:
         return np.zeros(g), float("inf")
-    return solved.x[:g], float(solved.x[-1])
+    return np.clip(solved.x[:g], low, high), float(solved.x[-1])
 
 
 #: :func:`gauss_newton` with the secant Jacobian once the evaluated points span the free
-#: values, the pathwise one before; "least squares" (a stop) where the secant step is
-#: shorter than ``fit.min_step / 2`` and no point of the secant plane within ``max_step``
-#: meets every target ("secant minimax": the step to such a point where the
-#: least-squares one misses a target).
+#: values, the pathwise one before.  Where the model misses a target at the step:
+#: "secant minimax", the step to a point of the secant plane within the step's bounds that
+#: meets every target, if there is one; else, with the step shorter than
+#: ``fit.min_step / 2``, a stop — "bound" where a value is held at a bound of the range,
+#: "least squares" (secant only) where none is.
 #: With ``fit.optimizer = "secant"`` the fit probes each free value by ``min_step`` first,
 #: so the Jacobian is the secant's from the start (no tangents: :func:`cdjax.fit.fit`).
 GAUSS_NEWTON = StepRule(_no_state, _gauss_newton_update)

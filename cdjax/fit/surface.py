@@ -250,7 +250,7 @@ def fit(
         mean = per_seed.mean(axis=1)
         if np.all(np.abs(mean - target) <= tolerance):
             bias = mean - f(theta[None])[0]  # (the surrogate through the confirmed point)
-            result.region = region(f, grid.axes, target, tolerance, bias, lattice)
+            result.region = region(f, grid.axes, target, tolerance, bias, np.vstack([lattice, theta]))
             result.status, result.message = _verdict(f, grid, names, theta, per_seed, determined, result)
             return result
         bias = mean - f(theta[None])[0]
@@ -293,23 +293,23 @@ def _verdict(
     g = len(theta)
     d = sampling_error(per_seed, jacobian(f, grid.axes, theta))
     result.determination = d
-    if d.reason == "unknown":  # fewer than 2 deposits, or no scatter: the error is not known
-        return "converged", f"targets met at {_named(names, theta)} (sampling error unknown: {d.reason})"
-    fitted = ", ".join(f"{n} = {v:.4f} ± {e:.2g}" for n, v, e in zip(names, theta, d.sem, strict=True))
     where = f"targets met at {_named(names, theta)}, but they do not determine {list(names)}"
     box = result.region
     acceptable = "" if box is None else f"; every target is met within its tolerance over {box.text(names)}"
+    if g > 1 and box is not None and box.wider_than(determined):
+        return "undetermined", (
+            f"{where}: the surrogate meets every target within its tolerance over {box.text(names)} "
+            f"(±{np.max(box.half_width):.2g}: a ridge of acceptable values; the Jacobian at the fitted "
+            f"point sees ±{d.worst:.2g}): tie the values, fix one, or add a target that separates them"
+        )
+    if d.reason == "unknown":  # fewer than 2 deposits, or no scatter: the error is not known
+        return "converged", f"targets met at {_named(names, theta)} (sampling error unknown){acceptable}"
+    fitted = ", ".join(f"{n} = {v:.4f} ± {e:.2g}" for n, v, e in zip(names, theta, d.sem, strict=True))
     if g > 1 and (d.reason or d.worst > determined):
         along = ", ".join(f"{c:+.2f} {n}" for c, n in zip(d.direction, names, strict=True))
         return "undetermined", (
             f"{where}: along ({along}) the sampling error allows ±{d.worst:.2g} (interpolant's "
             f"Jacobian){acceptable}"
-        )
-    if g > 1 and box is not None and np.any(box.half_width > determined):
-        return "undetermined", (
-            f"{where}: the surrogate meets every target within its tolerance over {box.text(names)} "
-            f"(±{np.max(box.half_width):.2g}: a ridge of acceptable values; the Jacobian at the fitted "
-            f"point sees ±{d.worst:.2g}): tie the values, fix one, or add a target that separates them"
         )
     return "converged", (
         f"targets met, confirmed on {per_seed.shape[1]} deposits: {fitted} (sampling error){acceptable}"
