@@ -231,9 +231,9 @@ def _unreachable(result: FitResult, at_bound: np.ndarray, settings: FitSettings)
             f"cannot meet every target: the least-squares best fit {fitted} gives "
             f"{outcome_text(step, targets)}, with {'; '.join(missed)}; the secant step from there "
             f"is shorter than fit.min_step / 2 = {settings.min_step / 2:g} and no point of the secant "
-            f"plane within fit.max_step = {settings.max_step:g} and the range meets every target: the law's curve "
-            "does not pass through the targets within their tolerances (targets measured on other "
-            "deposits also differ by those deposits' sampling error)"
+            f"plane within fit.max_step = {settings.max_step:g} and the range meets every target: the "
+            "law's curve does not pass through the targets within their tolerances (targets measured "
+            "on other deposits also differ by those deposits' sampling error)"
         )
     return (
         f"cannot reach the target: {_bound_names(result, at_bound)} at its bound "

@@ -32,16 +32,17 @@ def write_fit(
     (the load axis's grid parameters, empty for one point at the config's load),
     ``simulations``, ``fitted_sem`` (G,) (the last values' sampling error, once converged
     or undetermined), ``acceptable_low``, ``acceptable_high`` (G,) (the values meeting every
-    target within its tolerance, on the linear model at them: ``cdjax.fit.Region``); datasets: ``loads`` (A, P) (each load axis's values), ``seeds``
-    (S,), and one row per iteration: ``values`` (n, G), ``porosity`` and ``sigma_zz_plus``
+    target within its tolerance, on the linear model at them: ``cdjax.fit.Region``);
+    datasets: ``loads`` (A, P) (each load axis's values), ``seeds`` (S,), and one row
+    per iteration: ``values`` (n, G), ``porosity`` and ``sigma_zz_plus``
     (n, P, S) per load point and seed, ``porosity_mean``, ``porosity_sem`` (n, P),
     ``loss``, ``wall_s`` (n,), ``gradient_porosity`` and ``gradient_sigma_zz_plus``
     (n, P, G) (seed-combined, per unit of each free value; NaN in a fit without tangents),
     ``step_kind`` (n,) (the step taken from that row: adam, newton, secant, bisection,
     capped, gauss-newton, secant gauss-newton, secant minimax; "jacobian probe" for a
     point beside the one it precedes, measured for a secant Jacobian; empty on the last,
-    or why the fit stopped: unreachable, saturated, least squares, bound).  Format "cdjax.fit" (version 1)
-    had one load point: rows (n, S) and (n, G), scalar targets.
+    or why the fit stopped: unreachable, saturated, least squares, bound).  Format
+    "cdjax.fit" (version 1) had one load point: rows (n, S) and (n, G), scalar targets.
     """
     with atomic_h5(path) as f:
         write_header(f, config, config_text, status, FIT_FORMAT)
