@@ -397,15 +397,19 @@ def stage(name: str, make) -> dict:
 
 def plan() -> list[str]:
     """The stages in the order they run: the surrogate fits first (the grid's simulations
-    serve all four truths), then the other methods truth by truth, cheapest first; Nelder–Mead
-    after the gradient fit whose simulations cap it."""
+    serve all four truths), the secant fits of every truth and the σ⁺ one, then the gradient
+    fits (a tangent evaluation costs ≈ 5× a plain one here) and Nelder–Mead after the
+    gradient fit whose simulations cap it."""
     names = ["truths", "grid"]
     for t in range(len(TRUTHS)):
         names += [f"fit_t{t}_surrogate", f"verify_t{t}_surrogate"]
     for t in range(len(TRUTHS)):
-        for m in ("secant", "gradient", "nelder-mead"):
+        names += [f"fit_t{t}_secant", f"verify_t{t}_secant"]
+    names.append(f"fit_t{min(1, len(TRUTHS) - 1)}_secant_sigma")
+    for t in range(len(TRUTHS)):
+        for m in ("gradient", "nelder-mead"):
             names += [f"fit_t{t}_{m}", f"verify_t{t}_{m}"]
-    return [*names, f"fit_t{min(1, len(TRUTHS) - 1)}_secant_sigma"]
+    return names
 
 
 def run(name: str) -> dict | None:

@@ -141,6 +141,45 @@ def test_curve_fit_of_two_values_finds_the_values_that_made_it(monkeypatch: pyte
     assert r.simulations == 4 * 8 * len(calls)  # every load point × deposit of every evaluation
 
 
+def test_pathwise_slopes_forty_times_too_steep_do_not_stall_the_curve_fit(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The pathwise derivatives of a compaction are up to 40× the slope of the seed-mean
+    curve: Gauss–Newton on them alone steps 1/40 of the way (here 0.012 from (1, 0.1)).
+    Far from the targets a step is at least fit.min_step long, so the fit walks to the
+    curve (along one direction: its points do not span a secant Jacobian until the
+    verdict's probes) and meets it."""
+    offset = np.array([0.70, 0.66, 0.58, 0.48])
+    slope = np.array([[0.20, 0.08], [0.18, 0.06], [0.12, 0.05], [0.05, 0.03]])
+    truth = np.array([0.4, 0.7])
+    honest = linear_curve(offset, slope)
+
+    def steep(*args, **kwargs):
+        evaluate, scenes = honest(*args, **kwargs)
+
+        def scaled(values, s):
+            out = evaluate(values, s)
+            return out if len(out) == 2 else (out[0], out[1], 40.0 * out[2], out[3])
+
+        return scaled, scenes
+
+    monkeypatch.setattr(fit.objective, "prepared", steep)
+    config, _ = _config(
+        "fit.optimizer='gauss-newton'", "fit.tolerance=0.0005", "fit.min_step=0.05", "fit.max_iterations=20"
+    )
+    r = fit.fit(
+        config,
+        (("mu_t",), ("mu_n",)),
+        fit.Targets(porosity=offset + slope @ truth, loads=LOADS),
+        start=np.array([1.0, 0.1]),
+    )
+    assert r.status == "converged", r.message
+    assert np.max(np.abs(r.steps[1].values - r.steps[0].values)) == pytest.approx(0.05)
+    assert np.array(list(r.fitted.values())) == pytest.approx(truth, abs=0.02)
+    moves = np.diff([st.values for st in r.steps if st.kind != "jacobian probe"], axis=0)
+    assert np.all(np.max(np.abs(moves), axis=1) >= 0.05 - 1e-12)
+
+
 def test_a_curve_the_law_cannot_pass_through_is_unreachable_at_its_least_squares_point(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

@@ -101,6 +101,13 @@ def _gauss_newton_update(
     delta = gauss_newton(step, targets, settings, secant)
     r = residuals(step, targets, settings)
     jac = r.jacobian if secant is None else secant
+    longest = float(np.max(np.abs(delta)))
+    if secant is None and 0 < longest < settings.min_step and np.any(np.abs(r.residual) > 2 * r.tolerance):
+        # far from the targets on pathwise slopes (often 4–40× the seed-mean slope, so the
+        # step is that much too short): at least min_step, as the one-value rule, so that
+        # the evaluated points come to span a secant Jacobian
+        low, high = step_bounds(step.values, settings)
+        delta = np.clip(delta * settings.min_step / longest, low, high)
     if np.all(np.abs(r.residual + jac @ delta) <= r.tolerance):  # the model meets every target
         return delta, state, "gauss-newton" if secant is None else "secant gauss-newton"
     if secant is not None:
@@ -141,7 +148,8 @@ def minimax_step(
 
 
 #: :func:`gauss_newton` with the secant Jacobian once the evaluated points span the free
-#: values, the pathwise one before.  Where the model misses a target at the step:
+#: values, the pathwise one before (its step at least ``fit.min_step`` long while a target
+#: is missed by more than twice its tolerance).  Where the model misses a target at the step:
 #: "secant minimax", the step to a point of the secant plane within the step's bounds that
 #: meets every target, if there is one; else, with the step shorter than
 #: ``fit.min_step / 2``, a stop — "bound" where a value is held at a bound of the range,
