@@ -101,19 +101,19 @@ def _gauss_newton_update(
     delta = gauss_newton(step, targets, settings, secant)
     r = residuals(step, targets, settings)
     jac = r.jacobian if secant is None else secant
+    low, high = step_bounds(step.values, settings)
     longest = float(np.max(np.abs(delta)))
     if secant is None and 0 < longest < settings.min_step and np.any(np.abs(r.residual) > 2 * r.tolerance):
         # far from the targets on pathwise slopes (often 4–40× the seed-mean slope, so the
         # step is that much too short): at least min_step, as the one-value rule, so that
         # the evaluated points come to span a secant Jacobian
-        low, high = step_bounds(step.values, settings)
         delta = np.clip(delta * settings.min_step / longest, low, high)
     if np.all(np.abs(r.residual + jac @ delta) <= r.tolerance):  # the model meets every target
         return delta, state, "gauss-newton" if secant is None else "secant gauss-newton"
     if secant is not None:
         # the plane's least-squares point misses a target: a point of the plane that meets
         # every one (if one is within the step's bounds) is the better step
-        minimax, worst = minimax_step(r.residual, r.tolerance, secant, *step_bounds(step.values, settings))
+        minimax, worst = minimax_step(r.residual, r.tolerance, secant, low, high)
         if worst <= 1.0:
             return minimax, state, "secant minimax"
     if np.all(np.abs(delta) < 0.5 * settings.min_step):

@@ -248,12 +248,11 @@ def fit(
         result.confirm_simulations += grid.n_points * per_seed.shape[1]
         result.confirmed.append((theta.copy(), per_seed))
         mean = per_seed.mean(axis=1)
+        bias = mean - f(theta[None])[0]  # (the surrogate through the confirmed point)
         if np.all(np.abs(mean - target) <= tolerance):
-            bias = mean - f(theta[None])[0]  # (the surrogate through the confirmed point)
             result.region = region(f, grid.axes, target, tolerance, bias, np.vstack([lattice, theta]))
             result.status, result.message = _verdict(f, grid, names, theta, per_seed, determined, result)
             return result
-        bias = mean - f(theta[None])[0]
     result.message = (
         f"no confirmation within the tolerances in {confirmations} batch(es): last "
         f"{_named(names, result.values)} "
