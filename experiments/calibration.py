@@ -14,7 +14,9 @@ F_coh/(pR²) = 1600, 400, 100, 25 (p = 6.25e-4 … 0.04 F_coh/R²; dt = 0.2, 0.2
 * ``grid``: the surrogate's grid, μ_t × μ_n ∈ {0, 0.2, 0.5, 1, 2}² × the 4 loads on the
   fits' 8 deposits (seeds 0–7), to the blocked state.
 * per truth, from (μ_t, μ_n) = (0.5, 0.5) on the same 8 deposits: (i) ``gradient`` —
-  ``cdjax fit`` (Gauss–Newton, pathwise Jacobian until the secant spans); (ii)
+  ``cdjax fit`` (Gauss–Newton: the first point's pathwise Jacobian, corrected by
+  Broyden along each move, until the evaluated points span a secant; tangents at the
+  first evaluation only); (ii)
   ``surrogate`` — :mod:`cdjax.fit.surface` on the grid, confirming batches to the blocked
   state; (iii) ``secant`` — the same Gauss–Newton from secants alone, no tangents; (iv)
   ``nelder-mead`` — scipy's, no tangents, capped at 3× (i)'s simulations.  Each fit's file
@@ -231,6 +233,8 @@ def record(result: fit.FitResult, method: str, t: int) -> dict:
         "fitted": [float(v) for v in result.steps[-1].values],
         "simulations": result.simulations,
         "evaluations": len(result.steps),
+        "tangent_evaluations": sum(fit.has_pathwise(st) for st in result.steps),
+        "tangents": [fit.has_pathwise(st) for st in result.steps],
         "wall_s_steps": walls,
         "kinds": [st.kind for st in result.steps],
         "values": [st.values.tolist() for st in result.steps],
@@ -397,18 +401,16 @@ def stage(name: str, make) -> dict:
 
 def plan() -> list[str]:
     """The stages in the order they run: the surrogate fits first (the grid's simulations
-    serve all four truths), the secant fits of every truth and the σ⁺ one, then the gradient
-    fits (a tangent evaluation costs ≈ 5× a plain one here) and Nelder–Mead after the
-    gradient fit whose simulations cap it."""
+    serve all four truths), then per truth the secant, gradient and Nelder–Mead fits (after
+    the gradient fit whose simulations cap it), each verified — every finished truth a
+    complete comparison — and last the σ⁺ fit."""
     names = ["truths", "grid"]
     for t in range(len(TRUTHS)):
         names += [f"fit_t{t}_surrogate", f"verify_t{t}_surrogate"]
     for t in range(len(TRUTHS)):
-        names += [f"fit_t{t}_secant", f"verify_t{t}_secant"]
-    names.append(f"fit_t{min(1, len(TRUTHS) - 1)}_secant_sigma")
-    for t in range(len(TRUTHS)):
-        for m in ("gradient", "nelder-mead"):
+        for m in ("secant", "gradient", "nelder-mead"):
             names += [f"fit_t{t}_{m}", f"verify_t{t}_{m}"]
+    names.append(f"fit_t{min(1, len(TRUTHS) - 1)}_secant_sigma")
     return names
 
 

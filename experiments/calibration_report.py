@@ -14,13 +14,25 @@ from calibration import COHESION_NUMBERS, METHODS, START, TOLERANCE, TRUTHS
 
 def _wall(entry: dict) -> tuple[float | None, float | None]:
     """(wall time without the compile, the compile estimate) of a fit's evaluations: the
-    first evaluation of a fit compiles its objective (or reads it from the cache): it is
-    replaced by the median of the others, and its excess is the compile estimate."""
-    walls = entry.get("wall_s_steps") or []
-    if len(walls) < 2:
-        return (float(sum(walls)) if walls else None), None
-    typical = float(np.median(walls[1:]))
-    return float(typical + sum(walls[1:])), float(walls[0] - typical)
+    first evaluation of each compiled objective (with tangents, without) compiles it or
+    reads it from the cache: it is replaced by the median of that objective's other
+    evaluations, and its excess is the compile estimate; an objective evaluated once keeps
+    its compile in (the gradient fit's one tangent evaluation: a cache read, the tangent
+    program having been compiled before)."""
+    walls = np.asarray(entry.get("wall_s_steps") or [], dtype=np.float64)
+    if len(walls) == 0:
+        return None, None
+    flags = np.asarray(entry.get("tangents") or [False] * len(walls))
+    total, compile_s = 0.0, None
+    for flag in (True, False):
+        group = walls[flags == flag]
+        if len(group) < 2:
+            total += float(np.sum(group))
+            continue
+        typical = float(np.median(group[1:]))
+        total += typical + float(np.sum(group[1:]))
+        compile_s = (compile_s or 0.0) + float(group[0] - typical)
+    return total, compile_s
 
 
 def idle_rate(stages: Path) -> float | None:
@@ -75,6 +87,7 @@ def fits(stages: Path) -> list[dict]:
                     "verified_all_blocked": None if check is None else check["all_blocked"],
                     "simulations": entry["simulations"],
                     "evaluations": entry.get("evaluations"),
+                    "tangent_evaluations": entry.get("tangent_evaluations", 0),
                     "wall_s": wall,
                     "wall_s_grid_amortized": amortized,
                     "compile_s": compile_s,

@@ -146,9 +146,10 @@ def test_pathwise_slopes_forty_times_too_steep_do_not_stall_the_curve_fit(
 ) -> None:
     """The pathwise derivatives of a compaction are up to 40× the slope of the seed-mean
     curve: Gauss–Newton on them alone steps 1/40 of the way (here 0.012 from (1, 0.1)).
-    Far from the targets a step is at least fit.min_step long, so the fit walks to the
-    curve (along one direction: its points do not span a secant Jacobian until the
-    verdict's probes) and meets it."""
+    Far from the targets the first step is fit.min_step long; Broyden's update corrects
+    the slopes along it, so the next step goes most of the way, and the fit meets the
+    curve in a few evaluations (15 on the pathwise slopes alone with min_step steps) of
+    which only the first carries tangents."""
     offset = np.array([0.70, 0.66, 0.58, 0.48])
     slope = np.array([[0.20, 0.08], [0.18, 0.06], [0.12, 0.05], [0.05, 0.03]])
     truth = np.array([0.4, 0.7])
@@ -175,9 +176,43 @@ def test_pathwise_slopes_forty_times_too_steep_do_not_stall_the_curve_fit(
     )
     assert r.status == "converged", r.message
     assert np.max(np.abs(r.steps[1].values - r.steps[0].values)) == pytest.approx(0.05)
+    assert np.max(np.abs(r.steps[2].values - r.steps[1].values)) > 0.2  # the corrected slopes
     assert np.array(list(r.fitted.values())) == pytest.approx(truth, abs=0.02)
-    moves = np.diff([st.values for st in r.steps if st.kind != "jacobian probe"], axis=0)
-    assert np.all(np.max(np.abs(moves), axis=1) >= 0.05 - 1e-12)
+    with_tangents = [bool(np.all(np.isfinite(st.gradient_porosity))) for st in r.steps]
+    assert with_tangents == [True] + [False] * (len(r.steps) - 1)
+    assert [st.kind for st in r.steps[:3]] == ["gauss-newton", "broyden gauss-newton", "broyden gauss-newton"]
+    assert len(r.steps) <= 8
+
+
+def test_broyden_jacobian_reproduces_each_move_and_keeps_the_pathwise_slopes_across_it() -> None:
+    """On a linear objective r = r0 + A x with pathwise slopes P ≠ A: after one move Δx,
+    J Δx = A Δx exactly and J v = P v for v ⊥ Δx; each later move is reproduced by the
+    update along it; a move shorter than fit.min_step is merged into the next one."""
+    config, _ = _config("fit.min_step=0.05")
+    settings = config.fit
+    a = np.array([[0.20, 0.08], [0.18, 0.06], [0.12, 0.05], [0.05, 0.03]])
+    pathwise = 40.0 * a + np.array([[0.0, 1.0], [0.5, 0.0], [0.0, 0.0], [1.0, 1.0]])
+    offset = np.array([0.70, 0.66, 0.58, 0.48])
+    targets = fit.Targets(porosity=[0.8, 0.75, 0.7, 0.6], loads=LOADS)
+
+    def step(x: list[float], tangents: bool) -> fit.Step:
+        e = (offset + a @ np.array(x))[:, None] + NOISE[:4]
+        d = pathwise if tangents else np.full_like(pathwise, np.nan)
+        return fit.Step(np.array(x), e, 1.4 + 0 * e, d, np.zeros_like(d), loss=0.0, wall_s=0.0)
+
+    assert fit.broyden_jacobian([step([1.0, 0.1], False)], targets, settings) is None
+    first = [step([1.0, 0.1], True)]
+    np.testing.assert_allclose(fit.broyden_jacobian(first, targets, settings), pathwise)
+    dx = np.array([-0.3, 0.4])
+    moved = [*first, step([0.7, 0.5], False)]
+    jac = fit.broyden_jacobian(moved, targets, settings)
+    across = np.array([0.4, 0.3])
+    np.testing.assert_allclose(jac @ dx, a @ dx, atol=1e-12)
+    np.testing.assert_allclose(jac @ across, pathwise @ across, atol=1e-12)
+    short = [*first, step([0.99, 0.11], False), step([0.7, 0.5], False)]  # 0.014 < min_step first
+    np.testing.assert_allclose(fit.broyden_jacobian(short, targets, settings), jac, atol=1e-12)
+    again = fit.broyden_jacobian([*moved, step([1.0, 0.5], False)], targets, settings)
+    np.testing.assert_allclose(again @ [0.3, 0.0], a @ [0.3, 0.0], atol=1e-12)
 
 
 def test_a_curve_the_law_cannot_pass_through_is_unreachable_at_its_least_squares_point(

@@ -27,9 +27,11 @@ projection after each step.  The loss is Σ_k ((Ē_k − E*_k)/tol_k)² [+ Σ_k 
 **Step.** optax's ``adam`` (default) or a Gauss–Newton step (``fit.optimizer =
 "gauss-newton"``: the least-squares step within ± ``fit.max_step`` and the range
 [0, ``fit.upper``], a bounded linear least-squares problem) from the Jacobian — the secant one through
-the evaluated points once they span the free values (:func:`secant_jacobian`), the
-pathwise one before; for one free value and one porosity target it is safeguarded:
-:func:`safeguarded_newton`.  ``fit.optimizer = "secant"`` is the same Gauss–Newton
+the evaluated points once they span the free values (:func:`secant_jacobian`), before
+that the first point's pathwise one corrected along each move since
+(:func:`broyden_jacobian`) — so only the first evaluation carries tangents; for one free
+value and one porosity target it is safeguarded: :func:`safeguarded_newton` (tangents at
+every evaluation).  ``fit.optimizer = "secant"`` is the same Gauss–Newton
 without tangents: each free value is probed by ``fit.min_step`` first, and every run is a
 plain simulation.
 
@@ -76,7 +78,9 @@ from cdjax.fit.residuals import (
     Region,
     Step,
     acceptable_region,
+    broyden_jacobian,
     determination,
+    has_pathwise,
     sampling_error,
     secant_jacobian,
 )
@@ -98,11 +102,13 @@ __all__ = [
     "Targets",
     "acceptable_region",
     "bisection",
+    "broyden_jacobian",
     "build_batch",
     "determination",
     "evaluator",
     "fit",
     "gauss_newton",
+    "has_pathwise",
     "minimize",
     "parse_free",
     "prepared",

@@ -16,6 +16,7 @@ from cdjax.fit.residuals import (
     Region,
     Step,
     acceptable_region,
+    broyden_jacobian,
     determination,
     loss,
     met,
@@ -46,12 +47,17 @@ def fit(
     values, targets and start): the objective is deterministic, so the fit retraces
     them without simulating and goes on from where they end.  (``fit.max_iterations``
     counts the iterations; the probes of a secant Jacobian come on top: G simulations
-    batches each time they are needed.)
+    batches each time they are needed.)  An evaluation carries tangents only where the
+    step rule uses them (``StepRule.tangents``: every one for adam and the safeguarded
+    Newton rule, the first one for Gauss–Newton); the rest, and every probe, are plain
+    simulations — whose outcomes equal a tangent run's to round-off, which the compaction
+    amplifies (0.0008 in the mean porosity at the lowest load of the calibration study).
     """
     targets.validate([n for g in groups for n in g])
     settings = config.fit
     tangents = settings.optimizer != Optimizer.SECANT
-    evaluated = evaluation(config, groups, targets, tangents, known)
+    plain = evaluation(config, groups, targets, False, known)
+    with_tangents = evaluation(config, groups, targets, True, known) if tangents else plain
     values = np.array(
         [getattr(config.law, g[0]) for g in groups] if start is None else start, dtype=np.float64
     )
@@ -61,17 +67,18 @@ def fit(
     rule_state = rule.init(values, settings)
     outward = 0  # consecutive steps that point out of the range at a bound
     for _ in range(settings.max_iterations):
-        step = evaluated(values)
+        step = (with_tangents if tangents and rule.tangents(result.steps) else plain)(values)
         result.steps.append(step)
         if met(step, targets, settings):
-            conclude(result, evaluated, settings)
+            conclude(result, plain, settings)
             break
-        if not tangents and secant_jacobian(result.steps, targets, settings) is None:
-            result.steps[-1:-1] = _jacobian_probes(evaluated, values, settings)
+        unmeasured = secant_jacobian(result.steps, targets, settings) is None
+        if unmeasured and broyden_jacobian(result.steps, targets, settings) is None:
+            result.steps[-1:-1] = _jacobian_probes(plain, values, settings)
         delta, rule_state, step.kind = rule.update(result.steps, rule_state, targets, settings)
         if step.kind == "bound" and secant_jacobian(result.steps, targets, settings) is None:
             # a stop on pathwise slopes alone (up to 40× the seed-mean slope): measure first
-            result.steps[-1:-1] = _jacobian_probes(evaluated, values, settings)
+            result.steps[-1:-1] = _jacobian_probes(plain, values, settings)
             delta, rule_state, step.kind = rule.update(result.steps, rule_state, targets, settings)
         proposal = values + delta
         at_bound = ((values <= 0.0) & (proposal < 0.0)) | (
@@ -249,11 +256,11 @@ def _unreachable(result: FitResult, at_bound: np.ndarray, settings: FitSettings)
 
 def _jacobian(history: Sequence[Step], targets: Targets, settings: FitSettings) -> np.ndarray | None:
     """The Jacobian of the targets at the last of ``history``: the secant one where the
-    evaluated points span the free values, else the pathwise one; None where that is not
-    finite (a fit without tangents)."""
+    evaluated points span the free values, else the pathwise one corrected along the moves
+    since (:func:`broyden_jacobian`); None where there is neither (a fit without tangents)."""
     secant = secant_jacobian(history, targets, settings)
-    jac = residuals(history[-1], targets, settings).jacobian if secant is None else secant
-    return jac if np.all(np.isfinite(jac)) else None
+    jac = broyden_jacobian(history, targets, settings) if secant is None else secant
+    return jac if jac is not None and np.all(np.isfinite(jac)) else None
 
 
 def _beyond_bounds(result: FitResult, settings: FitSettings) -> bool:

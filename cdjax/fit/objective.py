@@ -121,14 +121,15 @@ def prepared(
         ),
     )
     key = tuple(tuple(sorted(p.items())) for p in points)
-    return _prepared(simulation, groups, derivative, key)
+    return _evaluator(simulation, groups, derivative), _scenes(simulation, key)
 
 
 @functools.lru_cache(maxsize=4)
-def _prepared(
-    config: FitConfig,
-    groups: tuple[tuple[str, ...], ...],
-    derivative: bool,
-    points: tuple[tuple[tuple[str, float], ...], ...],
-) -> tuple[Callable, Scenes]:
-    return evaluator(config, groups, derivative), build_batch(config, tuple(dict(p) for p in points))
+def _evaluator(config: FitConfig, groups: tuple[tuple[str, ...], ...], derivative: bool) -> Callable:
+    return evaluator(config, groups, derivative)
+
+
+@functools.lru_cache(maxsize=2)
+def _scenes(config: FitConfig, points: tuple[tuple[tuple[str, float], ...], ...]) -> Scenes:
+    # (the evaluators with and without tangents of one fit run the same scenes)
+    return build_batch(config, tuple(dict(p) for p in points))

@@ -34,8 +34,9 @@ class Step:
     wall_s: float
     gradient_loss: np.ndarray | None = None  # (G,) d loss / d values, pathwise
     kind: str = ""  # step from here: adam, newton, secant, bisection, capped, probe, gauss-newton,
-    # secant gauss-newton, secant minimax; "jacobian probe": a point beside the fitted one, for
-    # the verdict (or why the fit stopped: unreachable, saturated, least squares, bound)
+    # broyden gauss-newton, secant gauss-newton, secant minimax; "jacobian probe": a point beside
+    # the fitted one, for the verdict (or why the fit stopped: unreachable, saturated, least
+    # squares, bound)
 
     def __post_init__(self) -> None:
         for name in ("porosity", "sigma_zz_plus", "gradient_porosity", "gradient_sigma"):
@@ -180,6 +181,39 @@ def secant_jacobian(history: Sequence[Step], targets: Targets, settings: FitSett
     return coefficients[1:].T
 
 
+def has_pathwise(step: Step) -> bool:
+    """Whether ``step`` was evaluated with tangents (finite pathwise derivatives)."""
+    return bool(np.all(np.isfinite(step.gradient_porosity)) and np.all(np.isfinite(step.gradient_sigma)))
+
+
+def broyden_jacobian(history: Sequence[Step], targets: Targets, settings: FitSettings) -> np.ndarray | None:
+    """The Jacobian (targets × free values) at the last of ``history`` from the pathwise
+    derivatives of the latest point that has them, corrected along each later move by
+    Broyden's rank-one update J ← J + (Δr − J Δx) Δxᵀ / |Δx|² (the updated J reproduces
+    the measured change of the seed-mean residuals along the move and keeps the pathwise
+    slopes across it); moves shorter than ``fit.min_step`` are taken together with the
+    next (the objective does not resolve them).  None where no point has pathwise
+    derivatives (a fit without tangents).
+
+    Pathwise slopes through a compaction overestimate the seed-mean ones (4–40× on the
+    300-sphere fit scene): one move corrects them along its direction, at the cost of a
+    plain simulation instead of a tangent one (≈ 5× that here)."""
+    with_tangents = [k for k, st in enumerate(history) if has_pathwise(st)]
+    if not with_tangents:
+        return None
+    k = with_tangents[-1]
+    jac = residuals(history[k], targets, settings).jacobian
+    x, r = history[k].values, residuals(history[k], targets, settings).residual
+    for st in history[k + 1 :]:
+        dx = st.values - x
+        if not resolved(np.linalg.norm(dx), settings):
+            continue
+        dr = residuals(st, targets, settings).residual - r
+        jac = jac + np.outer(dr - jac @ dx, dx) / (dx @ dx)
+        x, r = st.values, r + dr
+    return jac
+
+
 @dataclasses.dataclass(frozen=True)
 class Determination:
     """How well the targets pin the free values down at a step.
@@ -315,7 +349,9 @@ __all__ = [
     "Residuals",
     "Step",
     "acceptable_region",
+    "broyden_jacobian",
     "determination",
+    "has_pathwise",
     "loss",
     "mean_covariance",
     "met",

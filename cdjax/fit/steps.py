@@ -17,7 +17,7 @@ import numpy as np
 import optax
 from scipy import optimize
 
-from cdjax.fit.residuals import Step, residuals, resolved, secant_jacobian
+from cdjax.fit.residuals import Step, broyden_jacobian, has_pathwise, residuals, resolved, secant_jacobian
 from cdjax.fit.settings import FitSettings, Optimizer, Targets
 
 #: A rule's state between iterations (adam's moments; None for the stateless rules).
@@ -29,10 +29,14 @@ class StepRule(NamedTuple):
     ``update(history, state, targets, settings) -> (delta, state, kind)`` from the steps
     so far (the last one is where the step starts): ``delta`` (G,) the change of the free
     values (their units, before the projection), ``kind`` the step's name in the fit file
-    (a kind in :data:`STOPS` ends the fit: ``delta`` is then zero)."""
+    (a kind in :data:`STOPS` ends the fit: ``delta`` is then zero);
+    ``tangents(history) -> bool``: whether the rule needs the pathwise derivatives of the
+    next evaluation, given the steps so far (a tangent simulation costs several plain ones:
+    ≈ 5× with two free values on the fit scene)."""
 
     init: Callable[[np.ndarray, FitSettings], RuleState]
     update: Callable[[Sequence[Step], RuleState, Targets, FitSettings], tuple[np.ndarray, RuleState, str]]
+    tangents: Callable[[Sequence[Step]], bool]
 
 
 #: Kinds of step with which a rule says the target cannot be reached (the fit ends).
@@ -41,6 +45,16 @@ STOPS = ("unreachable", "saturated", "least squares", "bound")
 
 def _no_state(values: np.ndarray, settings: FitSettings) -> None:
     return None
+
+
+def _always(history: Sequence[Step]) -> bool:
+    return True
+
+
+def _until_measured(history: Sequence[Step]) -> bool:
+    # the first evaluated point's derivatives, corrected along every move after it
+    # (broyden_jacobian), until the points span a secant: later tangents go unused
+    return not any(has_pathwise(st) for st in history)
 
 
 def _adam_init(values: np.ndarray, settings: FitSettings) -> RuleState:
@@ -57,7 +71,7 @@ def _adam_update(
 
 
 #: optax's adam on the pathwise gradient of the loss (step size ``fit.learning_rate``).
-ADAM = StepRule(_adam_init, _adam_update)
+ADAM = StepRule(_adam_init, _adam_update, _always)
 
 
 def step_bounds(values: np.ndarray, settings: FitSettings) -> tuple[np.ndarray, np.ndarray]:
@@ -98,18 +112,21 @@ def _gauss_newton_update(
 ) -> tuple[np.ndarray, RuleState, str]:
     step = history[-1]
     secant = secant_jacobian(history, targets, settings)
-    delta = gauss_newton(step, targets, settings, secant)
+    jac = broyden_jacobian(history, targets, settings) if secant is None else secant
+    delta = gauss_newton(step, targets, settings, jac)
     r = residuals(step, targets, settings)
-    jac = r.jacobian if secant is None else secant
+    name = "gauss-newton" if has_pathwise(step) else "broyden gauss-newton"
+    name = name if secant is None else "secant gauss-newton"
     low, high = step_bounds(step.values, settings)
     longest = float(np.max(np.abs(delta)))
     if secant is None and 0 < longest < settings.min_step and np.any(np.abs(r.residual) > 2 * r.tolerance):
         # far from the targets on pathwise slopes (often 4–40× the seed-mean slope, so the
-        # step is that much too short): at least min_step, as the one-value rule, so that
-        # the evaluated points come to span a secant Jacobian
+        # step is that much too short; Broyden corrects them along the moves made only):
+        # at least min_step, as the one-value rule, so that the evaluated points come to
+        # span a secant Jacobian
         delta = np.clip(delta * settings.min_step / longest, low, high)
     if np.all(np.abs(r.residual + jac @ delta) <= r.tolerance):  # the model meets every target
-        return delta, state, "gauss-newton" if secant is None else "secant gauss-newton"
+        return delta, state, name
     if secant is not None:
         # the plane's least-squares point misses a target: a point of the plane that meets
         # every one (if one is within the step's bounds) is the better step
@@ -124,7 +141,7 @@ def _gauss_newton_update(
             # no point of the plane meets them all and its least-squares point is
             # here, closer than the objective resolves: no step can do better
             return np.zeros_like(delta), state, "least squares"
-    return delta, state, "gauss-newton" if secant is None else "secant gauss-newton"
+    return delta, state, name
 
 
 def minimax_step(
@@ -148,15 +165,16 @@ def minimax_step(
 
 
 #: :func:`gauss_newton` with the secant Jacobian once the evaluated points span the free
-#: values, the pathwise one before (its step at least ``fit.min_step`` long while a target
-#: is missed by more than twice its tolerance).  Where the model misses a target at the step:
-#: "secant minimax", the step to a point of the secant plane within the step's bounds that
-#: meets every target, if there is one; else, with the step shorter than
-#: ``fit.min_step / 2``, a stop — "bound" where a value is held at a bound of the range,
-#: "least squares" (secant only) where none is.
+#: values, before that the first point's pathwise one corrected along each move since
+#: (:func:`broyden_jacobian`; the step at least ``fit.min_step`` long while a target is
+#: missed by more than twice its tolerance); only the first evaluation carries tangents.
+#: Where the model misses a target at the step: "secant minimax", the step to a point of
+#: the secant plane within the step's bounds that meets every target, if there is one;
+#: else, with the step shorter than ``fit.min_step / 2``, a stop — "bound" where a value
+#: is held at a bound of the range, "least squares" (secant only) where none is.
 #: With ``fit.optimizer = "secant"`` the fit probes each free value by ``min_step`` first,
 #: so the Jacobian is the secant's from the start (no tangents: :func:`cdjax.fit.fit`).
-GAUSS_NEWTON = StepRule(_no_state, _gauss_newton_update)
+GAUSS_NEWTON = StepRule(_no_state, _gauss_newton_update, _until_measured)
 
 #: Iterations without progress after which a target outside every bracket is given up.
 STALL = 3
@@ -288,7 +306,7 @@ def _safeguarded_newton_update(
 
 
 #: :func:`safeguarded_newton`: one free value, a porosity target.
-SAFEGUARDED_NEWTON = StepRule(_no_state, _safeguarded_newton_update)
+SAFEGUARDED_NEWTON = StepRule(_no_state, _safeguarded_newton_update, _always)
 
 
 def rule_for(settings: FitSettings, n_free: int, targets: Targets) -> StepRule:
