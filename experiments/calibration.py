@@ -234,7 +234,7 @@ def record(result: fit.FitResult, method: str, t: int) -> dict:
         "simulations": result.simulations,
         "evaluations": len(result.steps),
         "tangent_evaluations": sum(fit.has_pathwise(st) for st in result.steps),
-        "tangents": [fit.has_pathwise(st) for st in result.steps],
+        "tangents": [fit.has_pathwise(st) for st in result.steps],  # (finite pathwise derivatives)
         "wall_s_steps": walls,
         "kinds": [st.kind for st in result.steps],
         "values": [st.values.tolist() for st in result.steps],

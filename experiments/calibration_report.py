@@ -17,8 +17,8 @@ def _wall(entry: dict) -> tuple[float | None, float | None]:
     first evaluation of each compiled objective (with tangents, without) compiles it or
     reads it from the cache: it is replaced by the median of that objective's other
     evaluations, and its excess is the compile estimate; an objective evaluated once keeps
-    its compile in (the gradient fit's one tangent evaluation: a cache read, the tangent
-    program having been compiled before)."""
+    its compile in (the gradient fit's one tangent evaluation: a read of the persistent
+    compilation cache where an earlier fit compiled the tangent program, else a compile)."""
     walls = np.asarray(entry.get("wall_s_steps") or [], dtype=np.float64)
     if len(walls) == 0:
         return None, None
@@ -87,7 +87,7 @@ def fits(stages: Path) -> list[dict]:
                     "verified_all_blocked": None if check is None else check["all_blocked"],
                     "simulations": entry["simulations"],
                     "evaluations": entry.get("evaluations"),
-                    "tangent_evaluations": entry.get("tangent_evaluations", 0),
+                    "tangent_evaluations": entry.get("tangent_evaluations"),
                     "wall_s": wall,
                     "wall_s_grid_amortized": amortized,
                     "compile_s": compile_s,

@@ -70,6 +70,23 @@ def counting(prepared: Callable, calls: list[np.ndarray]) -> Callable:
     return wrapped
 
 
+def tangents_of(prepared: Callable, runs: list[bool], scale: float = 1.0) -> Callable:
+    """``prepared`` whose evaluators append to ``runs`` whether each simulation carried
+    tangents, and whose pathwise porosity derivatives are ``scale`` × the true ones."""
+
+    def wrapped(config, groups, derivative=True, points=({},)):
+        evaluate, scenes = prepared(config, groups, derivative, points)
+
+        def scaled(values, s):
+            runs.append(derivative)
+            out = evaluate(values, s)
+            return out if len(out) == 2 else (out[0], out[1], scale * out[2], out[3])
+
+        return scaled, scenes
+
+    return wrapped
+
+
 def test_targets_at_several_loads_are_validated() -> None:
     free = ["mu_t", "mu_n"]
     good = fit.Targets(porosity=[0.8, 0.75, 0.7, 0.6], loads=LOADS)
@@ -153,17 +170,8 @@ def test_pathwise_slopes_forty_times_too_steep_do_not_stall_the_curve_fit(
     offset = np.array([0.70, 0.66, 0.58, 0.48])
     slope = np.array([[0.20, 0.08], [0.18, 0.06], [0.12, 0.05], [0.05, 0.03]])
     truth = np.array([0.4, 0.7])
-    honest = linear_curve(offset, slope)
-
-    def steep(*args, **kwargs):
-        evaluate, scenes = honest(*args, **kwargs)
-
-        def scaled(values, s):
-            out = evaluate(values, s)
-            return out if len(out) == 2 else (out[0], out[1], 40.0 * out[2], out[3])
-
-        return scaled, scenes
-
+    tangent_runs: list[bool] = []
+    steep = tangents_of(linear_curve(offset, slope), tangent_runs, scale=40.0)
     monkeypatch.setattr(fit.objective, "prepared", steep)
     config, _ = _config(
         "fit.optimizer='gauss-newton'", "fit.tolerance=0.0005", "fit.min_step=0.05", "fit.max_iterations=20"
@@ -178,10 +186,27 @@ def test_pathwise_slopes_forty_times_too_steep_do_not_stall_the_curve_fit(
     assert np.max(np.abs(r.steps[1].values - r.steps[0].values)) == pytest.approx(0.05)
     assert np.max(np.abs(r.steps[2].values - r.steps[1].values)) > 0.2  # the corrected slopes
     assert np.array(list(r.fitted.values())) == pytest.approx(truth, abs=0.02)
-    with_tangents = [bool(np.all(np.isfinite(st.gradient_porosity))) for st in r.steps]
-    assert with_tangents == [True] + [False] * (len(r.steps) - 1)
+    assert tangent_runs == [True] + [False] * (len(r.steps) - 1)  # one tangent simulation
     assert [st.kind for st in r.steps[:3]] == ["gauss-newton", "broyden gauss-newton", "broyden gauss-newton"]
     assert len(r.steps) <= 8
+
+
+def test_tangents_that_come_back_non_finite_are_not_asked_for_again(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A first evaluation whose pathwise derivatives are NaN (a tangent run that failed):
+    the fit probes for a secant Jacobian with plain runs and goes on without tangents."""
+    offset = np.array([0.70, 0.66, 0.58, 0.48])
+    slope = np.array([[0.20, 0.08], [0.18, 0.06], [0.12, 0.05], [0.05, 0.03]])
+    truth = np.array([0.4, 0.7])
+    tangent_runs: list[bool] = []
+    broken = tangents_of(linear_curve(offset, slope), tangent_runs, scale=np.nan)
+    monkeypatch.setattr(fit.objective, "prepared", broken)
+    config, _ = _config("fit.optimizer='gauss-newton'", "fit.tolerance=0.0005")
+    targets = fit.Targets(porosity=offset + slope @ truth, loads=LOADS)
+    r = fit.fit(config, (("mu_t",), ("mu_n",)), targets, start=np.array([1.0, 0.1]))
+    assert r.status == "converged", r.message
+    assert np.array(list(r.fitted.values())) == pytest.approx(truth, abs=0.02)
+    assert tangent_runs == [True] + [False] * (len(r.steps) - 1)
+    assert [st.kind for st in r.steps[:2]] == ["jacobian probe", "jacobian probe"]
 
 
 def test_broyden_jacobian_reproduces_each_move_and_keeps_the_pathwise_slopes_across_it() -> None:

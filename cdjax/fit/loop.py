@@ -17,7 +17,9 @@ from cdjax.fit.residuals import (
     Step,
     acceptable_region,
     broyden_jacobian,
+    broyden_update,
     determination,
+    has_pathwise,
     loss,
     met,
     outcome_text,
@@ -26,7 +28,7 @@ from cdjax.fit.residuals import (
 )
 from cdjax.fit.results import FitResult
 from cdjax.fit.settings import FitConfig, FitSettings, Optimizer, Targets, targets_of
-from cdjax.fit.steps import STOPS, rule_for
+from cdjax.fit.steps import GAUSS_NEWTON, STOPS, rule_for
 
 
 def fit(
@@ -73,7 +75,8 @@ def fit(
             conclude(result, plain, settings)
             break
         unmeasured = secant_jacobian(result.steps, targets, settings) is None
-        if unmeasured and broyden_jacobian(result.steps, targets, settings) is None:
+        if rule is GAUSS_NEWTON and unmeasured and broyden_jacobian(result.steps, targets, settings) is None:
+            # no Jacobian at all (a secant fit's start, or tangents that came back non-finite)
             result.steps[-1:-1] = _jacobian_probes(plain, values, settings)
         delta, rule_state, step.kind = rule.update(result.steps, rule_state, targets, settings)
         if step.kind == "bound" and secant_jacobian(result.steps, targets, settings) is None:
@@ -176,13 +179,14 @@ def _evaluated(
 
 
 def conclude(result: FitResult, evaluated: Callable[[np.ndarray], Step], settings: FitSettings) -> None:
-    """The verdict on a fit whose last step meets its targets (:func:`_verdict`).  With
-    several free values it needs a measured Jacobian: where the steps so far do not span
-    the free values, each is probed first (the probes go before the fitted point, which
-    stays the last step)."""
+    """The verdict on a fit whose last step meets its targets (:func:`_verdict`).  It needs
+    a measured Jacobian with several free values, and with one where the fitted point has
+    no pathwise derivatives (evaluated without tangents: every Gauss–Newton evaluation
+    after the first): where the steps so far do not span the free values, each is probed
+    first, by plain simulations (the probes go before the fitted point, which stays the
+    last step)."""
     step = result.steps[-1]
-    pathwise = np.all(np.isfinite(step.gradient_porosity))  # (NaN: a fit without tangents)
-    needs = len(result.groups) > 1 or not pathwise
+    needs = len(result.groups) > 1 or not has_pathwise(step)
     if needs and secant_jacobian(result.steps, result.targets, settings) is None:
         result.steps[-1:-1] = _jacobian_probes(evaluated, step.values, settings)
     result.status, result.message, result.determination, result.region = _verdict(
@@ -321,22 +325,30 @@ def _verdict(
     targets: "converged", or with several free values "undetermined" when the targets
     leave a direction of them free within the objective's sampling error
     (:func:`determination`, with the secant Jacobian of ``history`` where the evaluated
-    points span the free values, else the pathwise one) or when, on the linear model
+    points span the free values, else the pathwise one, Broyden-corrected along the moves
+    since the point it was taken at) or when, on the linear model
     through that Jacobian, every target is met within its tolerance over more than
     ± ``fit.determined`` of a value (:func:`acceptable_region`: a ridge of acceptable
     answers).  Both are local: a ridge that curves away from the fitted point is seen
     only by a grid (:func:`cdjax.fit.surface.region`)."""
     secant = secant_jacobian(history, targets, settings)
-    d = determination(step, targets, secant)
-    r = residuals(step, targets, settings)
     jac = _jacobian(list(history) or [step], targets, settings)
+    d = determination(step, targets, secant if secant is not None else jac)
+    r = residuals(step, targets, settings)
     # (one value's region from pathwise slopes alone, up to 40× too steep, would be too narrow)
     box = (
         None
         if jac is None or (secant is None and len(groups) == 1)
         else acceptable_region(r.residual, r.tolerance, jac, step.values, settings.upper)
     )
-    source = " (secant Jacobian)" if secant is not None else " (pathwise Jacobian)"
+    corrected = broyden_update(list(history) or [step], targets, settings)[1] > 0
+    source = (
+        " (secant Jacobian)"
+        if secant is not None
+        else " (pathwise Jacobian, Broyden-corrected)"
+        if corrected
+        else " (pathwise Jacobian)"
+    )
     names = [",".join(g) for g in groups]
     fitted = ", ".join(f"{n} = {v:.4f}" for n, v in zip(names, step.values, strict=True))
     met_ = outcome_text(step, targets)

@@ -28,7 +28,7 @@ class Step:
     values: np.ndarray  # (G,) free values
     porosity: np.ndarray  # (P, S)
     sigma_zz_plus: np.ndarray  # (P, S) [p]
-    gradient_porosity: np.ndarray  # (P, G) dE/d value, median (or mean) over the seeds
+    gradient_porosity: np.ndarray  # (P, G) dE/d value, median (or mean) over the seeds; NaN: no tangents
     gradient_sigma: np.ndarray  # (P, G)
     loss: float
     wall_s: float
@@ -182,36 +182,51 @@ def secant_jacobian(history: Sequence[Step], targets: Targets, settings: FitSett
 
 
 def has_pathwise(step: Step) -> bool:
-    """Whether ``step`` was evaluated with tangents (finite pathwise derivatives)."""
-    return bool(np.all(np.isfinite(step.gradient_porosity)) and np.all(np.isfinite(step.gradient_sigma)))
+    """Whether ``step`` has finite pathwise derivatives of its porosity (NaN: evaluated
+    without tangents)."""
+    return bool(np.all(np.isfinite(step.gradient_porosity)))
 
 
 def broyden_jacobian(history: Sequence[Step], targets: Targets, settings: FitSettings) -> np.ndarray | None:
-    """The Jacobian (targets × free values) at the last of ``history`` from the pathwise
-    derivatives of the latest point that has them, corrected along each later move by
-    Broyden's rank-one update J ← J + (Δr − J Δx) Δxᵀ / |Δx|² (the updated J reproduces
-    the measured change of the seed-mean residuals along the move and keeps the pathwise
-    slopes across it); moves shorter than ``fit.min_step`` are taken together with the
-    next (the objective does not resolve them).  None where no point has pathwise
-    derivatives (a fit without tangents).
+    """The Jacobian (targets × free values: porosity rows per unit of each value, σ⁺_zz
+    rows in p per unit) at the last of ``history``: :func:`broyden_update`'s."""
+    return broyden_update(history, targets, settings)[0]
+
+
+def broyden_update(
+    history: Sequence[Step], targets: Targets, settings: FitSettings
+) -> tuple[np.ndarray | None, int]:
+    """(J, n): the pathwise Jacobian of the latest point of ``history`` whose target rows
+    are finite (in a Gauss–Newton fit the first point, the only one run with tangents),
+    corrected along each of the n later moves by Broyden's rank-one update
+    J ← J + (Δr − J Δx) Δxᵀ / |Δx|² (|·| Euclidean): the updated J reproduces the measured
+    change of the seed-mean residuals along the move and keeps the pathwise slopes across
+    it.  A move shorter than ``fit.min_step`` is taken together with the next (the
+    objective does not resolve it).  (None, 0) where no point has pathwise derivatives.
 
     Pathwise slopes through a compaction overestimate the seed-mean ones (4–40× on the
-    300-sphere fit scene): one move corrects them along its direction, at the cost of a
-    plain simulation instead of a tangent one (≈ 5× that here)."""
-    with_tangents = [k for k, st in enumerate(history) if has_pathwise(st)]
-    if not with_tangents:
-        return None
-    k = with_tangents[-1]
-    jac = residuals(history[k], targets, settings).jacobian
-    x, r = history[k].values, residuals(history[k], targets, settings).residual
+    300-sphere fit scene): a move corrects them along its direction at the cost of a plain
+    simulation instead of a tangent one (≈ 5× a plain one there).  The first move runs from
+    a tangent run to a plain one, whose outcomes differ by round-off amplified by the
+    compaction (0.0008 in the mean porosity at the lowest load of the calibration study) —
+    a perturbation of the kind any change of the values makes, which ``fit.min_step`` is
+    chosen to resolve."""
+    anchors = [
+        k for k, st in enumerate(history) if np.all(np.isfinite(residuals(st, targets, settings).jacobian))
+    ]
+    if not anchors:
+        return None, 0
+    k = anchors[-1]
+    anchor = residuals(history[k], targets, settings)
+    jac, x, r, n = anchor.jacobian, history[k].values, anchor.residual, 0
     for st in history[k + 1 :]:
         dx = st.values - x
         if not resolved(np.linalg.norm(dx), settings):
             continue
         dr = residuals(st, targets, settings).residual - r
         jac = jac + np.outer(dr - jac @ dx, dx) / (dx @ dx)
-        x, r = st.values, r + dr
-    return jac
+        x, r, n = st.values, r + dr, n + 1
+    return jac, n
 
 
 @dataclasses.dataclass(frozen=True)
@@ -350,6 +365,7 @@ __all__ = [
     "Step",
     "acceptable_region",
     "broyden_jacobian",
+    "broyden_update",
     "determination",
     "has_pathwise",
     "loss",

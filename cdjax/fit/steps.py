@@ -17,7 +17,7 @@ import numpy as np
 import optax
 from scipy import optimize
 
-from cdjax.fit.residuals import Step, broyden_jacobian, has_pathwise, residuals, resolved, secant_jacobian
+from cdjax.fit.residuals import Step, broyden_update, residuals, resolved, secant_jacobian
 from cdjax.fit.settings import FitSettings, Optimizer, Targets
 
 #: A rule's state between iterations (adam's moments; None for the stateless rules).
@@ -51,10 +51,10 @@ def _always(history: Sequence[Step]) -> bool:
     return True
 
 
-def _until_measured(history: Sequence[Step]) -> bool:
-    # the first evaluated point's derivatives, corrected along every move after it
-    # (broyden_jacobian), until the points span a secant: later tangents go unused
-    return not any(has_pathwise(st) for st in history)
+def _first_only(history: Sequence[Step]) -> bool:
+    # the first point's derivatives, corrected along every move after it (broyden_update),
+    # serve until the points span a secant: later tangents would go unused
+    return not history
 
 
 def _adam_init(values: np.ndarray, settings: FitSettings) -> RuleState:
@@ -112,10 +112,11 @@ def _gauss_newton_update(
 ) -> tuple[np.ndarray, RuleState, str]:
     step = history[-1]
     secant = secant_jacobian(history, targets, settings)
-    jac = broyden_jacobian(history, targets, settings) if secant is None else secant
+    broyden, updates = broyden_update(history, targets, settings)
+    jac = broyden if secant is None else secant
     delta = gauss_newton(step, targets, settings, jac)
     r = residuals(step, targets, settings)
-    name = "gauss-newton" if has_pathwise(step) else "broyden gauss-newton"
+    name = "broyden gauss-newton" if updates else "gauss-newton"
     name = name if secant is None else "secant gauss-newton"
     low, high = step_bounds(step.values, settings)
     longest = float(np.max(np.abs(delta)))
@@ -166,15 +167,16 @@ def minimax_step(
 
 #: :func:`gauss_newton` with the secant Jacobian once the evaluated points span the free
 #: values, before that the first point's pathwise one corrected along each move since
-#: (:func:`broyden_jacobian`; the step at least ``fit.min_step`` long while a target is
-#: missed by more than twice its tolerance); only the first evaluation carries tangents.
+#: (:func:`~cdjax.fit.residuals.broyden_update`; the step at least ``fit.min_step`` long
+#: while a target is missed by more than twice its tolerance); only the first evaluation
+#: carries tangents (where its derivatives are not finite, the loop probes for a secant).
 #: Where the model misses a target at the step: "secant minimax", the step to a point of
 #: the secant plane within the step's bounds that meets every target, if there is one;
 #: else, with the step shorter than ``fit.min_step / 2``, a stop — "bound" where a value
 #: is held at a bound of the range, "least squares" (secant only) where none is.
 #: With ``fit.optimizer = "secant"`` the fit probes each free value by ``min_step`` first,
 #: so the Jacobian is the secant's from the start (no tangents: :func:`cdjax.fit.fit`).
-GAUSS_NEWTON = StepRule(_no_state, _gauss_newton_update, _until_measured)
+GAUSS_NEWTON = StepRule(_no_state, _gauss_newton_update, _first_only)
 
 #: Iterations without progress after which a target outside every bracket is given up.
 STALL = 3

@@ -37,9 +37,11 @@ def write_fit(
     per iteration: ``values`` (n, G), ``porosity`` and ``sigma_zz_plus``
     (n, P, S) per load point and seed, ``porosity_mean``, ``porosity_sem`` (n, P),
     ``loss``, ``wall_s`` (n,), ``gradient_porosity`` and ``gradient_sigma_zz_plus``
-    (n, P, G) (seed-combined, per unit of each free value; NaN in a fit without tangents),
+    (n, P, G) (seed-combined, per unit of each free value; NaN where the row ran without
+    tangents: a secant fit, a Gauss–Newton fit after its first row, probes),
     ``step_kind`` (n,) (the step taken from that row: adam, newton, secant, bisection,
-    capped, gauss-newton, secant gauss-newton, secant minimax; "jacobian probe" for a
+    capped, gauss-newton, broyden gauss-newton, secant gauss-newton, secant minimax;
+    "jacobian probe" for a
     point beside the one it precedes, measured for a secant Jacobian; empty on the last,
     or why the fit stopped: unreachable, saturated, least squares, bound).  Format
     "cdjax.fit" (version 1) had one load point: rows (n, S) and (n, G), scalar targets.
