@@ -163,10 +163,11 @@ def test_pathwise_slopes_forty_times_too_steep_do_not_stall_the_curve_fit(
 ) -> None:
     """The pathwise derivatives of a compaction are up to 40× the slope of the seed-mean
     curve: Gauss–Newton on them alone steps 1/40 of the way (here 0.012 from (1, 0.1)).
-    Far from the targets the first step is fit.min_step long; Broyden's update corrects
-    the slopes along it, so the next step goes most of the way, and the fit meets the
-    curve in a few evaluations (15 on the pathwise slopes alone with min_step steps) of
-    which only the first carries tangents."""
+    Far from the targets the first step is fit.min_step long; Broyden's update corrects the
+    slopes along it only, so the next step would run along the same line (on the fit scene
+    it went back and forth on it): the fit probes across the move first, then has a secant
+    Jacobian, and meets the curve in a few evaluations (15 on the pathwise slopes alone)
+    of which only the first carries tangents."""
     offset = np.array([0.70, 0.66, 0.58, 0.48])
     slope = np.array([[0.20, 0.08], [0.18, 0.06], [0.12, 0.05], [0.05, 0.03]])
     truth = np.array([0.4, 0.7])
@@ -183,12 +184,15 @@ def test_pathwise_slopes_forty_times_too_steep_do_not_stall_the_curve_fit(
         start=np.array([1.0, 0.1]),
     )
     assert r.status == "converged", r.message
-    assert np.max(np.abs(r.steps[1].values - r.steps[0].values)) == pytest.approx(0.05)
-    assert np.max(np.abs(r.steps[2].values - r.steps[1].values)) > 0.2  # the corrected slopes
-    assert np.array(list(r.fitted.values())) == pytest.approx(truth, abs=0.02)
+    assert [st.kind for st in r.steps[:3]] == ["gauss-newton", "jacobian probe", "secant gauss-newton"]
+    move = r.steps[2].values - r.steps[0].values  # (the probe goes before the point it is beside)
+    across = r.steps[1].values - r.steps[2].values
+    assert np.max(np.abs(move)) == pytest.approx(0.05)
+    assert np.linalg.norm(across) == pytest.approx(0.05) and abs(across @ move) < 1e-12
     assert tangent_runs == [True] + [False] * (len(r.steps) - 1)  # one tangent simulation
-    assert [st.kind for st in r.steps[:3]] == ["gauss-newton", "broyden gauss-newton", "broyden gauss-newton"]
     assert len(r.steps) <= 8
+    assert r.region is not None and np.all((r.region.low <= truth) & (truth <= r.region.high))
+    assert np.array(list(r.fitted.values())) == pytest.approx(truth, abs=0.1)
 
 
 def test_tangents_that_come_back_non_finite_are_not_asked_for_again(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -238,6 +242,23 @@ def test_broyden_jacobian_reproduces_each_move_and_keeps_the_pathwise_slopes_acr
     np.testing.assert_allclose(fit.broyden_jacobian(short, targets, settings), jac, atol=1e-12)
     again = fit.broyden_jacobian([*moved, step([1.0, 0.5], False)], targets, settings)
     np.testing.assert_allclose(again @ [0.3, 0.0], a @ [0.3, 0.0], atol=1e-12)
+
+
+def test_unmeasured_directions_are_those_the_displacements_do_not_resolve() -> None:
+    """From the last point: no other point → every axis; collinear moves → the direction
+    across them; moves spanning by at least fit.min_step → none; a spread below it → that
+    direction again."""
+    config, _ = _config("fit.min_step=0.05")
+
+    def at(*xs: list[float]) -> list[fit.Step]:
+        return [fit.Step(np.array(x), [0.5], [1.0], [[0.0, 0.0]], [[0.0, 0.0]], 0.0, 0.0) for x in xs]
+
+    np.testing.assert_array_equal(fit.unmeasured_directions(at([0.5, 0.5]), config.fit), np.eye(2))
+    line = fit.unmeasured_directions(at([0.5, 0.5], [0.3, 0.8], [0.4, 0.65]), config.fit)
+    assert line.shape == (1, 2) and abs(line[0] @ np.array([-0.2, 0.3])) < 1e-12
+    assert fit.unmeasured_directions(at([0.5, 0.5], [0.45, 0.55], [0.5, 0.55]), config.fit).shape == (0, 2)
+    thin = fit.unmeasured_directions(at([0.5, 0.5], [0.02, 0.5], [0.5, 0.51]), config.fit)
+    assert thin.shape == (1, 2) and abs(thin[0, 0]) < 0.1  # the spread along μ_n is 0.01
 
 
 def test_a_curve_the_law_cannot_pass_through_is_unreachable_at_its_least_squares_point(

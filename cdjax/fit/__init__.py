@@ -83,6 +83,7 @@ from cdjax.fit.residuals import (
     has_pathwise,
     sampling_error,
     secant_jacobian,
+    unmeasured_directions,
 )
 from cdjax.fit.results import FitResult, StoredFit, read, read_steps, save
 from cdjax.fit.settings import FitConfig, FitSettings, Optimizer, SeedAverage, Targets, parse_free
@@ -118,5 +119,6 @@ __all__ = [
     "sampling_error",
     "save",
     "secant_jacobian",
+    "unmeasured_directions",
     "verify",
 ]

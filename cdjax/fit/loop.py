@@ -24,7 +24,9 @@ from cdjax.fit.residuals import (
     met,
     outcome_text,
     residuals,
+    resolved,
     secant_jacobian,
+    unmeasured_directions,
 )
 from cdjax.fit.results import FitResult
 from cdjax.fit.settings import FitConfig, FitSettings, Optimizer, Targets, targets_of
@@ -74,15 +76,21 @@ def fit(
         if met(step, targets, settings):
             conclude(result, plain, settings)
             break
-        unmeasured = secant_jacobian(result.steps, targets, settings) is None
-        if rule is GAUSS_NEWTON and unmeasured and broyden_jacobian(result.steps, targets, settings) is None:
+        unmeasured = rule is GAUSS_NEWTON and secant_jacobian(result.steps, targets, settings) is None
+        if unmeasured and broyden_jacobian(result.steps, targets, settings) is None:
             # no Jacobian at all (a secant fit's start, or tangents that came back non-finite)
             result.steps[-1:-1] = _jacobian_probes(plain, values, settings)
+            unmeasured = False
         delta, rule_state, step.kind = rule.update(result.steps, rule_state, targets, settings)
-        if step.kind == "bound" and secant_jacobian(result.steps, targets, settings) is None:
-            # a stop on pathwise slopes alone (up to 40× the seed-mean slope): measure first
-            result.steps[-1:-1] = _jacobian_probes(plain, values, settings)
-            delta, rule_state, step.kind = rule.update(result.steps, rule_state, targets, settings)
+        if unmeasured:
+            across = unmeasured_directions(result.steps, settings)
+            if step.kind == "bound" or not resolved(np.linalg.norm(across @ delta), settings):
+                # the Broyden-corrected slopes are measured along the moves so far only, across
+                # them they are still the pathwise ones (up to 40× the seed-mean slope): a step
+                # that adds no direction walks the same line again, a stop rests on them — so
+                # measure across first (then the points span a secant)
+                result.steps[-1:-1] = _jacobian_probes(plain, values, settings, across)
+                delta, rule_state, step.kind = rule.update(result.steps, rule_state, targets, settings)
         proposal = values + delta
         at_bound = ((values <= 0.0) & (proposal < 0.0)) | (
             (values >= settings.upper) & (proposal > settings.upper)
@@ -195,14 +203,19 @@ def conclude(result: FitResult, evaluated: Callable[[np.ndarray], Step], setting
 
 
 def _jacobian_probes(
-    evaluated: Callable[[np.ndarray], Step], values: np.ndarray, settings: FitSettings
+    evaluated: Callable[[np.ndarray], Step],
+    values: np.ndarray,
+    settings: FitSettings,
+    directions: np.ndarray | None = None,
 ) -> list[Step]:
-    """One step beside ``values`` per free value, ``fit.min_step`` away (inwards at the
-    upper bound): the points a secant Jacobian at ``values`` needs."""
+    """One point beside ``values`` along each of ``directions`` (k, G) (unit vectors;
+    default: each free value's axis), ``fit.min_step`` away — backwards where forwards
+    leaves the range [0, ``fit.upper``]: the points a secant Jacobian at ``values`` needs."""
     probes = []
-    for i in range(len(values)):
-        at = values.copy()
-        at[i] += settings.min_step if values[i] + settings.min_step <= settings.upper else -settings.min_step
+    for u in np.eye(len(values)) if directions is None else directions:
+        at = values + settings.min_step * u
+        if np.any(at < 0.0) or np.any(at > settings.upper):
+            at = np.clip(values - settings.min_step * u, 0.0, settings.upper)
         probes.append(dataclasses.replace(evaluated(at), kind="jacobian probe"))
     return probes
 

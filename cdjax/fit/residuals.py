@@ -229,6 +229,25 @@ def broyden_update(
     return jac, n
 
 
+def unmeasured_directions(history: Sequence[Step], settings: FitSettings) -> np.ndarray:
+    """(k, G): an orthonormal basis of the directions of the free values along which the
+    evaluated points do not resolve the objective at the last of ``history``: where the
+    displacements of the others from it spread by less than ``fit.min_step`` (their right
+    singular vectors of singular value below it, and the directions none of them has).
+    Empty (k = 0) where a secant Jacobian can be measured (:func:`secant_jacobian`); the
+    coordinate axes where no displacement is resolved."""
+    xs = np.array([st.values for st in history], dtype=np.float64)
+    g = xs.shape[1]
+    d = xs[:-1] - xs[-1]
+    if len(d) == 0:
+        return np.eye(g)
+    _, s, vt = np.linalg.svd(d, full_matrices=True)
+    spread = np.zeros(g)
+    spread[: len(s)] = s
+    unresolved = ~resolved(spread, settings)
+    return np.eye(g) if np.all(unresolved) else vt[unresolved]
+
+
 @dataclasses.dataclass(frozen=True)
 class Determination:
     """How well the targets pin the free values down at a step.
@@ -376,4 +395,5 @@ __all__ = [
     "resolved",
     "sampling_error",
     "secant_jacobian",
+    "unmeasured_directions",
 ]
