@@ -15,8 +15,9 @@ F_coh/(pR²) = 1600, 400, 100, 25 (p = 6.25e-4 … 0.04 F_coh/R²; dt = 0.2, 0.2
   fits' 8 deposits (seeds 0–7), to the blocked state.
 * per truth, from (μ_t, μ_n) = (0.5, 0.5) on the same 8 deposits: (i) ``gradient`` —
   ``cdjax fit`` (Gauss–Newton: the first point's pathwise Jacobian, corrected by
-  Broyden along each move, until the evaluated points span a secant; tangents at the
-  first evaluation only); (ii)
+  Broyden along each move, with probes across the moves before a step that adds no
+  direction, until the evaluated points span a secant; tangents at the first evaluation
+  only); (ii)
   ``surrogate`` — :mod:`cdjax.fit.surface` on the grid, confirming batches to the blocked
   state; (iii) ``secant`` — the same Gauss–Newton from secants alone, no tangents; (iv)
   ``nelder-mead`` — scipy's, no tangents, capped at 3× (i)'s simulations.  Each fit's file
