@@ -234,7 +234,6 @@ def record(result: fit.FitResult, method: str, t: int) -> dict:
         "fitted": [float(v) for v in result.steps[-1].values],
         "simulations": result.simulations,
         "evaluations": len(result.steps),
-        "tangent_evaluations": sum(fit.has_pathwise(st) for st in result.steps),
         "tangents": [fit.has_pathwise(st) for st in result.steps],  # (finite pathwise derivatives)
         "wall_s_steps": walls,
         "kinds": [st.kind for st in result.steps],

@@ -87,7 +87,7 @@ def fits(stages: Path) -> list[dict]:
                     "verified_all_blocked": None if check is None else check["all_blocked"],
                     "simulations": entry["simulations"],
                     "evaluations": entry.get("evaluations"),
-                    "tangent_evaluations": entry.get("tangent_evaluations"),
+                    "tangent_evaluations": None if "tangents" not in entry else sum(entry["tangents"]),
                     "wall_s": wall,
                     "wall_s_grid_amortized": amortized,
                     "compile_s": compile_s,

@@ -31,6 +31,7 @@ from cdjax.fit.residuals import (
 from cdjax.fit.results import FitResult
 from cdjax.fit.settings import FitConfig, FitSettings, Optimizer, Targets, targets_of
 from cdjax.fit.steps import GAUSS_NEWTON, STOPS, rule_for
+from cdjax.statistics import sem_along
 
 
 def fit(
@@ -271,13 +272,19 @@ def _unreachable(result: FitResult, at_bound: np.ndarray, settings: FitSettings)
     )
 
 
-def _jacobian(history: Sequence[Step], targets: Targets, settings: FitSettings) -> np.ndarray | None:
-    """The Jacobian of the targets at the last of ``history``: the secant one where the
-    evaluated points span the free values, else the pathwise one corrected along the moves
-    since (:func:`broyden_jacobian`); None where there is neither (a fit without tangents)."""
+def _jacobian(
+    history: Sequence[Step], targets: Targets, settings: FitSettings
+) -> tuple[np.ndarray | None, str]:
+    """(J, source): the Jacobian of the targets at the last of ``history`` — the secant one
+    ("secant") where the evaluated points span the free values, else the pathwise one
+    ("pathwise"), corrected along the moves since ("pathwise, Broyden-corrected":
+    :func:`broyden_update`); J is None where there is neither (a fit without tangents)."""
     secant = secant_jacobian(history, targets, settings)
-    jac = broyden_jacobian(history, targets, settings) if secant is None else secant
-    return jac if jac is not None and np.all(np.isfinite(jac)) else None
+    if secant is not None:
+        return secant, "secant"
+    jac, updates = broyden_update(history, targets, settings)
+    finite = jac is not None and bool(np.all(np.isfinite(jac)))
+    return (jac if finite else None), "pathwise, Broyden-corrected" if updates else "pathwise"
 
 
 def _beyond_bounds(result: FitResult, settings: FitSettings) -> bool:
@@ -290,13 +297,12 @@ def _beyond_bounds(result: FitResult, settings: FitSettings) -> bool:
     local model's best point at the bound says nothing of the rest of the box."""
     step = result.steps[-1]
     r = residuals(step, result.targets, settings)
-    jac = _jacobian(result.steps, result.targets, settings)
+    jac, _ = _jacobian(result.steps, result.targets, settings)
     inward = np.where(step.values <= 0.0, 1.0, np.where(step.values >= settings.upper, -1.0, 0.0))
     if jac is None or np.any(inward == 0):
         return False
-    n = r.per_seed.shape[1]
-    sem = np.std(r.per_seed, axis=1, ddof=1) / np.sqrt(n) if n > 1 else np.zeros(len(r.residual))
-    resolved = np.abs(jac) * settings.min_step > np.reshape(sem, (-1, 1))
+    sem = np.nan_to_num(sem_along(r.per_seed, axis=1))  # (0 with fewer than 2 deposits)
+    resolved = np.abs(jac) * settings.min_step > sem[:, None]
     away = resolved & (np.sign(jac * inward) == np.sign(r.residual)[:, None])  # (T, G)
     missed = np.abs(r.residual) > r.tolerance
     return bool(np.any(missed & np.all(away, axis=1)))
@@ -344,24 +350,16 @@ def _verdict(
     ± ``fit.determined`` of a value (:func:`acceptable_region`: a ridge of acceptable
     answers).  Both are local: a ridge that curves away from the fitted point is seen
     only by a grid (:func:`cdjax.fit.surface.region`)."""
-    secant = secant_jacobian(history, targets, settings)
-    jac = _jacobian(list(history) or [step], targets, settings)
-    d = determination(step, targets, secant if secant is not None else jac)
+    jac, kind = _jacobian(list(history) or [step], targets, settings)
+    d = determination(step, targets, jac)
     r = residuals(step, targets, settings)
     # (one value's region from pathwise slopes alone, up to 40× too steep, would be too narrow)
     box = (
         None
-        if jac is None or (secant is None and len(groups) == 1)
+        if jac is None or (kind != "secant" and len(groups) == 1)
         else acceptable_region(r.residual, r.tolerance, jac, step.values, settings.upper)
     )
-    corrected = broyden_update(list(history) or [step], targets, settings)[1] > 0
-    source = (
-        " (secant Jacobian)"
-        if secant is not None
-        else " (pathwise Jacobian, Broyden-corrected)"
-        if corrected
-        else " (pathwise Jacobian)"
-    )
+    source = f" ({kind} Jacobian)"
     names = [",".join(g) for g in groups]
     fitted = ", ".join(f"{n} = {v:.4f}" for n, v in zip(names, step.values, strict=True))
     met_ = outcome_text(step, targets)

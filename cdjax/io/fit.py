@@ -41,10 +41,10 @@ def write_fit(
     tangents: a secant fit, a Gauss–Newton fit after its first row, probes),
     ``step_kind`` (n,) (the step taken from that row: adam, newton, secant, bisection,
     capped, gauss-newton, broyden gauss-newton, secant gauss-newton, secant minimax;
-    "jacobian probe" for a
-    point beside the one it precedes, measured for a secant Jacobian; empty on the last,
-    or why the fit stopped: unreachable, saturated, least squares, bound).  Format
-    "cdjax.fit" (version 1) had one load point: rows (n, S) and (n, G), scalar targets.
+    "jacobian probe" for a point beside the one it precedes, measured for a secant
+    Jacobian; empty on the last, or why the fit stopped: unreachable, saturated, least
+    squares, bound).  Format "cdjax.fit" (version 1) had one load point: rows (n, S) and
+    (n, G), scalar targets.
     """
     with atomic_h5(path) as f:
         write_header(f, config, config_text, status, FIT_FORMAT)
