@@ -401,16 +401,19 @@ def stage(name: str, make) -> dict:
 
 def plan() -> list[str]:
     """The stages in the order they run: the surrogate fits first (the grid's simulations
-    serve all four truths), then per truth the secant, gradient and Nelder–Mead fits (after
-    the gradient fit whose simulations cap it), each verified — every finished truth a
-    complete comparison — and last the σ⁺ fit."""
+    serve all four truths), then per truth the secant and gradient fits, each verified,
+    then the σ⁺ fit, and last the Nelder–Mead fits (each after the gradient fit whose
+    simulations cap it; at up to 3× its simulations they are the study's largest cost, so
+    the comparison of the derivative methods and the identifiability answer come first)."""
     names = ["truths", "grid"]
     for t in range(len(TRUTHS)):
         names += [f"fit_t{t}_surrogate", f"verify_t{t}_surrogate"]
     for t in range(len(TRUTHS)):
-        for m in ("secant", "gradient", "nelder-mead"):
+        for m in ("secant", "gradient"):
             names += [f"fit_t{t}_{m}", f"verify_t{t}_{m}"]
     names.append(f"fit_t{min(1, len(TRUTHS) - 1)}_secant_sigma")
+    for t in range(len(TRUTHS)):
+        names += [f"fit_t{t}_nelder-mead", f"verify_t{t}_nelder-mead"]
     return names
 
 

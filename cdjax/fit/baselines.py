@@ -145,10 +145,28 @@ def minimize(
         result.message = (
             f"{reason} after {len(result.steps)} points; best {residuals.outcome_text(best, targets)} at "
             + ", ".join(f"{','.join(gr)} = {v:.4f}" for gr, v in zip(groups, best.values, strict=True))
+            + _on_a_bound(result.steps[-(g + 1) :], groups, settings.upper)
         )
     if on_step is not None:
         on_step(result)
     return result
+
+
+def _on_a_bound(last: Sequence[Step], groups: tuple[tuple[str, ...], ...], upper: float) -> str:
+    """The clause naming a bound that the last points all lie on ("" if none).  scipy's
+    bounded optimisers clip each trial point into the range, so a Nelder–Mead simplex whose
+    vertices were all clipped onto one bound stays on it: a search along that face only,
+    whether or not the best point is there."""
+    values = np.array([st.values for st in last])
+    for i, gr in enumerate(groups):
+        for bound in (0.0, upper):
+            if len(last) == len(groups) + 1 and np.all(values[:, i] == bound):
+                return (
+                    f"; its last {len(last)} points lie on the bound {','.join(gr)} = {bound:g} "
+                    "(the optimiser clips its points into the range: a simplex flattened onto a bound "
+                    "searches along it only)"
+                )
+    return ""
 
 
 def verify(config: FitConfig, fitted: dict[str, float], seeds: int, first_seed: int) -> dict[str, np.ndarray]:
