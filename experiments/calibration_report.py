@@ -58,6 +58,7 @@ def grid_idle_wall(stages: Path) -> float | None:
 
 def fits(stages: Path) -> list[dict]:
     grid_wall = grid_idle_wall(stages)
+    truths = read_json(stages / "truths.json")
     out = []
     for t in range(len(TRUTHS)):
         for method in METHODS:
@@ -83,6 +84,7 @@ def fits(stages: Path) -> list[dict]:
                     "worst_sem": entry.get("worst_sem"),
                     "acceptable_region": entry.get("acceptable_region"),
                     "verified_max_abs_error": None if check is None else check["verified_max_abs_error"],
+                    "verified_error_se": None if check is None else _error_se(check, truths["truths"][t]),
                     "verified_errors": None if check is None else check["errors"],
                     "verified_all_blocked": None if check is None else check["all_blocked"],
                     "simulations": entry["simulations"],
@@ -97,6 +99,14 @@ def fits(stages: Path) -> list[dict]:
     return out
 
 
+def _error_se(check: dict, truth: dict) -> float:
+    """The standard error of the verified error at its worst load: the fresh deposits' SEM
+    and the truth's own (its curve is a mean over 16 deposits too), in quadrature — an
+    answer whose true error is a little under the tolerance verifies or not by this much."""
+    k = int(np.argmax(np.abs(check["errors"])))
+    return float(np.hypot(check["sems"][k], truth["porosity_sem"][k]))
+
+
 def table(rows: list[dict]) -> str:
     lines = [
         "| truth (μ_t, μ_n) | method | status | fitted (μ_t, μ_n) | ± | within tolerance "
@@ -106,7 +116,9 @@ def table(rows: list[dict]) -> str:
     for r in rows:
         fitted = ", ".join(f"{v:.3f}" for v in r["fitted"])
         sem = "" if not r["fitted_sem"] else ", ".join(f"{v:.2g}" for v in r["fitted_sem"])
-        err = "—" if r["verified_max_abs_error"] is None else f"{r['verified_max_abs_error']:.4f}"
+        err = "—"
+        if r["verified_max_abs_error"] is not None:
+            err = f"{r['verified_max_abs_error']:.4f} ± {r['verified_error_se']:.4f}"
         wall = "—" if r["wall_s"] is None else f"{r['wall_s']:.0f}"
         box = r.get("acceptable_region")
         region = "" if not box else " × ".join(f"{lo:.2f}…{hi:.2f}" for lo, hi in zip(*box, strict=True))
@@ -188,6 +200,8 @@ def figure(out: Path, stages: Path, rows: list[dict]) -> None:
     ax = axes[0, -1]
     for k, method in enumerate(METHODS):
         mine = [r for r in rows if r["method"] == method]
+        if not mine:  # (an empty bar set's legend entry would take the first colour)
+            continue
         ax.bar(
             np.array([r["truth_index"] for r in mine]) + 0.2 * (k - 1.5),
             [r["simulations"] for r in mine],
@@ -314,7 +328,10 @@ def write(out: Path, stages: Path) -> None:
     }
     write_json(out / "summary.json", summary)
     ident = summary["identifiability"]
-    text = table(rows)
+    text = table(rows) + (
+        "\nVerified max error: the largest |E − target| over the 4 loads on 16 fresh deposits, ± its "
+        "standard error (the fresh deposits' and the truth's 16-deposit SEM in quadrature).\n"
+    )
     if ident:
         text += (
             "\nAcceptable regions μ_t × μ_n (every observable within its tolerance at the 4 loads, "
