@@ -280,7 +280,13 @@ def stage_fit(t: int, method: str, truths: dict, sigma: bool = False) -> dict:
             flush=True,
         )
 
-    print(f"{name}: truth {truth['mu_t'], truth['mu_n']}, {len(known)} known steps", flush=True)
+    shared = shared_steps(name, method, config, targets)
+    print(
+        f"{name}: truth {truth['mu_t'], truth['mu_n']}, {len(known)} known steps, "
+        f"{len(shared)} of other fits to reuse",
+        flush=True,
+    )
+    known = [*known, *shared]
     if method == "nelder-mead":
         gradient = read_json(STAGES / f"fit_t{t}_gradient.json")
         if gradient is None:
@@ -291,10 +297,33 @@ def stage_fit(t: int, method: str, truths: dict, sigma: bool = False) -> dict:
         result = fit.fit(config, GROUPS, targets, start=START, on_step=on_step, known=known)
     out = record(result, method, t)
     out["horizon_tau"] = horizon
+    out["reused"] = [any(np.array_equal(st.values, k.values) for k in shared) for st in result.steps]
     if method == "nelder-mead":
         out["budget"] = budget
     print(f"{name}: {result.status}: {result.message}", flush=True)
     return out
+
+
+def shared_steps(name: str, method: str, config: fit.FitConfig, targets: fit.Targets) -> list[fit.Step]:
+    """The evaluations of the other truths' fits that this fit may reuse: the same objective
+    (config, load points, deposits) and the same kind of run — the gradient fits' (their
+    first point carries tangents) for a gradient fit, the plain runs of the secant and
+    Nelder–Mead fits for those.  Every fit starts at ``START``, so the first evaluation
+    (and the secant's probes, Nelder–Mead's first simplex) recur across truths; the
+    objective is bitwise the same from one process to the next (checked on the stored
+    fits), so a reused step is the step the fit would have run, and it keeps its stored
+    wall time: a fit's cost is what it would cost alone.  A step's loss is recomputed
+    from its outcomes for this fit's targets."""
+    kinds = ("gradient",) if method == "gradient" else ("secant", "nelder-mead")
+    steps: list[fit.Step] = []
+    for path in sorted(RUNS.glob("fit_t*.h5")):
+        other = path.stem
+        if other == name or "." in other or other.split("_")[2] not in kinds:  # ("." : superseded)
+            continue
+        stored = fit.read(path)
+        if stored.config == config and stored.targets.points == targets.points:
+            steps += stored.steps
+    return steps
 
 
 def stage_surrogate(t: int, truths: dict) -> dict:
