@@ -286,7 +286,7 @@ def stage_fit(t: int, method: str, truths: dict, sigma: bool = False) -> dict:
         f"{len(shared)} of other fits to reuse",
         flush=True,
     )
-    known = [*known, *shared]
+    own, known = known, [*known, *shared]
     if method == "nelder-mead":
         gradient = read_json(STAGES / f"fit_t{t}_gradient.json")
         if gradient is None:
@@ -297,7 +297,11 @@ def stage_fit(t: int, method: str, truths: dict, sigma: bool = False) -> dict:
         result = fit.fit(config, GROUPS, targets, start=START, on_step=on_step, known=known)
     out = record(result, method, t)
     out["horizon_tau"] = horizon
-    out["reused"] = [any(np.array_equal(st.values, k.values) for k in shared) for st in result.steps]
+    out["reused"] = [  # (not simulated by this fit: an other fit's step)
+        not any(np.array_equal(st.values, k.values) for k in own)
+        and any(np.array_equal(st.values, k.values) for k in shared)
+        for st in result.steps
+    ]
     if method == "nelder-mead":
         out["budget"] = budget
     print(f"{name}: {result.status}: {result.message}", flush=True)
