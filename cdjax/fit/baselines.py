@@ -157,10 +157,12 @@ def _on_a_bound(last: Sequence[Step], groups: tuple[tuple[str, ...], ...], upper
     bounded optimisers clip each trial point into the range, so a Nelder–Mead simplex whose
     vertices were all clipped onto one bound stays on it: a search along that face only,
     whether or not the best point is there."""
+    if len(last) < len(groups) + 1:  # (fewer points than a simplex's vertices)
+        return ""
     values = np.array([st.values for st in last])
     for i, gr in enumerate(groups):
         for bound in (0.0, upper):
-            if len(last) == len(groups) + 1 and np.all(values[:, i] == bound):
+            if np.all(values[:, i] == bound):
                 return (
                     f"; its last {len(last)} points lie on the bound {','.join(gr)} = {bound:g} "
                     "(the optimiser clips its points into the range: a simplex flattened onto a bound "
