@@ -22,7 +22,8 @@ F_coh/(pR²) = 1600, 400, 100, 25 (p = 6.25e-4 … 0.04 F_coh/R²; dt = 0.2, 0.2
   state; (iii) ``secant`` — the same Gauss–Newton from secants alone, no tangents; (iv)
   ``nelder-mead`` — scipy's, no tangents, capped at 3× (i)'s simulations.  Each fit's file
   (``runs/calibration/fit_*.h5``) is its checkpoint: an interrupted fit resumes without
-  simulating its points again.
+  simulating its points again; a fit also reuses the other truths' evaluations of the same
+  objective and kind (:func:`shared_steps`: every fit starts at the same point).
 * every answer verified on 16 fresh deposits (seeds 1000–1015) at all 4 loads, to the
   blocked state: the largest |mean − target| over the loads.
 * ``sigma``: identifiability — the secant fit of one truth again with σ⁺_zz added as a
