@@ -287,7 +287,7 @@ def stage_fit(t: int, method: str, truths: dict, sigma: bool = False) -> dict:
         f"{len(shared)} of other fits to reuse",
         flush=True,
     )
-    own, known = known, [*known, *shared]
+    known = [*known, *shared]
     if method == "nelder-mead":
         gradient = read_json(STAGES / f"fit_t{t}_gradient.json")
         if gradient is None:
@@ -298,9 +298,8 @@ def stage_fit(t: int, method: str, truths: dict, sigma: bool = False) -> dict:
         result = fit.fit(config, GROUPS, targets, start=START, on_step=on_step, known=known)
     out = record(result, method, t)
     out["horizon_tau"] = horizon
-    out["reused"] = [  # (not simulated by this fit: an other fit's step)
-        not any(np.array_equal(st.values, k.values) for k in own)
-        and any(np.array_equal(st.values, k.values) for k in shared)
+    out["reused"] = [  # (another fit's step: its values and its stored wall time, also after a resume)
+        any(np.array_equal(st.values, k.values) and st.wall_s == k.wall_s for k in shared)
         for st in result.steps
     ]
     if method == "nelder-mead":
