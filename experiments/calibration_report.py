@@ -306,6 +306,20 @@ def identifiability_table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def sigma_fit(stages: Path) -> dict | None:
+    """The secant fit of one truth with σ⁺_zz targets added (``fit_t1_secant_sigma``): does an
+    added observable make a local fit determine (μ_t, μ_n)?  Its verdict, fitted values, the
+    linear model's region, and whether that region holds the truth."""
+    entry = read_json(stages / "fit_t1_secant_sigma.json")
+    if entry is None:
+        return None
+    truth = np.array(TRUTHS[entry["truth"]])
+    low, high = (np.array(b) for b in entry["acceptable_region"])
+    keys = ("truth", "status", "message", "fitted", "fitted_sem", "acceptable_region", "simulations")
+    holds = bool(np.all((low <= truth) & (truth <= high)))
+    return {k: entry[k] for k in keys} | {"region_holds_truth": holds}
+
+
 def write(out: Path, stages: Path) -> None:
     rows = fits(stages)
     grid = read_json(stages / "grid.json") or {}
@@ -325,6 +339,7 @@ def write(out: Path, stages: Path) -> None:
             "fit's wall_s is this plus its confirmations, wall_s_grid_amortized a quarter of it plus them",
         },
         "identifiability": identifiability(stages),
+        "sigma_fit": sigma_fit(stages),
     }
     write_json(out / "summary.json", summary)
     ident = summary["identifiability"]
@@ -337,6 +352,15 @@ def write(out: Path, stages: Path) -> None:
             "\nAcceptable regions μ_t × μ_n (every observable within its tolerance at the 4 loads, "
             "on the grid's interpolant; ✓: determined to ± 0.1; with one value known, the other's range):\n\n"
             + identifiability_table(ident)
+        )
+    sig = summary["sigma_fit"]
+    if sig:
+        region = " × ".join(f"{lo:.2f}…{hi:.2f}" for lo, hi in zip(*sig["acceptable_region"], strict=True))
+        text += (
+            f"\nWith σ⁺_zz targets added (secant fit of {tuple(TRUTHS[sig['truth']])}): {sig['status']} at "
+            f"({', '.join(f'{v:.3f}' for v in sig['fitted'])}), linear-model region {region}, "
+            f"{'holds' if sig['region_holds_truth'] else 'does not hold'} the truth; "
+            f"{sig['simulations']} simulations.\n"
         )
     (out / "table.md").write_text(text)
     figure(out, stages, rows)
