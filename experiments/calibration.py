@@ -281,7 +281,7 @@ def stage_fit(t: int, method: str, truths: dict, sigma: bool = False) -> dict:
             flush=True,
         )
 
-    shared = shared_steps(name, method, config, targets)
+    shared = shared_steps(name, config, targets)
     print(
         f"{name}: truth {truth['mu_t'], truth['mu_n']}, {len(known)} known steps, "
         f"{len(shared)} of other fits to reuse",
@@ -308,21 +308,20 @@ def stage_fit(t: int, method: str, truths: dict, sigma: bool = False) -> dict:
     return out
 
 
-def shared_steps(name: str, method: str, config: fit.FitConfig, targets: fit.Targets) -> list[fit.Step]:
+def shared_steps(name: str, config: fit.FitConfig, targets: fit.Targets) -> list[fit.Step]:
     """The evaluations of the other truths' fits that this fit may reuse: the same objective
-    (config, load points, deposits) and the same kind of run — the gradient fits' (their
-    first point carries tangents) for a gradient fit, the plain runs of the secant and
-    Nelder–Mead fits for those.  Every fit starts at ``START``, so the first evaluation
+    (load points, deposits) and the same kind of run — the same config, whose
+    ``fit.optimizer`` decides which evaluations carry tangents (the gradient fits' first;
+    the secant and Nelder–Mead fits share a config and run plain).  Superseded runs
+    (``fit_….name.h5``) are not the study's.  Every fit starts at ``START``, so the first evaluation
     (and the secant's probes, Nelder–Mead's first simplex) recur across truths; the
     objective is bitwise the same from one process to the next (checked on the stored
     fits), so a reused step is the step the fit would have run, and it keeps its stored
     wall time: a fit's cost is what it would cost alone.  A step's loss is recomputed
     from its outcomes for this fit's targets."""
-    kinds = ("gradient",) if method == "gradient" else ("secant", "nelder-mead")
     steps: list[fit.Step] = []
     for path in sorted(RUNS.glob("fit_t*.h5")):
-        other = path.stem
-        if other == name or "." in other or other.split("_")[2] not in kinds:  # ("." : superseded)
+        if path.stem == name or "." in path.stem:
             continue
         stored = fit.read(path)
         if stored.config == config and stored.targets.points == targets.points:

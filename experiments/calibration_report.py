@@ -3,6 +3,7 @@ and ``calibration.png`` from the finished stages (whatever has run so far)."""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -56,9 +57,8 @@ def grid_idle_wall(stages: Path) -> float | None:
     return None if rate is None or "scene_steps" not in grid else grid["scene_steps"] / rate
 
 
-def fits(stages: Path) -> list[dict]:
+def fits(stages: Path, truths: dict) -> list[dict]:
     grid_wall = grid_idle_wall(stages)
-    truths = read_json(stages / "truths.json")
     out = []
     for t in range(len(TRUTHS)):
         for method in METHODS:
@@ -107,6 +107,11 @@ def _error_se(check: dict, truth: dict) -> float:
     return float(np.hypot(check["sems"][k], truth["porosity_sem"][k]))
 
 
+def region_text(low: list[float], high: list[float]) -> str:
+    """An acceptable region as "lo…hi × lo…hi" (μ_t × μ_n)."""
+    return " × ".join(f"{lo:.2f}…{hi:.2f}" for lo, hi in zip(low, high, strict=True))
+
+
 def table(rows: list[dict]) -> str:
     lines = [
         "| truth (μ_t, μ_n) | method | status | fitted (μ_t, μ_n) | ± | within tolerance "
@@ -121,7 +126,7 @@ def table(rows: list[dict]) -> str:
             err = f"{r['verified_max_abs_error']:.4f} ± {r['verified_error_se']:.4f}"
         wall = "—" if r["wall_s"] is None else f"{r['wall_s']:.0f}"
         box = r.get("acceptable_region")
-        region = "" if not box else " × ".join(f"{lo:.2f}…{hi:.2f}" for lo, hi in zip(*box, strict=True))
+        region = "" if not box else region_text(*box)
         lines.append(
             f"| {tuple(r['truth'])} | {r['method']} | {r['status']} | ({fitted}) | {sem} | {region} "
             f"| {err} | {r['simulations']} | {wall} |"
@@ -129,7 +134,7 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def figure(out: Path, stages: Path, rows: list[dict]) -> None:
+def figure(out: Path, stages: Path, rows: list[dict], truths: dict) -> None:
     """calibration.png: per truth, (top) each verified answer's curve minus the target with
     the ±tolerance band, (bottom) the (μ_t, μ_n) plane — the region whose interpolated
     porosity curve meets the truth's within the tolerance (grey), the truth (star), each
@@ -142,10 +147,7 @@ def figure(out: Path, stages: Path, rows: list[dict]) -> None:
 
     from cdjax.fit import surface
 
-    truths = read_json(stages / "truths.json")
     grid = read_json(stages / "grid.json")
-    if truths is None:
-        return
     n = len(TRUTHS)
     fig, axes = plt.subplots(2, n + 1, figsize=(4 * (n + 1), 7.2))
     x = np.array(COHESION_NUMBERS)
@@ -297,22 +299,22 @@ def identifiability_table(rows: list[dict]) -> str:
         "|---|" + "---|" * len(labels),
     ]
     for r in rows:
-        cells = []
-        for label in labels:
-            low, high = r[label]["acceptable_region"]
-            box = " × ".join(f"{lo:.2f}…{hi:.2f}" for lo, hi in zip(low, high, strict=True))
-            cells.append(box + (" ✓" if r[label]["determined"] else ""))
+        cells = [
+            region_text(*r[label]["acceptable_region"]) + (" ✓" if r[label]["determined"] else "")
+            for label in labels
+        ]
         lines.append(f"| {tuple(r['truth'])} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
 def sigma_fit(stages: Path) -> dict | None:
-    """The secant fit of one truth with σ⁺_zz targets added (``fit_t1_secant_sigma``): does an
+    """The secant fit of one truth with σ⁺_zz targets added (``fit_t*_secant_sigma``): does an
     added observable make a local fit determine (μ_t, μ_n)?  Its verdict, fitted values, the
     linear model's region, and whether that region holds the truth."""
-    entry = read_json(stages / "fit_t1_secant_sigma.json")
-    if entry is None:
+    found = sorted(stages.glob("fit_t*_secant_sigma.json"))
+    if not found:
         return None
+    entry = read_json(found[0])
     truth = np.array(TRUTHS[entry["truth"]])
     low, high = (np.array(b) for b in entry["acceptable_region"])
     keys = ("truth", "status", "message", "fitted", "fitted_sem", "acceptable_region", "simulations")
@@ -321,14 +323,16 @@ def sigma_fit(stages: Path) -> dict | None:
 
 
 def write(out: Path, stages: Path) -> None:
-    rows = fits(stages)
-    grid = read_json(stages / "grid.json") or {}
     truths = read_json(stages / "truths.json")
+    if truths is None:
+        sys.exit(f"{stages / 'truths.json'} is missing: run the truths stage first")
+    rows = fits(stages, truths)
+    grid = read_json(stages / "grid.json") or {}
     summary = {
         "command": "python experiments/calibration.py",
         "fits": rows,
-        "truths": None if truths is None else truths["truths"],
-        "horizon_tau": None if truths is None else truths["horizon_tau"],
+        "truths": truths["truths"],
+        "horizon_tau": truths["horizon_tau"],
         "tolerance": TOLERANCE,
         "cohesion_numbers": list(COHESION_NUMBERS),
         "grid": {k: v for k, v in grid.items() if k != "per_seed"},
@@ -355,7 +359,7 @@ def write(out: Path, stages: Path) -> None:
         )
     sig = summary["sigma_fit"]
     if sig:
-        region = " × ".join(f"{lo:.2f}…{hi:.2f}" for lo, hi in zip(*sig["acceptable_region"], strict=True))
+        region = region_text(*sig["acceptable_region"])
         text += (
             f"\nWith σ⁺_zz targets added (secant fit of {tuple(TRUTHS[sig['truth']])}): {sig['status']} at "
             f"({', '.join(f'{v:.3f}' for v in sig['fitted'])}), linear-model region {region}, "
@@ -363,5 +367,5 @@ def write(out: Path, stages: Path) -> None:
             f"{sig['simulations']} simulations.\n"
         )
     (out / "table.md").write_text(text)
-    figure(out, stages, rows)
+    figure(out, stages, rows, truths)
     print(table(rows))
