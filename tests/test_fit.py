@@ -476,9 +476,12 @@ def test_two_target_fit_measures_its_jacobian_before_calling_the_point_determine
         e0, s0 = 0.7 + true[0] @ start, 1.4 + true[1] @ start
         r = fit.fit(config, (("mu_t",), ("mu_n",)), fit.Targets(porosity=e0, sigma_zz_plus=s0), start=start)
         assert r.status == status, r.message
-        assert [st.kind for st in r.steps] == ["jacobian probe", "jacobian probe", ""]
+        checks = sum(st.kind == "region check" for st in r.steps)  # beyond the linear region: missed
+        assert (checks >= 1) == (status == "converged")
+        assert [st.kind for st in r.steps] == ["jacobian probe"] * 2 + ["region check"] * checks + [""]
+        assert "targets missed at" in r.message or status != "converged"
         assert r.fitted == pytest.approx({"mu_t": 0.36, "mu_n": 0.06})
-        assert r.simulations == 3 * 4
+        assert r.simulations == (3 + checks) * 4
         assert "secant Jacobian" in r.message or "cannot fix" in r.message
         # the verdict's determination is the result's (the fitted values' errors)
         assert r.determination is not None

@@ -5,6 +5,7 @@ along the named direction), the fit file and the command line."""
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 
@@ -30,29 +31,39 @@ def _config(*extra: str) -> tuple[fit.FitConfig, str]:
     return cfgmod.load(fit.FitConfig, "configs/fit-small.toml", [*SMALL, *extra])
 
 
-def linear_curve(offset: np.ndarray, slope: np.ndarray, tangents_seen: list[bool] | None = None) -> Callable:
+def curve(
+    mean: Callable[[np.ndarray], np.ndarray],
+    jacobian: Callable[[np.ndarray], np.ndarray],
+    tangents_seen: list[bool] | None = None,
+) -> Callable:
     """A stand-in for :func:`cdjax.fit.objective.prepared`: at load point k the porosity is
-    ``offset[k] + slope[k] @ values`` (P,), (P, G), scattered by ±0.003 over 8 deposits (NOISE);
-    its pathwise derivatives are the slopes (``tangents_seen`` records whether each
+    ``mean(values)[k]`` (P,), scattered by ±0.003 over 8 deposits (NOISE); its pathwise
+    derivatives are ``jacobian(values)`` (P, G) (``tangents_seen`` records whether each
     evaluator was asked for them)."""
 
     def prepared(config, groups, derivative=True, points=({},)):
-        assert len(points) == len(offset)
         if tangents_seen is not None:
             tangents_seen.append(derivative)
 
         def evaluate(values, scenes):
-            e = (offset + slope @ values)[:, None] + NOISE[: len(offset)]  # (P, S)
+            m = mean(values)
+            assert len(points) == len(m)
+            e = m[:, None] + NOISE[: len(m)]  # (P, S)
             s = 1.4 + 0.0 * e
             out = (e.ravel(), s.ravel())
             if not derivative:
                 return out
-            jac = np.repeat(slope, NOISE.shape[1], axis=0)  # (P·S, G)
+            jac = np.repeat(jacobian(values), NOISE.shape[1], axis=0)  # (P·S, G)
             return (*out, jac, np.zeros_like(jac))
 
         return evaluate, None
 
     return prepared
+
+
+def linear_curve(offset: np.ndarray, slope: np.ndarray, tangents_seen: list[bool] | None = None) -> Callable:
+    """:func:`curve` with porosity ``offset[k] + slope[k] @ values`` at load point k."""
+    return curve(lambda v: offset + slope @ v, lambda v: slope, tangents_seen)
 
 
 def counting(prepared: Callable, calls: list[np.ndarray]) -> Callable:
@@ -156,6 +167,81 @@ def test_curve_fit_of_two_values_finds_the_values_that_made_it(monkeypatch: pyte
     assert r.determination is not None
     assert r.determination.sem == pytest.approx(expected, rel=0.3)
     assert r.simulations == 4 * 8 * len(calls)  # every load point × deposit of every evaluation
+    # the linear region is checked beyond its faces along its widest value, and holds
+    checks = [st for st in r.steps if st.kind == "region check"]
+    assert 1 <= len(checks) <= 2 and r.steps[-1].kind == "" and "targets missed at" in r.message
+    assert not any(fit.residuals.met(st, targets, config.fit) for st in checks)
+
+
+#: Porosity linear in μ_t and in μ_n up to a knee at μ_n = 0.45, a tenth as steep beyond
+#: (smoothly, over ≈ 0.03): as the fit scene's porosity saturates in μ_n above ≈ 0.4.
+KNEE = (
+    np.array([0.70, 0.66, 0.58, 0.48]),
+    np.array([0.20, 0.15, 0.10, 0.05]),
+    np.array([0.10, 0.12, 0.14, 0.16]),
+)
+
+
+def _knee(values: np.ndarray) -> np.ndarray:
+    offset, a, b = KNEE
+    mu_n = values[1]
+    return offset + a * values[0] + b * (mu_n - 0.9 * 0.03 * np.logaddexp(0.0, (mu_n - 0.45) / 0.03))
+
+
+def _knee_jacobian(values: np.ndarray) -> np.ndarray:
+    _, a, b = KNEE
+    return np.stack([a, b * (1.0 - 0.9 / (1.0 + np.exp(-(values[1] - 0.45) / 0.03)))], axis=1)
+
+
+def test_a_curve_that_saturates_beyond_the_linear_region_is_undetermined(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Targets of the knee curve at the truth (0.3, 0.6), tolerance 0.005, from (0.8, 0.1):
+    the secant fit meets them at μ_n ≈ 0.47, just above the knee, where its secant plane
+    still leans on the steep side — its linear region (μ_n 0.44…0.56, ± < 0.1) would call
+    the values determined and leave the truth out.  Checked by simulation beyond the
+    region's faces along μ_n, the targets are met above it again and again (the curve is
+    flat there): "undetermined", the region widened past ± fit.determined to hold the
+    truth, and concluding the fit again from its steps re-simulates nothing."""
+    calls: list[np.ndarray] = []
+    monkeypatch.setattr(fit.objective, "prepared", counting(curve(_knee, _knee_jacobian), calls))
+    targets = fit.Targets(porosity=_knee(np.array([0.3, 0.6])), loads=LOADS)
+    groups, start = (("mu_t",), ("mu_n",)), np.array([0.8, 0.1])
+    runs = {}
+    for check in ("0", "2"):
+        config, _ = _config("fit.optimizer='secant'", "fit.tolerance=0.005", f"fit.region_check={check}")
+        runs[check] = fit.fit(config, groups, targets, start=start)
+    unchecked, checked = runs["0"], runs["2"]
+    assert unchecked.status == "converged", unchecked.message
+    assert unchecked.region is not None and unchecked.region.high[1] < 0.6  # the truth left out
+    assert checked.status == "undetermined", checked.message
+    assert "too narrow" in checked.message and "mu_n" in checked.message
+    assert np.array_equal(checked.steps[-1].values, unchecked.steps[-1].values)  # the same fitted point
+    checks = [st for st in checked.steps if st.kind == "region check"]
+    assert len(checked.steps) == len(unchecked.steps) + len(checks) and len(checks) >= 2
+    assert all(st.values[0] == checked.steps[-1].values[0] for st in checks)  # μ_t at the fitted value
+    met = [st.values[1] for st in checks if fit.residuals.met(st, targets, config.fit)]
+    assert met and min(met) > unchecked.region.high[1]  # met above the linear region (and not below)
+    assert checked.region is not None and checked.region.wider_than(config.fit.determined)
+    assert checked.region.low[1] <= 0.6 <= checked.region.high[1]
+    calls.clear()
+    again = fit.FitResult(groups=groups, targets=targets, steps=list(checked.steps), start=start)
+    fit.loop.conclude(again, fit.loop.evaluation(config, groups, targets, False, checked.steps), config.fit)
+    assert calls == [] and again.status == checked.status and again.message == checked.message
+    assert [st.kind for st in again.steps] == [st.kind for st in checked.steps]
+
+
+def test_region_check_points_lie_beyond_the_faces_of_the_widest_value() -> None:
+    settings = fit.FitSettings(upper=2.0, min_step=0.05, region_check=2.0)
+    box = fit.Region(np.array([0.2, 0.4]), np.array([0.3, 0.8]))  # widest along value 1
+    fitted = np.array([0.25, 0.5])
+    ends = fit.residuals.region_ends(box, fitted, settings)
+    assert [side for side, _ in ends] == [-1, 1]
+    np.testing.assert_allclose([at for _, at in ends], [[0.25, 0.2], [0.25, 1.0]])  # ± half of 0.4
+    ends = fit.residuals.region_ends(box, fitted, dataclasses.replace(settings, region_check=1.0))
+    np.testing.assert_allclose([at for _, at in ends], [[0.25, 0.35], [0.25, 0.85]])  # ± min_step
+    at_bounds = fit.Region(np.array([0.2, 0.0]), np.array([0.3, 1.98]))  # nothing beyond either face
+    assert fit.residuals.region_ends(at_bounds, fitted, settings) == []
 
 
 def test_pathwise_slopes_forty_times_too_steep_do_not_stall_the_curve_fit(

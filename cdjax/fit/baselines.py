@@ -144,7 +144,7 @@ def minimize(
         reason = f"the next point would pass {max_simulations} simulations" if why == "budget" else why
         result.message = (
             f"{reason} after {len(result.steps)} points; best {residuals.outcome_text(best, targets)} at "
-            + ", ".join(f"{','.join(gr)} = {v:.4f}" for gr, v in zip(groups, best.values, strict=True))
+            + residuals.values_text([",".join(gr) for gr in groups], best.values)
             + _on_a_bound(result.steps[-(g + 1) :], groups, settings.upper)
         )
     if on_step is not None:

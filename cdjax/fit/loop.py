@@ -23,10 +23,12 @@ from cdjax.fit.residuals import (
     loss,
     met,
     outcome_text,
+    region_ends,
     residuals,
     resolved,
     secant_jacobian,
     unmeasured_directions,
+    values_text,
 )
 from cdjax.fit.results import FitResult
 from cdjax.fit.settings import FitConfig, FitSettings, Optimizer, Targets, targets_of
@@ -192,15 +194,92 @@ def conclude(result: FitResult, evaluated: Callable[[np.ndarray], Step], setting
     a measured Jacobian with several free values, and with one where the fitted point has
     no pathwise derivatives (evaluated without tangents: every Gauss–Newton evaluation
     after the first): where the steps so far do not span the free values, each is probed
-    first, by plain simulations (the probes go before the fitted point, which stays the
-    last step)."""
+    first, by plain simulations.  Several values found determined are checked beyond
+    their linear region (:func:`_region_checked`: a few more plain simulations).  The
+    probes and check points go before the fitted point, which stays the last step; a fit
+    concluded again (read from its file) drops its check points first: the verdict comes
+    from the fit's own steps, and the check from the verdict."""
+    result.steps[:] = [st for st in result.steps if st.kind != REGION_CHECK]  # (concluded before)
     step = result.steps[-1]
     needs = len(result.groups) > 1 or not has_pathwise(step)
     if needs and secant_jacobian(result.steps, result.targets, settings) is None:
         result.steps[-1:-1] = _jacobian_probes(evaluated, step.values, settings)
-    result.status, result.message, result.determination, result.region = _verdict(
-        result.groups, step, result.targets, settings, result.steps
+    verdict = _verdict(result.groups, step, result.targets, settings, result.steps)
+    status, _, _, box = verdict
+    if status == "converged" and len(result.groups) > 1 and box is not None and settings.region_check > 0:
+        verdict = _region_checked(result, evaluated, settings, verdict)
+    result.status, result.message, result.determination, result.region = verdict
+
+
+#: The kind of a step that checks a linear region by simulation (:func:`_region_checked`).
+REGION_CHECK = "region check"
+
+
+def _region_checked(
+    result: FitResult,
+    evaluated: Callable[[np.ndarray], Step],
+    settings: FitSettings,
+    verdict: tuple[str, str, Determination, Region],
+) -> tuple[str, str, Determination, Region]:
+    """The "converged" ``verdict`` of several values, checked by simulation: the linear
+    model's acceptable region assumes outcomes linear in the values over its whole
+    extent — where they saturate (the porosity in μ_n above ≈ 0.4 on the fit scene) or the
+    ridge of acceptable values curves, answers outside it meet the targets as well.  So
+    points beyond its faces along the value it spans most, pushed out by
+    (``fit.region_check`` − 1) × its half-width there (:func:`region_ends`), are
+    simulated: a check point that meets every target widens the region to hold it, and
+    the check goes on beyond the widened face on that side until a point misses or the
+    range ends there; a region wider than ± ``fit.determined`` makes the verdict
+    "undetermined" (and ends the check).  Points that miss leave it
+    standing — a check, not a proof: a region that is not convex, or that extends along
+    another direction, is seen only by a grid (:mod:`cdjax.fit.surface`)."""
+    status, message, d, box = verdict
+    step, targets, names = result.steps[-1], result.targets, [",".join(g) for g in result.groups]
+    wide, open_sides, checks = box, {-1, 1}, []
+    while not wide.wider_than(settings.determined):
+        ends = region_ends(wide, step.values, settings)
+        ends = [(side, at) for side, at in ends if side in open_sides]
+        if not ends:
+            break
+        for side, at in ends:
+            check = dataclasses.replace(evaluated(at), kind=REGION_CHECK)
+            checks.append(check)
+            if met(check, targets, settings):
+                wide = Region(np.minimum(wide.low, at), np.maximum(wide.high, at))
+            else:
+                open_sides.discard(side)
+    result.steps[-1:-1] = checks
+    if not checks:
+        note = "not checked by simulation: the region reaches the range on both sides along its widest value"
+        return status, f"{message}; {note}", d, box
+    meeting = [c for c in checks if met(c, targets, settings)]
+    missed = [c for c in checks if not met(c, targets, settings)]
+    where = "; ".join(
+        f"{what} at {', '.join(_point(c.values) for c in cs)}"
+        for what, cs in (("met", meeting), ("missed", missed))
+        if cs
     )
+    note = f"checked by simulation beyond the linear region's faces along its widest value: targets {where}"
+    if not wide.wider_than(settings.determined):
+        within = "" if not meeting else f", so within at least {wide.text(names)}"
+        return status, f"{message}; {note}{within}", d, wide
+    return (
+        "undetermined",
+        (
+            f"targets met ({outcome_text(step, targets)}) at {values_text(names, step.values)}, but "
+            f"they do not determine {names}: the linear model's region {box.text(names)} is too narrow "
+            f"({note}: the outcomes are not linear over the region, they saturate or the ridge of "
+            f"acceptable values curves): every target is met over at least {wide.text(names)} "
+            f"(±{np.max(wide.half_width):.3g} > fit.determined = {settings.determined}); fit on a grid "
+            "(cdjax.fit.surface) to see the whole region, fix one value, or add a target that separates them"
+        ),
+        d,
+        wide,
+    )
+
+
+def _point(values: np.ndarray) -> str:
+    return "(" + ", ".join(f"{v:.3g}" for v in values) + ")"
 
 
 def _jacobian_probes(
@@ -251,7 +330,7 @@ def _unreachable(result: FitResult, at_bound: np.ndarray, settings: FitSettings)
             for name, res, tol in zip(targets_of(targets), r.residual, r.tolerance, strict=True)
             if abs(res) > tol
         ]
-        fitted = ", ".join(f"{','.join(g)} = {v:.4f}" for g, v in zip(groups, values, strict=True))
+        fitted = values_text([",".join(g) for g in groups], values)
         return (
             f"cannot meet every target: the least-squares best fit {fitted} gives "
             f"{outcome_text(step, targets)}, with {'; '.join(missed)}; the secant step from there "
@@ -361,7 +440,7 @@ def _verdict(
     )
     source = f" ({kind} Jacobian)"
     names = [",".join(g) for g in groups]
-    fitted = ", ".join(f"{n} = {v:.4f}" for n, v in zip(names, step.values, strict=True))
+    fitted = values_text(names, step.values)
     met_ = outcome_text(step, targets)
     along = ", ".join(f"{c:+.2f} {n}" for c, n in zip(d.direction, names, strict=True))
     acceptable = "" if box is None else f"; within every tolerance on the linear model: {box.text(names)}"
@@ -401,9 +480,7 @@ def _verdict(
             box,
         )
     if d.reason == "":
-        values = ", ".join(
-            f"{n} = {v:.4f} ± {e:.2g}" for n, v, e in zip(names, step.values, d.sem, strict=True)
-        )
+        values = values_text(names, step.values, d.sem)
         message = f"target met: {met_}; fitted {values} (sampling error{source}){acceptable}"
         return "converged", message, d, box
     why = "with fewer than 2 deposits" if d.reason == "unknown" else "without a usable derivative"

@@ -302,6 +302,13 @@ class Region:
         )
 
 
+def values_text(names: Sequence[str], values: np.ndarray, sem: np.ndarray | None = None) -> str:
+    """ "mu_t = 0.3086, mu_n = 0.3721" (with ``sem``: "mu_t = 0.3086 ± 0.017, …") for messages."""
+    if sem is None:
+        return ", ".join(f"{n} = {v:.4f}" for n, v in zip(names, values, strict=True))
+    return ", ".join(f"{n} = {v:.4f} ± {e:.2g}" for n, v, e in zip(names, values, sem, strict=True))
+
+
 def acceptable_region(
     residual: np.ndarray, tolerance: np.ndarray, jacobian: np.ndarray, values: np.ndarray, upper: float
 ) -> Region | None:
@@ -328,6 +335,26 @@ def acceptable_region(
                 return None
             out[g] = solved.x[g]
     return Region(np.clip(low, 0.0, upper), np.clip(high, 0.0, upper))
+
+
+def region_ends(box: Region, values: np.ndarray, settings: FitSettings) -> list[tuple[int, np.ndarray]]:
+    """Where to check an acceptable region ``box`` of the fitted values ``values`` (G,) by
+    simulation: (side, point) for side −1 (below) and +1 (above) along the free value g
+    the region spans most — its face there pushed out by (``fit.region_check`` − 1) × its
+    half-width along g (2: half its extent beyond the face; at least ``fit.min_step``, the
+    least distance the objective resolves), the other values at the fitted ones.  A face
+    at the range [0, ``fit.upper``] has nothing beyond it: no point."""
+    values = np.asarray(values, np.float64)
+    low, high = np.asarray(box.low, np.float64), np.asarray(box.high, np.float64)
+    g = int(np.argmax(high - low))
+    push = max((settings.region_check - 1.0) * 0.5 * (high[g] - low[g]), settings.min_step)
+    ends = []
+    for side, face in ((-1, low[g]), (1, high[g])):
+        at = values.copy()
+        at[g] = np.clip(face + side * push, 0.0, settings.upper)
+        if resolved(abs(at[g] - face), settings):
+            ends.append((side, at))
+    return ends
 
 
 def mean_covariance(per_seed: np.ndarray) -> np.ndarray | None:
@@ -391,9 +418,11 @@ __all__ = [
     "mean_covariance",
     "met",
     "outcome_text",
+    "region_ends",
     "residuals",
     "resolved",
     "sampling_error",
     "secant_jacobian",
     "unmeasured_directions",
+    "values_text",
 ]

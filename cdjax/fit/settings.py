@@ -13,7 +13,7 @@ import numpy as np
 from cdjax import derivatives
 from cdjax.compaction import CompactionConfig
 from cdjax.errors import InputError
-from cdjax.params import AT_LEAST_ONE, POSITIVE, SEEDS, SMOOTHING, Param
+from cdjax.params import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE, SEEDS, SMOOTHING, Param
 
 
 class Optimizer(enum.StrEnum):
@@ -89,6 +89,17 @@ class FitSettings:
         "dimensionless for the friction thresholds), and largest half-width of the values that meet "
         "every target within its tolerance, with which they count as determined",
         interval=POSITIVE,
+    ).field()
+    region_check: float = Param(
+        2.0,
+        "-",
+        "before several free values are called determined (converged), the linear model's "
+        "acceptable region is checked by simulation beyond its two faces along the value it spans "
+        "most, pushed out by (this factor − 1) × its half-width there (2: half its extent beyond "
+        "each face; at least fit.min_step): a check point that meets every target widens the region, "
+        "and one wider than fit.determined makes the verdict undetermined (outcomes that saturate, a "
+        "ridge that curves); 0 skips the check",
+        interval=NON_NEGATIVE,
     ).field()
 
 

@@ -42,7 +42,7 @@ import numpy as np
 from scipy import interpolate, optimize
 
 from cdjax.errors import InputError
-from cdjax.fit.residuals import Determination, Region, sampling_error
+from cdjax.fit.residuals import Determination, Region, sampling_error, values_text
 from cdjax.fit.settings import Targets
 from cdjax.report import SweepData
 
@@ -239,7 +239,7 @@ def fit(
         if result.confirmed and np.any(np.abs(predicted - target) > 2 * tolerance):
             result.status = "unreachable"
             result.message = (
-                f"cannot meet the targets within the grid's box: its best point {_named(names, theta)} "
+                f"cannot meet the targets within the grid's box: its best point {values_text(names, theta)} "
                 f"(bias-corrected by {len(result.confirmed)} confirmation(s)) is predicted "
                 f"{_misses(predicted - target, tolerance)}"
             )
@@ -255,7 +255,7 @@ def fit(
             return result
     result.message = (
         f"no confirmation within the tolerances in {confirmations} batch(es): last "
-        f"{_named(names, result.values)} "
+        f"{values_text(names, result.values)} "
         f"gave {_misses(result.confirmed[-1][1].mean(axis=1) - target, tolerance)}; refine the grid"
     )
     return result
@@ -292,7 +292,7 @@ def _verdict(
     g = len(theta)
     d = sampling_error(per_seed, jacobian(f, grid.axes, theta))
     result.determination = d
-    where = f"targets met at {_named(names, theta)}, but they do not determine {list(names)}"
+    where = f"targets met at {values_text(names, theta)}, but they do not determine {list(names)}"
     box = result.region
     acceptable = "" if box is None else f"; every target is met within its tolerance over {box.text(names)}"
     if g > 1 and box is not None and box.wider_than(determined):
@@ -302,8 +302,8 @@ def _verdict(
             f"point sees ±{d.worst:.2g}): tie the values, fix one, or add a target that separates them"
         )
     if d.reason == "unknown":  # fewer than 2 deposits, or no scatter: the error is not known
-        return "converged", f"targets met at {_named(names, theta)} (sampling error unknown){acceptable}"
-    fitted = ", ".join(f"{n} = {v:.4f} ± {e:.2g}" for n, v, e in zip(names, theta, d.sem, strict=True))
+        return "converged", f"targets met at {values_text(names, theta)} (sampling error unknown){acceptable}"
+    fitted = values_text(names, theta, d.sem)
     if g > 1 and (d.reason or d.worst > determined):
         along = ", ".join(f"{c:+.2f} {n}" for c, n in zip(d.direction, names, strict=True))
         return "undetermined", (
@@ -313,10 +313,6 @@ def _verdict(
     return "converged", (
         f"targets met, confirmed on {per_seed.shape[1]} deposits: {fitted} (sampling error){acceptable}"
     )
-
-
-def _named(names: Sequence[str], values: np.ndarray) -> str:
-    return ", ".join(f"{n} = {v:.4f}" for n, v in zip(names, values, strict=True))
 
 
 def _misses(residual: np.ndarray, tolerance: np.ndarray) -> str:
