@@ -83,6 +83,8 @@ def fits(stages: Path, truths: dict) -> list[dict]:
                     "fitted_sem": entry.get("fitted_sem"),
                     "worst_sem": entry.get("worst_sem"),
                     "acceptable_region": entry.get("acceptable_region"),
+                    "region_holds_truth": holds_truth(entry.get("acceptable_region"), TRUTHS[t]),
+                    "region_checks": entry.get("kinds", []).count("region check"),
                     "verified_max_abs_error": None if check is None else check["verified_max_abs_error"],
                     "verified_error_se": None if check is None else _error_se(check, truths["truths"][t]),
                     "verified_errors": None if check is None else check["errors"],
@@ -107,6 +109,14 @@ def _error_se(check: dict, truth: dict) -> float:
     return float(np.hypot(check["sems"][k], truth["porosity_sem"][k]))
 
 
+def holds_truth(box: list[list[float]] | None, truth: tuple[float, ...]) -> bool | None:
+    """Whether an acceptable region [low, high] holds the truth (None: no region)."""
+    if not box:
+        return None
+    low, high = (np.array(b) for b in box)
+    return bool(np.all((low <= truth) & (truth <= high)))
+
+
 def region_text(low: list[float], high: list[float]) -> str:
     """An acceptable region as "lo…hi × lo…hi" (μ_t × μ_n)."""
     return " × ".join(f"{lo:.2f}…{hi:.2f}" for lo, hi in zip(low, high, strict=True))
@@ -115,8 +125,8 @@ def region_text(low: list[float], high: list[float]) -> str:
 def table(rows: list[dict]) -> str:
     lines = [
         "| truth (μ_t, μ_n) | method | status | fitted (μ_t, μ_n) | ± | within tolerance "
-        "| verified max error | simulations | wall [s] |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| holds truth | verified max error | simulations | wall [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         fitted = ", ".join(f"{v:.3f}" for v in r["fitted"])
@@ -127,9 +137,10 @@ def table(rows: list[dict]) -> str:
         wall = "—" if r["wall_s"] is None else f"{r['wall_s']:.0f}"
         box = r.get("acceptable_region")
         region = "" if not box else region_text(*box)
+        holds = {None: "", True: "✓", False: "✗"}[r["region_holds_truth"]]
         lines.append(
             f"| {tuple(r['truth'])} | {r['method']} | {r['status']} | ({fitted}) | {sem} | {region} "
-            f"| {err} | {r['simulations']} | {wall} |"
+            f"| {holds} | {err} | {r['simulations']} | {wall} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -315,11 +326,11 @@ def sigma_fit(stages: Path) -> dict | None:
     if not found:
         return None
     entry = read_json(found[0])
-    truth = np.array(TRUTHS[entry["truth"]])
-    low, high = (np.array(b) for b in entry["acceptable_region"])
     keys = ("truth", "status", "message", "fitted", "fitted_sem", "acceptable_region", "simulations")
-    holds = bool(np.all((low <= truth) & (truth <= high)))
-    return {k: entry[k] for k in keys} | {"region_holds_truth": holds}
+    return {k: entry[k] for k in keys} | {
+        "region_holds_truth": holds_truth(entry["acceptable_region"], TRUTHS[entry["truth"]]),
+        "region_checks": entry.get("kinds", []).count("region check"),
+    }
 
 
 def write(out: Path, stages: Path) -> None:
@@ -348,6 +359,9 @@ def write(out: Path, stages: Path) -> None:
     write_json(out / "summary.json", summary)
     ident = summary["identifiability"]
     text = table(rows) + (
+        "\nWithin tolerance: the region where every target is met (a local fit's: its linear model's, "
+        "checked beyond its faces where it said converged; the surrogate's: the grid's interpolant); "
+        "holds truth: whether it holds the truth.\n"
         "\nVerified max error: the largest |E − target| over the 4 loads on 16 fresh deposits, ± its "
         "standard error (the fresh deposits' and the truth's 16-deposit SEM in quadrature).\n"
     )
@@ -362,7 +376,8 @@ def write(out: Path, stages: Path) -> None:
         region = region_text(*sig["acceptable_region"])
         text += (
             f"\nWith σ⁺_zz targets added (secant fit of {tuple(TRUTHS[sig['truth']])}): {sig['status']} at "
-            f"({', '.join(f'{v:.3f}' for v in sig['fitted'])}), linear-model region {region}, "
+            f"({', '.join(f'{v:.3f}' for v in sig['fitted'])}), region {region} (the linear model's, "
+            f"checked by simulation at {sig['region_checks']} points beyond it), "
             f"{'holds' if sig['region_holds_truth'] else 'does not hold'} the truth; "
             f"{sig['simulations']} simulations.\n"
         )
