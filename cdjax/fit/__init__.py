@@ -52,10 +52,14 @@ points — where they do not span the free values yet, each value is first probe
 ``fit.min_step``) end "undetermined": the fit names the ridge direction instead of
 returning one point of it as the answer.  So do values met within the targets'
 tolerances over more than ± ``fit.determined`` on the linear model at the fitted point
-(:func:`acceptable_region`: the answers as acceptable as the fitted one).  Both checks
-are local; a ridge that curves away from the fitted point is seen only by a grid: the
-surrogate's verdict (:func:`cdjax.fit.surface.region`) and, measured on four hidden
-truths, ``experiments/calibration.py``.
+(:func:`acceptable_region`: the answers as acceptable as the fitted one).  Both are
+local: before several values are called "converged", the linear region is checked by
+simulation beyond its faces along the value it spans most (``fit.region_check``,
+:func:`~cdjax.fit.residuals.region_ends`; a check point that meets every target widens the region, one wider
+than ± ``fit.determined`` makes the fit "undetermined" — outcomes that saturate, as the
+porosity in μ_n), but a ridge that curves away from the fitted point is seen only by a
+grid: the surrogate's verdict (:func:`cdjax.fit.surface.region`) and, measured on four
+hidden truths, ``experiments/calibration.py``.
 
 **Modules.** :mod:`~cdjax.fit.settings` (the ``[fit]`` parameters and the targets),
 :mod:`~cdjax.fit.objective` (the compiled simulation), :mod:`~cdjax.fit.residuals` (what
