@@ -86,7 +86,8 @@ def minimize(
     the start, is below the scale ``fit.min_step`` on which the objective is resolved) and
     stops when the simplex is smaller than ``min_step / 2``.  The run ends when a point
     meets every target (the same rule as :func:`cdjax.fit.fit`, whose verdict it then
-    gets: converged or undetermined), when the optimiser stops on its own ("not
+    gets: converged or undetermined; its Jacobian probes and region checks come on top of
+    ``max_simulations``), when the optimiser stops on its own ("not
     converged": its best point misses), or when the next point would pass
     ``max_simulations`` ("not converged"; the message names the best point, which need not
     be the last).  ``known`` as in :func:`cdjax.fit.fit`.
