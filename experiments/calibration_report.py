@@ -149,7 +149,8 @@ def figure(out: Path, stages: Path, rows: list[dict], truths: dict) -> None:
     """calibration.png: per truth, (top) each verified answer's curve minus the target with
     the ±tolerance band, (bottom) the (μ_t, μ_n) plane — the region whose interpolated
     porosity curve meets the truth's within the tolerance (grey), the truth (star), each
-    method's evaluated points and its answer; right: simulations per fit."""
+    method's evaluated points, its answer and (dashed) a local fit's acceptable region, its
+    linear model's; right: simulations per fit."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -205,9 +206,21 @@ def figure(out: Path, stages: Path, rows: list[dict], truths: dict) -> None:
             if len(path):
                 bottom.plot(path[:, 0], path[:, 1], ".-", color=colors[r["method"]], lw=0.8, ms=3, alpha=0.7)
             bottom.plot(*r["fitted"], "o", color=colors[r["method"]], label=f"{r['method']}: {r['status']}")
+            box = r.get("acceptable_region")
+            if box and r["method"] != "surrogate":  # (a local fit's region: its linear model's)
+                (x0, y0), (x1, y1) = box
+                bottom.add_patch(
+                    matplotlib.patches.Rectangle(
+                        (x0, y0), x1 - x0, y1 - y0, fill=False, ls="--", lw=0.9, color=colors[r["method"]]
+                    )
+                )
         bottom.plot(*TRUTHS[t], "k*", ms=12, label="truth")
         bottom.set(
-            xlabel="μ_t", ylabel="μ_n", xlim=(0, 2), ylim=(0, 2), title="porosity curve within 0.01 (grey)"
+            xlabel="μ_t",
+            ylabel="μ_n",
+            xlim=(0, 2),
+            ylim=(0, 2),
+            title="within 0.01: grid (grey), local fit (dashed)",
         )
         bottom.legend(fontsize=7)
     ax = axes[0, -1]
