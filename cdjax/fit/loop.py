@@ -230,9 +230,9 @@ def _region_checked(
     simulated: a check point that meets every target widens the region to hold it, and
     the check goes on beyond the widened face on that side until a point misses or the
     range ends there; a region wider than ± ``fit.determined`` makes the verdict
-    "undetermined" (and ends the check).  Points that miss leave it
-    standing — a check, not a proof: a region that is not convex, or that extends along
-    another direction, is seen only by a grid (:mod:`cdjax.fit.surface`)."""
+    "undetermined" (and ends the check).  Points that miss leave it standing — a check,
+    not a proof: a region that is not convex, or that extends along another direction,
+    is seen only by a grid (:mod:`cdjax.fit.surface`)."""
     status, message, d, box = verdict
     step, targets, names = result.steps[-1], result.targets, [",".join(g) for g in result.groups]
     wide, open_sides, checks = box, {-1, 1}, []
