@@ -20,7 +20,10 @@ F_coh/(pR²) = 1600, 400, 100, 25 (p = 6.25e-4 … 0.04 F_coh/R²; dt = 0.2, 0.2
   only); (ii)
   ``surrogate`` — :mod:`cdjax.fit.surface` on the grid, confirming batches to the blocked
   state; (iii) ``secant`` — the same Gauss–Newton from secants alone, no tangents; (iv)
-  ``nelder-mead`` — scipy's, no tangents, capped at 3× (i)'s simulations.  Each fit's file
+  ``nelder-mead`` — scipy's, no tangents, capped at 3× (i)'s simulations, its points clipped
+  into the range (scipy's bounds); ``nelder-mead-reflect``, last, the same with its points
+  mirrored into the range instead (:class:`cdjax.fit.Bounds`), where the clipped simplex
+  flattened onto a bound (truth 0).  Each fit's file
   (``runs/calibration/fit_*.h5``) is its checkpoint: an interrupted fit resumes without
   simulating its points again; a fit also reuses the other truths' evaluations of the same
   objective and kind (:func:`shared_steps`: every fit starts at the same point).
@@ -73,7 +76,10 @@ GRID = (0.0, 0.2, 0.5, 1.0, 2.0)
 TRUTH_SEED, TRUTH_SEEDS = 500, 16
 VERIFY_SEED, VERIFY_SEEDS = 1000, 16
 BUDGET_FACTOR = 3  # Nelder–Mead's simulations at most this × the gradient fit's
-METHODS = ("gradient", "surrogate", "secant", "nelder-mead")
+METHODS = ("gradient", "surrogate", "secant", "nelder-mead", "nelder-mead-reflect")
+#: The truths whose Nelder–Mead fit is run again with reflecting bounds (its simplex
+#: flattened onto the bound μ_t = 0 with scipy's clipping ones).
+REFLECT_TRUTHS = (0,)
 
 
 def _list(values) -> str:
@@ -260,7 +266,7 @@ def stage_fit(t: int, method: str, truths: dict, sigma: bool = False) -> dict:
     name = f"fit_t{t}_{method}" + ("_sigma" if sigma else "")
     path = RUNS / f"{name}.h5"
     RUNS.mkdir(parents=True, exist_ok=True)
-    optimizer = {"gradient": "gauss-newton", "secant": "secant", "nelder-mead": "secant"}[method]
+    optimizer = {"gradient": "gauss-newton", "secant": "secant"}.get(method, "secant")  # (Nelder–Mead: plain)
     config, text = fit_config(optimizer, horizon)
     known = []
     if path.exists():  # an interrupted fit of this stage: only if it is the same problem
@@ -288,12 +294,16 @@ def stage_fit(t: int, method: str, truths: dict, sigma: bool = False) -> dict:
         flush=True,
     )
     known = [*known, *shared]
-    if method == "nelder-mead":
+    nelder_mead = method.startswith("nelder-mead")
+    if nelder_mead:
         gradient = read_json(STAGES / f"fit_t{t}_gradient.json")
         if gradient is None:
             sys.exit(f"{name} needs fit_t{t}_gradient first (its budget is 3x that fit's simulations)")
         budget = BUDGET_FACTOR * gradient["simulations"]
-        result = fit.minimize(config, GROUPS, targets, START, budget, on_step=on_step, known=known)
+        bounds = fit.Bounds.REFLECT if method.endswith("-reflect") else fit.Bounds.CLIP
+        result = fit.minimize(
+            config, GROUPS, targets, START, budget, on_step=on_step, known=known, bounds=bounds
+        )
     else:
         result = fit.fit(config, GROUPS, targets, start=START, on_step=on_step, known=known)
     out = record(result, method, t)
@@ -302,8 +312,8 @@ def stage_fit(t: int, method: str, truths: dict, sigma: bool = False) -> dict:
         any(np.array_equal(st.values, k.values) and st.wall_s == k.wall_s for k in shared)
         for st in result.steps
     ]
-    if method == "nelder-mead":
-        out["budget"] = budget
+    if nelder_mead:
+        out["budget"], out["bounds"] = budget, str(bounds)
     print(f"{name}: {result.status}: {result.message}", flush=True)
     return out
 
@@ -436,7 +446,8 @@ def plan() -> list[str]:
     serve all four truths), then per truth the secant and gradient fits, each verified,
     then the σ⁺ fit, and last the Nelder–Mead fits (each after the gradient fit whose
     simulations cap it; at up to 3× its simulations they are the study's largest cost, so
-    the comparison of the derivative methods and the identifiability answer come first)."""
+    the comparison of the derivative methods and the identifiability answer come first),
+    then the Nelder–Mead fits with reflecting bounds."""
     names = ["truths", "grid"]
     for t in range(len(TRUTHS)):
         names += [f"fit_t{t}_surrogate", f"verify_t{t}_surrogate"]
@@ -446,6 +457,8 @@ def plan() -> list[str]:
     names.append(f"fit_t{min(1, len(TRUTHS) - 1)}_secant_sigma")
     for t in range(len(TRUTHS)):
         names += [f"fit_t{t}_nelder-mead", f"verify_t{t}_nelder-mead"]
+    for t in REFLECT_TRUTHS:
+        names += [f"fit_t{t}_nelder-mead-reflect", f"verify_t{t}_nelder-mead-reflect"]
     return names
 
 
@@ -483,7 +496,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.list:
         for name in plan():
-            print(f"{name:28s} {'done' if (STAGES / f'{name}.json').exists() else '-'}")
+            print(f"{name:32s} {'done' if (STAGES / f'{name}.json').exists() else '-'}")
         return
     if not args.report:
         use_precision("float64")

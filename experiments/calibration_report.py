@@ -163,7 +163,7 @@ def figure(out: Path, stages: Path, rows: list[dict], truths: dict) -> None:
     n = len(TRUTHS)
     fig, axes = plt.subplots(2, n + 1, figsize=(4 * (n + 1), 7.2))
     x = np.array(COHESION_NUMBERS)
-    colors = dict(zip(METHODS, ("C0", "C1", "C2", "C3"), strict=True))
+    colors = dict(zip(METHODS, ("C0", "C1", "C2", "C3", "C4"), strict=True))
     if grid is not None and "per_seed" in grid:
         nodes = np.array(grid["grid"])
         f = surface.interpolant(surface.Table((nodes, nodes), np.asarray(grid["per_seed"]["porosity"])))
@@ -224,14 +224,15 @@ def figure(out: Path, stages: Path, rows: list[dict], truths: dict) -> None:
         )
         bottom.legend(fontsize=7)
     ax = axes[0, -1]
+    width = 0.8 / len(METHODS)
     for k, method in enumerate(METHODS):
         mine = [r for r in rows if r["method"] == method]
         if not mine:  # (an empty bar set's legend entry would take the first colour)
             continue
         ax.bar(
-            np.array([r["truth_index"] for r in mine]) + 0.2 * (k - 1.5),
+            np.array([r["truth_index"] for r in mine]) + width * (k - (len(METHODS) - 1) / 2),
             [r["simulations"] for r in mine],
-            width=0.2,
+            width=width,
             label=method,
             color=colors[method],
         )

@@ -563,7 +563,17 @@ def test_nelder_mead_baseline_meets_the_curve_within_its_budget_or_says_it_did_n
     assert clipped.status == "not converged"
     assert all(st.values[0] == 0.0 for st in clipped.steps[-3:])
     assert "its last 3 points lie on the bound mu_t = 0" in clipped.message, clipped.message
+    assert "bounds='reflect'" in clipped.message
     assert "lie on the bound" not in few.message  # (its three points are the first simplex)
+    # mirrored into the range instead, the same simplex leaves the face and meets the curve
+    kept = fit.minimize(config, groups, inside, np.array([0.5, 0.5]), 40 * 32, bounds=fit.Bounds.REFLECT)
+    assert kept.status in ("converged", "undetermined"), kept.message
+    assert all(np.all((0.0 <= st.values) & (st.values <= 2.0)) for st in kept.steps)
+    assert sum(st.values[0] == 0.0 for st in kept.steps) < 3
+    with pytest.raises(InputError, match="choose one of clip, reflect"):
+        fit.minimize(config, groups, inside, start, 320, bounds="wrap")
+    mirrored = fit.baselines.reflected(np.array([-0.3, 0.5, 2.4, 4.1]), 2.0)
+    np.testing.assert_allclose(mirrored, [0.3, 0.5, 1.6, 0.1])
 
 
 def test_an_interrupted_fit_resumes_from_its_file_without_simulating_again(

@@ -74,7 +74,7 @@ imported on their own: ``from cdjax.fit import surface``).
 
 from __future__ import annotations
 
-from cdjax.fit.baselines import bisection, minimize, verify
+from cdjax.fit.baselines import Bounds, bisection, minimize, verify
 from cdjax.fit.loop import fit
 from cdjax.fit.objective import Scenes, build_batch, evaluator, prepared
 from cdjax.fit.residuals import (
@@ -94,6 +94,7 @@ from cdjax.fit.settings import FitConfig, FitSettings, Optimizer, SeedAverage, T
 from cdjax.fit.steps import gauss_newton, safeguarded_newton
 
 __all__ = [
+    "Bounds",
     "Determination",
     "FitConfig",
     "FitResult",

@@ -5,6 +5,7 @@ fresh deposits (:func:`verify`)."""
 from __future__ import annotations
 
 import dataclasses
+import enum
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -67,6 +68,24 @@ def bisection(
 METHODS = ("Nelder-Mead", "Powell")
 
 
+class Bounds(enum.StrEnum):
+    """How :func:`minimize` keeps the free values in [0, ``fit.upper``]."""
+
+    #: scipy's bounds: each trial point clipped into the range — a Nelder–Mead simplex
+    #: whose vertices were all clipped onto one face stays on it (a search along it only)
+    CLIP = "clip"
+    #: an unbounded search whose points are mirrored into the range (θ = u reflected at 0
+    #: and ``fit.upper``): no vertex sticks to a face, the objective is continuous
+    REFLECT = "reflect"
+
+
+def reflected(u: np.ndarray, upper: float) -> np.ndarray:
+    """``u`` mirrored into [0, ``upper``] (period 2·upper: 0 → 0, upper + d → upper − d,
+    −d → d)."""
+    u = np.mod(np.asarray(u, np.float64), 2.0 * upper)
+    return np.where(u > upper, 2.0 * upper - u, u)
+
+
 def minimize(
     config: FitConfig,
     groups: tuple[tuple[str, ...], ...],
@@ -76,12 +95,14 @@ def minimize(
     method: str = "Nelder-Mead",
     on_step: Callable[[FitResult], None] | None = None,
     known: Sequence[Step] = (),
+    bounds: Bounds = Bounds.CLIP,
 ) -> FitResult:
     """A derivative-free optimiser of scipy (``method``: "Nelder-Mead" or "Powell") on the
     fit's loss Σ ((mean − target)/tolerance)², on the fit's own objective without tangents
     (same deposits, horizon, load points): the library baseline of a fit.
 
-    The free values are kept in [0, ``fit.upper``] (scipy's bounds); Nelder–Mead starts
+    The free values are kept in [0, ``fit.upper``] (``bounds``: :class:`Bounds` — scipy's,
+    which clip, or reflection, which keeps a simplex off the faces); Nelder–Mead starts
     from the simplex ``start`` + ``fit.max_step`` along each value (scipy's default, 5% of
     the start, is below the scale ``fit.min_step`` on which the objective is resolved) and
     stops when the simplex is smaller than ``min_step / 2``.  The run ends when a point
@@ -96,6 +117,13 @@ def minimize(
     targets.validate([n for g in groups for n in g])
     if method not in METHODS:
         raise InputError(f"method {method!r}: choose one of {', '.join(METHODS)}.")
+    if bounds not in tuple(Bounds):
+        raise InputError(f"bounds {bounds!r}: choose one of {', '.join(Bounds)}.")
+    into_range = (
+        (lambda u: np.clip(u, 0.0, settings.upper))
+        if bounds == Bounds.CLIP
+        else (lambda u: reflected(u, settings.upper))
+    )
     per_point = targets.n_points * settings.seeds
     if max_simulations < per_point:
         raise InputError(
@@ -112,7 +140,7 @@ def minimize(
     def objective_loss(x: np.ndarray) -> float:
         if result.simulations + per_point > max_simulations:
             raise _StopSearchError("budget")
-        step = dataclasses.replace(evaluated(np.clip(np.asarray(x, float), 0.0, settings.upper)), kind=method)
+        step = dataclasses.replace(evaluated(into_range(np.asarray(x, float))), kind=method)
         result.steps.append(step)
         if on_step is not None:
             on_step(result)
@@ -129,9 +157,8 @@ def minimize(
         options |= {"initial_simplex": simplex, "xatol": settings.min_step / 2}
         options |= {"fatol": 1.0}  # (the loss is in units of the tolerances: < 1 is met)
     try:
-        optimize.minimize(
-            objective_loss, start, method=method, bounds=[(0.0, settings.upper)] * g, options=options
-        )
+        box = [(0.0, settings.upper)] * g if bounds == Bounds.CLIP else None
+        optimize.minimize(objective_loss, start, method=method, bounds=box, options=options)
         why = f"{method} stopped on its own"
     except _StopSearchError as stop:
         why = str(stop)
@@ -146,7 +173,7 @@ def minimize(
         result.message = (
             f"{reason} after {len(result.steps)} points; best {residuals.outcome_text(best, targets)} at "
             + residuals.values_text([",".join(gr) for gr in groups], best.values)
-            + _on_a_bound(result.steps[-(g + 1) :], groups, settings.upper)
+            + (_on_a_bound(result.steps[-(g + 1) :], groups, settings.upper) if bounds == Bounds.CLIP else "")
         )
     if on_step is not None:
         on_step(result)
@@ -167,7 +194,7 @@ def _on_a_bound(last: Sequence[Step], groups: tuple[tuple[str, ...], ...], upper
                 return (
                     f"; its last {len(last)} points lie on the bound {','.join(gr)} = {bound:g} "
                     "(the optimiser clips its points into the range: a simplex flattened onto a bound "
-                    "searches along it only)"
+                    "searches along it only; bounds='reflect' mirrors them instead)"
                 )
     return ""
 
@@ -192,4 +219,4 @@ def verify(config: FitConfig, fitted: dict[str, float], seeds: int, first_seed: 
     return {k: v.reshape(-1) for k, v in sweep.results(c, models, states, progress, initial).items()}
 
 
-__all__ = ["bisection", "minimize", "verify"]
+__all__ = ["Bounds", "bisection", "minimize", "reflected", "verify"]
