@@ -10,7 +10,7 @@ import numpy as np
 from benchlib import read_json, write_json
 
 #: the study's constants (experiments/calibration.py)
-from calibration import COHESION_NUMBERS, METHODS, START, TOLERANCE, TRUTHS
+from calibration import BUDGET_FACTOR, COHESION_NUMBERS, METHODS, START, TOLERANCE, TRUTHS
 
 
 def _wall(entry: dict) -> tuple[float | None, float | None]:
@@ -347,6 +347,75 @@ def sigma_fit(stages: Path) -> dict | None:
     }
 
 
+def bounds_on_interpolant(stages: Path, upper: float = 2.0, max_step: float = 0.3) -> list[dict] | None:
+    """Nelder–Mead with scipy's clipping bounds against reflecting ones
+    (:class:`cdjax.fit.Bounds`) on the grid's porosity interpolant instead of the
+    simulation (no simulation): the study's loss, start, initial simplex (± ``max_step``,
+    its ``fit.max_step``) and budget in evaluations (3× the gradient fit's), stopped where
+    every target is met on the interpolant.  Does the clipped simplex's collapse onto a
+    bound come from the bounds or from the objective?"""
+    from cdjax.fit import surface
+
+    grid, truths = read_json(stages / "grid.json"), read_json(stages / "truths.json")
+    if grid is None or "per_seed" not in grid or truths is None:
+        return None
+    nodes = np.array(grid["grid"])
+    f = surface.interpolant(surface.Table((nodes, nodes), np.asarray(grid["per_seed"]["porosity"])))
+    rows = []
+    for t, truth in enumerate(truths["truths"]):
+        gradient = read_json(stages / f"fit_t{t}_gradient.json")
+        if gradient is None:
+            continue
+        budget = BUDGET_FACTOR * gradient["evaluations"]
+        target = np.array(truth["porosity"])
+        row: dict = {"truth": list(TRUTHS[t]), "budget_evaluations": budget}
+        for bounds in ("clip", "reflect"):
+            row[bounds] = _nelder_mead_on(f, target, bounds, budget, upper, max_step)
+        rows.append(row)
+    return rows
+
+
+class _StopSearchError(Exception):
+    pass
+
+
+def _nelder_mead_on(f, target: np.ndarray, bounds: str, budget: int, upper: float, max_step: float) -> dict:
+    """scipy's Nelder–Mead on the loss Σ ((f(θ) − target)/tolerance)² of the interpolant
+    ``f``, its points clipped (``bounds`` = "clip": scipy's bounds) or mirrored into
+    [0, ``upper``]²: how it ends, after how many evaluations, where."""
+    from scipy import optimize
+
+    from cdjax.fit.baselines import reflected
+
+    points: list[np.ndarray] = []
+
+    def loss(u: np.ndarray) -> float:
+        if len(points) >= budget:
+            raise _StopSearchError("budget")
+        x = np.clip(u, 0.0, upper) if bounds == "clip" else reflected(u, upper)
+        points.append(x)
+        r = (f(x[None])[0] - target) / TOLERANCE
+        if np.all(np.abs(r) <= 1.0):
+            raise _StopSearchError("met")
+        return float(np.sum(r**2))
+
+    simplex = np.vstack([START, START + max_step * np.eye(2)])
+    options = {"initial_simplex": simplex, "xatol": 0.025, "fatol": 1.0, "maxfev": 10**6}
+    box = [(0.0, upper)] * 2 if bounds == "clip" else None
+    try:
+        optimize.minimize(loss, START, method="Nelder-Mead", bounds=box, options=options)
+        why = "stopped on its own"
+    except _StopSearchError as stop:
+        why = str(stop)
+    last = np.array(points[-3:])
+    return {
+        "end": why,
+        "evaluations": len(points),
+        "last": points[-1].tolist(),
+        "last_3_on_a_bound": bool(np.any(np.all((last == 0.0) | (last == upper), axis=0))),
+    }
+
+
 def write(out: Path, stages: Path) -> None:
     truths = read_json(stages / "truths.json")
     if truths is None:
@@ -369,6 +438,7 @@ def write(out: Path, stages: Path) -> None:
         },
         "identifiability": identifiability(stages),
         "sigma_fit": sigma_fit(stages),
+        "nelder_mead_bounds_on_interpolant": bounds_on_interpolant(stages),
     }
     write_json(out / "summary.json", summary)
     ident = summary["identifiability"]
@@ -395,6 +465,17 @@ def write(out: Path, stages: Path) -> None:
             f"{'holds' if sig['region_holds_truth'] else 'does not hold'} the truth; "
             f"{sig['simulations']} simulations.\n"
         )
+    nm = summary["nelder_mead_bounds_on_interpolant"]
+    if nm:
+        text += "\nNelder–Mead on the grid's interpolant (no simulation), clipping vs reflecting bounds:\n\n"
+        text += "| truth (μ_t, μ_n) | budget | clip | reflect |\n|---|---|---|---|\n"
+        for r in nm:
+            cells = [
+                f"{c['end']} after {c['evaluations']} at ({', '.join(f'{v:.3f}' for v in c['last'])})"
+                + (", on a bound" if c["last_3_on_a_bound"] else "")
+                for c in (r["clip"], r["reflect"])
+            ]
+            text += f"| {tuple(r['truth'])} | {r['budget_evaluations']} | " + " | ".join(cells) + " |\n"
     (out / "table.md").write_text(text)
     figure(out, stages, rows, truths)
     print(table(rows))
