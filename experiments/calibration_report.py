@@ -4,6 +4,7 @@ and ``calibration.png`` from the finished stages (whatever has run so far)."""
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,8 @@ from benchlib import read_json, write_json
 
 #: the study's constants (experiments/calibration.py)
 from calibration import BUDGET_FACTOR, COHESION_NUMBERS, METHODS, START, TOLERANCE, TRUTHS
+
+from cdjax import fit
 
 
 def _wall(entry: dict) -> tuple[float | None, float | None]:
@@ -347,18 +350,21 @@ def sigma_fit(stages: Path) -> dict | None:
     }
 
 
-def bounds_on_interpolant(stages: Path, upper: float = 2.0, max_step: float = 0.3) -> list[dict] | None:
+def bounds_on_interpolant(stages: Path) -> list[dict] | None:
     """Nelder–Mead with scipy's clipping bounds against reflecting ones
     (:class:`cdjax.fit.Bounds`) on the grid's porosity interpolant instead of the
-    simulation (no simulation): the study's loss, start, initial simplex (± ``max_step``,
-    its ``fit.max_step``) and budget in evaluations (3× the gradient fit's), stopped where
-    every target is met on the interpolant.  Does the clipped simplex's collapse onto a
-    bound come from the bounds or from the objective?"""
+    simulation (no simulation): the study's search (:func:`cdjax.fit.baselines.search`
+    with the study's fit settings), loss, start and budget in evaluations (3× the gradient
+    fit's), stopped where every target is met on the interpolant.  Does the clipped
+    simplex's collapse onto a bound come from the bounds or from the objective?"""
+    from calibration import fit_config
+
     from cdjax.fit import surface
 
     grid, truths = read_json(stages / "grid.json"), read_json(stages / "truths.json")
     if grid is None or "per_seed" not in grid or truths is None:
         return None
+    settings = fit_config("secant", truths["horizon_tau"])[0].fit
     nodes = np.array(grid["grid"])
     f = surface.interpolant(surface.Table((nodes, nodes), np.asarray(grid["per_seed"]["porosity"])))
     rows = []
@@ -369,8 +375,8 @@ def bounds_on_interpolant(stages: Path, upper: float = 2.0, max_step: float = 0.
         budget = BUDGET_FACTOR * gradient["evaluations"]
         target = np.array(truth["porosity"])
         row: dict = {"truth": list(TRUTHS[t]), "budget_evaluations": budget}
-        for bounds in ("clip", "reflect"):
-            row[bounds] = _nelder_mead_on(f, target, bounds, budget, upper, max_step)
+        for bounds in fit.Bounds:
+            row[str(bounds)] = _nelder_mead_on(f, target, bounds, budget, settings)
         rows.append(row)
     return rows
 
@@ -379,40 +385,34 @@ class _StopSearchError(Exception):
     pass
 
 
-def _nelder_mead_on(f, target: np.ndarray, bounds: str, budget: int, upper: float, max_step: float) -> dict:
-    """scipy's Nelder–Mead on the loss Σ ((f(θ) − target)/tolerance)² of the interpolant
-    ``f``, its points clipped (``bounds`` = "clip": scipy's bounds) or mirrored into
-    [0, ``upper``]²: how it ends, after how many evaluations, where."""
-    from scipy import optimize
-
-    from cdjax.fit.baselines import reflected
-
+def _nelder_mead_on(
+    f: Callable, target: np.ndarray, bounds: fit.Bounds, budget: int, settings: fit.FitSettings
+) -> dict:
+    """:func:`cdjax.fit.baselines.search` on the loss Σ ((f(θ) − target)/tolerance)² of the
+    interpolant ``f``: how it ends, after how many evaluations, where."""
     points: list[np.ndarray] = []
 
-    def loss(u: np.ndarray) -> float:
+    def loss(x: np.ndarray) -> float:
         if len(points) >= budget:
             raise _StopSearchError("budget")
-        x = np.clip(u, 0.0, upper) if bounds == "clip" else reflected(u, upper)
         points.append(x)
         r = (f(x[None])[0] - target) / TOLERANCE
         if np.all(np.abs(r) <= 1.0):
             raise _StopSearchError("met")
         return float(np.sum(r**2))
 
-    simplex = np.vstack([START, START + max_step * np.eye(2)])
-    options = {"initial_simplex": simplex, "xatol": 0.025, "fatol": 1.0, "maxfev": 10**6}
-    box = [(0.0, upper)] * 2 if bounds == "clip" else None
     try:
-        optimize.minimize(loss, START, method="Nelder-Mead", bounds=box, options=options)
+        fit.baselines.search(loss, START, settings, bounds=bounds)
         why = "stopped on its own"
     except _StopSearchError as stop:
         why = str(stop)
     last = np.array(points[-3:])
+    on_face = (last == 0.0) | (last == settings.upper)
     return {
         "end": why,
         "evaluations": len(points),
         "last": points[-1].tolist(),
-        "last_3_on_a_bound": bool(np.any(np.all((last == 0.0) | (last == upper), axis=0))),
+        "last_3_on_a_bound": bool(np.any(np.all(on_face, axis=0))),
     }
 
 

@@ -17,7 +17,7 @@ from cdjax.errors import InputError
 from cdjax.fit import loop, objective, residuals
 from cdjax.fit.residuals import Step
 from cdjax.fit.results import FitResult
-from cdjax.fit.settings import FitConfig, Targets
+from cdjax.fit.settings import FitConfig, FitSettings, Targets
 
 
 def bisection(
@@ -78,6 +78,11 @@ class Bounds(enum.StrEnum):
     #: and ``fit.upper``): no vertex sticks to a face, the objective is continuous
     REFLECT = "reflect"
 
+    def into_range(self, u: np.ndarray, upper: float) -> np.ndarray:
+        """The free values the search's point ``u`` stands for."""
+        u = np.asarray(u, np.float64)
+        return np.clip(u, 0.0, upper) if self is Bounds.CLIP else reflected(u, upper)
+
 
 def reflected(u: np.ndarray, upper: float) -> np.ndarray:
     """``u`` mirrored into [0, ``upper``] (period 2·upper: 0 → 0, upper + d → upper − d,
@@ -119,11 +124,7 @@ def minimize(
         raise InputError(f"method {method!r}: choose one of {', '.join(METHODS)}.")
     if bounds not in tuple(Bounds):
         raise InputError(f"bounds {bounds!r}: choose one of {', '.join(Bounds)}.")
-    into_range = (
-        (lambda u: np.clip(u, 0.0, settings.upper))
-        if bounds == Bounds.CLIP
-        else (lambda u: reflected(u, settings.upper))
-    )
+    bounds = Bounds(bounds)
     per_point = targets.n_points * settings.seeds
     if max_simulations < per_point:
         raise InputError(
@@ -140,7 +141,7 @@ def minimize(
     def objective_loss(x: np.ndarray) -> float:
         if result.simulations + per_point > max_simulations:
             raise _StopSearchError("budget")
-        step = dataclasses.replace(evaluated(into_range(np.asarray(x, float))), kind=method)
+        step = dataclasses.replace(evaluated(x), kind=method)
         result.steps.append(step)
         if on_step is not None:
             on_step(result)
@@ -149,16 +150,8 @@ def minimize(
         return step.loss
 
     g = len(groups)
-    options: dict = {"maxfev": 10**6, "maxiter": 10**6}  # (the budget above is the limit)
-    if method == "Nelder-Mead":
-        # each vertex max_step from the start, inwards where that would leave the range
-        inwards = np.where(start + settings.max_step <= settings.upper, 1.0, -1.0)
-        simplex = np.vstack([start, start + settings.max_step * np.diag(inwards)])
-        options |= {"initial_simplex": simplex, "xatol": settings.min_step / 2}
-        options |= {"fatol": 1.0}  # (the loss is in units of the tolerances: < 1 is met)
     try:
-        box = [(0.0, settings.upper)] * g if bounds == Bounds.CLIP else None
-        optimize.minimize(objective_loss, start, method=method, bounds=box, options=options)
+        search(objective_loss, start, settings, method, bounds)
         why = f"{method} stopped on its own"
     except _StopSearchError as stop:
         why = str(stop)
@@ -178,6 +171,34 @@ def minimize(
     if on_step is not None:
         on_step(result)
     return result
+
+
+def search(
+    loss_at: Callable[[np.ndarray], float],
+    start: np.ndarray,
+    settings: FitSettings,
+    method: str = "Nelder-Mead",
+    bounds: Bounds = Bounds.CLIP,
+) -> None:
+    """scipy's ``method`` on ``loss_at(θ)`` (a loss in units of the tolerances), θ kept in
+    [0, ``fit.upper``] by ``bounds``, until scipy stops (``loss_at`` raises to stop it
+    sooner: a met target, a budget): :func:`minimize`'s search, also run on a stand-in
+    for the simulation (a grid's interpolant, ``experiments/calibration_report.py``).
+    Nelder–Mead starts from the simplex ``start`` + ``fit.max_step`` along each value,
+    inwards where that would leave the range, and stops below ``fit.min_step / 2``."""
+    start = np.asarray(start, np.float64)
+    options: dict = {"maxfev": 10**6, "maxiter": 10**6}  # (the caller's budget is the limit)
+    if method == "Nelder-Mead":
+        inwards = np.where(start + settings.max_step <= settings.upper, 1.0, -1.0)
+        simplex = np.vstack([start, start + settings.max_step * np.diag(inwards)])
+        options |= {"initial_simplex": simplex, "xatol": settings.min_step / 2}
+        options |= {"fatol": 1.0}  # (the loss is in units of the tolerances: < 1 is met)
+    box = [(0.0, settings.upper)] * len(start) if bounds is Bounds.CLIP else None
+
+    def at(u: np.ndarray) -> float:
+        return loss_at(bounds.into_range(u, settings.upper))
+
+    optimize.minimize(at, start, method=method, bounds=box, options=options)
 
 
 def _on_a_bound(last: Sequence[Step], groups: tuple[tuple[str, ...], ...], upper: float) -> str:
@@ -219,4 +240,4 @@ def verify(config: FitConfig, fitted: dict[str, float], seeds: int, first_seed: 
     return {k: v.reshape(-1) for k, v in sweep.results(c, models, states, progress, initial).items()}
 
 
-__all__ = ["Bounds", "bisection", "minimize", "reflected", "verify"]
+__all__ = ["Bounds", "bisection", "minimize", "reflected", "search", "verify"]
