@@ -556,17 +556,18 @@ def test_nelder_mead_baseline_meets_the_curve_within_its_budget_or_says_it_did_n
     # from the upper bound the simplex reaches inwards: its vertices are three distinct points
     edge = fit.minimize(config, groups, targets, np.array([2.0, 0.1]), max_simulations=3 * 32)
     assert len({tuple(st.values) for st in edge.steps}) == 3
-    # scipy clips its points into the range: here the simplex flattens onto mu_t = 0 and stays
-    # there, though the truth (0.3, 0.1) lies inside it — the verdict says so
+    # with scipy's bounds its points are clipped into the range: here the simplex flattens onto
+    # mu_t = 0 and stays there, though the truth (0.3, 0.1) lies inside it — the verdict says so
     inside = fit.Targets(porosity=offset + slope @ np.array([0.3, 0.1]), loads=LOADS)
-    clipped = fit.minimize(config, groups, inside, np.array([0.5, 0.5]), max_simulations=40 * 32)
+    clipped = fit.minimize(config, groups, inside, np.array([0.5, 0.5]), 40 * 32, bounds=fit.Bounds.CLIP)
     assert clipped.status == "not converged"
     assert all(st.values[0] == 0.0 for st in clipped.steps[-3:])
     assert "its last 3 points lie on the bound mu_t = 0" in clipped.message, clipped.message
     assert "bounds='reflect'" in clipped.message
     assert "lie on the bound" not in few.message  # (its three points are the first simplex)
-    # mirrored into the range instead, the same simplex leaves the face and meets the curve
-    kept = fit.minimize(config, groups, inside, np.array([0.5, 0.5]), 40 * 32, bounds=fit.Bounds.REFLECT)
+    # mirrored into the range instead (the default), the same simplex leaves the face and meets
+    # the curve
+    kept = fit.minimize(config, groups, inside, np.array([0.5, 0.5]), max_simulations=40 * 32)
     assert kept.status in ("converged", "undetermined"), kept.message
     assert all(np.all((0.0 <= st.values) & (st.values <= 2.0)) for st in kept.steps)
     assert sum(st.values[0] == 0.0 for st in kept.steps) < 3

@@ -69,7 +69,12 @@ METHODS = ("Nelder-Mead", "Powell")
 
 
 class Bounds(enum.StrEnum):
-    """How :func:`minimize` keeps the free values in [0, ``fit.upper``]."""
+    """How :func:`minimize` keeps the free values in [0, ``fit.upper``].
+
+    ``REFLECT`` is the default: in the calibration study (README, "Calibrating to a
+    compaction curve") clipped Nelder–Mead of the truth (0.1, 0.1) flattened onto μ_t = 0
+    and missed the curve in 33 evaluations, reflected Nelder–Mead met it in 24; on the
+    grid's interpolant both gave the same points at the other three truths."""
 
     #: scipy's bounds: each trial point clipped into the range — a Nelder–Mead simplex
     #: whose vertices were all clipped onto one face stays on it (a search along it only)
@@ -100,14 +105,14 @@ def minimize(
     method: str = "Nelder-Mead",
     on_step: Callable[[FitResult], None] | None = None,
     known: Sequence[Step] = (),
-    bounds: Bounds = Bounds.CLIP,
+    bounds: Bounds = Bounds.REFLECT,
 ) -> FitResult:
     """A derivative-free optimiser of scipy (``method``: "Nelder-Mead" or "Powell") on the
     fit's loss Σ ((mean − target)/tolerance)², on the fit's own objective without tangents
     (same deposits, horizon, load points): the library baseline of a fit.
 
-    The free values are kept in [0, ``fit.upper``] (``bounds``: :class:`Bounds` — scipy's,
-    which clip, or reflection, which keeps a simplex off the faces); Nelder–Mead starts
+    The free values are kept in [0, ``fit.upper``] (``bounds``: :class:`Bounds` — reflection,
+    which keeps a simplex off the faces, or scipy's, which clip); Nelder–Mead starts
     from the simplex ``start`` + ``fit.max_step`` along each value (scipy's default, 5% of
     the start, is below the scale ``fit.min_step`` on which the objective is resolved) and
     stops when the simplex is smaller than ``min_step / 2``.  The run ends when a point
@@ -178,7 +183,7 @@ def search(
     start: np.ndarray,
     settings: FitSettings,
     method: str = "Nelder-Mead",
-    bounds: Bounds = Bounds.CLIP,
+    bounds: Bounds = Bounds.REFLECT,
 ) -> None:
     """scipy's ``method`` on ``loss_at(θ)`` (a loss in units of the tolerances), θ kept in
     [0, ``fit.upper``] by ``bounds``, until scipy stops (``loss_at`` raises to stop it
@@ -215,7 +220,7 @@ def _on_a_bound(last: Sequence[Step], groups: tuple[tuple[str, ...], ...], upper
                 return (
                     f"; its last {len(last)} points lie on the bound {','.join(gr)} = {bound:g} "
                     "(the optimiser clips its points into the range: a simplex flattened onto a bound "
-                    "searches along it only; bounds='reflect' mirrors them instead)"
+                    "searches along it only; bounds='reflect', the default, mirrors them instead)"
                 )
     return ""
 
