@@ -8,6 +8,8 @@ none), or plain text files.
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import h5py
@@ -373,3 +375,31 @@ def test_file_errors_are_input_errors():
     assert issubclass(errors.InputError, ValueError)
     assert params.InputError is errors.InputError is cdjax.InputError
     assert cdjax.FileFormatError is errors.FileFormatError
+
+
+def test_python_m_cdjax_is_the_command_line(tmp_path):
+    """`python -m cdjax` runs the same command line as the console script (its exit status
+    and error)."""
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cdjax",
+            "fit",
+            str(tmp_path / "missing.toml"),
+            "--free",
+            "mu_t",
+            "--target-porosity",
+            "0.8",
+            "--out",
+            str(tmp_path / "o.h5"),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    assert done.returncode == 2, done.stderr
+    assert "missing.toml" in done.stderr and "cdjax: error:" in done.stderr
