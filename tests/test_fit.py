@@ -208,6 +208,11 @@ def test_bisection_counts_simulations_and_detects_unreachable(monkeypatch: pytes
     assert sims == 2 * len(history) and len(history) == 3  # both ends, then the midpoint 0.5
     value, sims, history = fit.bisection(config, ("mu_t",), fit.Targets(porosity=0.55))
     assert np.isnan(value) and len(history) == 2
+    # a target's own tolerance replaces fit.tolerance: 0.7 at the midpoint is within 0.05 of 0.74
+    value, sims, history = fit.bisection(config, ("mu_t",), fit.Targets(porosity=0.74, tolerance=0.05))
+    assert value == 0.5 and len(history) == 3
+    with pytest.raises(InputError, match="target porosity"):
+        fit.bisection(config, ("mu_t",), fit.Targets(porosity=1.5))
 
 
 def _two(de: list[float], ds: list[float], spread_e: float = 0.006, spread_s: float = 0.1) -> fit.Step:

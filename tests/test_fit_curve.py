@@ -573,6 +573,8 @@ def test_nelder_mead_baseline_meets_the_curve_within_its_budget_or_says_it_did_n
     assert sum(st.values[0] == 0.0 for st in kept.steps) < 3
     with pytest.raises(InputError, match="choose one of clip, reflect"):
         fit.minimize(config, groups, inside, start, 320, bounds="wrap")
+    with pytest.raises(InputError, match="choose one of clip, reflect"):  # (the search alone, too)
+        fit.baselines.search(lambda x: 0.0, start, config.fit, bounds="wrap")
     mirrored = fit.baselines.reflected(np.array([-0.3, 0.5, 2.4, 4.1]), 2.0)
     np.testing.assert_allclose(mirrored, [0.3, 0.5, 1.6, 0.1])
 

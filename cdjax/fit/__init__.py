@@ -38,9 +38,9 @@ plain simulation.
 **Stop.** A fit stops when every target is met within its tolerance ("converged"), when
 a parameter sits on a bound and the step points outwards (confirmed by a secant for one
 free value; "unreachable", with the porosity at the bound), when with several free values
-the bounded step is nil at a bound ("bound": "unreachable" where every missed target lies
-beyond the box for outcomes monotone in each value, else "not converged": the local model
-cannot see the rest of the box),
+(or several targets: Gauss–Newton) the bounded step is nil at a bound ("bound":
+"unreachable" where every missed target lies beyond the box for outcomes monotone in each
+value, else "not converged": the local model cannot see the rest of the box),
 when the secant step is shorter than ``fit.min_step / 2`` and no point of the secant plane
 within ``fit.max_step`` meets every target (several targets the law cannot meet together:
 "unreachable" at their least-squares point; where such a point exists and the

@@ -29,13 +29,16 @@ def bisection(
 ) -> tuple[float, int, list[tuple[float, float]]]:
     """Bisection on the fit's own objective (same seeds, horizon, smoothing; runs without
     tangents): the derivative-free baseline.  Evaluates both ends, then halves the bracket until the
-    mean porosity is within ``fit.tolerance`` of the target (at most 30 halvings).
+    mean porosity is within the target's tolerance (``Targets.tolerance``, else ``fit.tolerance``)
+    of it (at most 30 halvings).
 
     Returns (value, simulations used, [(value, mean porosity) …]); value is NaN when
     the target is not bracketed by the ends (unreachable).
     """
     if targets.n_points != 1 or targets.sigma_zz_plus is not None:
         raise InputError("bisection fits one value to one porosity target at one load: use cdjax.fit.fit.")
+    targets.validate(list(group))
+    tolerance = float(targets.porosity_tolerance(config.fit.tolerance)[0])
     upper = config.fit.upper if upper is None else upper
     evaluate, scenes = objective.prepared(config, (group,), derivative=False)
     history: list[tuple[float, float]] = []
@@ -48,14 +51,14 @@ def bisection(
     seeds = config.fit.seeds
     r_lo, r_hi = mean_at(lower), mean_at(upper)
     for x, r in ((lower, r_lo), (upper, r_hi)):
-        if abs(r) <= config.fit.tolerance:
+        if abs(r) <= tolerance:
             return x, seeds * len(history), history
     if np.sign(r_lo) == np.sign(r_hi):
         return float("nan"), seeds * len(history), history
     for _ in range(30):
         mid = 0.5 * (lower + upper)
         r = mean_at(mid)
-        if abs(r) <= config.fit.tolerance:
+        if abs(r) <= tolerance:
             return mid, seeds * len(history), history
         if np.sign(r) == np.sign(r_lo):
             lower, r_lo = mid, r
@@ -111,12 +114,14 @@ def minimize(
     fit's loss Σ ((mean − target)/tolerance)², on the fit's own objective without tangents
     (same deposits, horizon, load points): the library baseline of a fit.
 
-    The free values are kept in [0, ``fit.upper``] (``bounds``: :class:`Bounds` — reflection,
-    which keeps a simplex off the faces, or scipy's, which clip); Nelder–Mead starts
-    from the simplex ``start`` + ``fit.max_step`` along each value (scipy's default, 5% of
-    the start, is below the scale ``fit.min_step`` on which the objective is resolved) and
-    stops when the simplex is smaller than ``min_step / 2``.  The run ends when a point
-    meets every target (the same rule as :func:`cdjax.fit.fit`, whose verdict it then
+    The free values are kept in [0, ``fit.upper``] (``start`` clipped into it; ``bounds``:
+    :class:`Bounds` — reflection, the default, which keeps a simplex off the faces, or
+    scipy's, which clip); the search is :func:`search`'s: Nelder–Mead starts from the
+    simplex ``start`` + ``fit.max_step`` along each value, inwards where that would leave the
+    range (scipy's default, 5% of the start, is below the scale ``fit.min_step`` on which
+    the objective is resolved), and stops when the simplex is smaller than ``min_step / 2``
+    and its losses agree within 1 (the loss is in units of the tolerances).  The run ends
+    when a point meets every target (the same rule as :func:`cdjax.fit.fit`, whose verdict it then
     gets: converged or undetermined; its Jacobian probes and region checks come on top of
     ``max_simulations``), when the optimiser stops on its own ("not
     converged": its best point misses), or when the next point would pass
@@ -125,16 +130,13 @@ def minimize(
     """
     settings = config.fit
     targets.validate([n for g in groups for n in g])
-    if method not in METHODS:
-        raise InputError(f"method {method!r}: choose one of {', '.join(METHODS)}.")
-    if bounds not in tuple(Bounds):
-        raise InputError(f"bounds {bounds!r}: choose one of {', '.join(Bounds)}.")
-    bounds = Bounds(bounds)
+    method, bounds = _search_options(method, bounds)
     per_point = targets.n_points * settings.seeds
     if max_simulations < per_point:
         raise InputError(
             f"max_simulations = {max_simulations} is less than one evaluation ({per_point} simulations: "
-            f"{targets.n_points} load point(s) × fit.seeds = {settings.seeds})."
+            f"{targets.n_points} load point(s) × fit.seeds = {settings.seeds}): raise it to at least "
+            f"{per_point}."
         )
     evaluated = loop.evaluation(config, groups, targets, tangents=False, known=known)
     start = np.clip(np.asarray(start, float), 0.0, settings.upper)
@@ -191,8 +193,9 @@ def search(
     for the simulation (a grid's interpolant, ``experiments/calibration_report.py``).
     Nelder–Mead starts from the simplex ``start`` + ``fit.max_step`` along each value,
     inwards where that would leave the range, and stops below ``fit.min_step / 2``."""
+    method, bounds = _search_options(method, bounds)
     start = np.asarray(start, np.float64)
-    options: dict = {"maxfev": 10**6, "maxiter": 10**6}  # (the caller's budget is the limit)
+    options: dict[str, object] = {"maxfev": 10**6, "maxiter": 10**6}  # (the caller's budget is the limit)
     if method == "Nelder-Mead":
         inwards = np.where(start + settings.max_step <= settings.upper, 1.0, -1.0)
         simplex = np.vstack([start, start + settings.max_step * np.diag(inwards)])
@@ -204,6 +207,16 @@ def search(
         return loss_at(bounds.into_range(u, settings.upper))
 
     optimize.minimize(at, start, method=method, bounds=box, options=options)
+
+
+def _search_options(method: str, bounds: Bounds | str) -> tuple[str, Bounds]:
+    """``method`` and ``bounds`` checked (an :class:`InputError` naming the choices), ``bounds``
+    as a :class:`Bounds`."""
+    if method not in METHODS:
+        raise InputError(f"method {method!r}: choose one of {', '.join(METHODS)}.")
+    if bounds not in tuple(Bounds):
+        raise InputError(f"bounds {bounds!r}: choose one of {', '.join(Bounds)}.")
+    return method, Bounds(bounds)
 
 
 def _on_a_bound(last: Sequence[Step], groups: tuple[tuple[str, ...], ...], upper: float) -> str:

@@ -53,10 +53,10 @@ def fit(
     ``known``: the steps of an interrupted fit of the same problem (same config, free
     values, targets and start): the objective is deterministic, so the fit retraces
     them without simulating and goes on from where they end.  (``fit.max_iterations``
-    counts the iterations; the probes of a secant Jacobian come on top: G simulations
-    batches each time they are needed.)  An evaluation carries tangents only where the
-    step rule uses them (``StepRule.tangents``: every one for adam and the safeguarded
-    Newton rule, the first one for Gauss–Newton); the rest, and every probe, are plain
+    counts the iterations; the probes of a secant Jacobian come on top: one batch per
+    unmeasured direction (at most G) each time they are needed.)  An evaluation carries
+    tangents only where the step rule uses them (``StepRule.tangents``: every one for adam
+    and the safeguarded Newton rule, the first one for Gauss–Newton); the rest, and every probe, are plain
     simulations — whose outcomes equal a tangent run's to round-off, which the compaction
     amplifies (0.0008 in the mean porosity at the lowest load of the calibration study).
     """
@@ -113,7 +113,8 @@ def fit(
         if stop is not None and stop():
             result.status = "interrupted"
             result.message = (
-                f"interrupted after {len(result.steps)} iterations (restart from the last values)"
+                f"interrupted after {len(result.steps)} evaluations (resume: `cdjax fit --resume FILE`, or "
+                "fit.fit(..., known=fit.read_steps(FILE)): the stored steps are not simulated again)"
             )
             break
     else:
@@ -483,7 +484,11 @@ def _verdict(
         values = values_text(names, step.values, d.sem)
         message = f"target met: {met_}; fitted {values} (sampling error{source}){acceptable}"
         return "converged", message, d, box
-    why = "with fewer than 2 deposits" if d.reason == "unknown" else "without a usable derivative"
+    why = (
+        "with fewer than 2 deposits or no spread among them"
+        if d.reason == "unknown"
+        else "without a usable derivative"
+    )
     return "converged", f"target met: {met_}; fitted {fitted} (sampling error unknown: {why})", d, box
 
 

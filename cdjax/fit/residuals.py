@@ -33,10 +33,13 @@ class Step:
     loss: float
     wall_s: float
     gradient_loss: np.ndarray | None = None  # (G,) d loss / d values, pathwise
-    kind: str = ""  # step from here: adam, newton, secant, bisection, capped, probe, gauss-newton,
-    # broyden gauss-newton, secant gauss-newton, secant minimax; "jacobian probe": a point beside
-    # the fitted one, for the verdict (or why the fit stopped: unreachable, saturated, least
-    # squares, bound)
+    #: the step taken from here (adam, newton, secant, bisection, capped, probe, gauss-newton,
+    #: broyden gauss-newton, secant gauss-newton, secant minimax; Nelder-Mead or Powell for
+    #: :func:`cdjax.fit.minimize`), or what the row is: "jacobian probe" (a point beside the
+    #: one it precedes, for a secant Jacobian, mid-fit or for the verdict), "region check"
+    #: (a point beyond the acceptable region, :func:`cdjax.fit.loop.conclude`); or why the
+    #: fit stopped there (unreachable, saturated, least squares, bound); empty on the last
+    kind: str = ""
 
     def __post_init__(self) -> None:
         for name in ("porosity", "sigma_zz_plus", "gradient_porosity", "gradient_sigma"):
@@ -155,10 +158,10 @@ def resolved(distance: np.ndarray | float, settings: FitSettings) -> np.ndarray 
 
 def secant_jacobian(history: Sequence[Step], targets: Targets, settings: FitSettings) -> np.ndarray | None:
     """The Jacobian (targets × free values) of the mean targets from the evaluated points:
-    a least-squares plane through the last point and the others nearest to it — at least
-    2G of them (G free values), more until their displacements from the last point span
-    every direction by at least ``fit.min_step`` (smallest singular value) — or None if
-    all the points together do not.  Unlike the seed-combined
+    a least-squares plane through the last point and the others nearest to it — up to 2G
+    of them (G free values; all there are if fewer), more until their displacements from
+    the last point span every direction by at least ``fit.min_step`` (smallest singular
+    value) — or None if all the points together do not.  Unlike the seed-combined
     pathwise derivative it measures the slope of the seed-mean objective itself, at the
     scale ``min_step`` on which that objective is resolved."""
     if len(history) < 2:

@@ -142,7 +142,8 @@ def read(path: str | Path, reader: str | None = None) -> StoredFit:
     data = io.read_fit(path)
     if "start" not in data or "load_axes" not in data:
         raise FileFormatError(
-            f"{path}: a fit file of an earlier cdjax (no start values stored): it cannot be resumed."
+            f"{path}: a fit file of an earlier cdjax (no start values stored): it cannot be resumed; "
+            "run the fit again from its config."
         )
     sigma = np.atleast_1d(np.asarray(data["target_sigma_zz_plus"], np.float64))
     targets = Targets(

@@ -54,7 +54,13 @@ class FitSettings:
     learning_rate: float = Param(
         0.1, "-", "adam's step size, in units of the free parameters", interval=POSITIVE
     ).field()
-    max_step: float = Param(0.3, "-", "largest Gauss–Newton step of a parameter", interval=POSITIVE).field()
+    max_step: float = Param(
+        0.3,
+        "-",
+        "largest step of a parameter (Gauss–Newton and the safeguarded Newton rule; not adam), and "
+        "the offset of cdjax.fit.minimize's first Nelder–Mead simplex",
+        interval=POSITIVE,
+    ).field()
     min_step: float = Param(
         0.05,
         "-",

@@ -134,6 +134,7 @@ class SurfaceResult:
 
     @property
     def simulations(self) -> int:
+        """Scenes run in all: the grid's and the confirming batches'."""
         return self.grid_simulations + self.confirm_simulations
 
 
@@ -214,7 +215,10 @@ def fit(
     if confirmations < 1:
         raise InputError(f"confirmations must be >= 1, got {confirmations}.")
     if target.shape != (grid.outcomes.shape[0],) or tolerance.shape != target.shape:
-        raise InputError(f"{len(target)} targets for a table of {grid.outcomes.shape[0]} outcomes.")
+        raise InputError(
+            f"target {target.shape}, tolerance {tolerance.shape}: give one target and one tolerance per "
+            f"row of the grid's table ({grid.outcomes.shape[0]}: the porosity per load point, then σ⁺_zz)."
+        )
     f = interpolant(grid)
     result = SurfaceResult(
         values=np.full(len(names), np.nan),

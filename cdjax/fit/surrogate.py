@@ -47,10 +47,12 @@ class Curve:
 
     @property
     def mean(self) -> np.ndarray:
+        """(n,) the seed-mean porosity at each value."""
         return np.mean(self.porosity, axis=1)
 
     @property
     def sem(self) -> np.ndarray:
+        """(n,) its standard error over the deposits."""
         return np.array([mean_sem(row)[1] for row in self.porosity])
 
 
@@ -214,6 +216,7 @@ class SurrogateResult:
 
     @property
     def simulations(self) -> int:
+        """Scenes run in all: the grid's and the confirming batches'."""
         return self.grid_simulations + self.confirm_simulations
 
 

@@ -1,4 +1,4 @@
-"""Fit files (``cdjax fit``): a fit's whole trajectory, one row per iteration.  Layout in
+"""Fit files (``cdjax fit``): a fit's whole trajectory, one row per evaluation.  Layout in
 :func:`write_fit`.
 """
 
@@ -30,21 +30,20 @@ def write_fit(
     "mu_t" or "mu_t,mu_n", one string each), ``target_porosity`` (P,) (one per load point),
     ``target_sigma_zz_plus`` (P,) (NaN if none), ``target_tolerance`` (P,), ``load_axes``
     (the load axis's grid parameters, empty for one point at the config's load),
+    ``start`` (G,) (the free values the fit started from: what a resumed fit retraces from),
     ``simulations``, ``fitted_sem`` (G,) (the last values' sampling error, once converged
     or undetermined), ``acceptable_low``, ``acceptable_high`` (G,) (the values meeting every
     target within its tolerance, on the linear model at them: ``cdjax.fit.Region``);
     datasets: ``loads`` (A, P) (each load axis's values), ``seeds`` (S,), and one row
-    per iteration: ``values`` (n, G), ``porosity`` and ``sigma_zz_plus``
-    (n, P, S) per load point and seed, ``porosity_mean``, ``porosity_sem`` (n, P),
-    ``loss``, ``wall_s`` (n,), ``gradient_porosity`` and ``gradient_sigma_zz_plus``
-    (n, P, G) (seed-combined, per unit of each free value; NaN where the row ran without
-    tangents: a secant fit, a Gauss–Newton fit after its first row, probes),
-    ``step_kind`` (n,) (the step taken from that row: adam, newton, secant, bisection,
-    capped, gauss-newton, broyden gauss-newton, secant gauss-newton, secant minimax;
-    "jacobian probe" for a point beside the one it precedes, measured for a secant
-    Jacobian; empty on the last, or why the fit stopped: unreachable, saturated, least
-    squares, bound).  Format "cdjax.fit" (version 1) had one load point: rows (n, S) and
-    (n, G), scalar targets.
+    per evaluation (an iteration's point, a probe, a region check): ``values`` (n, G),
+    ``porosity`` and ``sigma_zz_plus`` (n, P, S) per load point and seed, ``porosity_mean``,
+    ``porosity_sem`` (n, P), ``loss``, ``wall_s`` (n,), ``gradient_porosity`` and
+    ``gradient_sigma_zz_plus`` (n, P, G) (seed-combined, per unit of each free value; NaN
+    where the row ran without tangents: a secant fit, a Gauss–Newton fit after its first
+    row, probes, region checks, :func:`cdjax.fit.minimize`),
+    ``step_kind`` (n,) (the kinds of :attr:`cdjax.fit.Step.kind`: the step taken from that
+    row, a probe or region check, or why the fit stopped; empty on the last).  Format
+    "cdjax.fit" (version 1) had one load point: rows (n, S) and (n, G), scalar targets.
     """
     with atomic_h5(path) as f:
         write_header(f, config, config_text, status, FIT_FORMAT)
