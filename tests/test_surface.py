@@ -104,6 +104,13 @@ def test_targets_outside_the_grids_reach_are_unreachable_after_one_confirmation(
     r = surface.fit(_table(linear), ["mu_t", "mu_n"], target, np.full(4, 0.005), _confirming(linear, calls))
     assert r.status == "unreachable" and len(calls) == 1
     assert "target 0 off by" in r.message and "target 3 off by" in r.message
+    confirm = _confirming(linear, calls)
+    with pytest.raises(InputError, match="confirmations must be >= 1"):
+        surface.fit(_table(linear), ["mu_t", "mu_n"], target, np.full(4, 0.005), confirm, confirmations=0)
+    with pytest.raises(InputError, match="determined must be > 0"):
+        surface.fit(_table(linear), ["mu_t", "mu_n"], target, np.full(4, 0.005), confirm, determined=0.0)
+    with pytest.raises(InputError, match="one target and one tolerance per row"):
+        surface.fit(_table(linear), ["mu_t", "mu_n"], target, np.full(3, 0.005), confirm)
 
 
 def test_a_ridge_of_equal_curves_is_undetermined() -> None:

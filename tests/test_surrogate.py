@@ -65,6 +65,10 @@ def test_a_grid_value_within_tolerance_is_the_answer_and_bad_tables_are_refused(
         surrogate.crossing(GRID[::-1], e, e, 0.65, "mu_t")
     with pytest.raises(InputError, match="finite"):
         surrogate.crossing(GRID, np.array([0.6, np.nan, 0.8, 0.8, 0.8, 0.8]), e, 0.7, "mu_t")
+    with pytest.raises(InputError, match="tolerance must be > 0"):
+        surrogate.fit(_curve(e), ("mu_t",), 0.70, 0.0, confirm)
+    with pytest.raises(InputError, match="confirmations must be >= 1"):
+        surrogate.fit(_curve(e), ("mu_t",), 0.70, 0.006, confirm, confirmations=0)
 
 
 def test_surrogate_fit_converges_on_a_curved_objective() -> None:

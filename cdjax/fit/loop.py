@@ -302,10 +302,11 @@ def _jacobian_probes(
 
 
 def _unreachable(result: FitResult, at_bound: np.ndarray, settings: FitSettings) -> str:
-    """Why the target cannot be reached from the last step: its kind ("unreachable": the
-    secant confirms the target lies beyond a bound; "saturated": no value comes closer),
-    else the free values ``at_bound`` (G,) where the step points out of the range for the
-    second time in a row."""
+    """Why the targets cannot be reached from the last step, by its kind: "unreachable"
+    (the secant confirms the target lies beyond a bound), "saturated" (no value comes
+    closer), "least squares" (no point of the secant plane within reach meets every
+    target), else — "bound" (the bounded step is nil) or a step pointing out of the range
+    for the second time in a row — the free values ``at_bound`` (G,) there."""
     groups, targets, step = result.groups, result.targets, result.steps[-1]
     values = step.values
     if step.kind == "unreachable":

@@ -109,7 +109,7 @@ def evaluator(
 
 def prepared(
     config: FitConfig, groups: tuple[tuple[str, ...], ...], derivative: bool = True, points: Points = ({},)
-) -> tuple[Callable, Scenes]:
+) -> tuple[Callable[[np.ndarray, Scenes], tuple[np.ndarray, ...]], Scenes]:
     """The compiled :func:`evaluator` and the scenes of a fit at load ``points``, shared by
     fits whose simulations are the same (they differ only in targets or optimizer
     settings)."""

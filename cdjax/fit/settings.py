@@ -13,7 +13,7 @@ import numpy as np
 from cdjax import derivatives
 from cdjax.compaction import CompactionConfig
 from cdjax.errors import InputError
-from cdjax.params import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE, SEEDS, SMOOTHING, Param
+from cdjax.params import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE, SEEDS, SMOOTHING, Param, params_of
 
 
 class Optimizer(enum.StrEnum):
@@ -238,6 +238,21 @@ class Targets:
             raise InputError(f"the load axis {'/'.join(names)} lists a load point twice: {points}.")
 
 
+#: The confirming batches a grid fit (cdjax.fit.surrogate, cdjax.fit.surface) runs at most.
+CONFIRMATIONS = Param(
+    3, "-", "confirming batches on the grid's deposits, at most", kind=int, interval=AT_LEAST_ONE
+)
+
+
+def fit_parameter(name: str) -> Param:
+    """The :class:`Param` of ``fit.<name>`` (:class:`FitSettings`), for the functions that
+    take one as an argument (its unit, doc and check in one place)."""
+    found = dict(params_of(FitSettings))
+    if name not in found:
+        raise InputError(f"{name!r} is not a fit parameter: choose from {list(found)}.")
+    return found[name]
+
+
 def parse_free(free: Sequence[str]) -> tuple[tuple[str, ...], ...]:
     """``["mu_t", "mu_n"]`` → two free values; ``["mu_t,mu_n"]`` → one shared value."""
     groups = tuple(tuple(n.strip() for n in f.split(",")) for f in free)
@@ -255,4 +270,14 @@ def targets_of(targets: Targets) -> list[str]:
     return [f"{kind}@{k}" for kind in kinds for k in range(targets.n_points)]
 
 
-__all__ = ["FitConfig", "FitSettings", "Optimizer", "SeedAverage", "Targets", "parse_free", "targets_of"]
+__all__ = [
+    "CONFIRMATIONS",
+    "FitConfig",
+    "FitSettings",
+    "Optimizer",
+    "SeedAverage",
+    "Targets",
+    "fit_parameter",
+    "parse_free",
+    "targets_of",
+]

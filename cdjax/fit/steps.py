@@ -313,7 +313,9 @@ SAFEGUARDED_NEWTON = StepRule(_no_state, _safeguarded_newton_update, _always)
 
 def rule_for(settings: FitSettings, n_free: int, targets: Targets) -> StepRule:
     """The rule of ``fit.optimizer`` for ``n_free`` free values: adam, or Gauss–Newton —
-    safeguarded for one free value and one porosity target (one load point, no σ⁺)."""
+    safeguarded Newton for ``"gauss-newton"`` with one free value and one porosity target
+    (one load point, no σ⁺); ``"secant"`` is always Gauss–Newton, the Jacobian from secants
+    (the loop runs it without tangents)."""
     if settings.optimizer == Optimizer.ADAM:
         return ADAM
     if (

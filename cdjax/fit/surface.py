@@ -43,7 +43,7 @@ from scipy import interpolate, optimize
 
 from cdjax.errors import InputError
 from cdjax.fit.residuals import Determination, Region, sampling_error, values_text
-from cdjax.fit.settings import Targets
+from cdjax.fit.settings import CONFIRMATIONS, Targets, fit_parameter
 from cdjax.report import SweepData
 
 #: Lattice points per free value of the first minimisation (before L-BFGS-B).
@@ -204,16 +204,18 @@ def fit(
     target: np.ndarray,
     tolerance: np.ndarray,
     confirm: Callable[[np.ndarray], np.ndarray],
-    confirmations: int = 3,
-    determined: float = 0.1,
+    confirmations: int = CONFIRMATIONS.default,
+    determined: float = fit_parameter("determined").default,
 ) -> SurfaceResult:
     """Fit on the surrogate of ``grid`` (module docstring): ``target`` and ``tolerance``
     (T,) in the rows of the table; ``confirm(values)`` → per-deposit outcomes (T, S) on
     the grid's deposits (a fit objective without tangents, or a sweep to the blocked
-    state); ``names`` of the free values (messages); ``determined`` as ``fit.determined``."""
+    state); ``names`` of the free values (messages); at most ``confirmations`` confirming
+    batches (each corrects the surrogate's bias at its point); ``determined`` as
+    ``fit.determined``."""
     target, tolerance = np.asarray(target, float), np.asarray(tolerance, float)
-    if confirmations < 1:
-        raise InputError(f"confirmations must be >= 1, got {confirmations}.")
+    CONFIRMATIONS.check("confirmations", confirmations)
+    fit_parameter("determined").check("determined", determined)
     if target.shape != (grid.outcomes.shape[0],) or tolerance.shape != target.shape:
         raise InputError(
             f"target {target.shape}, tolerance {tolerance.shape}: give one target and one tolerance per "

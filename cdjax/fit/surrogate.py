@@ -28,7 +28,7 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from cdjax.errors import InputError
-from cdjax.fit.settings import Targets
+from cdjax.fit.settings import CONFIRMATIONS, Targets, fit_parameter
 from cdjax.params import SAME_VALUE
 from cdjax.report import SweepData
 from cdjax.statistics import mean_sem
@@ -159,9 +159,10 @@ class Crossing:
 
 
 def crossing(values: np.ndarray, means: np.ndarray, sems: np.ndarray, target: float, name: str) -> Crossing:
-    """Linear interpolation of ``means`` (at ascending ``values``) to ``target`` between
-    the first pair of neighbours on opposite sides of it (a value that hits the target
-    exactly is returned as is).  Several crossings (a noisy plateau) are reported in the
+    """Linear interpolation of ``means`` (at ascending ``values``; ``sems`` their standard
+    errors, quoted where none crosses) to ``target`` between the first pair of neighbours on
+    opposite sides of it (a value that hits the target exactly is returned as is);
+    ``name`` of the value, for the messages.  Several crossings (a noisy plateau) are reported in the
     message; the first is taken."""
     values, means = np.asarray(values, float), np.asarray(means, float)
     if not (np.all(np.diff(values) > 0) and np.all(np.isfinite(means))):
@@ -235,8 +236,8 @@ def fit(
     Converged when a confirmation is within ``tolerance`` of the target.
     """
     Targets(porosity=target).validate()
-    if confirmations < 1:
-        raise InputError(f"confirmations must be >= 1, got {confirmations}.")
+    CONFIRMATIONS.check("confirmations", confirmations)
+    fit_parameter("tolerance").check("tolerance", tolerance)
     name = ",".join(group)
     seeds = grid.porosity.shape[1]
     table = [(float(x), float(m), float(s)) for x, m, s in zip(grid.values, grid.mean, grid.sem, strict=True)]
