@@ -388,18 +388,22 @@ class _StopSearchError(Exception):
 def _nelder_mead_on(
     f: Callable, target: np.ndarray, bounds: fit.Bounds, budget: int, settings: fit.FitSettings
 ) -> dict:
-    """:func:`cdjax.fit.baselines.search` on the loss Σ ((f(θ) − target)/tolerance)² of the
-    interpolant ``f``: how it ends, after how many evaluations, where."""
+    """:func:`cdjax.fit.baselines.search` on the fit's loss and stopping rule
+    (:func:`cdjax.fit.residuals.loss`, :func:`~cdjax.fit.residuals.met`) with the interpolant ``f`` for the
+    seed-mean porosities: how it ends, after how many evaluations, where."""
     points: list[np.ndarray] = []
+    targets = fit.Targets(porosity=target)
 
     def loss(x: np.ndarray) -> float:
         if len(points) >= budget:
             raise _StopSearchError("budget")
         points.append(x)
-        r = (f(x[None])[0] - target) / TOLERANCE
-        if np.all(np.abs(r) <= 1.0):
+        mean = f(x[None])[0][:, None]  # (P, 1): the interpolant as one deposit
+        no_slope = np.zeros((len(mean), len(x)))
+        step = fit.Step(x, mean, np.zeros_like(mean), no_slope, no_slope, loss=0.0, wall_s=0.0)
+        if fit.residuals.met(step, targets, settings):
             raise _StopSearchError("met")
-        return float(np.sum(r**2))
+        return fit.residuals.loss(step, targets, settings)[0]
 
     try:
         fit.baselines.search(loss, START, settings, bounds=bounds)

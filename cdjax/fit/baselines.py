@@ -91,6 +91,11 @@ class Bounds(enum.StrEnum):
         u = np.asarray(u, np.float64)
         return np.clip(u, 0.0, upper) if self is Bounds.CLIP else reflected(u, upper)
 
+    def scipy_bounds(self, n_free: int, upper: float) -> list[tuple[float, float]] | None:
+        """The ``bounds`` argument of :func:`scipy.optimize.minimize`: the range for
+        clipping, none for a reflected (unbounded) search."""
+        return [(0.0, upper)] * n_free if self is Bounds.CLIP else None
+
 
 def reflected(u: np.ndarray, upper: float) -> np.ndarray:
     """``u`` mirrored into [0, ``upper``] (period 2·upper: 0 → 0, upper + d → upper − d,
@@ -201,11 +206,11 @@ def search(
         simplex = np.vstack([start, start + settings.max_step * np.diag(inwards)])
         options |= {"initial_simplex": simplex, "xatol": settings.min_step / 2}
         options |= {"fatol": 1.0}  # (the loss is in units of the tolerances: < 1 is met)
-    box = [(0.0, settings.upper)] * len(start) if bounds is Bounds.CLIP else None
 
     def at(u: np.ndarray) -> float:
         return loss_at(bounds.into_range(u, settings.upper))
 
+    box = bounds.scipy_bounds(len(start), settings.upper)
     optimize.minimize(at, start, method=method, bounds=box, options=options)
 
 
